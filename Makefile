@@ -1,0 +1,28 @@
+# The two commands: `make demo` and `make test`. Each builds .venv from nothing when missing.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test bench suite clean
+
+$(STAMP): requirements.lock pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -r requirements.lock
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/blindhex demo --out out/demo
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	$(BIN)/blindhex bench --out docs/bench.md
+
+suite: $(STAMP)
+	$(BIN)/blindhex experiment --suite paper --out docs/results
+
+clean:
+	rm -rf $(VENV) out .pytest_cache

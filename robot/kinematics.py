@@ -1,0 +1,85 @@
+"""Leg forward/inverse kinematics in the body frame, vectorized over the six legs.
+
+Joint conventions are those of robot/phantomx.toml: q[:, 0] coxa yaw from the mount yaw,
+q[:, 1] femur pitch (+ up), q[:, 2] tibia angle from perpendicular-down (+ outward).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from robot.description import JOINTS, Robot
+
+
+class Unreachable(ValueError):
+    """A foot target the leg cannot reach; the message says which leg and why."""
+
+
+def fk(robot: Robot, q: np.ndarray) -> np.ndarray:
+    """q (6, 3) rad -> p_body_foot (6, 3) m (the foot sphere centre)."""
+    q = np.asarray(q, dtype=float).reshape(len(robot.legs), 3)
+    psi = robot.mount_yaws_rad + q[:, 0]
+    a, t = q[:, 1], q[:, 2]
+    u = robot.coxa_m + robot.femur_m * np.cos(a) + robot.tibia_m * np.sin(a + t)
+    z = robot.femur_m * np.sin(a) - robot.tibia_m * np.cos(a + t)
+    out = robot.mounts.copy()
+    out[:, 0] += u * np.cos(psi)
+    out[:, 1] += u * np.sin(psi)
+    out[:, 2] += z
+    return out
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def ik_unchecked(robot: Robot, p_body_foot: np.ndarray) -> tuple[np.ndarray, list[str | None]]:
+    """p_body_foot (6, 3) -> (q (6, 3), reasons): reasons[i] is None when leg i can reach
+    its target within its joint limits, else a sentence saying why not (q[i] is then the
+    nearest-extension solution and must not be sent to a servo)."""
+    p = np.asarray(p_body_foot, dtype=float).reshape(len(robot.legs), 3)
+    d = p - robot.mounts
+    psi = np.arctan2(d[:, 1], d[:, 0])
+    qc = _wrap(psi - robot.mount_yaws_rad)
+    u = np.hypot(d[:, 0], d[:, 1]) - robot.coxa_m
+    z = d[:, 2]
+    lf, lt = robot.femur_m, robot.tibia_m
+    dist = np.hypot(u, z)
+    reasons: list[str | None] = [None] * len(robot.legs)
+    for i in range(len(robot.legs)):
+        if not np.all(np.isfinite(p[i])):
+            reasons[i] = f"{robot.legs[i].name}: target {p[i].tolist()} is not finite"
+        elif dist[i] > lf + lt:
+            reasons[i] = (f"{robot.legs[i].name}: target is {dist[i]*1000:.1f} mm from the femur "
+                          f"joint, beyond full extension {(lf+lt)*1000:.1f} mm")
+        elif dist[i] < abs(lt - lf):
+            reasons[i] = (f"{robot.legs[i].name}: target is {dist[i]*1000:.1f} mm from the femur "
+                          f"joint, closer than the folded leg allows {abs(lt-lf)*1000:.1f} mm")
+    dc = np.clip(dist, abs(lt - lf) + 1e-9, lf + lt - 1e-9)
+    gamma = np.arccos(np.clip((lf**2 + lt**2 - dc**2) / (2 * lf * lt), -1.0, 1.0))
+    beta = np.arccos(np.clip((lf**2 + dc**2 - lt**2) / (2 * lf * dc), -1.0, 1.0))
+    q = np.stack([qc, np.arctan2(z, u) + beta, gamma - np.pi / 2], axis=1)
+    lim = robot.limits_rad
+    for i in range(len(robot.legs)):
+        if reasons[i] is not None:
+            continue
+        for j, jn in enumerate(JOINTS):
+            if not lim[j, 0] <= q[i, j] <= lim[j, 1]:
+                reasons[i] = (f"{robot.legs[i].name}: {jn} angle {q[i, j]:+.3f} rad is outside "
+                              f"its limits [{lim[j, 0]:+.3f}, {lim[j, 1]:+.3f}]")
+                break
+    return q, reasons
+
+
+def ik(robot: Robot, p_body_foot: np.ndarray) -> np.ndarray:
+    """p_body_foot (6, 3) -> q (6, 3); raises Unreachable naming the first bad leg."""
+    q, reasons = ik_unchecked(robot, p_body_foot)
+    bad = [r for r in reasons if r is not None]
+    if bad:
+        raise Unreachable("; ".join(bad))
+    return q
+
+
+def reachability(robot: Robot, p_body_foot: np.ndarray) -> list[str | None]:
+    """Per leg: None when reachable, else why not."""
+    return ik_unchecked(robot, p_body_foot)[1]

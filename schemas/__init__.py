@@ -1,0 +1,9 @@
+"""Message types, the wire codec and JSON Schemas."""
+
+from schemas.codec import DecodeError, decode, encode, json_schema, schema_name, type_by_name
+from schemas.messages import (MESSAGE_TYPES, FootState, GaitEvent, GaitStatus, LevelingRequest,
+                              LevelingResult, ServoCommand, ServoState, SimTruth)
+
+__all__ = ["DecodeError", "decode", "encode", "json_schema", "schema_name", "type_by_name",
+           "MESSAGE_TYPES", "FootState", "GaitEvent", "GaitStatus", "LevelingRequest",
+           "LevelingResult", "ServoCommand", "ServoState", "SimTruth"]

@@ -1,0 +1,144 @@
+"""Every message type of blindhex, defined once. Units are in the field names.
+
+Times are integer nanoseconds of the robot clock (`stamp_ns`): sim time in simulation,
+the bridge's monotonic clock on the real robot. Arrays of servos are in the order of
+`ids`; arrays of legs are in the gait order LF, RR, LM, RF, LR, RM (robot file order).
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+import msgspec
+from msgspec import Meta
+
+Ticks = Annotated[int, Meta(ge=0, le=1023, description="AX-12A position, 1024 ticks over 300 deg")]
+Raw11 = Annotated[int, Meta(ge=0, le=2047, description="AX-12A 10-bit magnitude + bit 10 direction")]
+ServoId = Annotated[int, Meta(ge=0, le=253)]
+Stamp = Annotated[int, Meta(ge=0, description="robot clock, ns")]
+# Bounded floats: the bounds also reject inf (NaN cannot appear in JSON).
+Metres = Annotated[float, Meta(ge=-100.0, le=100.0)]
+Unit = Annotated[float, Meta(ge=-1e6, le=1e6)]
+Vec3 = Annotated[list[Metres], Meta(min_length=3, max_length=3)]
+Quat = Annotated[list[Annotated[float, Meta(ge=-1.0, le=1.0)]], Meta(min_length=4, max_length=4)]
+Feet = Annotated[list[Vec3], Meta(min_length=6, max_length=6, description="6 legs x (x, y, z) m")]
+Six = Annotated[list[bool], Meta(min_length=6, max_length=6)]
+RobotName = Annotated[str, Meta(pattern=r"^[a-z][a-z0-9_]{0,31}$")]
+LegName = Literal["left_front", "right_rear", "left_middle", "right_front", "left_rear",
+                  "right_middle"]
+Phase = Literal["stand", "lift", "swing", "depress", "level", "stance"]
+
+
+def _same_length(msg: object, *names: str) -> None:
+    lens = {n: len(getattr(msg, n)) for n in names}
+    if len(set(lens.values())) > 1:
+        raise ValueError("array lengths differ: " + ", ".join(f"{k}={v}" for k, v in lens.items()))
+
+
+class ServoState(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+    """What the servos reported, raw, as read from registers 36..43 of each AX-12A.
+
+    `read_ns[i]` is when servo i's values were read: on a real bus each servo is read in
+    turn (no sync read on Protocol 1.0), so values of one message have different ages.
+    Conversions: robot/ax12a.py (ticks_to_angle, decode_load).
+    """
+
+    robot: RobotName
+    stamp_ns: Stamp
+    ids: list[ServoId]
+    position_ticks: list[Ticks]
+    speed_raw: list[Raw11]
+    load_raw: list[Raw11]
+    voltage_dv: list[Annotated[int, Meta(ge=0, le=255)]]
+    temperature_c: list[Annotated[int, Meta(ge=0, le=255)]]
+    read_ns: list[Stamp]
+
+    def __post_init__(self) -> None:
+        _same_length(self, "ids", "position_ticks", "speed_raw", "load_raw", "voltage_dv",
+                      "temperature_c", "read_ns")
+
+
+class ServoCommand(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+    """Goals for the servos: Goal Position (30) and Moving Speed (32, 0 = no limit)."""
+
+    robot: RobotName
+    stamp_ns: Stamp
+    seq: Annotated[int, Meta(ge=0)]
+    ids: list[ServoId]
+    goal_ticks: list[Ticks]
+    moving_speed: list[Annotated[int, Meta(ge=0, le=1023)]]
+
+    def __post_init__(self) -> None:
+        _same_length(self, "ids", "goal_ticks", "moving_speed")
+
+
+class FootState(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+    """The gait's own estimate of the feet: from servo positions through the kinematics."""
+
+    robot: RobotName
+    stamp_ns: Stamp
+    p_body_foot_m: Feet
+    goal_body_foot_m: Feet
+    contact: Six
+
+
+class LevelingRequest(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+    robot: RobotName
+    stamp_ns: Stamp
+    request_id: Annotated[int, Meta(ge=0)]
+    p_body_foot_m: Feet
+    height_m: Annotated[float, Meta(gt=0.0, le=1.0)] = 0.1
+
+
+class LevelingResult(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+    """The paper's solution: plane z = a x + b y + c, R (row-major 3x3), t, new feet."""
+
+    robot: RobotName
+    stamp_ns: Stamp
+    request_id: Annotated[int, Meta(ge=0)]
+    plane: Annotated[list[Unit], Meta(min_length=3, max_length=3)]
+    rotation: Annotated[list[Unit], Meta(min_length=9, max_length=9)]
+    translation_m: Vec3
+    p_body_foot_m: Feet
+    error: str = ""
+
+
+class GaitStatus(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+    robot: RobotName
+    stamp_ns: Stamp
+    gait: Literal["adaptive", "regular"]
+    leg: LegName
+    phase: Phase
+    leg_steps: Annotated[int, Meta(ge=0)]
+    touchdowns: Annotated[int, Meta(ge=0)]
+    support_legs: Annotated[int, Meta(ge=0, le=6)]
+
+
+class GaitEvent(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+    """Something worth a line in a log: touchdown, no_ground, leveled, unreachable, ..."""
+
+    robot: RobotName
+    stamp_ns: Stamp
+    kind: Literal["touchdown", "no_ground", "leveled", "leveling_failed", "unreachable",
+                  "bad_input"]
+    leg: LegName | None = None
+    detail: str = ""
+    values: dict[str, float] = {}
+
+
+class SimTruth(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+    """Simulator ground truth. For scoring and the dashboard only: the gait never reads it."""
+
+    robot: RobotName
+    stamp_ns: Stamp
+    p_world_body_m: Vec3
+    q_world_body: Quat  # w, x, y, z
+    p_world_foot_m: Feet
+    foot_contact: Six
+    terrain_height_m: Metres  # terrain under the body centre
+
+
+MESSAGE_TYPES: dict[str, type[msgspec.Struct]] = {
+    t.__name__: t for t in (ServoState, ServoCommand, FootState, LevelingRequest,
+                            LevelingResult, GaitStatus, GaitEvent, SimTruth)
+}
