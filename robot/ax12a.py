@@ -105,3 +105,10 @@ def decode_load(raw: np.ndarray | int) -> np.ndarray:
     r = np.asarray(raw, dtype=np.int64)
     mag = (r & LOAD_MAGNITUDE_MASK) / LOAD_MAGNITUDE_MASK
     return np.where(r & LOAD_DIRECTION_BIT, -mag, mag)
+
+
+def decode_speed(raw: np.ndarray | int) -> np.ndarray:
+    """Present Speed register -> signed rad/s (+ = CCW): bits 0..9 x 0.111 rpm, bit 10 = CW."""
+    r = np.asarray(raw, dtype=np.int64)
+    mag = (r & LOAD_MAGNITUDE_MASK) * SPEED_UNIT_RAD_S
+    return np.where(r & LOAD_DIRECTION_BIT, -mag, mag)

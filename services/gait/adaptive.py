@@ -1,0 +1,154 @@
+"""The paper's adaptive gait: pentapod ripple, tactile touchdown, body leveling per step.
+
+Per leg, in the order LF, RR, LM, RF, LR, RM: lift, swing forward, depress in 1 mm
+increments until the touchdown detector fires (or the search depth is reached: no
+ground), then level: fit the plane of the six measured feet, and move all six feet by
+the inverse body motion (eq. 2), interpolated.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from robot import Robot, ax12a
+from robot.kinematics import reachability
+from services.gait.config import GaitConfig, TouchdownConfig
+from services.gait.planner import GaitBase
+from services.gait.servo_io import Feedback
+from services.gait.touchdown import TouchdownDetector
+from services.gait.trajectory import ease, lerp
+from services.leveling import Leveling
+
+# feet (6, 3), height -> Leveling; raises ValueError or TimeoutError on failure.
+Leveler = Callable[[np.ndarray, float], Leveling]
+
+# Steady-state swing target, as a fraction of the step length ahead of the stance point:
+# each leveling moves every foot back by about step/6, so a foot placed 7/12 of a step
+# ahead spends its stance cycle centred on its stance point.
+SWING_TARGET_FRACTION = 7.0 / 12.0
+
+
+class AdaptiveGait(GaitBase):
+    name = "adaptive"
+
+    def __init__(self, robot: Robot, leveler: Leveler, cfg: GaitConfig = GaitConfig(),
+                 touchdown: TouchdownConfig = TouchdownConfig()) -> None:
+        super().__init__(robot, cfg)
+        self.leveler = leveler
+        self.detector = TouchdownDetector(touchdown)
+        self.phase_t0 = 0.0
+        self.p_from = self.goal.copy()
+        self.p_to = self.goal.copy()
+        self.feet_from = self.goal.copy()
+        self.feet_to = self.goal.copy()
+        self.level_time_s = cfg.level_min_time_s
+        self.floor_z = -cfg.body_height_m - cfg.search_depth_m
+        self.last_leveling: Leveling | None = None
+
+    def _begin(self, phase: str, t_s: float) -> None:
+        self.phase = phase
+        self.phase_t0 = t_s
+
+    def _swing_target(self, leg: int, lifted: np.ndarray) -> np.ndarray:
+        """Where the swing goes: ahead of the stance point, at the lifted height, shortened
+        if the leg cannot reach it."""
+        for frac in (1.0, 0.75, 0.5, 0.25, 0.0):
+            tgt = self.home[leg] + self.heading * self.cfg.step_length_m * SWING_TARGET_FRACTION * frac
+            tgt = np.array([tgt[0], tgt[1], lifted[2]])
+            test = self.goal.copy()
+            test[leg] = tgt
+            if reachability(self.robot, test)[leg] is None:
+                return tgt
+        return lifted.copy()
+
+    def plan(self, t_s: float, fb: Feedback) -> None:
+        cfg = self.cfg
+        i = self.leg
+        u_t = t_s - self.phase_t0
+        if self.phase == "stand":
+            if self.stand(t_s):
+                self._start_lift(t_s)
+            return
+        if self.phase == "lift":
+            u = u_t / cfg.lift_time_s
+            self.goal[i] = lerp(self.p_from, self.p_to, ease(u))
+            if u >= 1.0:
+                self.p_from = self.goal[i].copy()
+                self.p_to = self._swing_target(i, self.p_from)
+                self._begin("swing", t_s)
+            return
+        if self.phase == "swing":
+            u = u_t / cfg.swing_time_s
+            self.goal[i] = lerp(self.p_from, self.p_to, ease(u))
+            if u >= 1.0:
+                self.detector.reset()
+                self._begin("depress", t_s)
+            return
+        if self.phase == "depress":
+            assert self.goal_q is not None and self.prev_goal_q is not None
+            err = (fb.q_rad[i, 1] - self.goal_q[i, 1]) / ax12a.RAD_PER_TICK
+            w_goal = (self.goal_q[i, 1] - self.prev_goal_q[i, 1]) / cfg.control_period_s
+            if self.detector.update(err, w_goal, fb.speed_rad_s[i, 1]):
+                self.touchdowns += 1
+                self.contact[i] = True
+                rise, ratio = self.detector.last
+                self.event(fb.stamp_ns, "touchdown", i, self.detector.reason,
+                           z_m=float(fb.p_body_foot_m[i, 2]), residual_rise_ticks=rise,
+                           speed_ratio=ratio, femur_load=float(fb.load[i, 1]),
+                           depth_m=float(self.p_from[2] - self.goal[i, 2]))
+                self._start_level(t_s, fb)
+                return
+            nxt = self.goal[i].copy()
+            nxt[2] -= cfg.descend_speed_m_s * cfg.control_period_s
+            test = self.goal.copy()
+            test[i] = nxt
+            why = reachability(self.robot, test)[i]
+            if nxt[2] < self.floor_z or why is not None:
+                self.event(fb.stamp_ns, "no_ground", i,
+                           why or f"no touchdown down to the search depth z={self.floor_z:.3f} m",
+                           z_m=float(self.goal[i, 2]))
+                self._start_level(t_s, fb)
+                return
+            self.goal[i] = nxt
+            return
+        if self.phase == "level":
+            u = u_t / self.level_time_s
+            self.goal = lerp(self.feet_from, self.feet_to, ease(u))
+            if u >= 1.0:
+                self.goal = self.feet_to.copy()
+                self.leg_steps += 1
+                self.leg = (self.leg + 1) % 6
+                self._start_lift(t_s)
+            return
+        raise RuntimeError(f"adaptive gait in unknown phase {self.phase!r}")
+
+    def _start_lift(self, t_s: float) -> None:
+        i = self.leg
+        self.contact[i] = False
+        self.p_from = self.goal[i].copy()
+        self.p_to = self.p_from + np.array([0.0, 0.0, self.cfg.step_height_m])
+        self._begin("lift", t_s)
+
+    def _start_level(self, t_s: float, fb: Feedback) -> None:
+        self.feet_from = self.goal.copy()
+        try:
+            lev = self.leveler(fb.p_body_foot_m, self.cfg.body_height_m)
+        except (ValueError, TimeoutError) as e:
+            # Safe fallback: keep every foot where it is; the next step tries again.
+            self.event(fb.stamp_ns, "leveling_failed", self.leg, str(e))
+            self.feet_to = self.goal.copy()
+        else:
+            self.last_leveling = lev
+            # Apply the rigid body motion to the goals (eq. 2): goals keep each servo's
+            # compliance offset, the measured feet defined the motion.
+            self.feet_to = self.goal @ lev.rotation - lev.translation
+            a, b, _ = lev.plane
+            self.event(fb.stamp_ns, "leveled", self.leg, "",
+                       pitch_deg=float(np.degrees(np.arctan(a))),
+                       roll_deg=float(np.degrees(np.arctan(b))),
+                       shift_x_m=float(lev.translation[0]), shift_z_m=float(lev.translation[2]))
+        move = float(np.max(np.linalg.norm(self.feet_to - self.feet_from, axis=1)))
+        self.level_time_s = max(self.cfg.level_min_time_s, move / self.cfg.level_speed_m_s)
+        self._begin("level", t_s)

@@ -1,0 +1,97 @@
+"""Shared gait machinery: stance, leg order, output messages. No clock, no bus, no sim:
+time comes in with each servo state, commands go out as return values."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from robot import Robot
+from schemas import FootState, GaitEvent, GaitStatus, ServoCommand, ServoState
+from services.gait.config import GaitConfig
+from services.gait.servo_io import Feedback, ServoMap
+from services.gait.trajectory import ease, lerp
+
+
+@dataclass
+class GaitOutput:
+    command: ServoCommand
+    status: GaitStatus
+    feet: FootState
+    events: list[GaitEvent] = field(default_factory=list)
+
+
+class GaitBase:
+    name = "base"
+
+    def __init__(self, robot: Robot, cfg: GaitConfig = GaitConfig()) -> None:
+        self.robot = robot
+        self.cfg = cfg
+        self.map = ServoMap(robot)
+        self.home = robot.stance_feet(cfg.body_height_m)
+        c, s = np.cos(cfg.direction_rad), np.sin(cfg.direction_rad)
+        self.heading = np.array([c, s, 0.0])
+        self.seq = 0
+        self.t0_ns: int | None = None
+        self.start_feet: np.ndarray | None = None
+        self.goal = self.home.copy()
+        self.goal_q: np.ndarray | None = None       # the goal sent last tick
+        self.prev_goal_q: np.ndarray | None = None  # the one before: their difference is
+        # the goal speed the servos were tracking when this state was read
+        self.contact = np.ones(6, dtype=bool)
+        self.leg = 0
+        self.phase = "stand"
+        self.leg_steps = 0
+        self.touchdowns = 0
+        self._events: list[GaitEvent] = []
+        self._unreachable_said: set[int] = set()
+
+    # ---- to be provided by a gait ----
+    def plan(self, t_s: float, fb: Feedback) -> None:
+        raise NotImplementedError
+
+    # ---- shared ----
+    def event(self, t_ns: int, kind: str, leg: int | None = None, detail: str = "",
+              **values: float) -> None:
+        self._events.append(GaitEvent(robot=self.robot.name, stamp_ns=t_ns, kind=kind,  # type: ignore[arg-type]
+                                      leg=self.robot.legs[leg].name if leg is not None else None,  # type: ignore[arg-type]
+                                      detail=detail, values={k: float(v) for k, v in values.items()}))
+
+    def tick(self, state: ServoState) -> GaitOutput:
+        fb = self.map.feedback(state)
+        if self.t0_ns is None:
+            self.t0_ns = fb.stamp_ns
+            self.start_feet = fb.p_body_foot_m.copy()
+            self.goal = self.start_feet.copy()
+            self.goal_q = fb.q_rad.copy()
+            self.prev_goal_q = self.goal_q.copy()
+        t_s = (fb.stamp_ns - self.t0_ns) * 1e-9
+        self.plan(t_s, fb)
+        assert self.goal_q is not None
+        q, reasons = self.map.solve(self.goal, self.goal_q)
+        for i, r in enumerate(reasons):
+            if r is not None and i not in self._unreachable_said:
+                self._unreachable_said.add(i)
+                self.event(fb.stamp_ns, "unreachable", i, r)
+        self.prev_goal_q, self.goal_q = self.goal_q, q
+        cmd = self.map.command(fb.stamp_ns, self.seq, q)
+        self.seq += 1
+        events, self._events = self._events, []
+        return GaitOutput(
+            command=cmd,
+            status=GaitStatus(robot=self.robot.name, stamp_ns=fb.stamp_ns, gait=self.name,  # type: ignore[arg-type]
+                              leg=self.robot.legs[self.leg].name, phase=self.phase,  # type: ignore[arg-type]
+                              leg_steps=self.leg_steps, touchdowns=self.touchdowns,
+                              support_legs=int(self.contact.sum())),
+            feet=FootState(robot=self.robot.name, stamp_ns=fb.stamp_ns,
+                           p_body_foot_m=fb.p_body_foot_m.tolist(),
+                           goal_body_foot_m=self.goal.tolist(), contact=self.contact.tolist()),
+            events=events)
+
+    def stand(self, t_s: float) -> bool:
+        """Move from the start pose to the stance; True once there."""
+        assert self.start_feet is not None
+        u = t_s / self.cfg.stand_time_s
+        self.goal = lerp(self.start_feet, self.home, ease(u))
+        return u >= 1.0

@@ -1,0 +1,70 @@
+"""The gait's view of the servos: raw AX-12A registers <-> joint angles <-> feet."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from robot import Robot, ax12a
+from robot.kinematics import fk, ik_unchecked
+from schemas import ServoCommand, ServoState
+
+
+@dataclass(frozen=True)
+class Feedback:
+    """One servo state in the gait's units, joint order, legs x joints."""
+
+    stamp_ns: int
+    q_rad: np.ndarray        # (6, 3) present joint angles
+    speed_rad_s: np.ndarray  # (6, 3) Present Speed in the joint convention
+    load: np.ndarray         # (6, 3) signed drive fraction in the joint convention
+    p_body_foot_m: np.ndarray  # (6, 3) feet from the present angles
+
+
+class ServoMap:
+    def __init__(self, robot: Robot) -> None:
+        self.robot = robot
+        self.ids = robot.servo_ids
+        self.dirs = robot.directions
+        self.offs = robot.zero_offsets_rad
+        self._index: dict[tuple[int, ...], np.ndarray] = {}
+
+    def _order(self, ids: list[int]) -> np.ndarray:
+        key = tuple(ids)
+        idx = self._index.get(key)
+        if idx is None:
+            pos = {sid: i for i, sid in enumerate(ids)}
+            missing = [int(s) for s in self.ids if int(s) not in pos]
+            if missing:
+                raise ValueError(f"servo state lacks servos {missing}")
+            idx = self._index[key] = np.array([pos[int(s)] for s in self.ids])
+        return idx
+
+    def feedback(self, state: ServoState) -> Feedback:
+        if state.robot != self.robot.name:
+            raise ValueError(f"servo state from robot {state.robot!r}, expected {self.robot.name!r}")
+        idx = self._order(state.ids)
+        ticks = np.asarray(state.position_ticks)[idx]
+        q = ax12a.ticks_to_angle(ticks, self.dirs, self.offs).reshape(-1, 3)
+        load = (ax12a.decode_load(np.asarray(state.load_raw)[idx]) * self.dirs).reshape(-1, 3)
+        speed = (ax12a.decode_speed(np.asarray(state.speed_raw)[idx]) * self.dirs).reshape(-1, 3)
+        return Feedback(stamp_ns=state.stamp_ns, q_rad=q, speed_rad_s=speed, load=load,
+                        p_body_foot_m=fk(self.robot, q))
+
+    def goal_ticks(self, q_rad: np.ndarray) -> np.ndarray:
+        return ax12a.angle_to_ticks(np.asarray(q_rad).reshape(-1), self.dirs, self.offs)
+
+    def command(self, stamp_ns: int, seq: int, q_rad: np.ndarray) -> ServoCommand:
+        g = np.clip(self.goal_ticks(q_rad), 0, 1023)
+        return ServoCommand(robot=self.robot.name, stamp_ns=stamp_ns, seq=seq,
+                            ids=self.ids.tolist(), goal_ticks=g.tolist(),
+                            moving_speed=[0] * len(self.ids))
+
+    def solve(self, p_body_foot: np.ndarray, fallback_q: np.ndarray) -> tuple[np.ndarray, list[str | None]]:
+        """IK per leg; an unreachable leg keeps fallback_q (its last goal) and says why."""
+        q, reasons = ik_unchecked(self.robot, p_body_foot)
+        for i, r in enumerate(reasons):
+            if r is not None:
+                q[i] = fallback_q[i]
+        return q, reasons

@@ -1,0 +1,58 @@
+"""Touchdown detector: is the descending foot on the ground? Servo feedback only.
+
+Two signals of the femur servo, both from what an AX-12A reports, checked against what
+the gait itself commanded:
+- lag-compensated position error: a servo moving at speed w lags its goal by about
+  margin + slope * w / w_noload ticks (the P law must supply the back-EMF); subtracting
+  that leaves a residual that is flat in free air and grows once the ground holds the foot;
+- speed deficit: in free air the femur turns at the commanded speed; on contact it slows.
+"""
+
+from __future__ import annotations
+
+from robot import ax12a
+from services.gait.config import TouchdownConfig
+
+
+class TouchdownDetector:
+    """Feed one sample per control period while a foot descends; `update` says when the
+    foot has touched down. All in the femur's joint convention (+ = up):
+    `error_ticks` = present - goal, `goal_speed_rad_s` = speed of the commanded goal the
+    servo was tracking, `speed_rad_s` = Present Speed."""
+
+    def __init__(self, cfg: TouchdownConfig = TouchdownConfig()) -> None:
+        self.cfg = cfg
+        self.reset()
+
+    def reset(self) -> None:
+        self.n = 0
+        self._sum = 0.0
+        self.base: float | None = None
+        self._over = 0
+        self.last: tuple[float, float] = (0.0, 1.0)  # (residual rise ticks, speed ratio)
+        self.reason = ""
+
+    def residual(self, error_ticks: float, goal_speed_rad_s: float) -> float:
+        return error_ticks + self.cfg.slope_ticks * goal_speed_rad_s / ax12a.NO_LOAD_SPEED_RAD_S
+
+    def update(self, error_ticks: float, goal_speed_rad_s: float, speed_rad_s: float) -> bool:
+        c = self.cfg
+        self.n += 1
+        r = self.residual(error_ticks, goal_speed_rad_s)
+        if self.n <= c.baseline_skip_samples:
+            return False
+        if self.base is None:
+            self._sum += r
+            if self.n == c.baseline_skip_samples + c.baseline_samples:
+                self.base = self._sum / c.baseline_samples
+            return False
+        rise = r - self.base
+        ratio = speed_rad_s / goal_speed_rad_s if abs(goal_speed_rad_s) >= c.min_goal_speed_rad_s else 1.0
+        self.last = (rise, ratio)
+        hit_e, hit_s = rise >= c.error_rise_ticks, ratio <= c.speed_ratio
+        if hit_e or hit_s:
+            self._over += 1
+            self.reason = "error" if hit_e and not hit_s else "speed" if hit_s and not hit_e else "both"
+        else:
+            self._over = 0
+        return self._over >= c.confirm_samples

@@ -1,0 +1,56 @@
+"""The servo-bus seam: write goals, read state. Real AX-12A bus (issue 5) and MuJoCo
+backends implement it; `checked_command` guards it, so no malformed command reaches a servo."""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+from robot import Robot, ax12a
+from schemas import ServoCommand, ServoState
+
+
+class ServoBus(Protocol):
+    def write(self, cmd: ServoCommand) -> None:
+        """Set Goal Position and Moving Speed of the servos named in cmd.ids."""
+
+    def read(self) -> ServoState:
+        """Registers 36..43 of every servo, with when each was read."""
+
+    def close(self) -> None:
+        """Release the bus (the real backend sits the robot down and turns torque off)."""
+
+
+def tick_limits(robot: Robot) -> np.ndarray:
+    """(18, 2) allowed Goal Position interval per servo, joint order, from the joint limits."""
+    lim = robot.joint_limits_rad
+    a = ax12a.angle_to_ticks(lim[:, 0], robot.directions, robot.zero_offsets_rad)
+    b = ax12a.angle_to_ticks(lim[:, 1], robot.directions, robot.zero_offsets_rad)
+    return np.clip(np.stack([np.minimum(a, b), np.maximum(a, b)], 1), 0, 1023)
+
+
+def checked_command(robot: Robot, cmd: ServoCommand) -> tuple[np.ndarray, np.ndarray]:
+    """Validate a command against the robot: right robot, every servo exactly once, goals
+    within joint limits. Returns (goal_ticks, moving_speed) in joint order; ValueError
+    names what is wrong."""
+    if cmd.robot != robot.name:
+        raise ValueError(f"command for robot {cmd.robot!r}, this bus drives {robot.name!r}")
+    ids = robot.servo_ids
+    if sorted(cmd.ids) != sorted(ids.tolist()):
+        missing = sorted(set(ids.tolist()) - set(cmd.ids))
+        extra = sorted(set(cmd.ids) - set(ids.tolist()))
+        dup = len(cmd.ids) != len(set(cmd.ids))
+        raise ValueError(f"command ids must name each of the {len(ids)} servos once "
+                         f"(missing {missing}, unknown {extra}{', repeated ids' if dup else ''})")
+    order = {sid: i for i, sid in enumerate(cmd.ids)}
+    idx = np.array([order[int(s)] for s in ids])
+    goal = np.asarray(cmd.goal_ticks)[idx]
+    speed = np.asarray(cmd.moving_speed)[idx]
+    lim = tick_limits(robot)
+    bad = np.nonzero((goal < lim[:, 0]) | (goal > lim[:, 1]))[0]
+    if bad.size:
+        j = int(bad[0])
+        raise ValueError(f"goal {int(goal[j])} ticks for servo {int(ids[j])} ({robot.joint_names[j]}) "
+                         f"is outside its joint limits [{int(lim[j, 0])}, {int(lim[j, 1])}]")
+    return goal, speed

@@ -1,0 +1,1 @@
+"""Simulator: MuJoCo model of the PhantomX and its AX-12As, and terrains."""

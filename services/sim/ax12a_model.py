@@ -1,0 +1,105 @@
+"""The AX-12A as an actuator: firmware position law, DC motor, readout. Pure numpy.
+
+Model (ROBOTIS AX-12A e-Manual; DC-motor physics):
+- Moving Speed (reg 32) limits how fast the firmware's set-point travels toward the goal
+  (0 = no limit: then only the motor's 59 rpm no-load speed limits it).
+- Compliance: no drive within the margin (reg 26/27) of the set-point; beyond it the
+  drive ramps linearly over the slope (reg 28/29, in ticks) to the torque limit
+  (reg 34, /1023), with Punch (reg 48) as the minimum drive outside the margin:
+  a saturated P law.
+- Motor: torque = stall_torque * (duty - omega / no_load_speed). The back-EMF term is a
+  viscous damping of stall/no-load = 0.243 N m s/rad, which the MJCF puts on the joint
+  (implicit integration keeps it stable); this module gives the duty part.
+- Present Load is the drive duty, 10 bits and a direction bit (the servo infers load from
+  its own drive; it has no torque sensor), so it lags nothing and reads motor effort,
+  not external force.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from robot import ax12a
+
+
+@dataclass
+class ServoSettings:
+    """Per-servo RAM settings, arrays of length n (joint order)."""
+
+    margin_ticks: np.ndarray
+    slope_ticks: np.ndarray
+    punch: np.ndarray          # 0..1023, fraction of full drive * 1023
+    torque_limit: np.ndarray   # 0..1023
+    moving_speed: np.ndarray   # 0..1023, 0 = no limit
+
+    @classmethod
+    def defaults(cls, n: int) -> "ServoSettings":
+        return cls(margin_ticks=np.full(n, float(ax12a.DEFAULT_COMPLIANCE_MARGIN_TICKS)),
+                   slope_ticks=np.full(n, float(ax12a.DEFAULT_COMPLIANCE_SLOPE_TICKS)),
+                   punch=np.full(n, float(ax12a.DEFAULT_PUNCH)),
+                   torque_limit=np.full(n, float(ax12a.DEFAULT_TORQUE_LIMIT)),
+                   moving_speed=np.zeros(n))
+
+
+def speed_limit_rad_s(moving_speed: np.ndarray) -> np.ndarray:
+    """Moving Speed register -> set-point speed limit; 0 means the motor's own maximum."""
+    ms = np.asarray(moving_speed, dtype=float)
+    return np.where(ms > 0, np.minimum(ms * ax12a.SPEED_UNIT_RAD_S, ax12a.NO_LOAD_SPEED_RAD_S),
+                    ax12a.NO_LOAD_SPEED_RAD_S)
+
+
+def advance_setpoint(setpoint: np.ndarray, goal: np.ndarray, moving_speed: np.ndarray,
+                     dt_s: float) -> np.ndarray:
+    """The firmware's set-point after dt: toward the goal at most at the speed limit."""
+    step = speed_limit_rad_s(moving_speed) * dt_s
+    return setpoint + np.clip(goal - setpoint, -step, step)
+
+
+def drive_duty(setpoint: np.ndarray, q: np.ndarray, s: ServoSettings) -> np.ndarray:
+    """Saturated P law with dead band, in [-torque_limit/1023, +torque_limit/1023]."""
+    err_ticks = (setpoint - q) / ax12a.RAD_PER_TICK
+    mag = np.abs(err_ticks) - s.margin_ticks
+    limit = s.torque_limit / 1023.0
+    ramp = np.clip(mag / np.maximum(s.slope_ticks, 1.0), 0.0, 1.0)
+    duty = np.maximum(ramp, s.punch / 1023.0) * limit
+    return np.where(mag > 0.0, np.sign(err_ticks) * duty, 0.0)
+
+
+def motor_torque_nm(duty: np.ndarray) -> np.ndarray:
+    """Drive part of the motor torque (the back-EMF part is the joint damping)."""
+    return ax12a.STALL_TORQUE_NM * duty
+
+
+BACK_EMF_DAMPING_NM_S = ax12a.STALL_TORQUE_NM / ax12a.NO_LOAD_SPEED_RAD_S
+
+
+@dataclass(frozen=True)
+class ReadoutNoise:
+    """Noise of what the servo reports. Defaults: the potentiometer reading of a real
+    AX-12A flickers by about one tick at rest; Present Load by a few units."""
+
+    position_ticks_sigma: float = 0.5
+    load_sigma: float = 4.0   # register units (of 1023)
+    speed_sigma: float = 3.0  # register units (0.111 rpm): the firmware differentiates position
+
+
+def read_registers(q: np.ndarray, qdot: np.ndarray, duty: np.ndarray, directions: np.ndarray,
+                   zero_offsets_rad: np.ndarray, noise: ReadoutNoise,
+                   rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Joint state -> (Present Position, Present Speed, Present Load) register values."""
+    n = len(q)
+    pos = ax12a.angle_to_ticks(q, directions, zero_offsets_rad).astype(float)
+    if noise.position_ticks_sigma > 0:
+        pos = pos + np.rint(rng.normal(0.0, noise.position_ticks_sigma, n))
+    pos = np.clip(pos, 0, 1023).astype(np.int64)
+    servo_w = qdot * directions
+    if noise.speed_sigma > 0:
+        servo_w = servo_w + rng.normal(0.0, noise.speed_sigma * ax12a.SPEED_UNIT_RAD_S, n)
+    spd = np.minimum(np.rint(np.abs(servo_w) / ax12a.SPEED_UNIT_RAD_S), 1023).astype(np.int64)
+    spd = np.where(servo_w < 0, spd | ax12a.LOAD_DIRECTION_BIT, spd)
+    servo_duty = duty * directions
+    if noise.load_sigma > 0:
+        servo_duty = servo_duty + rng.normal(0.0, noise.load_sigma / 1023.0, n)
+    return pos, spd, ax12a.encode_load(servo_duty)

@@ -1,0 +1,126 @@
+"""The simulated robot: owns MuJoCo (model, data, stepping) and the 18 AX-12A models.
+
+The only module that imports mujoco for the walking robot. It offers what a servo bus
+offers (goals in, register readings out) plus ground truth, which only scoring and the
+dashboard may read.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from robot import Robot, ax12a
+from robot.kinematics import ik
+from schemas import ServoState, SimTruth
+from services.sim.ax12a_model import (ReadoutNoise, ServoSettings, advance_setpoint, drive_duty,
+                                      motor_torque_nm, read_registers)
+from services.sim.mjcf import scene_xml
+from services.sim.terrain import Terrain
+
+SIM_VOLTAGE_DV = 111     # a 3S LiPo at nominal charge
+SIM_TEMPERATURE_C = 38
+
+
+class SimWorld:
+    def __init__(self, robot: Robot, terrain: Terrain, seed: int = 0,
+                 noise: ReadoutNoise = ReadoutNoise()) -> None:
+        self.robot = robot
+        self.terrain = terrain
+        self.noise = noise
+        self.rng = np.random.default_rng(seed)
+        self.xml = scene_xml(robot, terrain)
+        self.model = mujoco.MjModel.from_xml_string(self.xml)
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        names = robot.joint_names
+        self._qadr = np.array([m.jnt_qposadr[m.joint(n).id] for n in names])
+        self._dadr = np.array([m.jnt_dofadr[m.joint(n).id] for n in names])
+        self._act = np.array([m.actuator(n).id for n in names])
+        self._foot_geoms = np.array([m.geom(f"{leg.name}_foot").id for leg in robot.legs])
+        self._foot_sites = np.array([m.site(f"{leg.name}_foot").id for leg in robot.legs])
+        self._body = m.body("body").id
+        self._dirs = robot.directions
+        self._offs = robot.zero_offsets_rad
+        self._ids = robot.servo_ids.tolist()
+        n = len(names)
+        self.settings = ServoSettings.defaults(n)
+        q0 = ik(robot, robot.stance_feet()).reshape(-1)
+        self.data.qpos[self._qadr] = q0
+        mujoco.mj_forward(m, self.data)
+        self.goal_rad = q0.copy()
+        self.setpoint_rad = q0.copy()
+        self.duty = np.zeros(n)
+        self.steps = 0
+
+    @property
+    def time_s(self) -> float:
+        return float(self.data.time)
+
+    @property
+    def stamp_ns(self) -> int:
+        return int(round(self.data.time * 1e9))
+
+    def joint_positions(self) -> np.ndarray:
+        return self.data.qpos[self._qadr].copy()
+
+    def set_goals(self, goal_ticks: np.ndarray, moving_speed: np.ndarray) -> None:
+        """Goal Position and Moving Speed registers, joint order (robot.joint_names)."""
+        self.goal_rad = ax12a.ticks_to_angle(np.asarray(goal_ticks), self._dirs, self._offs)
+        self.settings.moving_speed = np.asarray(moving_speed, dtype=float)
+
+    def advance(self, dt_s: float) -> None:
+        """Run the physics for dt_s, the servo firmware law at every physics step."""
+        m, d = self.model, self.data
+        h = m.opt.timestep
+        for _ in range(max(1, int(round(dt_s / h)))):
+            self.setpoint_rad = advance_setpoint(self.setpoint_rad, self.goal_rad,
+                                                 self.settings.moving_speed, h)
+            self.duty = drive_duty(self.setpoint_rad, d.qpos[self._qadr], self.settings)
+            d.ctrl[self._act] = motor_torque_nm(self.duty)
+            mujoco.mj_step(m, d)
+        self.steps += 1
+
+    def read_state(self) -> ServoState:
+        """One bus cycle: every servo's registers 36..43 as the AX-12A would report them.
+        The sim reads all 18 at the same physics instant (read_ns is that instant)."""
+        d = self.data
+        pos, spd, load = read_registers(d.qpos[self._qadr], d.qvel[self._dadr], self.duty,
+                                        self._dirs, self._offs, self.noise, self.rng)
+        t = self.stamp_ns
+        n = len(self._ids)
+        return ServoState(robot=self.robot.name, stamp_ns=t, ids=self._ids,
+                          position_ticks=pos.tolist(), speed_raw=spd.tolist(),
+                          load_raw=load.tolist(), voltage_dv=[SIM_VOLTAGE_DV] * n,
+                          temperature_c=[SIM_TEMPERATURE_C] * n, read_ns=[t] * n)
+
+    # ---- ground truth: scoring and dashboard only ----
+    def body_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        d = self.data
+        return d.xpos[self._body].copy(), d.xquat[self._body].copy()
+
+    def body_rotation(self) -> np.ndarray:
+        return self.data.xmat[self._body].reshape(3, 3).copy()
+
+    def feet_world(self) -> np.ndarray:
+        return self.data.site_xpos[self._foot_sites].copy()
+
+    def foot_contacts(self) -> np.ndarray:
+        d = self.data
+        fg = self._foot_geoms
+        out = np.zeros(len(fg), dtype=bool)
+        for i in range(d.ncon):
+            c = d.contact[i]
+            for g in (c.geom1, c.geom2):
+                hit = np.nonzero(fg == g)[0]
+                if hit.size:
+                    out[hit[0]] = True
+        return out
+
+    def truth(self) -> SimTruth:
+        p, q = self.body_pose()
+        return SimTruth(robot=self.robot.name, stamp_ns=self.stamp_ns,
+                        p_world_body_m=p.tolist(), q_world_body=np.clip(q, -1, 1).tolist(),
+                        p_world_foot_m=self.feet_world().tolist(),
+                        foot_contact=self.foot_contacts().tolist(),
+                        terrain_height_m=float(self.terrain.height_m(p[0], p[1])))
