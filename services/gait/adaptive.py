@@ -46,21 +46,39 @@ class AdaptiveGait(GaitBase):
         self.level_time_s = cfg.level_min_time_s
         self.floor_z = -cfg.body_height_m - cfg.search_depth_m
         self.last_leveling: Leveling | None = None
+        # Stand up into the ripple's steady state: leg k last swung 6 - k levelings ago,
+        # so it starts (6 - k) * step/6 behind its swing target. Starting from the plain
+        # stance instead leaves every later swing short: the stagger is a neutral mode.
+        k = np.arange(6)[:, None]
+        self.home_start = self.home + self.heading * cfg.step_length_m * (
+            SWING_TARGET_FRACTION - (6 - k) / 6.0)
 
     def _begin(self, phase: str, t_s: float) -> None:
         self.phase = phase
         self.phase_t0 = t_s
 
-    def _swing_target(self, leg: int, lifted: np.ndarray) -> np.ndarray:
-        """Where the swing goes: ahead of the stance point, at the lifted height, shortened
-        if the leg cannot reach it."""
-        for frac in (1.0, 0.75, 0.5, 0.25, 0.0):
-            tgt = self.home[leg] + self.heading * self.cfg.step_length_m * SWING_TARGET_FRACTION * frac
-            tgt = np.array([tgt[0], tgt[1], lifted[2]])
-            test = self.goal.copy()
-            test[leg] = tgt
-            if reachability(self.robot, test)[leg] is None:
+    def _reachable(self, leg: int, p: np.ndarray) -> bool:
+        test = self.goal.copy()
+        test[leg] = p
+        return reachability(self.robot, test)[leg] is None
+
+    def _lift_target(self, leg: int, p: np.ndarray) -> np.ndarray:
+        """step_height above the foothold, or as high as the leg reaches (>= 1 cm)."""
+        for h in np.arange(self.cfg.step_height_m, 0.0099, -0.005):
+            tgt = p + np.array([0.0, 0.0, h])
+            if self._reachable(leg, tgt):
                 return tgt
+        return p + np.array([0.0, 0.0, 0.01])
+
+    def _swing_target(self, leg: int, lifted: np.ndarray) -> np.ndarray:
+        """Where the swing goes: 7/12 of a step ahead of the stance point at the lifted
+        height; shortened, then lowered, if the leg cannot reach it."""
+        for dz in (0.0, -0.01, -0.02):
+            for frac in (1.0, 0.75, 0.5, 0.25, 0.0):
+                tgt = self.home[leg] + self.heading * self.cfg.step_length_m * SWING_TARGET_FRACTION * frac
+                tgt = np.array([tgt[0], tgt[1], lifted[2] + dz])
+                if self._reachable(leg, tgt):
+                    return tgt
         return lifted.copy()
 
     def plan(self, t_s: float, fb: Feedback) -> None:
@@ -128,7 +146,7 @@ class AdaptiveGait(GaitBase):
         i = self.leg
         self.contact[i] = False
         self.p_from = self.goal[i].copy()
-        self.p_to = self.p_from + np.array([0.0, 0.0, self.cfg.step_height_m])
+        self.p_to = self._lift_target(i, self.p_from)
         self._begin("lift", t_s)
 
     def _start_level(self, t_s: float, fb: Feedback) -> None:

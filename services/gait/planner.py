@@ -36,6 +36,7 @@ class GaitBase:
         self.t0_ns: int | None = None
         self.start_feet: np.ndarray | None = None
         self.goal = self.home.copy()
+        self.home_start = self.home  # where stand() ends; a gait may stagger it
         self.goal_q: np.ndarray | None = None       # the goal sent last tick
         self.prev_goal_q: np.ndarray | None = None  # the one before: their difference is
         # the goal speed the servos were tracking when this state was read
@@ -93,5 +94,5 @@ class GaitBase:
         """Move from the start pose to the stance; True once there."""
         assert self.start_feet is not None
         u = t_s / self.cfg.stand_time_s
-        self.goal = lerp(self.start_feet, self.home, ease(u))
+        self.goal = lerp(self.start_feet, self.home_start, ease(u))
         return u >= 1.0
