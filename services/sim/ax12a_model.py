@@ -1,7 +1,8 @@
 """The AX-12A as an actuator: firmware position law, DC motor, readout. Pure numpy.
 
 Model (ROBOTIS AX-12A e-Manual; DC-motor physics):
-- Moving Speed (reg 32) limits how fast the firmware's set-point travels toward the goal
+- Moving Speed (reg 32) limits how fast the firmware's set-point travels toward the goal,
+  and a speed governor cuts the drive when the joint runs faster than that
   (0 = no limit: then only the motor's 59 rpm no-load speed limits it).
 - Compliance: no drive within the margin (reg 26/27) of the set-point; beyond it the
   drive ramps linearly over the slope (reg 28/29, in ticks) to the torque limit
@@ -57,14 +58,25 @@ def advance_setpoint(setpoint: np.ndarray, goal: np.ndarray, moving_speed: np.nd
     return setpoint + np.clip(goal - setpoint, -step, step)
 
 
-def drive_duty(setpoint: np.ndarray, q: np.ndarray, s: ServoSettings) -> np.ndarray:
-    """Saturated P law with dead band, in [-torque_limit/1023, +torque_limit/1023]."""
+# With a Moving Speed set, the firmware regulates speed: drive beyond what the speed
+# limit needs is cut back, by this much duty per rad/s of excess speed.
+SPEED_GOVERNOR_DUTY_PER_RAD_S = 2.0
+
+
+def drive_duty(setpoint: np.ndarray, q: np.ndarray, s: ServoSettings,
+               qdot: np.ndarray | None = None) -> np.ndarray:
+    """Saturated P law with dead band, in [-torque_limit/1023, +torque_limit/1023]; with
+    qdot given, a speed governor holds the joint near its Moving Speed limit."""
     err_ticks = (setpoint - q) / ax12a.RAD_PER_TICK
     mag = np.abs(err_ticks) - s.margin_ticks
     limit = s.torque_limit / 1023.0
     ramp = np.clip(mag / np.maximum(s.slope_ticks, 1.0), 0.0, 1.0)
-    duty = np.maximum(ramp, s.punch / 1023.0) * limit
-    return np.where(mag > 0.0, np.sign(err_ticks) * duty, 0.0)
+    duty = np.where(mag > 0.0, np.sign(err_ticks) * np.maximum(ramp, s.punch / 1023.0) * limit, 0.0)
+    if qdot is not None:
+        w_lim = speed_limit_rad_s(s.moving_speed)
+        excess = np.where(s.moving_speed > 0, qdot - np.clip(qdot, -w_lim, w_lim), 0.0)
+        duty = np.clip(duty - SPEED_GOVERNOR_DUTY_PER_RAD_S * excess, -limit, limit)
+    return duty
 
 
 def motor_torque_nm(duty: np.ndarray) -> np.ndarray:

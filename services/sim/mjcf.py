@@ -25,7 +25,7 @@ def _f(*v: float) -> str:
     return " ".join(f"{x:.6g}" for x in v)
 
 
-def robot_body_xml(robot: Robot, start_z_m: float) -> str:
+def robot_body_xml(robot: Robot, start_z_m: float, fixed_base: bool = False) -> str:
     m = robot.mass
     bl, bw, bt = robot.body_size_m
     lo = robot.limits_rad
@@ -55,8 +55,7 @@ def robot_body_xml(robot: Robot, start_z_m: float) -> str:
         f'euler="0 0 {leg.mount_yaw_rad:.6f}" size="{_f(*SERVO_HALF_M)}" mass="{m["servo_kg"]}"/>'
         for leg in robot.legs)
     return f"""
-    <body name="body" pos="0 0 {start_z_m:.4f}">
-      <freejoint name="root"/>
+    <body name="body" pos="0 0 {start_z_m:.4f}">{'' if fixed_base else chr(10) + '      <freejoint name="root"/>'}
       <site name="imu" pos="0 0 0" size="0.005"/>
       <geom name="body" class="link" type="box" size="{_f(bl / 2, bw / 2, bt / 2)}" mass="{m['body_without_servos_kg']}"/>{coxa_servos}{''.join(legs)}
     </body>"""
@@ -90,8 +89,11 @@ def actuators_xml(robot: Robot) -> str:
     return "\n".join(f'    <motor name="{n}" joint="{n}" class="ax12a"/>' for n in robot.joint_names)
 
 
-def scene_xml(robot: Robot, terrain: Terrain) -> str:
-    start_z = terrain.start_height_m + robot.stance_height_m + 0.01
+def scene_xml(robot: Robot, terrain: Terrain, fixed_base_z_m: float | None = None) -> str:
+    """The robot on a terrain. With fixed_base_z_m the body is bolted at that height (a
+    test stand: legs move, the body does not), otherwise it stands free."""
+    start_z = (terrain.start_height_m + robot.stance_height_m + 0.01
+               if fixed_base_z_m is None else fixed_base_z_m)
     return f"""<mujoco model="{robot.name} on {terrain.spec}">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{PHYSICS_TIMESTEP_S}" integrator="implicitfast" cone="elliptic" impratio="10"/>
@@ -103,7 +105,7 @@ def scene_xml(robot: Robot, terrain: Terrain) -> str:
   </asset>{robot_defaults_xml()}
   <worldbody>
     <light pos="0 0 3" dir="0 0 -1" directional="true"/>
-    {terrain.geoms_xml()}{robot_body_xml(robot, start_z)}
+    {terrain.geoms_xml()}{robot_body_xml(robot, start_z, fixed_base_z_m is not None)}
   </worldbody>
   <actuator>
 {actuators_xml(robot)}

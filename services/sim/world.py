@@ -24,12 +24,12 @@ SIM_TEMPERATURE_C = 38
 
 class SimWorld:
     def __init__(self, robot: Robot, terrain: Terrain, seed: int = 0,
-                 noise: ReadoutNoise = ReadoutNoise()) -> None:
+                 noise: ReadoutNoise = ReadoutNoise(), fixed_base_z_m: float | None = None) -> None:
         self.robot = robot
         self.terrain = terrain
         self.noise = noise
         self.rng = np.random.default_rng(seed)
-        self.xml = scene_xml(robot, terrain)
+        self.xml = scene_xml(robot, terrain, fixed_base_z_m)
         self.model = mujoco.MjModel.from_xml_string(self.xml)
         self.data = mujoco.MjData(self.model)
         m = self.model
@@ -76,7 +76,8 @@ class SimWorld:
         for _ in range(max(1, int(round(dt_s / h)))):
             self.setpoint_rad = advance_setpoint(self.setpoint_rad, self.goal_rad,
                                                  self.settings.moving_speed, h)
-            self.duty = drive_duty(self.setpoint_rad, d.qpos[self._qadr], self.settings)
+            self.duty = drive_duty(self.setpoint_rad, d.qpos[self._qadr], self.settings,
+                                   d.qvel[self._dadr])
             d.ctrl[self._act] = motor_torque_nm(self.duty)
             mujoco.mj_step(m, d)
         self.steps += 1

@@ -1,0 +1,107 @@
+"""The `blindhex` command: experiment, bench, demo."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def _progress_printer(label: str):
+    state = {"next": 0.0}
+
+    def show(t_s: float, x_m: float) -> None:
+        if t_s >= state["next"]:
+            state["next"] += 10.0
+            print(f"[{label}] t={t_s:6.1f} s  progress {x_m:+.3f} m", file=sys.stderr, flush=True)
+    return show
+
+
+def cmd_experiment(a: argparse.Namespace) -> int:
+    from blindhex.experiment import run_walk
+    from blindhex.suite import SUITES, run_suite, write_outputs
+    if a.suite:
+        runs = run_suite(a.suite, a.distance, a.jobs,
+                         progress=lambda s: print(s, file=sys.stderr, flush=True))
+        cmd = f"blindhex experiment --suite {a.suite}" + (f" --distance {a.distance:g}" if a.distance != 1.0 else "")
+        table = write_outputs(runs, Path(a.out), cmd)
+        print(table)
+        print(f"\nwrote {a.out}/table.md, {a.out}/figure.png, {a.out}/results.json", file=sys.stderr)
+        return 0
+    if not a.terrain:
+        print("blindhex experiment: give --terrain SPEC (or --suite "
+              f"{'|'.join(SUITES)})", file=sys.stderr)
+        return 2
+    res, _ = run_walk(a.terrain, a.gait, a.distance, a.seed, robot_name=a.robot,
+                      progress=None if a.quiet else _progress_printer(f"{a.terrain} {a.gait}"))
+    if a.json:
+        print(json.dumps(res.to_json()))
+    else:
+        verdict = "success" if res.success else ("fell" if res.fell else "stuck" if res.stuck else "out of time")
+        print(f"{res.terrain} / {res.gait}: {verdict}: {res.distance_m:.3f} m in {res.sim_time_s:.1f} s sim "
+              f"({res.wall_time_s:.1f} s wall, {res.real_time_factor:.0f}x real time); "
+              f"{res.touchdowns} touchdowns, max tilt {res.max_tilt_deg} deg, "
+              f"min support {res.min_support_legs} legs")
+    return 0
+
+
+def cmd_bench(a: argparse.Namespace) -> int:
+    from blindhex.bench import main as bench_main
+    return bench_main(a.out, a.quick)
+
+
+def cmd_demo(a: argparse.Namespace) -> int:
+    from blindhex.experiment import run_walk
+    from blindhex.suite import write_outputs
+    out = Path(a.out)
+    terrain = "stairs:3"
+    print(f"demo: adaptive gait over {terrain} (in-process lockstep sim)", file=sys.stderr)
+    runs = [run_walk(terrain, "adaptive", 1.0, 0, progress=_progress_printer(f"{terrain} adaptive"))]
+    table = write_outputs(runs, out, f"blindhex demo --out {a.out}")
+    res = runs[0][0]
+    print(table)
+    print(f"\n{res.touchdowns} touchdowns, {res.distance_m:.2f} m in {res.sim_time_s:.0f} s sim "
+          f"({res.real_time_factor:.0f}x real time). Figure: {out / 'figure.png'}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="blindhex", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    e = sub.add_parser("experiment", help="one walk in simulation (in-process, lockstep), scored by ground truth")
+    e.add_argument("--terrain", help="flat | slope:DEG | stairs:RISE_CM[:TREAD_CM] | blocks:MAX_CM[:SEED]")
+    e.add_argument("--gait", choices=("adaptive", "regular"), default="adaptive")
+    e.add_argument("--distance", type=float, default=1.0, help="metres forward for success (default 1.0)")
+    e.add_argument("--seed", type=int, default=0, help="readout-noise seed (default 0)")
+    e.add_argument("--robot", default="phantomx")
+    e.add_argument("--json", action="store_true", help="print the result as one JSON line (last line of stdout)")
+    e.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    e.add_argument("--suite", help="run a scenario table instead: paper | quick")
+    e.add_argument("--out", default="docs/results", help="suite output folder")
+    e.add_argument("--jobs", type=int, default=None, help="suite worker processes (default: cores)")
+    e.set_defaults(func=cmd_experiment)
+
+    b = sub.add_parser("bench", help="real-time factor, cost beside bare mj_step, leveling beside lstsq")
+    b.add_argument("--out", default=None, help="also write the Markdown results here")
+    b.add_argument("--quick", action="store_true", help="shorter runs (for CI)")
+    b.set_defaults(func=cmd_bench)
+
+    d = sub.add_parser("demo", help="one adaptive walk over stairs, with its figure")
+    d.add_argument("--out", default="out/demo")
+    d.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = build_parser().parse_args(argv)
+    try:
+        return a.func(a)
+    except ValueError as e:
+        print(f"blindhex {a.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,125 @@
+"""The paper's scenario table: both gaits over every terrain, a Markdown table and a figure."""
+
+from __future__ import annotations
+
+import json
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable
+
+from blindhex.experiment import GAITS, Result, Trace, run_walk
+
+BLOCK_SEEDS = (1, 2, 3, 4, 5)
+PAPER = ["flat", "slope:10", "slope:20", "stairs:3"] + [f"blocks:4:{s}" for s in BLOCK_SEEDS]
+STRETCH = ["slope:25", "slope:30", "stairs:5", "blocks:6:1", "slope:-20", "stairs:-3"]
+SUITES = {"paper": PAPER + STRETCH, "quick": ["flat", "slope:20", "stairs:3", "blocks:4:1"]}
+
+
+@dataclass(frozen=True)
+class Job:
+    terrain: str
+    gait: str
+    seed: int
+    distance_m: float
+
+
+def seed_of(terrain: str) -> int:
+    """Walks over a block field use the field's seed, so seed N means one scenario."""
+    parts = terrain.split(":")
+    return int(parts[2]) if parts[0] == "blocks" and len(parts) == 3 else 0
+
+
+def _run(job: Job) -> tuple[Result, Trace]:
+    return run_walk(job.terrain, job.gait, job.distance_m, job.seed)
+
+
+def run_suite(name: str, distance_m: float = 1.0, jobs: int | None = None,
+              progress: Callable[[str], None] = print) -> list[tuple[Result, Trace]]:
+    if name not in SUITES:
+        raise ValueError(f"unknown suite {name!r} (known: {', '.join(SUITES)})")
+    todo = [Job(t, g, seed_of(t), distance_m) for t in SUITES[name] for g in GAITS]
+    workers = jobs or max(1, min(len(todo), os.cpu_count() or 1))
+    out: dict[Job, tuple[Result, Trace]] = {}
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = {pool.submit(_run, j): j for j in todo}
+        from concurrent.futures import as_completed
+        for n, fut in enumerate(as_completed(futures), 1):
+            j = futures[fut]
+            res, tr = fut.result()
+            out[j] = (res, tr)
+            verdict = "success" if res.success else ("fell" if res.fell else "stuck" if res.stuck else "timeout")
+            progress(f"[{n:2d}/{len(todo)}] {j.terrain:12s} {j.gait:8s} {verdict:7s} "
+                     f"{res.distance_m:+.2f} m in {res.sim_time_s:5.1f} s sim ({res.wall_time_s:.1f} s wall)")
+    return [out[j] for j in todo]
+
+
+def markdown_table(results: list[Result]) -> str:
+    by = {(r.terrain, r.gait): r for r in results}
+    terrains = list(dict.fromkeys(r.terrain for r in results))
+    lines = ["| terrain | adaptive | regular | adaptive max tilt | regular max tilt | adaptive min support |",
+             "|---|---|---|---|---|---|"]
+
+    def cell(r: Result | None) -> str:
+        if r is None:
+            return "-"
+        verdict = "**success**" if r.success else ("fell" if r.fell else "stuck" if r.stuck else "timeout")
+        return f"{verdict}, {r.distance_m:.2f} m / {r.sim_time_s:.0f} s"
+
+    for t in terrains:
+        a, g = by.get((t, "adaptive")), by.get((t, "regular"))
+        lines.append(f"| `{t}` | {cell(a)} | {cell(g)} | {a.max_tilt_deg if a else '-'} deg | "
+                     f"{g.max_tilt_deg if g else '-'} deg | {a.min_support_legs if a else '-'} |")
+    flat_a, flat_r = by.get(("flat", "adaptive")), by.get(("flat", "regular"))
+    if flat_a and flat_r and flat_r.speed_m_s > 0:
+        lines.append("")
+        lines.append(f"Speed on `flat`: adaptive {flat_a.speed_m_s * 100:.2f} cm/s, regular "
+                     f"{flat_r.speed_m_s * 100:.2f} cm/s, ratio {flat_a.speed_m_s / flat_r.speed_m_s:.2f}.")
+    return "\n".join(lines)
+
+
+def figure(runs: list[tuple[Result, Trace]], path: Path) -> None:
+    """Forward progress, body height above terrain and body pitch against time, one row
+    per terrain, both gaits."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    terrains = list(dict.fromkeys(r.terrain for r, _ in runs))
+    fig, axes = plt.subplots(len(terrains), 3, figsize=(13, 2.1 * len(terrains) + 0.6),
+                             squeeze=False, sharex="row")
+    colours = {"adaptive": "tab:blue", "regular": "tab:red"}
+    for row, t in enumerate(terrains):
+        for res, tr in runs:
+            if res.terrain != t:
+                continue
+            label = f"{res.gait} ({'ok' if res.success else 'fell' if res.fell else 'stuck' if res.stuck else 'timeout'})"
+            c = colours[res.gait]
+            axes[row, 0].plot(tr.t_s, tr.x_m, c, label=label)
+            axes[row, 1].plot(tr.t_s, [h * 100 for h in tr.height_m], c)
+            axes[row, 2].plot(tr.t_s, tr.pitch_deg, c)
+        axes[row, 0].set_ylabel(t, fontsize=10, fontweight="bold")
+        axes[row, 0].legend(fontsize=7, loc="upper left")
+        for ax in axes[row]:
+            ax.grid(alpha=0.3)
+            ax.tick_params(labelsize=7)
+    for ax, title in zip(axes[0], ("forward progress (m)", "body above terrain (cm)", "body pitch (deg, nose up +)")):
+        ax.set_title(title, fontsize=10)
+    for ax in axes[-1]:
+        ax.set_xlabel("sim time (s)", fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def write_outputs(runs: list[tuple[Result, Trace]], out_dir: Path, command: str) -> str:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    table = markdown_table([r for r, _ in runs])
+    (out_dir / "results.json").write_text(json.dumps(
+        {"command": command, "results": [r.to_json() for r, _ in runs],
+         "traces": {f"{r.terrain}/{r.gait}": asdict(t) for r, t in runs}}, separators=(",", ":")))
+    (out_dir / "table.md").write_text(f"Made by `{command}`\n\n{table}\n")
+    figure(runs, out_dir / "figure.png")
+    return table

@@ -1,0 +1,70 @@
+"""The gait is blind: it imports no simulator and reads no ground truth."""
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+import services.gait
+from schemas import ServoState, decode, encode
+
+GAIT_DIR = Path(services.gait.__file__).parent
+FORBIDDEN_MODULES = ("mujoco", "services.sim", "services.servo_bridge", "blindhex")
+FORBIDDEN_NAMES = ("SimTruth", "SimWorld", "truth", "feet_world", "foot_contacts", "body_pose",
+                   "qpos", "qvel", "xpos", "xquat")
+
+
+def gait_sources():
+    files = sorted(GAIT_DIR.glob("*.py"))
+    assert len(files) >= 6
+    return files
+
+
+def test_gait_imports_no_simulator_and_names_no_ground_truth():
+    for f in gait_sources():
+        tree = ast.parse(f.read_text(), str(f))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                mods = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                mods = [node.module or ""] + [f"{node.module}.{a.name}" for a in node.names]
+            else:
+                mods = []
+            for m in mods:
+                assert not any(m == b or m.startswith(b + ".") for b in FORBIDDEN_MODULES), f"{f.name} imports {m}"
+            if isinstance(node, (ast.Name, ast.Attribute)):
+                name = node.id if isinstance(node, ast.Name) else node.attr
+                assert name not in FORBIDDEN_NAMES, f"{f.name}:{node.lineno} uses {name}"
+
+
+def test_importing_the_gait_loads_no_simulator():
+    code = ("import sys, services.gait, services.leveling; "
+            "bad = [m for m in sys.modules if m == 'mujoco' or m.startswith('services.sim')]; "
+            "print(bad); sys.exit(1 if bad else 0)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_gait_runs_on_wire_messages_alone(robot):
+    """Drive the gait with ServoState decoded from JSON bytes (what zenoh will carry) and
+    nothing else: it stands and starts lifting the first leg."""
+    from robot import ax12a
+    from robot.kinematics import ik
+    from services.gait import AdaptiveGait
+    from services.leveling import level
+
+    gait = AdaptiveGait(robot, leveler=level)
+    q = ik(robot, robot.stance_feet()).reshape(-1)
+    ticks = ax12a.angle_to_ticks(q, robot.directions, robot.zero_offsets_rad)
+    phases = []
+    for k in range(160):
+        t = k * 10_000_000
+        msg = ServoState(robot="phantomx", stamp_ns=t, ids=robot.servo_ids.tolist(),
+                         position_ticks=ticks.tolist(), speed_raw=[0] * 18, load_raw=[0] * 18,
+                         voltage_dv=[111] * 18, temperature_c=[38] * 18, read_ns=[t] * 18)
+        out = gait.tick(decode(ServoState, encode(msg)))
+        ticks = np.array(out.command.goal_ticks)  # a perfect servo: present = goal
+        phases.append(out.status.phase)
+    assert phases[0] == "stand" and "lift" in phases and "swing" in phases

@@ -1,0 +1,65 @@
+"""Leg IK/FK: round trip, reachability reasons, and agreement with MuJoCo's own model."""
+
+import mujoco
+import numpy as np
+import pytest
+
+from robot.kinematics import Unreachable, fk, ik, ik_unchecked, reachability
+from services.sim.terrain import parse_terrain
+from services.sim.world import SimWorld
+
+
+def random_q(robot, rng, n):
+    lo, hi = robot.limits_rad[:, 0], robot.limits_rad[:, 1]
+    return rng.uniform(lo * 0.95, hi * 0.95, (n, 6, 3))
+
+
+def test_ik_fk_round_trip(robot):
+    """FK then IK gives back the angles wherever the IK's knee-up branch applies (tibia
+    within +-90 deg of perpendicular, foot outside the coxa axis)."""
+    rng = np.random.default_rng(1)
+    checked = 0
+    for q in random_q(robot, rng, 400):
+        q[:, 2] = np.clip(q[:, 2], -1.3, 1.5)
+        p = fk(robot, q)
+        q2, reasons = ik_unchecked(robot, p)
+        for leg in range(6):
+            d = p[leg, :2] - robot.mounts[leg, :2]
+            outside = np.hypot(*d) > robot.coxa_m + 1e-3
+            if reasons[leg] is None and outside:
+                checked += 1
+                assert np.allclose(q2[leg], q[leg], atol=1e-7), robot.legs[leg].name
+        assert np.allclose(fk(robot, q2)[[r is None for r in reasons]],
+                           p[[r is None for r in reasons]], atol=1e-9)
+    assert checked > 1500  # most of the 2400 sampled legs
+
+
+def test_stance_is_reachable(robot):
+    assert reachability(robot, robot.stance_feet()) == [None] * 6
+
+
+@pytest.mark.parametrize("offset, reason", [
+    ((0.3, 0.0, 0.0), "beyond full extension"),
+    ((0.0, 0.0, 0.09), "outside its limits|closer than the folded leg"),
+    ((np.nan, 0.0, 0.0), "not finite"),
+], ids=["too-far", "too-high", "nan"])
+def test_unreachable_says_why(robot, offset, reason):
+    p = robot.stance_feet()
+    p[0] += offset
+    with pytest.raises(Unreachable, match=f"left_front: .*({reason})"):
+        ik(robot, p)
+
+
+def test_fk_matches_mujoco_within_1mm_across_workspace(robot):
+    world = SimWorld(robot, parse_terrain("flat"), fixed_base_z_m=0.5)
+    m, d = world.model, world.data
+    rng = np.random.default_rng(2)
+    worst = 0.0
+    for q in random_q(robot, rng, 300):
+        d.qpos[world._qadr] = q.reshape(-1)
+        mujoco.mj_kinematics(m, d)
+        p_world_body, _ = world.body_pose()
+        rot = world.body_rotation()
+        p_body_foot = (world.feet_world() - p_world_body) @ rot
+        worst = max(worst, float(np.abs(p_body_foot - fk(robot, q)).max()))
+    assert worst < 1e-3, f"FK differs from MuJoCo by {worst * 1000:.3f} mm"

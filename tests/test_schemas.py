@@ -1,0 +1,91 @@
+"""Messages: round trip through the wire codec, validated decode naming the field, JSON Schema."""
+
+import json
+
+import msgspec
+import pytest
+
+from schemas import (MESSAGE_TYPES, DecodeError, FootState, GaitEvent, GaitStatus, LevelingRequest,
+                     LevelingResult, ServoCommand, ServoState, SimTruth, decode, encode, json_schema,
+                     schema_name, type_by_name)
+
+FEET = [[0.2, 0.15, -0.1]] * 6
+SAMPLES = {
+    "ServoState": ServoState(robot="phantomx", stamp_ns=10, ids=[1, 2], position_ticks=[512, 0],
+                             speed_raw=[0, 1030], load_raw=[5, 2047], voltage_dv=[111, 111],
+                             temperature_c=[38, 40], read_ns=[10, 11]),
+    "ServoCommand": ServoCommand(robot="phantomx", stamp_ns=10, seq=3, ids=[1, 2],
+                                 goal_ticks=[512, 1023], moving_speed=[0, 100]),
+    "FootState": FootState(robot="phantomx", stamp_ns=1, p_body_foot_m=FEET, goal_body_foot_m=FEET,
+                           contact=[True] * 5 + [False]),
+    "LevelingRequest": LevelingRequest(robot="phantomx", stamp_ns=1, request_id=4, p_body_foot_m=FEET),
+    "LevelingResult": LevelingResult(robot="phantomx", stamp_ns=1, request_id=4, plane=[0.1, 0.0, -0.1],
+                                     rotation=[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0], translation_m=[0.01, 0.0, 0.1],
+                                     p_body_foot_m=FEET),
+    "GaitStatus": GaitStatus(robot="phantomx", stamp_ns=1, gait="adaptive", leg="left_front",
+                             phase="depress", leg_steps=3, touchdowns=2, support_legs=5),
+    "GaitEvent": GaitEvent(robot="phantomx", stamp_ns=1, kind="touchdown", leg="right_rear",
+                           values={"z_m": -0.1}),
+    "SimTruth": SimTruth(robot="phantomx", stamp_ns=1, p_world_body_m=[0.0, 0.0, 0.11],
+                         q_world_body=[1.0, 0.0, 0.0, 0.0], p_world_foot_m=FEET, foot_contact=[True] * 6,
+                         terrain_height_m=0.0),
+}
+
+
+def test_every_type_has_a_sample():
+    assert set(SAMPLES) == set(MESSAGE_TYPES)
+
+
+@pytest.mark.parametrize("name", sorted(MESSAGE_TYPES))
+def test_round_trip_is_exact_and_compact(name):
+    msg = SAMPLES[name]
+    data = encode(msg)
+    assert b" " not in data.replace(b'": "', b"")  # compact: no padding
+    assert decode(type(msg), data) == msg
+    assert encode(decode(type(msg), data)) == data
+
+
+@pytest.mark.parametrize("name", sorted(MESSAGE_TYPES))
+def test_json_schema_names_every_field(name):
+    kind = MESSAGE_TYPES[name]
+    s = json_schema(kind)
+    assert s["title"] == schema_name(kind) == f"blindhex.{name}"
+    props = s["$defs"][name]["properties"]
+    assert set(props) == set(kind.__struct_fields__)
+    json.dumps(s)  # serializable
+    assert type_by_name(schema_name(kind)) is kind
+
+
+@pytest.mark.parametrize("mutate, field", [
+    (lambda d: d.update(goal_ticks=[512, 2000]), r"\$\.goal_ticks\[1\]"),
+    (lambda d: d.update(goal_ticks=[512, "x"]), r"\$\.goal_ticks\[1\]"),
+    (lambda d: d.update(moving_speed=[0]), "lengths differ"),
+    (lambda d: d.update(robot="Bad Name"), r"\$\.robot"),
+    (lambda d: d.pop("seq"), "seq"),
+    (lambda d: d.update(extra=1), "extra"),
+    (lambda d: d.update(stamp_ns=-5), r"\$\.stamp_ns"),
+], ids=["tick-range", "tick-type", "length", "robot-name", "missing", "unknown-field", "negative-stamp"])
+def test_bad_command_names_the_field(mutate, field):
+    d = msgspec.to_builtins(SAMPLES["ServoCommand"])
+    mutate(d)
+    with pytest.raises(DecodeError, match=field):
+        decode(ServoCommand, json.dumps(d).encode())
+
+
+@pytest.mark.parametrize("payload, match", [
+    (b"{not json", "malformed JSON"),
+    (b"", "malformed JSON"),
+    (b'{"robot":"phantomx","stamp_ns":1,"request_id":1,"p_body_foot_m":[[1,2,1e400]]}', r"p_body_foot_m"),
+    (b'{"robot":"phantomx","stamp_ns":1,"request_id":1,"p_body_foot_m":[[0,0,0]]}', r"p_body_foot_m"),
+    (b'{"robot":"phantomx","stamp_ns":1,"request_id":1,"p_body_foot_m":[[0,0,NaN]]}', "malformed JSON"),
+], ids=["garbage", "empty", "inf", "wrong-length", "nan"])
+def test_bad_leveling_request(payload, match):
+    with pytest.raises(DecodeError, match=match):
+        decode(LevelingRequest, payload)
+
+
+def test_encode_refuses_nan():
+    bad = LevelingRequest(robot="phantomx", stamp_ns=1, request_id=1,
+                          p_body_foot_m=[[0.0, 0.0, float("nan")]] * 6)
+    with pytest.raises(ValueError, match="p_body_foot_m"):
+        encode(bad)

@@ -1,0 +1,71 @@
+"""The servo-bus seam: no malformed command reaches a servo; the sim backend's contract."""
+
+import numpy as np
+import pytest
+
+from robot import ax12a
+from robot.kinematics import ik
+from schemas import ServoCommand
+from services.servo_bridge import checked_command, tick_limits
+from services.servo_bridge.sim_backend import SimServoBus
+from services.sim.terrain import parse_terrain
+from services.sim.world import SimWorld
+
+
+def stance_command(robot, **over):
+    q = ik(robot, robot.stance_feet()).reshape(-1)
+    fields = dict(robot=over.pop("robot_name", "phantomx"), stamp_ns=0, seq=0, ids=robot.servo_ids.tolist(),
+                  goal_ticks=ax12a.angle_to_ticks(q, robot.directions, robot.zero_offsets_rad).tolist(),
+                  moving_speed=[0] * 18)
+    fields.update(over)
+    return ServoCommand(**fields)
+
+
+def test_good_command_in_any_id_order(robot):
+    cmd = stance_command(robot)
+    order = np.argsort(cmd.ids)[::-1]
+    shuffled = ServoCommand(robot="phantomx", stamp_ns=0, seq=0, ids=[cmd.ids[i] for i in order],
+                            goal_ticks=[cmd.goal_ticks[i] for i in order], moving_speed=[0] * 18)
+    g1, _ = checked_command(robot, cmd)
+    g2, _ = checked_command(robot, shuffled)
+    assert np.array_equal(g1, g2)
+
+
+@pytest.mark.parametrize("over, message", [
+    ({"robot_name": "other"}, "robot 'other'"),
+    ({"ids": list(range(2, 20))}, r"missing \[1\], unknown \[19\]"),
+    ({"ids": [1] * 18}, "repeated"),
+], ids=["robot", "ids", "repeated"])
+def test_bad_command_rejected(robot, over, message):
+    with pytest.raises(ValueError, match=message):
+        checked_command(robot, stance_command(robot, **over))
+
+
+def test_goal_beyond_joint_limit_rejected(robot):
+    cmd = stance_command(robot)
+    lim = tick_limits(robot)
+    goals = list(cmd.goal_ticks)
+    goals[1] = int(lim[1, 1]) + 1  # left_front_femur one tick past its limit
+    with pytest.raises(ValueError, match=r"servo 3 \(left_front_femur\) is outside its joint limits"):
+        checked_command(robot, stance_command(robot, goal_ticks=goals))
+
+
+def test_sim_bus_rejects_before_the_servo_moves(robot):
+    world = SimWorld(robot, parse_terrain("flat"))
+    bus = SimServoBus(world)
+    before = world.goal_rad.copy()
+    with pytest.raises(ValueError):
+        bus.write(stance_command(robot, ids=list(range(2, 20))))
+    assert np.array_equal(world.goal_rad, before)
+
+
+def test_sim_bus_contract(robot):
+    world = SimWorld(robot, parse_terrain("flat"))
+    bus = SimServoBus(world)
+    bus.write(stance_command(robot))
+    world.advance(0.05)
+    s = bus.read()
+    assert sorted(s.ids) == list(range(1, 19))
+    assert s.stamp_ns == 50_000_000 and all(t <= s.stamp_ns for t in s.read_ns)
+    assert all(0 <= p <= 1023 for p in s.position_ticks) and all(v == 111 for v in s.voltage_dv)
+    bus.close()

@@ -1,0 +1,100 @@
+"""The AX-12A actuator model: pure law, and the servo as MuJoCo runs it (quantized readout,
+torque saturating at stall, speed limits, load sign)."""
+
+import numpy as np
+import pytest
+
+from robot import ax12a
+from services.sim.ax12a_model import (ReadoutNoise, ServoSettings, advance_setpoint, drive_duty,
+                                      motor_torque_nm, speed_limit_rad_s)
+from services.sim.terrain import parse_terrain
+from services.sim.world import SimWorld
+
+T = ax12a.RAD_PER_TICK
+
+
+@pytest.mark.parametrize("err_ticks, duty", [
+    (0.0, 0.0), (1.0, 0.0),           # within the 1-tick margin: no drive
+    (1.5, 32 / 1023),                  # just out: punch
+    (17.0, 16 / 32), (33.0, 1.0), (200.0, 1.0), (-33.0, -1.0),  # ramp over the slope, saturated
+], ids=["zero", "margin", "punch", "half-ramp", "full", "saturated", "negative"])
+def test_saturated_p_law(err_ticks, duty):
+    s = ServoSettings.defaults(1)
+    got = drive_duty(np.array([err_ticks * T]), np.zeros(1), s)[0]
+    assert got == pytest.approx(duty, abs=1e-9)
+
+
+def test_torque_limit_scales_the_drive():
+    s = ServoSettings.defaults(1)
+    s.torque_limit[:] = 512
+    assert drive_duty(np.array([1.0]), np.zeros(1), s)[0] == pytest.approx(512 / 1023)
+    assert motor_torque_nm(np.array([1.0]))[0] == pytest.approx(1.5)
+
+
+def test_moving_speed_limits_the_setpoint():
+    assert speed_limit_rad_s(np.array([0]))[0] == pytest.approx(59 * 2 * np.pi / 60)
+    assert speed_limit_rad_s(np.array([100]))[0] == pytest.approx(100 * 0.111 * 2 * np.pi / 60)
+    sp = advance_setpoint(np.zeros(1), np.ones(1), np.array([100]), 0.1)
+    assert sp[0] == pytest.approx(0.1 * 100 * 0.111 * 2 * np.pi / 60)
+
+
+def stand(robot, z):
+    return SimWorld(robot, parse_terrain("flat"), fixed_base_z_m=z, noise=ReadoutNoise(0, 0, 0))
+
+
+def test_readout_is_quantized_ticks(robot):
+    w = SimWorld(robot, parse_terrain("flat"), fixed_base_z_m=0.4)
+    w.advance(0.2)
+    s = w.read_state()
+    q = w.joint_positions()
+    ticks = ax12a.angle_to_ticks(q, robot.directions, robot.zero_offsets_rad)
+    assert all(isinstance(t, int) for t in s.position_ticks)
+    assert np.abs(np.array(s.position_ticks) - ticks).max() <= 2  # 0.5-tick sigma noise
+
+
+def test_torque_saturates_at_stall(robot):
+    """A femur driven far below its goal against the floor: the drive saturates and
+    the actuator never exceeds 1.5 N m."""
+    w = stand(robot, 0.09)  # body low: feet already on the floor
+    g = w.goal_rad.copy()
+    femurs = np.arange(1, 18, 3)
+    g[femurs] -= 1.0  # push every foot 1 rad further down into the floor
+    w.goal_rad = g
+    peak = 0.0
+    for _ in range(50):
+        w.advance(0.01)
+        peak = max(peak, float(np.abs(w.data.actuator_force).max()))
+    assert np.abs(w.duty[femurs]).min() == pytest.approx(1.0)
+    assert peak == pytest.approx(ax12a.STALL_TORQUE_NM, rel=1e-6)
+
+
+@pytest.mark.parametrize("moving_speed, limit", [(0, ax12a.NO_LOAD_SPEED_RAD_S), (150, 150 * ax12a.SPEED_UNIT_RAD_S)],
+                         ids=["no-limit-59rpm", "moving-speed-150"])
+def test_speed_limit(robot, moving_speed, limit):
+    w = stand(robot, 0.4)  # legs in the air
+    coxa = 0
+    g = w.goal_rad.copy()
+    g[coxa] = 0.9
+    w.goal_rad = g
+    w.settings.moving_speed[:] = moving_speed
+    peak = 0.0
+    for _ in range(60):
+        w.advance(0.005)
+        peak = max(peak, abs(float(w.data.qvel[w._dadr[coxa]])))
+    assert peak <= limit * 1.05
+    assert peak >= limit * 0.75  # the servo does get up to speed
+
+
+def test_load_sign_follows_the_direction_bit(robot):
+    """Legs hanging in the air: gravity pulls each foot down, so every femur drives up
+    (+ in the joint convention). Right legs are mounted mirrored (direction -1), so their
+    raw Present Load carries the opposite direction bit."""
+    w = stand(robot, 0.4)
+    w.advance(0.5)
+    s = w.read_state()
+    raw = np.array(s.load_raw).reshape(6, 3)[:, 1]
+    dirs = robot.directions.reshape(6, 3)[:, 1]
+    joint_load = ax12a.decode_load(raw) * dirs
+    assert np.all(joint_load > 0.01)
+    cw = (raw & ax12a.LOAD_DIRECTION_BIT) > 0
+    assert np.array_equal(cw, dirs < 0)

@@ -1,0 +1,94 @@
+"""Touchdown detection on scripted lowerings of a real leg in the simulator, read through
+the quantized, noisy AX-12A readout; ground truth is used only to score the detector."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from robot import ax12a
+from services.gait import TouchdownConfig, TouchdownDetector
+from services.gait.config import GaitConfig
+from services.gait.servo_io import ServoMap
+from services.sim.terrain import parse_terrain
+from services.sim.world import SimWorld
+from robot.kinematics import ik
+
+DT = 0.01
+
+
+def lower_leg(robot, leg, base_z, speed_m_s, seed=0, steps=200, floor="flat"):
+    """Hold the body at base_z, lift one foot 5 cm, then lower it at speed_m_s while the
+    detector watches. Returns (detection foot z or None, first true contact foot z)."""
+    w = SimWorld(robot, parse_terrain(floor), seed=seed, fixed_base_z_m=base_z)
+    smap = ServoMap(robot)
+    det = TouchdownDetector()
+    feet = robot.stance_feet()
+    feet[leg, 2] += 0.05
+    q_goal = ik(robot, feet)
+    w.set_goals(smap.goal_ticks(q_goal), np.zeros(18))
+    w.advance(0.5)
+    prev_q = q_goal.copy()
+    detected = contact = None
+    for _ in range(steps):
+        feet[leg, 2] -= speed_m_s * DT
+        q_new = ik(robot, feet)
+        w.set_goals(smap.goal_ticks(q_new), np.zeros(18))
+        prev_q, q_goal = q_goal, q_new
+        w.advance(DT)
+        fb = smap.feedback(w.read_state())
+        true_z = float(w.feet_world()[leg, 2] - base_z)
+        if contact is None and w.foot_contacts()[leg]:
+            contact = true_z
+        err = (fb.q_rad[leg, 1] - q_goal[leg, 1]) / ax12a.RAD_PER_TICK
+        w_goal = (q_goal[leg, 1] - prev_q[leg, 1]) / DT
+        if det.update(err, w_goal, fb.speed_rad_s[leg, 1]):
+            detected = true_z
+            break
+        if feet[leg, 2] < -0.16:
+            break
+    return detected, contact
+
+
+@pytest.mark.parametrize("leg", range(6))
+def test_touchdown_within_a_few_mm_of_contact(robot, leg):
+    base_z = robot.stance_height_m + robot.foot_radius_m  # feet just on the floor at stance
+    detected, contact = lower_leg(robot, leg, base_z, GaitConfig().descend_speed_m_s, seed=leg)
+    assert contact is not None
+    assert detected is not None, "no touchdown detected"
+    # The foot is held by the floor: its true height at detection is within 3 mm of
+    # where it first touched (the detector does not fire early, in the air).
+    assert abs(detected - contact) < 0.003
+
+
+@pytest.mark.parametrize("speed", [0.1, 0.2, 0.3], ids=["descent", "2x", "full-swing"])
+@pytest.mark.parametrize("leg", [0, 2, 4])
+def test_no_false_touchdown_in_free_air(robot, leg, speed):
+    """Body held 0.4 m up: the foot cannot reach the floor. At the descent speed and up
+    to the swing's peak foot speed (~0.3 m/s), no touchdown is reported."""
+    detected, contact = lower_leg(robot, leg, 0.4, speed, seed=10 + leg)
+    assert contact is None
+    assert detected is None
+
+
+def test_detector_units():
+    det = TouchdownDetector(TouchdownConfig(baseline_skip_samples=0, baseline_samples=2, confirm_samples=2))
+    w_goal = -1.5
+    lag = -32 * w_goal / ax12a.NO_LOAD_SPEED_RAD_S  # expected free-air lag
+    for _ in range(10):  # steady free-air descent: lag as predicted, speed as commanded
+        assert not det.update(lag + 1.0, w_goal, w_goal)
+    assert not det.update(lag + 6.0, w_goal, w_goal)  # one sample over: not yet
+    assert det.update(lag + 7.0, w_goal, w_goal)
+    det.reset()
+    for _ in range(3):
+        det.update(lag, w_goal, w_goal)
+    assert not det.update(lag, w_goal, 0.5 * w_goal)
+    assert det.update(lag, w_goal, 0.5 * w_goal)  # slowed to half: on the ground
+    assert det.reason == "speed"
+
+
+def test_config_rejects_nonsense():
+    with pytest.raises(ValueError):
+        TouchdownConfig(speed_ratio=1.5)
+    with pytest.raises(ValueError, match="descend_speed_m_s"):
+        replace(GaitConfig(), descend_speed_m_s=0.0)
