@@ -27,7 +27,7 @@ class Leg:
         return tuple(f"{self.name}_{j}" for j in JOINTS)  # type: ignore[return-value]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # identity: hashable for caches despite array fields
 class Robot:
     """Per-robot facts. Legs are in the gait order (LF, RR, LM, RF, LR, RM)."""
 

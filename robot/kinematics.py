@@ -45,30 +45,37 @@ def ik_unchecked(robot: Robot, p_body_foot: np.ndarray) -> tuple[np.ndarray, lis
     z = d[:, 2]
     lf, lt = robot.femur_m, robot.tibia_m
     dist = np.hypot(u, z)
-    reasons: list[str | None] = [None] * len(robot.legs)
-    for i in range(len(robot.legs)):
-        if not np.all(np.isfinite(p[i])):
-            reasons[i] = f"{robot.legs[i].name}: target {p[i].tolist()} is not finite"
-        elif dist[i] > lf + lt:
-            reasons[i] = (f"{robot.legs[i].name}: target is {dist[i]*1000:.1f} mm from the femur "
-                          f"joint, beyond full extension {(lf+lt)*1000:.1f} mm")
-        elif dist[i] < abs(lt - lf):
-            reasons[i] = (f"{robot.legs[i].name}: target is {dist[i]*1000:.1f} mm from the femur "
-                          f"joint, closer than the folded leg allows {abs(lt-lf)*1000:.1f} mm")
     dc = np.clip(dist, abs(lt - lf) + 1e-9, lf + lt - 1e-9)
     gamma = np.arccos(np.clip((lf**2 + lt**2 - dc**2) / (2 * lf * lt), -1.0, 1.0))
     beta = np.arccos(np.clip((lf**2 + dc**2 - lt**2) / (2 * lf * dc), -1.0, 1.0))
     q = np.stack([qc, np.arctan2(z, u) + beta, gamma - np.pi / 2], axis=1)
     lim = robot.limits_rad
-    for i in range(len(robot.legs)):
-        if reasons[i] is not None:
-            continue
-        for j, jn in enumerate(JOINTS):
-            if not lim[j, 0] <= q[i, j] <= lim[j, 1]:
-                reasons[i] = (f"{robot.legs[i].name}: {jn} angle {q[i, j]:+.3f} rad is outside "
-                              f"its limits [{lim[j, 0]:+.3f}, {lim[j, 1]:+.3f}]")
-                break
+    finite = np.isfinite(p).all(axis=1)
+    in_reach = (dist <= lf + lt) & (dist >= abs(lt - lf))
+    in_limits = ((q >= lim[:, 0]) & (q <= lim[:, 1])).all(axis=1)
+    reasons: list[str | None] = [None] * len(robot.legs)
+    for i in np.nonzero(~(finite & in_reach & in_limits))[0]:
+        reasons[i] = _why(robot, i, p[i], dist[i], q[i])
     return q, reasons
+
+
+def _why(robot: Robot, i: int, p: np.ndarray, dist: float, q: np.ndarray) -> str:
+    lf, lt = robot.femur_m, robot.tibia_m
+    name = robot.legs[i].name
+    if not np.all(np.isfinite(p)):
+        return f"{name}: target {p.tolist()} is not finite"
+    if dist > lf + lt:
+        return (f"{name}: target is {dist*1000:.1f} mm from the femur joint, beyond full "
+                f"extension {(lf+lt)*1000:.1f} mm")
+    if dist < abs(lt - lf):
+        return (f"{name}: target is {dist*1000:.1f} mm from the femur joint, closer than the "
+                f"folded leg allows {abs(lt-lf)*1000:.1f} mm")
+    lim = robot.limits_rad
+    for j, jn in enumerate(JOINTS):
+        if not lim[j, 0] <= q[j] <= lim[j, 1]:
+            return (f"{name}: {jn} angle {q[j]:+.3f} rad is outside its limits "
+                    f"[{lim[j, 0]:+.3f}, {lim[j, 1]:+.3f}]")
+    raise AssertionError("unreachable leg with no reason")
 
 
 def ik(robot: Robot, p_body_foot: np.ndarray) -> np.ndarray:

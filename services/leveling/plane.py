@@ -30,27 +30,42 @@ def _check(feet: object) -> np.ndarray:
         raise ValueError(f"feet must be a (6, 3) array of numbers: {e}") from None
     if p.shape != (6, 3):
         raise ValueError(f"feet must have shape (6, 3), got {p.shape}")
-    bad = ~np.isfinite(p)
-    if bad.any():
-        legs = sorted(set(np.nonzero(bad)[0].tolist()))
+    if not np.isfinite(p).all():
+        legs = sorted(set(np.nonzero(~np.isfinite(p))[0].tolist()))
         raise ValueError(f"feet hold NaN or inf (legs {legs})")
-    xy = p[:, :2] - p[:, :2].mean(axis=0)
-    spread = np.sqrt(np.linalg.eigvalsh(xy.T @ xy / 6.0))  # ascending: across, along the line
-    if spread[1] < MIN_SPREAD_M:
-        raise ValueError(f"feet are coincident in x-y (all within {spread[1]*1000:.2f} mm): "
-                         "no plane through them")
-    if spread[0] < MIN_SPREAD_M:
-        raise ValueError(f"feet are collinear in x-y (spread across their line "
-                         f"{spread[0]*1000:.2f} mm): the plane's tilt about that line is undefined")
     return p
 
 
+def _moments(p: np.ndarray) -> tuple[float, ...]:
+    """Centred second moments of the points: Sxx, Sxy, Syy, Sxz, Syz (sums)."""
+    c = p - p.mean(axis=0)
+    x, y, z = c[:, 0], c[:, 1], c[:, 2]
+    return float(x @ x), float(x @ y), float(y @ y), float(x @ z), float(y @ z)
+
+
 def fit_plane(feet: np.ndarray) -> np.ndarray:
-    """Least-squares z = a x + b y + c through (n, 3) points: (a, b, c)."""
-    a_mat = np.column_stack([feet[:, 0], feet[:, 1], np.ones(len(feet))])
-    # Normal equations: a 3x3 solve is ~5x cheaper than lstsq's SVD for 6 points and
-    # exact enough here (the collinearity check above bounds its condition number).
-    return np.linalg.solve(a_mat.T @ a_mat, a_mat.T @ feet[:, 2])
+    """Least-squares z = a x + b y + c through (n, 3) points: (a, b, c).
+
+    Closed form from centred moments (the 2x2 normal equations): the same solution as
+    np.linalg.lstsq on [x y 1], several times cheaper for six points. ValueError when
+    the points' x-y spread cannot define a plane."""
+    p = np.asarray(feet, dtype=float)
+    sxx, sxy, syy, sxz, syz = _moments(p)
+    n = len(p)
+    half_tr, half_diff = (sxx + syy) / 2, (sxx - syy) / 2
+    root = float(np.hypot(half_diff, sxy))
+    along, across = np.sqrt(max(half_tr + root, 0.0) / n), np.sqrt(max(half_tr - root, 0.0) / n)
+    if along < MIN_SPREAD_M:
+        raise ValueError(f"feet are coincident in x-y (all within {along*1000:.2f} mm): "
+                         "no plane through them")
+    if across < MIN_SPREAD_M:
+        raise ValueError(f"feet are collinear in x-y (spread across their line "
+                         f"{across*1000:.2f} mm): the plane's tilt about that line is undefined")
+    det = sxx * syy - sxy * sxy
+    a = (sxz * syy - syz * sxy) / det
+    b = (syz * sxx - sxz * sxy) / det
+    mx, my, mz = p.mean(axis=0)
+    return np.array([a, b, mz - a * mx - b * my])
 
 
 def level(feet: object, height: float = 0.1) -> Leveling:

@@ -3,6 +3,7 @@ backends implement it; `checked_command` guards it, so no malformed command reac
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Protocol
 
 import numpy as np
@@ -22,12 +23,15 @@ class ServoBus(Protocol):
         """Release the bus (the real backend sits the robot down and turns torque off)."""
 
 
+@lru_cache(maxsize=8)
 def tick_limits(robot: Robot) -> np.ndarray:
     """(18, 2) allowed Goal Position interval per servo, joint order, from the joint limits."""
     lim = robot.joint_limits_rad
     a = ax12a.angle_to_ticks(lim[:, 0], robot.directions, robot.zero_offsets_rad)
     b = ax12a.angle_to_ticks(lim[:, 1], robot.directions, robot.zero_offsets_rad)
-    return np.clip(np.stack([np.minimum(a, b), np.maximum(a, b)], 1), 0, 1023)
+    out = np.clip(np.stack([np.minimum(a, b), np.maximum(a, b)], 1), 0, 1023)
+    out.setflags(write=False)  # cached: shared by every caller
+    return out
 
 
 def checked_command(robot: Robot, cmd: ServoCommand) -> tuple[np.ndarray, np.ndarray]:
@@ -37,14 +41,13 @@ def checked_command(robot: Robot, cmd: ServoCommand) -> tuple[np.ndarray, np.nda
     if cmd.robot != robot.name:
         raise ValueError(f"command for robot {cmd.robot!r}, this bus drives {robot.name!r}")
     ids = robot.servo_ids
-    if sorted(cmd.ids) != sorted(ids.tolist()):
+    idx = _order(tuple(ids.tolist()), tuple(cmd.ids))
+    if idx is None:
         missing = sorted(set(ids.tolist()) - set(cmd.ids))
         extra = sorted(set(cmd.ids) - set(ids.tolist()))
         dup = len(cmd.ids) != len(set(cmd.ids))
         raise ValueError(f"command ids must name each of the {len(ids)} servos once "
                          f"(missing {missing}, unknown {extra}{', repeated ids' if dup else ''})")
-    order = {sid: i for i, sid in enumerate(cmd.ids)}
-    idx = np.array([order[int(s)] for s in ids])
     goal = np.asarray(cmd.goal_ticks)[idx]
     speed = np.asarray(cmd.moving_speed)[idx]
     lim = tick_limits(robot)
@@ -54,3 +57,12 @@ def checked_command(robot: Robot, cmd: ServoCommand) -> tuple[np.ndarray, np.nda
         raise ValueError(f"goal {int(goal[j])} ticks for servo {int(ids[j])} ({robot.joint_names[j]}) "
                          f"is outside its joint limits [{int(lim[j, 0])}, {int(lim[j, 1])}]")
     return goal, speed
+
+
+@lru_cache(maxsize=64)
+def _order(robot_ids: tuple[int, ...], cmd_ids: tuple[int, ...]) -> np.ndarray | None:
+    """Index taking cmd order to robot joint order, None unless cmd_ids is a permutation."""
+    if sorted(cmd_ids) != sorted(robot_ids):
+        return None
+    pos = {sid: i for i, sid in enumerate(cmd_ids)}
+    return np.array([pos[s] for s in robot_ids])

@@ -55,7 +55,7 @@ def advance_setpoint(setpoint: np.ndarray, goal: np.ndarray, moving_speed: np.nd
                      dt_s: float) -> np.ndarray:
     """The firmware's set-point after dt: toward the goal at most at the speed limit."""
     step = speed_limit_rad_s(moving_speed) * dt_s
-    return setpoint + np.clip(goal - setpoint, -step, step)
+    return setpoint + np.minimum(np.maximum(goal - setpoint, -step), step)
 
 
 # With a Moving Speed set, the firmware regulates speed: drive beyond what the speed
@@ -67,16 +67,50 @@ def drive_duty(setpoint: np.ndarray, q: np.ndarray, s: ServoSettings,
                qdot: np.ndarray | None = None) -> np.ndarray:
     """Saturated P law with dead band, in [-torque_limit/1023, +torque_limit/1023]; with
     qdot given, a speed governor holds the joint near its Moving Speed limit."""
-    err_ticks = (setpoint - q) / ax12a.RAD_PER_TICK
-    mag = np.abs(err_ticks) - s.margin_ticks
-    limit = s.torque_limit / 1023.0
-    ramp = np.clip(mag / np.maximum(s.slope_ticks, 1.0), 0.0, 1.0)
-    duty = np.where(mag > 0.0, np.sign(err_ticks) * np.maximum(ramp, s.punch / 1023.0) * limit, 0.0)
-    if qdot is not None:
-        w_lim = speed_limit_rad_s(s.moving_speed)
-        excess = np.where(s.moving_speed > 0, qdot - np.clip(qdot, -w_lim, w_lim), 0.0)
-        duty = np.clip(duty - SPEED_GOVERNOR_DUTY_PER_RAD_S * excess, -limit, limit)
-    return duty
+    return ServoLaw(s).duty(setpoint, q, qdot)
+
+
+class ServoLaw:
+    """drive_duty with the settings' derived arrays computed once (it runs at every
+    physics step: at 500 Hz, numpy call overhead is most of its cost)."""
+
+    def __init__(self, s: ServoSettings) -> None:
+        self.settings = s
+        self.refresh()
+
+    def refresh(self) -> None:
+        s = self.settings
+        self._key = (s.margin_ticks.tobytes(), s.slope_ticks.tobytes(), s.punch.tobytes(),
+                     s.torque_limit.tobytes(), np.asarray(s.moving_speed, float).tobytes())
+        self.margin_rad = s.margin_ticks * ax12a.RAD_PER_TICK
+        self.inv_slope_rad = 1.0 / (np.maximum(s.slope_ticks, 1.0) * ax12a.RAD_PER_TICK)
+        self.limit = s.torque_limit / 1023.0
+        self.punch = np.minimum(s.punch / 1023.0, 1.0)
+        self.w_lim = speed_limit_rad_s(s.moving_speed)
+        self.governed = np.asarray(s.moving_speed) > 0
+        self.any_governed = bool(self.governed.any())
+
+    def check(self) -> None:
+        """Re-derive if the settings changed (cheap enough to call each control period)."""
+        s = self.settings
+        key = (s.margin_ticks.tobytes(), s.slope_ticks.tobytes(), s.punch.tobytes(),
+               s.torque_limit.tobytes(), np.asarray(s.moving_speed, float).tobytes())
+        if key != self._key:
+            self.refresh()
+
+    def advance_setpoint(self, setpoint: np.ndarray, goal: np.ndarray, dt_s: float) -> np.ndarray:
+        step = self.w_lim * dt_s
+        return setpoint + np.minimum(np.maximum(goal - setpoint, -step), step)
+
+    def duty(self, setpoint: np.ndarray, q: np.ndarray, qdot: np.ndarray | None = None) -> np.ndarray:
+        err = setpoint - q
+        mag = np.abs(err) - self.margin_rad
+        ramp = np.minimum(np.maximum(mag * self.inv_slope_rad, self.punch), 1.0) * self.limit
+        duty = np.where(mag > 0.0, np.copysign(ramp, err), 0.0)
+        if qdot is not None and self.any_governed:
+            excess = np.where(self.governed, qdot - np.minimum(np.maximum(qdot, -self.w_lim), self.w_lim), 0.0)
+            duty = np.minimum(np.maximum(duty - SPEED_GOVERNOR_DUTY_PER_RAD_S * excess, -self.limit), self.limit)
+        return duty
 
 
 def motor_torque_nm(duty: np.ndarray) -> np.ndarray:

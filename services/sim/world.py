@@ -13,8 +13,7 @@ import numpy as np
 from robot import Robot, ax12a
 from robot.kinematics import ik
 from schemas import ServoState, SimTruth
-from services.sim.ax12a_model import (ReadoutNoise, ServoSettings, advance_setpoint, drive_duty,
-                                      motor_torque_nm, read_registers)
+from services.sim.ax12a_model import ReadoutNoise, ServoLaw, ServoSettings, read_registers
 from services.sim.mjcf import scene_xml
 from services.sim.terrain import Terrain
 
@@ -45,6 +44,7 @@ class SimWorld:
         self._ids = robot.servo_ids.tolist()
         n = len(names)
         self.settings = ServoSettings.defaults(n)
+        self.law = ServoLaw(self.settings)
         q0 = ik(robot, robot.stance_feet()).reshape(-1)
         self.data.qpos[self._qadr] = q0
         mujoco.mj_forward(m, self.data)
@@ -73,12 +73,14 @@ class SimWorld:
         """Run the physics for dt_s, the servo firmware law at every physics step."""
         m, d = self.model, self.data
         h = m.opt.timestep
+        law = self.law
+        law.check()
+        qadr, dadr, act = self._qadr, self._dadr, self._act
+        stall = ax12a.STALL_TORQUE_NM  # drive torque = stall * duty (back-EMF: joint damping)
         for _ in range(max(1, int(round(dt_s / h)))):
-            self.setpoint_rad = advance_setpoint(self.setpoint_rad, self.goal_rad,
-                                                 self.settings.moving_speed, h)
-            self.duty = drive_duty(self.setpoint_rad, d.qpos[self._qadr], self.settings,
-                                   d.qvel[self._dadr])
-            d.ctrl[self._act] = motor_torque_nm(self.duty)
+            self.setpoint_rad = law.advance_setpoint(self.setpoint_rad, self.goal_rad, h)
+            self.duty = law.duty(self.setpoint_rad, d.qpos[qadr], d.qvel[dadr])
+            d.ctrl[act] = stall * self.duty
             mujoco.mj_step(m, d)
         self.steps += 1
 
