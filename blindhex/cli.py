@@ -20,11 +20,14 @@ def _progress_printer(label: str):
 
 def cmd_experiment(a: argparse.Namespace) -> int:
     from blindhex.experiment import run_walk
-    from blindhex.suite import SUITES, run_suite, write_outputs
+    from blindhex.suite import SUITES, run_suite, verdict, write_outputs
+    from services.sim.terrain import FRICTION
     if a.suite:
+        frictions = tuple(a.friction) if a.friction else (FRICTION,)
         runs = run_suite(a.suite, a.distance, a.jobs,
-                         progress=lambda s: print(s, file=sys.stderr, flush=True))
-        cmd = f"blindhex experiment --suite {a.suite}" + (f" --distance {a.distance:g}" if a.distance != 1.0 else "")
+                         progress=lambda s: print(s, file=sys.stderr, flush=True), frictions=frictions)
+        cmd = (f"blindhex experiment --suite {a.suite}" + (f" --distance {a.distance:g}" if a.distance != 1.0 else "")
+               + "".join(f" --friction {mu:g}" for mu in (a.friction or [])) + f" --out {a.out}")
         table = write_outputs(runs, Path(a.out), cmd)
         print(table)
         print(f"\nwrote {a.out}/table.md, {a.out}/figure.png, {a.out}/results.json", file=sys.stderr)
@@ -33,13 +36,16 @@ def cmd_experiment(a: argparse.Namespace) -> int:
         print("blindhex experiment: give --terrain SPEC (or --suite "
               f"{'|'.join(SUITES)})", file=sys.stderr)
         return 2
+    if a.friction and len(a.friction) > 1:
+        print("blindhex experiment: one --friction for a single walk", file=sys.stderr)
+        return 2
     res, _ = run_walk(a.terrain, a.gait, a.distance, a.seed, robot_name=a.robot,
+                      friction=a.friction[0] if a.friction else FRICTION,
                       progress=None if a.quiet else _progress_printer(f"{a.terrain} {a.gait}"))
     if a.json:
         print(json.dumps(res.to_json()))
     else:
-        verdict = "success" if res.success else ("fell" if res.fell else "stuck" if res.stuck else "out of time")
-        print(f"{res.terrain} / {res.gait}: {verdict}: {res.distance_m:.3f} m in {res.sim_time_s:.1f} s sim "
+        print(f"{res.terrain} / {res.gait}: {verdict(res)}: {res.distance_m:.3f} m in {res.sim_time_s:.1f} s sim "
               f"({res.wall_time_s:.1f} s wall, {res.real_time_factor:.0f}x real time); "
               f"{res.touchdowns} touchdowns, max tilt {res.max_tilt_deg} deg, "
               f"min support {res.min_support_legs} legs")
@@ -76,6 +82,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--distance", type=float, default=1.0, help="metres forward for success (default 1.0)")
     e.add_argument("--seed", type=int, default=0, help="readout-noise seed (default 0)")
     e.add_argument("--robot", default="phantomx")
+    e.add_argument("--friction", type=float, action="append",
+                   help="contact friction coefficient (default 0.5, plastic on wood); a suite takes several")
     e.add_argument("--json", action="store_true", help="print the result as one JSON line (last line of stdout)")
     e.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     e.add_argument("--suite", help="run a scenario table instead: paper | quick")

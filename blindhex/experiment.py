@@ -17,7 +17,7 @@ from robot import load_robot
 from services.gait import AdaptiveGait, GaitBase, GaitConfig, RegularGait
 from services.leveling import level
 from services.servo_bridge.sim_backend import SimServoBus
-from services.sim.terrain import parse_terrain
+from services.sim.terrain import FRICTION, parse_terrain
 from services.sim.world import SimWorld
 
 GAITS = ("adaptive", "regular")
@@ -47,6 +47,7 @@ class Result:
     terrain: str
     gait: str
     seed: int
+    friction: float
     success: bool
     distance_m: float
     sim_time_s: float
@@ -83,12 +84,13 @@ def tilt_pitch_roll_deg(rot: np.ndarray) -> tuple[float, float, float]:
 
 def run_walk(terrain: str, gait: str, distance_m: float = 1.0, seed: int = 0,
              robot_name: str = "phantomx", cfg: GaitConfig = GaitConfig(),
+             friction: float = FRICTION,
              progress: Callable[[float, float], None] | None = None,
              on_tick: Callable[[object, object], None] | None = None) -> tuple[Result, Trace]:
     if not (distance_m > 0 and math.isfinite(distance_m)):
         raise ValueError(f"distance must be a positive number of metres, got {distance_m!r}")
     robot = load_robot(robot_name)
-    world = SimWorld(robot, parse_terrain(terrain), seed=seed)
+    world = SimWorld(robot, parse_terrain(terrain), seed=seed, friction=friction)
     bus = SimServoBus(world)
     planner = make_gait(gait, robot, cfg)
     budget = BUDGET_EXTRA_S + BUDGET_S_PER_M * distance_m
@@ -141,7 +143,7 @@ def run_walk(terrain: str, gait: str, distance_m: float = 1.0, seed: int = 0,
     wall = time.perf_counter() - wall0
     dist = float(world.body_pose()[0][0]) - x0
     sim_t = world.time_s
-    res = Result(terrain=terrain, gait=gait, seed=seed, success=success, distance_m=round(dist, 4),
+    res = Result(terrain=terrain, gait=gait, seed=seed, friction=friction, success=success, distance_m=round(dist, 4),
                  sim_time_s=round(sim_t, 2), wall_time_s=round(wall, 2),
                  max_tilt_deg=round(max_tilt, 1), min_support_legs=min_support,
                  touchdowns=planner.touchdowns, fell=fell, stuck=stuck and not success,

@@ -10,11 +10,14 @@ from pathlib import Path
 from typing import Callable
 
 from blindhex.experiment import GAITS, Result, Trace, run_walk
+from services.sim.terrain import FRICTION
 
 BLOCK_SEEDS = (1, 2, 3, 4, 5)
 PAPER = ["flat", "slope:10", "slope:20", "stairs:3"] + [f"blocks:4:{s}" for s in BLOCK_SEEDS]
 STRETCH = ["slope:25", "slope:30", "stairs:5", "blocks:6:1", "slope:-20", "stairs:-3"]
-SUITES = {"paper": PAPER + STRETCH, "quick": ["flat", "slope:20", "stairs:3", "blocks:4:1"]}
+SUITES = {"paper": PAPER + STRETCH, "quick": ["flat", "slope:20", "stairs:3", "blocks:4:1"],
+          # Sensitivity: the paper's wooden incline was "a bit slippery".
+          "friction": ["slope:10", "slope:20", "stairs:3", "blocks:4:1"]}
 
 
 @dataclass(frozen=True)
@@ -23,6 +26,7 @@ class Job:
     gait: str
     seed: int
     distance_m: float
+    friction: float
 
 
 def seed_of(terrain: str) -> int:
@@ -32,14 +36,15 @@ def seed_of(terrain: str) -> int:
 
 
 def _run(job: Job) -> tuple[Result, Trace]:
-    return run_walk(job.terrain, job.gait, job.distance_m, job.seed)
+    return run_walk(job.terrain, job.gait, job.distance_m, job.seed, friction=job.friction)
 
 
 def run_suite(name: str, distance_m: float = 1.0, jobs: int | None = None,
-              progress: Callable[[str], None] = print) -> list[tuple[Result, Trace]]:
+              progress: Callable[[str], None] = print,
+              frictions: tuple[float, ...] = (FRICTION,)) -> list[tuple[Result, Trace]]:
     if name not in SUITES:
         raise ValueError(f"unknown suite {name!r} (known: {', '.join(SUITES)})")
-    todo = [Job(t, g, seed_of(t), distance_m) for t in SUITES[name] for g in GAITS]
+    todo = [Job(t, g, seed_of(t), distance_m, mu) for mu in frictions for t in SUITES[name] for g in GAITS]
     workers = jobs or max(1, min(len(todo), os.cpu_count() or 1))
     out: dict[Job, tuple[Result, Trace]] = {}
     with ProcessPoolExecutor(max_workers=workers) as pool:
@@ -49,23 +54,32 @@ def run_suite(name: str, distance_m: float = 1.0, jobs: int | None = None,
             j = futures[fut]
             res, tr = fut.result()
             out[j] = (res, tr)
-            verdict = "success" if res.success else ("fell" if res.fell else "stuck" if res.stuck else "timeout")
-            progress(f"[{n:2d}/{len(todo)}] {j.terrain:12s} {j.gait:8s} {verdict:7s} "
+            mu = f" mu={j.friction:g}" if len(frictions) > 1 or j.friction != FRICTION else ""
+            progress(f"[{n:2d}/{len(todo)}] {j.terrain:12s} {j.gait:8s}{mu} {verdict(res):7s} "
                      f"{res.distance_m:+.2f} m in {res.sim_time_s:5.1f} s sim ({res.wall_time_s:.1f} s wall)")
     return [out[j] for j in todo]
 
 
+def verdict(r: Result) -> str:
+    return "success" if r.success else "fell" if r.fell else "stuck" if r.stuck else "out of time"
+
+
+def label(r: Result) -> str:
+    """A scenario's name: the terrain spec, with the friction when not the default."""
+    return r.terrain if r.friction == FRICTION else f"{r.terrain} mu={r.friction:g}"
+
+
 def markdown_table(results: list[Result]) -> str:
-    by = {(r.terrain, r.gait): r for r in results}
-    terrains = list(dict.fromkeys(r.terrain for r in results))
+    by = {(label(r), r.gait): r for r in results}
+    terrains = list(dict.fromkeys(label(r) for r in results))
     lines = ["| terrain | adaptive | regular | adaptive max tilt | regular max tilt | adaptive min support |",
              "|---|---|---|---|---|---|"]
 
     def cell(r: Result | None) -> str:
         if r is None:
             return "-"
-        verdict = "**success**" if r.success else ("fell" if r.fell else "stuck" if r.stuck else "timeout")
-        return f"{verdict}, {r.distance_m:.2f} m / {r.sim_time_s:.0f} s"
+        v = verdict(r)
+        return f"{'**success**' if r.success else v}, {r.distance_m:.2f} m / {r.sim_time_s:.0f} s"
 
     for t in terrains:
         a, g = by.get((t, "adaptive")), by.get((t, "regular"))
@@ -86,17 +100,16 @@ def figure(runs: list[tuple[Result, Trace]], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    terrains = list(dict.fromkeys(r.terrain for r, _ in runs))
+    terrains = list(dict.fromkeys(label(r) for r, _ in runs))
     fig, axes = plt.subplots(len(terrains), 3, figsize=(13, 2.1 * len(terrains) + 0.6),
                              squeeze=False, sharex="row")
     colours = {"adaptive": "tab:blue", "regular": "tab:red"}
     for row, t in enumerate(terrains):
         for res, tr in runs:
-            if res.terrain != t:
+            if label(res) != t:
                 continue
-            label = f"{res.gait} ({'ok' if res.success else 'fell' if res.fell else 'stuck' if res.stuck else 'timeout'})"
             c = colours[res.gait]
-            axes[row, 0].plot(tr.t_s, tr.x_m, c, label=label)
+            axes[row, 0].plot(tr.t_s, tr.x_m, c, label=f"{res.gait} ({verdict(res)})")
             axes[row, 1].plot(tr.t_s, [h * 100 for h in tr.height_m], c)
             axes[row, 2].plot(tr.t_s, tr.pitch_deg, c)
         axes[row, 0].set_ylabel(t, fontsize=10, fontweight="bold")
@@ -115,11 +128,12 @@ def figure(runs: list[tuple[Result, Trace]], path: Path) -> None:
 
 
 def write_outputs(runs: list[tuple[Result, Trace]], out_dir: Path, command: str) -> str:
+    """results.json and table.md first, then the figure: a plotting failure loses no run."""
     out_dir.mkdir(parents=True, exist_ok=True)
     table = markdown_table([r for r, _ in runs])
     (out_dir / "results.json").write_text(json.dumps(
         {"command": command, "results": [r.to_json() for r, _ in runs],
-         "traces": {f"{r.terrain}/{r.gait}": asdict(t) for r, t in runs}}, separators=(",", ":")))
+         "traces": {f"{label(r)}/{r.gait}": asdict(t) for r, t in runs}}, separators=(",", ":")))
     (out_dir / "table.md").write_text(f"Made by `{command}`\n\n{table}\n")
     figure(runs, out_dir / "figure.png")
     return table

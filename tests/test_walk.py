@@ -53,8 +53,23 @@ def test_cli_json_contract():
     (("--terrain", "stairs:x"), "RISE_CM must be a number"),
     (("--terrain", "flat", "--distance", "-1"), "distance"),
     (("--terrain", "flat", "--robot", "nonesuch"), "unknown robot"),
+    (("--terrain", "flat", "--friction", "5"), "friction must be within"),
 ])
 def test_cli_bad_input_is_a_clear_error(args, message):
     r = blindhex("experiment", *args, "--json")
     assert r.returncode == 2
     assert message in r.stderr and "Traceback" not in r.stderr
+
+
+def test_suite_outputs_table_figure_and_results(tmp_path):
+    """The suite's writer on two short real walks: table, figure and raw results."""
+    from blindhex.suite import write_outputs
+
+    runs = [run_walk("flat", g, distance_m=0.02, seed=0) for g in ("adaptive", "regular")]
+    runs.append(run_walk("flat", "regular", distance_m=0.02, seed=0, friction=0.3))
+    table = write_outputs(runs, tmp_path, "test")
+    assert "| `flat` | **success**" in table and "`flat mu=0.3`" in table and "ratio" in table
+    data = json.loads((tmp_path / "results.json").read_text())
+    assert len(data["results"]) == 3 and "flat mu=0.3/regular" in data["traces"]
+    png = (tmp_path / "figure.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000

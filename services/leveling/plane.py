@@ -47,8 +47,8 @@ def fit_plane(feet: np.ndarray) -> np.ndarray:
     """Least-squares z = a x + b y + c through (n, 3) points: (a, b, c).
 
     Closed form from centred moments (the 2x2 normal equations): the same solution as
-    np.linalg.lstsq on [x y 1], several times cheaper for six points. ValueError when
-    the points' x-y spread cannot define a plane."""
+    np.linalg.lstsq on [x y 1] (docs/bench.md times both), and the moments give the
+    x-y spread check for free. ValueError when that spread cannot define a plane."""
     p = np.asarray(feet, dtype=float)
     sxx, sxy, syy, sxz, syz = _moments(p)
     n = len(p)

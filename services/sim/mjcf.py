@@ -61,7 +61,7 @@ def robot_body_xml(robot: Robot, start_z_m: float, fixed_base: bool = False) -> 
     </body>"""
 
 
-def robot_defaults_xml() -> str:
+def robot_defaults_xml(friction: float = FRICTION) -> str:
     return f"""
   <default>
     <default class="ax12a">
@@ -70,16 +70,16 @@ def robot_defaults_xml() -> str:
       <motor ctrlrange="{-ax12a.STALL_TORQUE_NM} {ax12a.STALL_TORQUE_NM}" ctrllimited="true"/>
     </default>
     <default class="link">
-      <geom contype="1" conaffinity="0" rgba="0.15 0.15 0.17 1" friction="{FRICTION} 0.005 0.0001"/>
+      <geom contype="1" conaffinity="0" rgba="0.15 0.15 0.17 1" friction="{friction} 0.005 0.0001"/>
     </default>
     <default class="servo">
       <geom contype="0" conaffinity="0" rgba="0.05 0.05 0.05 1"/>
     </default>
     <default class="foot">
-      <geom contype="1" conaffinity="0" condim="3" rgba="0.9 0.4 0.1 1" friction="{FRICTION} 0.005 0.0001"/>
+      <geom contype="1" conaffinity="0" condim="3" rgba="0.9 0.4 0.1 1" friction="{friction} 0.005 0.0001"/>
     </default>
     <default class="terrain">
-      <geom contype="0" conaffinity="1" condim="3" friction="{FRICTION} 0.005 0.0001"/>
+      <geom contype="0" conaffinity="1" condim="3" friction="{friction} 0.005 0.0001"/>
     </default>
   </default>"""
 
@@ -89,9 +89,13 @@ def actuators_xml(robot: Robot) -> str:
     return "\n".join(f'    <motor name="{n}" joint="{n}" class="ax12a"/>' for n in robot.joint_names)
 
 
-def scene_xml(robot: Robot, terrain: Terrain, fixed_base_z_m: float | None = None) -> str:
+def scene_xml(robot: Robot, terrain: Terrain, fixed_base_z_m: float | None = None,
+              friction: float = FRICTION) -> str:
     """The robot on a terrain. With fixed_base_z_m the body is bolted at that height (a
-    test stand: legs move, the body does not), otherwise it stands free."""
+    test stand: legs move, the body does not), otherwise it stands free. `friction` is
+    the Coulomb coefficient of every contact (default: plastic on wood, terrain.py)."""
+    if not 0.05 <= friction <= 2.0:
+        raise ValueError(f"friction must be within 0.05..2.0, got {friction!r}")
     start_z = (terrain.start_height_m + robot.stance_height_m + 0.01
                if fixed_base_z_m is None else fixed_base_z_m)
     return f"""<mujoco model="{robot.name} on {terrain.spec}">
@@ -102,7 +106,7 @@ def scene_xml(robot: Robot, terrain: Terrain, fixed_base_z_m: float | None = Non
     <texture name="grid" type="2d" builtin="checker" width="256" height="256" rgb1="0.35 0.4 0.45" rgb2="0.3 0.35 0.4"/>
     <material name="floor" texture="grid" texrepeat="8 8"/>
     <material name="wood" rgba="{WOOD_RGBA}"/>
-  </asset>{robot_defaults_xml()}
+  </asset>{robot_defaults_xml(friction)}
   <worldbody>
     <light pos="0 0 3" dir="0 0 -1" directional="true"/>
     {terrain.geoms_xml()}{robot_body_xml(robot, start_z, fixed_base_z_m is not None)}

@@ -15,7 +15,7 @@ from robot.kinematics import ik
 from schemas import ServoState, SimTruth
 from services.sim.ax12a_model import ReadoutNoise, ServoLaw, ServoSettings, read_registers
 from services.sim.mjcf import scene_xml
-from services.sim.terrain import Terrain
+from services.sim.terrain import FRICTION, Terrain
 
 SIM_VOLTAGE_DV = 111     # a 3S LiPo at nominal charge
 SIM_TEMPERATURE_C = 38
@@ -23,12 +23,13 @@ SIM_TEMPERATURE_C = 38
 
 class SimWorld:
     def __init__(self, robot: Robot, terrain: Terrain, seed: int = 0,
-                 noise: ReadoutNoise = ReadoutNoise(), fixed_base_z_m: float | None = None) -> None:
+                 noise: ReadoutNoise = ReadoutNoise(), fixed_base_z_m: float | None = None,
+                 friction: float = FRICTION) -> None:
         self.robot = robot
         self.terrain = terrain
         self.noise = noise
         self.rng = np.random.default_rng(seed)
-        self.xml = scene_xml(robot, terrain, fixed_base_z_m)
+        self.xml = scene_xml(robot, terrain, fixed_base_z_m, friction)
         self.model = mujoco.MjModel.from_xml_string(self.xml)
         self.data = mujoco.MjData(self.model)
         m = self.model
