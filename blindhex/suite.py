@@ -127,13 +127,23 @@ def figure(runs: list[tuple[Result, Trace]], path: Path) -> None:
     plt.close(fig)
 
 
+TRACE_DIGITS = {"t_s": 2, "x_m": 4, "height_m": 4, "pitch_deg": 2, "roll_deg": 2, "support": 0}
+
+
+def rounded_trace(trace: dict[str, list]) -> dict[str, list]:
+    """Traces at the resolution that matters (0.1 mm, 0.01 deg): a third of the bytes."""
+    return {k: [round(v, TRACE_DIGITS[k]) if TRACE_DIGITS[k] else v for v in vals]
+            for k, vals in trace.items()}
+
+
 def write_outputs(runs: list[tuple[Result, Trace]], out_dir: Path, command: str) -> str:
     """results.json and table.md first, then the figure: a plotting failure loses no run."""
     out_dir.mkdir(parents=True, exist_ok=True)
     table = markdown_table([r for r, _ in runs])
     (out_dir / "results.json").write_text(json.dumps(
         {"command": command, "results": [r.to_json() for r, _ in runs],
-         "traces": {f"{label(r)}/{r.gait}": asdict(t) for r, t in runs}}, separators=(",", ":")))
+         "traces": {f"{label(r)}/{r.gait}": rounded_trace(asdict(t)) for r, t in runs}},
+        separators=(",", ":")))
     (out_dir / "table.md").write_text(f"Made by `{command}`\n\n{table}\n")
     figure(runs, out_dir / "figure.png")
     return table
