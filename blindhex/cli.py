@@ -39,7 +39,14 @@ def cmd_experiment(a: argparse.Namespace) -> int:
     if a.friction and len(a.friction) > 1:
         print("blindhex experiment: one --friction for a single walk", file=sys.stderr)
         return 2
-    res, _ = run_walk(a.terrain, a.gait, a.distance, a.seed, robot_name=a.robot,
+    import math
+    from dataclasses import replace
+    from services.gait import GaitConfig
+    cfg = GaitConfig()
+    cfg = replace(cfg, step_length_m=cfg.step_length_m if a.step_length is None else a.step_length,
+                  step_height_m=cfg.step_height_m if a.step_height is None else a.step_height,
+                  direction_rad=math.radians(a.direction))
+    res, _ = run_walk(a.terrain, a.gait, a.distance, a.seed, robot_name=a.robot, cfg=cfg,
                       friction=a.friction[0] if a.friction else FRICTION,
                       progress=None if a.quiet else _progress_printer(f"{a.terrain} {a.gait}"))
     if a.json:
@@ -82,6 +89,11 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--distance", type=float, default=1.0, help="metres forward for success (default 1.0)")
     e.add_argument("--seed", type=int, default=0, help="readout-noise seed (default 0)")
     e.add_argument("--robot", default="phantomx")
+    e.add_argument("--step-length", type=float, help="m, forward swing of a foot (default 0.06)")
+    e.add_argument("--step-height", type=float, help="m, foot lift above its foothold (default 0.05)")
+    e.add_argument("--direction", type=float, default=0.0,
+                   help="walking direction in the body frame, degrees, 0 = forward, 90 = left "
+                        "(distance_m still scores progress along +x)")
     e.add_argument("--friction", type=float, action="append",
                    help="contact friction coefficient (default 0.5, plastic on wood); a suite takes several")
     e.add_argument("--json", action="store_true", help="print the result as one JSON line (last line of stdout)")

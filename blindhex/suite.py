@@ -83,8 +83,8 @@ def markdown_table(results: list[Result]) -> str:
 
     for t in terrains:
         a, g = by.get((t, "adaptive")), by.get((t, "regular"))
-        lines.append(f"| `{t}` | {cell(a)} | {cell(g)} | {a.max_tilt_deg if a else '-'} deg | "
-                     f"{g.max_tilt_deg if g else '-'} deg | {a.min_support_legs if a else '-'} |")
+        lines.append(f"| `{t}` | {cell(a)} | {cell(g)} | {f'{a.max_tilt_deg} deg' if a else '-'} | "
+                     f"{f'{g.max_tilt_deg} deg' if g else '-'} | {a.min_support_legs if a else '-'} |")
     flat_a, flat_r = by.get(("flat", "adaptive")), by.get(("flat", "regular"))
     if flat_a and flat_r and flat_r.speed_m_s > 0:
         lines.append("")

@@ -4,6 +4,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from blindhex.experiment import run_walk
@@ -73,3 +74,31 @@ def test_suite_outputs_table_figure_and_results(tmp_path):
     assert len(data["results"]) == 3 and "flat mu=0.3/regular" in data["traces"]
     png = (tmp_path / "figure.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+
+
+@pytest.mark.parametrize("direction_deg", [90.0, 180.0])
+def test_walking_direction_is_a_parameter(direction_deg):
+    """Walk left, then backwards: the ground-truth body moves that way."""
+    import math
+
+    from services.gait import GaitConfig
+
+    ys, xs = [], []
+    cfg = GaitConfig(direction_rad=math.radians(direction_deg))
+    res, _ = run_walk("flat", "adaptive", distance_m=1.0, seed=0, cfg=cfg,
+                      on_tick=lambda w, out: (xs.append(w.body_pose()[0][0]), ys.append(w.body_pose()[0][1])))
+    # The walk ends as "stuck" (no +x progress for 60 s): long enough to see where it went.
+    heading = np.array([math.cos(math.radians(direction_deg)), math.sin(math.radians(direction_deg))])
+    moved = np.array([xs[-1] - xs[0], ys[-1] - ys[0]])
+    assert moved @ heading > 0.2
+    sideways = heading[0] * moved[1] - heading[1] * moved[0]
+    assert abs(sideways) < 0.05 * np.linalg.norm(moved) + 0.01
+
+
+def test_cli_gait_parameters():
+    r = blindhex("experiment", "--terrain", "flat", "--distance", "0.03", "--step-length", "0.04",
+                 "--step-height", "0.03", "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout.strip().splitlines()[-1])["success"] is True
+    r = blindhex("experiment", "--terrain", "flat", "--step-length", "0.5")
+    assert r.returncode == 2 and "step_length_m" in r.stderr
