@@ -46,9 +46,19 @@ def cmd_experiment(a: argparse.Namespace) -> int:
     cfg = replace(cfg, step_length_m=cfg.step_length_m if a.step_length is None else a.step_length,
                   step_height_m=cfg.step_height_m if a.step_height is None else a.step_height,
                   direction_rad=math.radians(a.direction))
-    res, _ = run_walk(a.terrain, a.gait, a.distance, a.seed, robot_name=a.robot, cfg=cfg,
-                      friction=a.friction[0] if a.friction else FRICTION,
-                      progress=None if a.quiet else _progress_printer(f"{a.terrain} {a.gait}"))
+    progress = None if a.quiet else _progress_printer(f"{a.terrain} {a.gait}")
+    friction = a.friction[0] if a.friction else FRICTION
+    if a.distributed:
+        if cfg != GaitConfig():
+            print("blindhex experiment: --distributed runs the gait service's defaults; "
+                  "drop --step-length/--step-height/--direction", file=sys.stderr)
+            return 2
+        from blindhex.distributed import run_distributed
+        res, _ = run_distributed(a.terrain, a.gait, a.distance, a.seed, robot_name=a.robot,
+                                 friction=friction, progress=progress)
+    else:
+        res, _ = run_walk(a.terrain, a.gait, a.distance, a.seed, robot_name=a.robot, cfg=cfg,
+                          friction=friction, progress=progress)
     if a.json:
         print(json.dumps(res.to_json()))
     else:
@@ -98,7 +108,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="contact friction coefficient (default 0.5, plastic on wood); a suite takes several")
     e.add_argument("--json", action="store_true", help="print the result as one JSON line (last line of stdout)")
     e.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
-    e.add_argument("--suite", help="run a scenario table instead: paper | quick")
+    e.add_argument("--distributed", action="store_true",
+                   help="run the walk through separate service processes over zenoh (lockstep)")
+    e.add_argument("--suite", help="run a scenario table instead: paper | quick | friction")
     e.add_argument("--out", default="docs/results", help="suite output folder")
     e.add_argument("--jobs", type=int, default=None, help="suite worker processes (default: cores)")
     e.set_defaults(func=cmd_experiment)
@@ -108,13 +120,59 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--quick", action="store_true", help="shorter runs (for CI)")
     b.set_defaults(func=cmd_bench)
 
+    from services.transport import add_zenoh_args
+
+    for name, (_, help_) in SERVICES.items():  # dispatched by main() to the service's own parser
+        sub.add_parser(name, help=help_, add_help=False)
+
+    u = sub.add_parser("up", help="start all services here around a zenoh router; live status",
+                       description="Start servo-bridge (sim), gait and leveling as child processes, "
+                                   "connected to a zenoh router in this process. If a child dies, "
+                                   "everything stops (no restart: a restarted gait or bridge would "
+                                   "not know where the robot is mid-step). Ctrl-C or SIGTERM stops all.")
+    u.add_argument("--robot", default="phantomx")
+    u.add_argument("--terrain", default="flat")
+    u.add_argument("--gait", choices=("adaptive", "regular"), default="adaptive")
+    u.add_argument("--seed", type=int, default=0)
+    clock = u.add_mutually_exclusive_group()
+    clock.add_argument("--lockstep", dest="realtime", action="store_false", default=False)
+    clock.add_argument("--realtime", dest="realtime", action="store_true")
+    u.add_argument("--duration", type=float, default=0.0, help="wall seconds, then stop (0: until Ctrl-C)")
+    u.add_argument("--log-dir", help="children's logs (default: a new temp folder)")
+    u.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
+                   help="router endpoint(s) (default tcp/127.0.0.1:7447)")
+    u.add_argument("--no-scouting", action="store_true", help="router without multicast scouting")
+    u.set_defaults(func=lambda a: __import__("blindhex.services_cli", fromlist=["cmd_up"]).cmd_up(a))
+
+    st = sub.add_parser("status", help="live services and every key with its message rate")
+    st.add_argument("--robot", default="phantomx")
+    st.add_argument("--duration", type=float, default=2.0, help="seconds to measure rates over")
+    add_zenoh_args(st)
+    st.set_defaults(func=lambda a: __import__("blindhex.services_cli", fromlist=["cmd_status"]).cmd_status(a))
+
     d = sub.add_parser("demo", help="one adaptive walk over stairs, with its figure")
     d.add_argument("--out", default="out/demo")
     d.set_defaults(func=cmd_demo)
     return p
 
 
+SERVICES = {
+    "servo-bridge": ("services.servo_bridge.service", "the servo bridge service (sim backend: MuJoCo)"),
+    "gait": ("services.gait.service", "the gait service"),
+    "leveling": ("services.leveling.service", "the leveling service (zenoh queryable)"),
+}
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] in SERVICES:
+        import importlib
+        module = importlib.import_module(SERVICES[argv[0]][0])
+        try:
+            return module.main(argv[1:])
+        except ValueError as e:
+            print(f"blindhex {argv[0]}: error: {e}", file=sys.stderr)
+            return 2
     a = build_parser().parse_args(argv)
     try:
         return a.func(a)

@@ -82,72 +82,103 @@ def tilt_pitch_roll_deg(rot: np.ndarray) -> tuple[float, float, float]:
     return tilt, pitch, roll
 
 
+class Scorer:
+    """Scores a walk from ground truth samples: the same rules in-process and distributed.
+    Feed it every control period's truth; it keeps one trace sample per TRACE_PERIOD_S and
+    says when the walk is over (success, fall, stuck or out of time)."""
+
+    def __init__(self, distance_m: float, stand_time_s: float) -> None:
+        if not (distance_m > 0 and math.isfinite(distance_m)):
+            raise ValueError(f"distance must be a positive number of metres, got {distance_m!r}")
+        self.distance_m = distance_m
+        self.stand_time_s = stand_time_s
+        self.budget_s = BUDGET_EXTRA_S + BUDGET_S_PER_M * distance_m
+        self.trace = Trace()
+        self.x0: float | None = None
+        self.max_tilt, self.min_support = 0.0, 6
+        self.fell = self.stuck = self.success = False
+        self.best_x, self.best_t = 0.0, 0.0
+        self.next_trace = 0.0
+        self.t_s = 0.0
+        self.x_m = 0.0
+
+    def start(self, x0: float) -> None:
+        self.x0 = self.best_x = x0
+
+    def observe(self, t: float, p_body: np.ndarray, rot: np.ndarray, support: int,
+                terrain_height: float) -> bool:
+        """One truth sample after a control period; True when the walk is over."""
+        assert self.x0 is not None, "start() first"
+        self.t_s = t
+        self.x_m = float(p_body[0]) - self.x0
+        if t + 1e-9 >= self.next_trace:
+            self.next_trace += TRACE_PERIOD_S
+            tilt, pitch, roll = tilt_pitch_roll_deg(rot)
+            x = float(p_body[0])
+            tr = self.trace
+            tr.t_s.append(t)
+            tr.x_m.append(x - self.x0)
+            tr.height_m.append(float(p_body[2] - terrain_height))
+            tr.pitch_deg.append(pitch)
+            tr.roll_deg.append(roll)
+            tr.support.append(support)
+            self.max_tilt = max(self.max_tilt, tilt)
+            if t > self.stand_time_s + 0.5:
+                self.min_support = min(self.min_support, support)
+            if tilt > FALL_TILT_DEG:
+                self.fell = True
+                return True
+            if x - self.x0 >= self.distance_m:
+                self.success = True
+                return True
+            if x > self.best_x + STUCK_PROGRESS_M:
+                self.best_x, self.best_t = x, t
+            elif t - self.best_t > STUCK_WINDOW_S:
+                self.stuck = True
+                return True
+        return t >= self.budget_s
+
+    def result(self, terrain: str, gait: str, seed: int, friction: float, wall_s: float,
+               touchdowns: int, leg_steps: int, no_ground: int) -> Result:
+        dist, sim_t = self.x_m, self.t_s
+        return Result(terrain=terrain, gait=gait, seed=seed, friction=friction, success=self.success,
+                      distance_m=round(dist, 4), sim_time_s=round(sim_t, 2), wall_time_s=round(wall_s, 2),
+                      max_tilt_deg=round(self.max_tilt, 1), min_support_legs=self.min_support,
+                      touchdowns=touchdowns, fell=self.fell, stuck=self.stuck and not self.success,
+                      leg_steps=leg_steps, no_ground=no_ground, budget_s=self.budget_s,
+                      speed_m_s=round(dist / max(sim_t - self.stand_time_s, 1e-9), 4),
+                      real_time_factor=round(sim_t / max(wall_s, 1e-9), 1))
+
+
 def run_walk(terrain: str, gait: str, distance_m: float = 1.0, seed: int = 0,
              robot_name: str = "phantomx", cfg: GaitConfig = GaitConfig(),
              friction: float = FRICTION,
              progress: Callable[[float, float], None] | None = None,
              on_tick: Callable[[object, object], None] | None = None) -> tuple[Result, Trace]:
-    if not (distance_m > 0 and math.isfinite(distance_m)):
-        raise ValueError(f"distance must be a positive number of metres, got {distance_m!r}")
+    """One walk, in-process and lockstep: read, tick, write, advance, score."""
+    scorer = Scorer(distance_m, cfg.stand_time_s)
     robot = load_robot(robot_name)
     world = SimWorld(robot, parse_terrain(terrain), seed=seed, friction=friction)
     bus = SimServoBus(world)
     planner = make_gait(gait, robot, cfg)
-    budget = BUDGET_EXTRA_S + BUDGET_S_PER_M * distance_m
-    x0 = float(world.body_pose()[0][0])
-    trace = Trace()
-    max_tilt, min_support = 0.0, 6
+    scorer.start(float(world.body_pose()[0][0]))
     no_ground = 0
-    fell = stuck = success = False
-    best_x, best_t = x0, 0.0
-    next_trace = 0.0
-    dt = cfg.control_period_s
     wall0 = time.perf_counter()
-    while world.time_s < budget:
+    while True:
         out = planner.tick(bus.read())
         bus.write(out.command)
         no_ground += sum(1 for e in out.events if e.kind == "no_ground")
         if on_tick is not None:
             on_tick(world, out)
-        world.advance(dt)
-        t = world.time_s
-        if t + 1e-9 >= next_trace:
-            next_trace += TRACE_PERIOD_S
-            p, _ = world.body_pose()
-            rot = world.body_rotation()
-            tilt, pitch, roll = tilt_pitch_roll_deg(rot)
-            support = int(world.foot_contacts().sum())
-            x = float(p[0])
-            trace.t_s.append(t)
-            trace.x_m.append(x - x0)
-            trace.height_m.append(float(p[2] - world.terrain.height_m(p[0], p[1])))
-            trace.pitch_deg.append(pitch)
-            trace.roll_deg.append(roll)
-            trace.support.append(support)
-            max_tilt = max(max_tilt, tilt)
-            if t > cfg.stand_time_s + 0.5:
-                min_support = min(min_support, support)
-            if progress is not None:
-                progress(t, x - x0)
-            if tilt > FALL_TILT_DEG:
-                fell = True
-                break
-            if x - x0 >= distance_m:
-                success = True
-                break
-            if x > best_x + STUCK_PROGRESS_M:
-                best_x, best_t = x, t
-            elif t - best_t > STUCK_WINDOW_S:
-                stuck = True
-                break
-    wall = time.perf_counter() - wall0
-    dist = float(world.body_pose()[0][0]) - x0
-    sim_t = world.time_s
-    res = Result(terrain=terrain, gait=gait, seed=seed, friction=friction, success=success, distance_m=round(dist, 4),
-                 sim_time_s=round(sim_t, 2), wall_time_s=round(wall, 2),
-                 max_tilt_deg=round(max_tilt, 1), min_support_legs=min_support,
-                 touchdowns=planner.touchdowns, fell=fell, stuck=stuck and not success,
-                 leg_steps=planner.leg_steps, no_ground=no_ground, budget_s=budget,
-                 speed_m_s=round(dist / max(sim_t - cfg.stand_time_s, 1e-9), 4),
-                 real_time_factor=round(sim_t / max(wall, 1e-9), 1))
-    return res, trace
+        world.advance(cfg.control_period_s)
+        p, _ = world.body_pose()
+        n_trace = len(scorer.trace.t_s)
+        done = scorer.observe(world.time_s, p, world.body_rotation(), int(world.foot_contacts().sum()),
+                              float(world.terrain.height_m(p[0], p[1])))
+        if progress is not None and len(scorer.trace.t_s) > n_trace:
+            progress(scorer.t_s, scorer.x_m)
+        if done:
+            break
+    res = scorer.result(terrain, gait, seed, friction, time.perf_counter() - wall0,
+                        planner.touchdowns, planner.leg_steps, no_ground)
+    return res, scorer.trace

@@ -10,13 +10,19 @@ from services.sim.world import SimWorld
 class SimServoBus:
     def __init__(self, world: SimWorld) -> None:
         self.world = world
+        self._last: ServoState | None = None
 
     def write(self, cmd: ServoCommand) -> None:
         goal, speed = checked_command(self.world.robot, cmd)
         self.world.set_goals(goal, speed)
 
     def read(self) -> ServoState:
-        return self.world.read_state()
+        self._last = self.world.read_state()
+        return self._last
+
+    def read_last(self) -> ServoState:
+        """The last state read, again (no new sample, no new noise)."""
+        return self._last if self._last is not None else self.read()
 
     def close(self) -> None:
         pass

@@ -1,0 +1,90 @@
+"""`blindhex experiment --distributed`: the same walk through separate processes over zenoh,
+scored by the same Scorer from the bridge's ground-truth messages."""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from typing import Callable
+
+import numpy as np
+
+from blindhex.experiment import Result, Scorer, Trace
+from blindhex.launch import ServiceSet, free_endpoint
+from schemas import GaitEvent, GaitStatus, SimTruth
+from schemas.topics import GAIT_EVENTS, GAIT_STATUS, SIM_TRUTH
+from services.gait import GaitConfig
+from services.sim.terrain import FRICTION
+
+NO_MESSAGE_S = 30.0  # lockstep never pauses this long unless a service is gone
+
+
+def quat_to_matrix(q: list[float]) -> np.ndarray:
+    w, x, y, z = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int = 0,
+                    robot_name: str = "phantomx", friction: float = FRICTION,
+                    progress: Callable[[float, float], None] | None = None,
+                    endpoint: str | None = None) -> tuple[Result, Trace]:
+    cfg = GaitConfig()
+    scorer = Scorer(distance_m, cfg.stand_time_s)
+    services = ServiceSet(robot=robot_name, terrain=terrain, gait=gait, realtime=False, seed=seed,
+                          friction=friction, endpoints=(endpoint or free_endpoint(),))
+    router = services.open_router()
+    truths: queue.Queue[SimTruth] = queue.Queue()
+    status: dict[int, GaitStatus] = {}
+    no_ground: list[int] = []
+    cv = threading.Condition()
+
+    def on_status(s: GaitStatus) -> None:
+        with cv:
+            status[s.stamp_ns] = s
+            cv.notify_all()
+
+    def on_event(e: GaitEvent) -> None:
+        if e.kind == "no_ground":
+            no_ground.append(e.stamp_ns)
+
+    router.subscribe(SIM_TRUTH, truths.put)
+    router.subscribe(GAIT_STATUS, on_status)
+    router.subscribe(GAIT_EVENTS, on_event)
+    wall0 = time.perf_counter()
+    services.start()
+    try:
+        prev_stamp = None
+        while True:
+            try:
+                truth = truths.get(timeout=NO_MESSAGE_S)
+            except queue.Empty:
+                dead = services.dead()
+                raise RuntimeError(f"no ground truth for {NO_MESSAGE_S:g} s"
+                                   + (f": {dead.name} died:\n{dead.tail()}" if dead else "")) from None
+            t = truth.stamp_ns * 1e-9
+            p = np.array(truth.p_world_body_m)
+            if scorer.x0 is None:
+                scorer.start(float(p[0]))
+                prev_stamp = truth.stamp_ns
+                continue
+            n_trace = len(scorer.trace.t_s)
+            done = scorer.observe(t, p, quat_to_matrix(truth.q_world_body), int(sum(truth.foot_contact)),
+                                  truth.terrain_height_m)
+            if progress is not None and len(scorer.trace.t_s) > n_trace:
+                progress(scorer.t_s, scorer.x_m)
+            if done:
+                break
+            prev_stamp = truth.stamp_ns
+        # The gait's counts after the tick that produced this state (stamped prev_stamp).
+        with cv:
+            if not cv.wait_for(lambda: prev_stamp in status, timeout=5.0):
+                raise RuntimeError(f"no gait status for stamp {prev_stamp}")
+            last = status[prev_stamp]
+    finally:
+        services.stop()
+    res = scorer.result(terrain, gait, seed, friction, time.perf_counter() - wall0, last.touchdowns,
+                        last.leg_steps, sum(1 for s in no_ground if s <= prev_stamp))
+    return res, scorer.trace

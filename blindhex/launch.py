@@ -1,0 +1,125 @@
+"""Start the services as child processes around a zenoh router, supervise them, stop them.
+
+Supervision policy: if any child dies, every other child is stopped and the supervisor
+exits non-zero, printing the dead child's last log lines. No restart: a gait restarted
+mid-walk would begin from its stand phase while the robot is mid-step, and a bridge
+restarted would reset the robot; on a real robot a restart must be a deliberate act.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from services.transport import Transport, ZenohOptions
+
+STOP_GRACE_S = 3.0
+
+
+def free_endpoint(host: str = "127.0.0.1") -> str:
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return f"tcp/{host}:{s.getsockname()[1]}"
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    log_path: Path
+    proc: subprocess.Popen | None = None
+    _log: object = None
+
+    def start(self, env: dict[str, str]) -> None:
+        self._log = self.log_path.open("ab")
+        self.proc = subprocess.Popen(self.argv, stdout=self._log, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, env=env)
+
+    def tail(self, n: int = 15) -> str:
+        try:
+            return "".join(deque(self.log_path.read_text(errors="replace").splitlines(True), n))
+        except OSError:
+            return ""
+
+
+@dataclass
+class ServiceSet:
+    """servo-bridge (sim), gait and leveling, all connected as clients to one router."""
+
+    robot: str = "phantomx"
+    terrain: str = "flat"
+    gait: str = "adaptive"
+    realtime: bool = False
+    seed: int = 0
+    friction: float | None = None
+    endpoints: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    scouting: bool = False
+    log_dir: Path | None = None
+    gait_args: tuple[str, ...] = ()
+    children: list[Child] = field(default_factory=list)
+    router: Transport | None = None
+
+    def client_args(self) -> list[str]:
+        return ZenohOptions(mode="client", connect=self.endpoints[:1], scouting=False).as_args()
+
+    def plan(self) -> list[Child]:
+        if self.log_dir is None:
+            self.log_dir = Path(tempfile.mkdtemp(prefix="blindhex-"))
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        py = [sys.executable, "-m", "blindhex.cli"]
+        common = ["--robot", self.robot, *self.client_args()]
+        bridge = [*py, "servo-bridge", "--backend", "sim", "--terrain", self.terrain, "--seed", str(self.seed),
+                  "--realtime" if self.realtime else "--lockstep", *common]
+        if self.friction is not None:
+            bridge += ["--friction", str(self.friction)]
+        return [Child("leveling", [*py, "leveling", *common], self.log_dir / "leveling.log"),
+                Child("gait", [*py, "gait", "--gait", self.gait, *self.gait_args, *common], self.log_dir / "gait.log"),
+                Child("servo_bridge", bridge, self.log_dir / "servo_bridge.log")]
+
+    def open_router(self) -> Transport:
+        self.router = Transport(ZenohOptions(mode="router", listen=self.endpoints, scouting=self.scouting),
+                                self.robot)
+        self.router.announce("up")
+        return self.router
+
+    def start(self) -> None:
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self.children = self.plan()
+        for c in self.children:
+            c.start(env)
+
+    def dead(self) -> Child | None:
+        for c in self.children:
+            if c.proc is not None and c.proc.poll() is not None:
+                return c
+        return None
+
+    def stop(self) -> dict[str, int | None]:
+        """SIGTERM every child, wait up to STOP_GRACE_S, SIGKILL what is left."""
+        for c in self.children:
+            if c.proc is not None and c.proc.poll() is None:
+                c.proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + STOP_GRACE_S
+        codes: dict[str, int | None] = {}
+        for c in self.children:
+            if c.proc is None:
+                continue
+            try:
+                codes[c.name] = c.proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                c.proc.kill()
+                codes[c.name] = c.proc.wait()
+            if c._log is not None:
+                c._log.close()
+        if self.router is not None:
+            self.router.close()
+            self.router = None
+        return codes

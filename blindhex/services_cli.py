@@ -1,0 +1,74 @@
+"""`blindhex up` and `blindhex status`: run the services here, and see what is running."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from blindhex.launch import ServiceSet
+from blindhex.monitor import Monitor
+from services.runloop import stop_on_signals
+from services.transport import DEFAULT_ENDPOINT, Transport, options_from_args
+from schemas.topics import ROOT, TOPICS
+
+
+def cmd_up(a: argparse.Namespace) -> int:
+    stop = stop_on_signals()
+    endpoints = tuple(a.zenoh_listen) or (DEFAULT_ENDPOINT,)
+    services = ServiceSet(robot=a.robot, terrain=a.terrain, gait=a.gait, realtime=a.realtime, seed=a.seed,
+                          endpoints=endpoints, scouting=not a.no_scouting,
+                          log_dir=Path(a.log_dir) if a.log_dir else None)
+    router = services.open_router()
+    monitor = Monitor(router)
+    services.start()
+    print(f"up: router on {', '.join(endpoints)}; servo_bridge (sim, {a.terrain}, "
+          f"{'real time' if a.realtime else 'lockstep'}), gait ({a.gait}), leveling; logs in {services.log_dir}",
+          file=sys.stderr, flush=True)
+    tty = sys.stdout.isatty()
+    t_end = time.monotonic() + a.duration if a.duration > 0 else float("inf")
+    code = 0
+    try:
+        while not stop.wait(0.5 if tty else 1.0):
+            dead = services.dead()
+            if dead is not None:
+                print(f"\nup: {dead.name} exited with code {dead.proc.returncode}; stopping everything "
+                      f"(no restart: see `blindhex up --help`). Its last lines:\n{dead.tail()}",
+                      file=sys.stderr, flush=True)
+                code = 1
+                break
+            line = monitor.line()
+            print(("\r" + line.ljust(110)) if tty else line, end="" if tty else "\n", flush=True)
+            if time.monotonic() >= t_end:
+                break
+    finally:
+        codes = services.stop()
+        if tty:
+            print()
+        print(f"up: stopped ({', '.join(f'{k} {v}' for k, v in codes.items())})", file=sys.stderr)
+    return code
+
+
+def cmd_status(a: argparse.Namespace) -> int:
+    opts = options_from_args(a)
+    transport = Transport(opts, a.robot)
+    try:
+        monitor = Monitor(transport, window_s=a.duration)
+        alive = transport.alive(timeout_s=1.0)
+        time.sleep(a.duration)
+        rates = monitor.rates()
+        print(f"robot {a.robot}: {len(alive)} live service(s)")
+        for s in alive:
+            print(f"  {s}")
+        known = {t.key(a.robot): t for t in TOPICS}
+        print(f"\n{'key':40s} {'rate':>9s}  type")
+        for key, hz in rates.items():
+            t = known.get(key)
+            enc = monitor.encodings.get(key, "")
+            print(f"{key:40s} {hz:7.1f}Hz  {enc.split(';')[-1] if ';' in enc else (t.kind.__name__ if t else '?')}")
+        if not rates:
+            print(f"(no messages under {ROOT}/{a.robot}/** in {a.duration:g} s)")
+    finally:
+        transport.close()
+    return 0

@@ -1,0 +1,47 @@
+"""Topics: one zenoh key (under hexapod/<robot>/) bound to one message type, defined once."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import msgspec
+
+from schemas.messages import (FootState, GaitEvent, GaitStatus, LevelingRequest, LevelingResult,
+                              ServoCommand, ServoState, SimTruth)
+
+ROOT = "hexapod"
+
+
+@dataclass(frozen=True)
+class Topic:
+    suffix: str
+    kind: type[msgspec.Struct]
+    rate_hz: float  # nominal, at the 100 Hz control rate (0: on event)
+    what: str
+
+    def key(self, robot: str) -> str:
+        return f"{ROOT}/{robot}/{self.suffix}"
+
+
+SERVO_STATE = Topic("servo/state", ServoState, 100.0, "registers 36..43 of all 18 servos, from the bridge")
+SERVO_COMMAND = Topic("servo/command", ServoCommand, 100.0, "goal position and moving speed, from the gait")
+SIM_TRUTH = Topic("sim/truth", SimTruth, 100.0, "simulator ground truth (sim backend only; never read by the gait)")
+GAIT_STATUS = Topic("gait/status", GaitStatus, 100.0, "leg, phase, step and touchdown counts")
+GAIT_FEET = Topic("gait/feet", FootState, 100.0, "the gait's feet: measured, goal, contact")
+GAIT_EVENTS = Topic("gait/events", GaitEvent, 0.0, "touchdown, no_ground, leveled, leveling_failed, ...")
+LEVELING = Topic("leveling", LevelingRequest, 0.0, "queryable: LevelingRequest -> LevelingResult, once per step")
+LEVELING_REPLY = LevelingResult
+
+TOPICS = (SERVO_STATE, SERVO_COMMAND, SIM_TRUTH, GAIT_STATUS, GAIT_FEET, GAIT_EVENTS, LEVELING)
+
+
+def alive_key(robot: str, service: str = "*") -> str:
+    """Liveliness token of a service (servo_bridge, gait, leveling, up, ...)."""
+    return f"{ROOT}/{robot}/alive/{service}"
+
+
+def topic_for_key(key: str, robot: str) -> Topic | None:
+    for t in TOPICS:
+        if t.key(robot) == key:
+            return t
+    return None

@@ -1,0 +1,132 @@
+"""The gait service: servo state in, servo commands, status, feet and events out; leveling
+by query. All work on the main thread; the zenoh callback only stores the latest state."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import threading
+
+import numpy as np
+
+from robot import Robot, load_robot
+from schemas import LevelingRequest, LevelingResult, ServoState
+from schemas.topics import GAIT_EVENTS, GAIT_FEET, GAIT_STATUS, LEVELING, SERVO_COMMAND, SERVO_STATE
+from services.gait.adaptive import AdaptiveGait
+from services.gait.config import GaitConfig
+from services.gait.planner import GaitBase
+from services.gait.regular import RegularGait
+from services.leveling.plane import Leveling
+from services.runloop import add_common_args, setup_logging, stop_on_signals
+from services.transport import Transport, add_zenoh_args, options_from_args
+
+log = logging.getLogger("blindhex.gait")
+
+
+class RemoteLeveler:
+    """The gait's leveler over zenoh. A timeout raises TimeoutError, which the gait
+    handles by keeping every foot where it is (a `leveling_failed` event), and is logged."""
+
+    def __init__(self, transport: Transport, robot: Robot, timeout_s: float) -> None:
+        self.transport, self.robot, self.timeout_s = transport, robot, timeout_s
+        self.stamp_ns = 0
+        self.request_id = 0
+
+    def __call__(self, feet: np.ndarray, height: float) -> Leveling:
+        self.request_id += 1
+        req = LevelingRequest(robot=self.robot.name, stamp_ns=self.stamp_ns, request_id=self.request_id,
+                              p_body_foot_m=np.asarray(feet).tolist(), height_m=height)
+        try:
+            res = self.transport.query(LEVELING, req, LevelingResult, self.timeout_s)
+        except TimeoutError:
+            log.warning("leveling request %d timed out after %.2f s: feet stay where they are",
+                        self.request_id, self.timeout_s)
+            raise
+        if res.request_id != self.request_id:
+            raise ValueError(f"leveling reply {res.request_id} for request {self.request_id}")
+        return Leveling(plane=np.array(res.plane), rotation=np.array(res.rotation).reshape(3, 3),
+                        translation=np.array(res.translation_m), feet=np.array(res.p_body_foot_m))
+
+
+class GaitService:
+    def __init__(self, transport: Transport, gait: GaitBase) -> None:
+        self.transport = transport
+        self.gait = gait
+        self._latest: ServoState | None = None
+        self._cv = threading.Condition()
+        self.last_stamp = -1
+        self.last_command = None
+        self.ticks = 0
+        transport.subscribe(SERVO_STATE, self._on_state)
+        transport.announce("gait")
+
+    def _on_state(self, msg: ServoState) -> None:  # type: ignore[override]
+        with self._cv:
+            self._latest = msg
+            self._cv.notify()
+
+    def wait_state(self, timeout_s: float) -> ServoState | None:
+        with self._cv:
+            if self._latest is None:
+                self._cv.wait(timeout_s)
+            msg, self._latest = self._latest, None
+            return msg
+
+    def step(self, state: ServoState) -> None:
+        """One control tick for one servo state (status and events first, then the
+        command: whoever sees the bridge's next state has seen this tick's status)."""
+        if state.stamp_ns <= self.last_stamp:
+            # The same state again (the lockstep bridge repeats it until answered).
+            if self.last_command is not None and state.stamp_ns == self.last_stamp:
+                self.transport.publish(SERVO_COMMAND, self.last_command)
+            return
+        if isinstance(self.gait, AdaptiveGait) and isinstance(self.gait.leveler, RemoteLeveler):
+            self.gait.leveler.stamp_ns = state.stamp_ns
+        out = self.gait.tick(state)
+        self.last_stamp = state.stamp_ns
+        self.ticks += 1
+        for e in out.events:
+            self.transport.publish(GAIT_EVENTS, e)
+        self.transport.publish(GAIT_STATUS, out.status)
+        self.transport.publish(GAIT_FEET, out.feet)
+        self.transport.publish(SERVO_COMMAND, out.command)
+        self.last_command = out.command
+
+
+def build_gait(name: str, robot: Robot, cfg: GaitConfig, transport: Transport, timeout_s: float) -> GaitBase:
+    if name == "adaptive":
+        return AdaptiveGait(robot, leveler=RemoteLeveler(transport, robot, timeout_s), cfg=cfg)
+    if name == "regular":
+        return RegularGait(robot, cfg)
+    raise ValueError(f"unknown gait {name!r} (known: adaptive, regular)")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="blindhex gait", description=__doc__)
+    add_common_args(p)
+    p.add_argument("--gait", choices=("adaptive", "regular"), default="adaptive")
+    p.add_argument("--step-length", type=float, default=GaitConfig.step_length_m, help="m")
+    p.add_argument("--step-height", type=float, default=GaitConfig.step_height_m, help="m")
+    p.add_argument("--direction", type=float, default=0.0, help="degrees in the body frame, 0 = forward")
+    p.add_argument("--leveling-timeout", type=float, default=1.0, help="s to wait for the leveling service")
+    add_zenoh_args(p)
+    a = p.parse_args(argv)
+    setup_logging("gait", a.verbose)
+    robot = load_robot(a.robot)
+    cfg = GaitConfig(step_length_m=a.step_length, step_height_m=a.step_height,
+                     direction_rad=math.radians(a.direction))
+    stop = stop_on_signals()
+    transport = Transport(options_from_args(a), robot.name)
+    try:
+        svc = GaitService(transport, build_gait(a.gait, robot, cfg, transport, a.leveling_timeout))
+        log.info("%s gait on %s", a.gait, SERVO_STATE.key(robot.name))
+        while not stop.is_set():
+            state = svc.wait_state(0.1)
+            if state is not None:
+                svc.step(state)
+        log.info("stopping after %d ticks", svc.ticks)
+    finally:
+        transport.close()
+    return 0
+

@@ -1,0 +1,54 @@
+"""The leveling service: the paper's solver as a zenoh queryable (LevelingRequest -> LevelingResult)."""
+
+from __future__ import annotations
+
+import argparse
+
+from robot import load_robot
+from schemas import LevelingRequest, LevelingResult
+from schemas.topics import LEVELING
+from services.leveling.plane import level
+from services.runloop import add_common_args, setup_logging, stop_on_signals
+from services.transport import Transport, add_zenoh_args, options_from_args
+
+
+def solve(req: LevelingRequest) -> LevelingResult:
+    """One request -> one result; ValueError (degenerate feet) names what is wrong."""
+    lev = level(req.p_body_foot_m, req.height_m)
+    return LevelingResult(robot=req.robot, stamp_ns=req.stamp_ns, request_id=req.request_id,
+                          plane=lev.plane.tolist(), rotation=lev.rotation.reshape(-1).tolist(),
+                          translation_m=lev.translation.tolist(), p_body_foot_m=lev.feet.tolist())
+
+
+class LevelingService:
+    def __init__(self, transport: Transport) -> None:
+        self.transport = transport
+        self.solved = 0
+        transport.serve(LEVELING, LevelingResult, self._handle)
+        transport.announce("leveling")
+
+    def _handle(self, req: LevelingRequest) -> LevelingResult:  # type: ignore[override]
+        out = solve(req)
+        self.solved += 1
+        return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="blindhex leveling", description=__doc__)
+    add_common_args(p)
+    add_zenoh_args(p)
+    a = p.parse_args(argv)
+    log = setup_logging("leveling", a.verbose)
+    robot = load_robot(a.robot)
+    stop = stop_on_signals()
+    transport = Transport(options_from_args(a), robot.name)
+    try:
+        svc = LevelingService(transport)
+        log.info("serving %s", LEVELING.key(robot.name))
+        while not stop.wait(1.0):
+            pass
+        log.info("stopping after %d solves, %d bad requests", svc.solved,
+                 sum(b.count for b in transport.rejected.values()))
+    finally:
+        transport.close()
+    return 0

@@ -1,0 +1,31 @@
+"""Process plumbing shared by the services: stop on SIGINT and SIGTERM, logging, the common flags."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+
+
+def stop_on_signals() -> threading.Event:
+    """An event set by SIGINT or SIGTERM: the run loop checks it and reaches its finally."""
+    ev = threading.Event()
+
+    def handler(signum, frame):  # noqa: ARG001
+        ev.set()
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+    return ev
+
+
+def setup_logging(service: str, verbose: bool = False) -> logging.Logger:
+    logging.basicConfig(stream=sys.stderr, level=logging.DEBUG if verbose else logging.INFO,
+                        format=f"%(asctime)s {service} %(levelname)s %(message)s", datefmt="%H:%M:%S")
+    return logging.getLogger(f"blindhex.{service}")
+
+
+def add_common_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robot", default="phantomx", help="robot name: robot/<name>.toml and the key prefix")
+    p.add_argument("-v", "--verbose", action="store_true")

@@ -1,0 +1,140 @@
+"""The servo bridge service: owns the servo bus, publishes what the servos report, applies
+commands that pass validation. Backend `sim` hosts the MuJoCo physics and also publishes
+ground truth on its own key.
+
+Clocks: --lockstep (default) advances the physics one control period only when the
+command answering the last state has arrived (deterministic, faster than real time);
+--realtime paces the physics to the wall clock and applies the latest command each period.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import threading
+import time
+
+from robot import Robot, load_robot
+from schemas import ServoCommand
+from schemas.topics import SERVO_COMMAND, SERVO_STATE, SIM_TRUTH
+from services.runloop import add_common_args, setup_logging, stop_on_signals
+from services.servo_bridge.bus import checked_command
+from services.servo_bridge.sim_backend import SimServoBus
+from services.transport import Transport, add_zenoh_args, options_from_args
+
+log = logging.getLogger("blindhex.servo_bridge")
+
+# In lockstep, a state not answered within this time is published again: a gait that
+# started late, or missed it, picks up from there.
+LOCKSTEP_REPEAT_S = 0.25
+
+
+class ServoBridgeService:
+    def __init__(self, transport: Transport, robot: Robot, bus: SimServoBus, period_s: float = 0.01) -> None:
+        self.transport = transport
+        self.robot = robot
+        self.bus = bus
+        self.period_s = period_s
+        self._cv = threading.Condition()
+        self._cmd: ServoCommand | None = None
+        self.applied = 0
+        self.missed_cycles = 0
+        self.cycles = 0
+        self.max_overrun_s = 0.0
+        # Validation runs in the subscriber: a malformed or out-of-limit command is
+        # counted and logged there and never reaches the bus.
+        transport.subscribe(SERVO_COMMAND, self._on_command, check=lambda c: checked_command(robot, c))
+        transport.announce("servo_bridge")
+
+    def _on_command(self, cmd: ServoCommand) -> None:  # type: ignore[override]
+        with self._cv:
+            self._cmd = cmd
+            self._cv.notify()
+
+    def _publish(self) -> int:
+        state = self.bus.read()
+        self.transport.publish(SIM_TRUTH, self.bus.world.truth())
+        self.transport.publish(SERVO_STATE, state)
+        return state.stamp_ns
+
+    def run_lockstep(self, stop: threading.Event) -> None:
+        stamp = self._publish()
+        last_sent = time.monotonic()
+        while not stop.is_set():
+            with self._cv:
+                if self._cmd is None or self._cmd.stamp_ns != stamp:
+                    self._cv.wait(0.05)
+                cmd = self._cmd if self._cmd is not None and self._cmd.stamp_ns == stamp else None
+            if cmd is None:
+                if time.monotonic() - last_sent > LOCKSTEP_REPEAT_S:
+                    self.transport.publish(SERVO_STATE, self.bus.read_last())
+                    last_sent = time.monotonic()
+                continue
+            self.bus.write(cmd)
+            self.applied += 1
+            self.bus.world.advance(self.period_s)
+            self.cycles += 1
+            stamp = self._publish()
+            last_sent = time.monotonic()
+
+    def run_realtime(self, stop: threading.Event) -> None:
+        next_t = time.monotonic()
+        applied_seq = -1
+        while not stop.is_set():
+            with self._cv:
+                cmd = self._cmd
+            if cmd is not None and cmd.seq != applied_seq:
+                self.bus.write(cmd)
+                applied_seq = cmd.seq
+                self.applied += 1
+            self.bus.world.advance(self.period_s)
+            self._publish()
+            self.cycles += 1
+            next_t += self.period_s
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                stop.wait(delay)
+            else:
+                self.max_overrun_s = max(self.max_overrun_s, -delay)
+                if -delay > self.period_s:  # a whole period late: that cycle was missed
+                    self.missed_cycles += 1
+                    next_t = time.monotonic()
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="blindhex servo-bridge", description=__doc__)
+    add_common_args(p)
+    p.add_argument("--backend", choices=("sim",), default="sim",
+                   help="sim: MuJoCo (the AX-12A backend on dynamixel-sdk is issue 5)")
+    p.add_argument("--terrain", default="flat", help="sim: terrain spec (flat, slope:DEG, stairs:RISE_CM, blocks:MAX_CM)")
+    p.add_argument("--seed", type=int, default=0, help="sim: readout-noise seed")
+    p.add_argument("--friction", type=float, default=None, help="sim: contact friction (default 0.5)")
+    clock = p.add_mutually_exclusive_group()
+    clock.add_argument("--lockstep", dest="realtime", action="store_false", default=False,
+                       help="advance only when the gait has answered (default)")
+    clock.add_argument("--realtime", dest="realtime", action="store_true", help="pace to the wall clock")
+    p.add_argument("--rate-hz", type=float, default=100.0, help="control rate (default 100)")
+    add_zenoh_args(p)
+    a = p.parse_args(argv)
+    log_ = setup_logging("servo_bridge", a.verbose)
+    if not 1.0 <= a.rate_hz <= 500.0:
+        raise ValueError(f"--rate-hz must be within 1..500, got {a.rate_hz:g}")
+    robot = load_robot(a.robot)
+    from services.sim.terrain import FRICTION, parse_terrain
+    from services.sim.world import SimWorld
+    world = SimWorld(robot, parse_terrain(a.terrain), seed=a.seed,
+                     friction=FRICTION if a.friction is None else a.friction)
+    stop = stop_on_signals()
+    transport = Transport(options_from_args(a), robot.name)
+    svc = ServoBridgeService(transport, robot, SimServoBus(world), 1.0 / a.rate_hz)
+    try:
+        log_.info("sim backend on %s, %s, %s", a.terrain, "real time" if a.realtime else "lockstep",
+                  SERVO_STATE.key(robot.name))
+        (svc.run_realtime if a.realtime else svc.run_lockstep)(stop)
+        log_.info("stopping after %d cycles (%d commands applied, %d bad, %d missed cycles, max overrun %.1f ms)",
+                  svc.cycles, svc.applied, sum(b.count for b in transport.rejected.values()),
+                  svc.missed_cycles, svc.max_overrun_s * 1e3)
+    finally:
+        svc.bus.close()
+        transport.close()
+    return 0

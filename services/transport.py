@@ -1,0 +1,234 @@
+"""The zenoh seam: the only module that imports zenoh.
+
+Sessions from command-line flags or a JSON5 file; typed publishers, subscribers, a
+queryable and queries over `schemas.topics`; liveliness tokens. Incoming payloads are
+decoded with validation: a bad one is counted and logged once per burst, never passed on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import msgspec
+import zenoh
+
+from schemas import DecodeError, decode, encode, schema_name
+from schemas.topics import Topic, alive_key
+
+log = logging.getLogger("blindhex.transport")
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+@dataclass(frozen=True)
+class ZenohOptions:
+    mode: str = "peer"
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    config_file: str | None = None
+    scouting: bool = True
+
+    def config(self) -> zenoh.Config:
+        if self.config_file:
+            try:
+                cfg = zenoh.Config.from_file(self.config_file)
+            except Exception as e:  # zenoh raises its own error type for a bad file
+                raise ValueError(f"zenoh config {self.config_file}: {e}") from None
+        else:
+            cfg = zenoh.Config()
+        if self.mode not in ("peer", "client", "router"):
+            raise ValueError(f"zenoh mode must be peer, client or router, got {self.mode!r}")
+        cfg.insert_json5("mode", json.dumps(self.mode))
+        if self.connect:
+            cfg.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        if self.listen:
+            cfg.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+        if not self.scouting:
+            cfg.insert_json5("scouting/multicast/enabled", "false")
+        return cfg
+
+    def as_args(self) -> list[str]:
+        """The same options as command-line flags (for child processes)."""
+        out = ["--zenoh-mode", self.mode]
+        for e in self.connect:
+            out += ["--zenoh-connect", e]
+        for e in self.listen:
+            out += ["--zenoh-listen", e]
+        if self.config_file:
+            out += ["--zenoh-config", self.config_file]
+        if not self.scouting:
+            out.append("--no-scouting")
+        return out
+
+
+def add_zenoh_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("zenoh")
+    g.add_argument("--zenoh-mode", choices=("peer", "client", "router"), default="peer")
+    g.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT",
+                   help="e.g. tcp/192.168.1.20:7447 (repeatable)")
+    g.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
+                   help="e.g. tcp/0.0.0.0:7447 (repeatable)")
+    g.add_argument("--zenoh-config", metavar="FILE", help="a zenoh JSON5 config file; flags override it")
+    g.add_argument("--no-scouting", action="store_true", help="disable multicast scouting")
+
+
+def options_from_args(a: argparse.Namespace) -> ZenohOptions:
+    return ZenohOptions(mode=a.zenoh_mode, connect=tuple(a.zenoh_connect), listen=tuple(a.zenoh_listen),
+                        config_file=a.zenoh_config, scouting=not a.no_scouting)
+
+
+class BurstLog:
+    """Counts rejected inputs; logs the first of a burst at once, then a summary when the
+    burst ends (no rejection for `quiet_s`) or every `quiet_s` while it lasts."""
+
+    def __init__(self, what: str, quiet_s: float = 5.0) -> None:
+        self.what = what
+        self.quiet_s = quiet_s
+        self.count = 0
+        self._pending = 0
+        self._last_log = -1e9
+        self._last_reason = ""
+        self._lock = threading.Lock()
+
+    def reject(self, reason: str) -> None:
+        now = time.monotonic()
+        with self._lock:
+            self.count += 1
+            self._last_reason = reason
+            if now - self._last_log >= self.quiet_s:
+                if self._pending:
+                    log.warning("%s: %d more rejected (last: %s)", self.what, self._pending, reason)
+                log.warning("%s: rejected: %s", self.what, reason)
+                self._pending = 0
+                self._last_log = now
+            else:
+                self._pending += 1
+
+    def flush(self) -> None:
+        with self._lock:
+            if self._pending:
+                log.warning("%s: %d more rejected (last: %s)", self.what, self._pending, self._last_reason)
+                self._pending = 0
+
+
+@dataclass
+class Received:
+    key: str
+    payload: bytes
+    encoding: str
+    t_wall: float = field(default_factory=time.monotonic)
+
+
+class Transport:
+    """One zenoh session for one service of one robot."""
+
+    def __init__(self, options: ZenohOptions, robot: str) -> None:
+        self.robot = robot
+        self.options = options
+        self.session = zenoh.open(options.config())
+        self._pubs: dict[str, zenoh.Publisher] = {}
+        self._keep: list[object] = []  # declared entities live as long as the session
+        self.rejected: dict[str, BurstLog] = {}
+
+    # ---- publish ----
+    def publish(self, topic: Topic, msg: msgspec.Struct) -> None:
+        if not isinstance(msg, topic.kind):
+            raise TypeError(f"{topic.suffix} carries {topic.kind.__name__}, not {type(msg).__name__}")
+        pub = self._pubs.get(topic.suffix)
+        if pub is None:
+            pub = self._pubs[topic.suffix] = self.session.declare_publisher(
+                topic.key(self.robot), encoding=zenoh.Encoding.APPLICATION_JSON.with_schema(schema_name(topic.kind)),
+                congestion_control=zenoh.CongestionControl.BLOCK)
+        pub.put(encode(msg))
+
+    # ---- subscribe ----
+    def _burst(self, what: str) -> BurstLog:
+        b = self.rejected.get(what)
+        if b is None:
+            b = self.rejected[what] = BurstLog(f"{self.robot}/{what}")
+        return b
+
+    def subscribe(self, topic: Topic, on_msg: Callable[[msgspec.Struct], None],
+                  check: Callable[[msgspec.Struct], None] | None = None) -> None:
+        """Deliver valid messages of the topic's type to on_msg (on zenoh's thread: store,
+        don't work). `check` may raise ValueError for semantic problems (wrong robot...)."""
+        burst = self._burst(topic.suffix)
+
+        def cb(sample: zenoh.Sample) -> None:
+            try:
+                msg = decode(topic.kind, sample.payload.to_bytes())
+                if getattr(msg, "robot", self.robot) != self.robot:
+                    raise ValueError(f"message for robot {msg.robot!r}, this is {self.robot!r}")  # type: ignore[attr-defined]
+                if check is not None:
+                    check(msg)
+            except (DecodeError, ValueError) as e:
+                burst.reject(str(e))
+                return
+            on_msg(msg)
+        self._keep.append(self.session.declare_subscriber(topic.key(self.robot), cb))
+
+    def subscribe_raw(self, key_expr: str, on_sample: Callable[[Received], None]) -> None:
+        """Every sample under key_expr, undecoded (for status, the logger)."""
+        def cb(sample: zenoh.Sample) -> None:
+            on_sample(Received(str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding)))
+        self._keep.append(self.session.declare_subscriber(key_expr, cb))
+
+    # ---- request/reply ----
+    def serve(self, topic: Topic, reply_kind: type[msgspec.Struct],
+              handler: Callable[[msgspec.Struct], msgspec.Struct]) -> None:
+        """A queryable: requests of topic.kind, answers of reply_kind; a bad request gets an
+        error reply naming what is wrong (and is counted)."""
+        burst = self._burst(topic.suffix)
+        enc = zenoh.Encoding.APPLICATION_JSON.with_schema(schema_name(reply_kind))
+
+        def cb(query: zenoh.Query) -> None:
+            try:
+                if query.payload is None:
+                    raise ValueError("query without a payload")
+                req = decode(topic.kind, query.payload.to_bytes())
+                if getattr(req, "robot", self.robot) != self.robot:
+                    raise ValueError(f"request for robot {req.robot!r}, this is {self.robot!r}")  # type: ignore[attr-defined]
+                reply = handler(req)
+            except (DecodeError, ValueError) as e:
+                burst.reject(str(e))
+                query.reply_err(str(e).encode(), encoding=zenoh.Encoding.TEXT_PLAIN)
+                return
+            query.reply(query.key_expr, encode(reply), encoding=enc)
+        self._keep.append(self.session.declare_queryable(topic.key(self.robot), cb))
+
+    def query(self, topic: Topic, request: msgspec.Struct, reply_kind: type[msgspec.Struct],
+              timeout_s: float) -> msgspec.Struct:
+        """Ask the topic's queryable. TimeoutError when nobody answers in time; ValueError
+        when the answer is an error or not a valid reply."""
+        replies = self.session.get(topic.key(self.robot), payload=encode(request), timeout=timeout_s,
+                                   encoding=zenoh.Encoding.APPLICATION_JSON.with_schema(schema_name(topic.kind)))
+        for r in replies:
+            if r.ok is not None:
+                return decode(reply_kind, r.ok.payload.to_bytes())
+            raise ValueError(f"{topic.suffix}: {r.err.payload.to_bytes().decode(errors='replace')}")
+        raise TimeoutError(f"{topic.suffix}: no reply within {timeout_s:g} s")
+
+    # ---- liveliness ----
+    def announce(self, service: str) -> None:
+        self._keep.append(self.session.liveliness().declare_token(alive_key(self.robot, service)))
+
+    def alive(self, timeout_s: float = 1.0) -> list[str]:
+        prefix = alive_key(self.robot, "")
+        out = []
+        for r in self.session.liveliness().get(alive_key(self.robot, "*"), timeout=timeout_s):
+            if r.ok is not None:
+                out.append(str(r.ok.key_expr).removeprefix(prefix))
+        return sorted(out)
+
+    def close(self) -> None:
+        for b in self.rejected.values():
+            b.flush()
+        self._keep.clear()
+        self._pubs.clear()
+        self.session.close()
