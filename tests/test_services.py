@@ -1,0 +1,259 @@
+"""Each service in isolation, as a real process over real zenoh on loopback: the test
+feeds scripted messages and asserts what the service publishes or answers; bad input on
+every subscribed key is rejected, counted and logged, and the service keeps running."""
+
+from __future__ import annotations
+
+import json
+import signal
+import threading
+
+import numpy as np
+import pytest
+
+from robot import ax12a, load_robot
+from robot.kinematics import ik
+from schemas import (GaitEvent, GaitStatus, LevelingRequest, LevelingResult, ServoCommand, ServoState,
+                     SimTruth, decode, encode)
+from schemas.topics import (GAIT_EVENTS, GAIT_STATUS, LEVELING, SERVO_COMMAND, SERVO_STATE, SIM_TRUTH)
+from services.leveling import level
+from services_helpers import free_endpoint, peer, start, stop, wait_for
+
+ROBOT = load_robot()
+STANCE_Q = ik(ROBOT, ROBOT.stance_feet()).reshape(-1)
+STANCE_TICKS = ax12a.angle_to_ticks(STANCE_Q, ROBOT.directions, ROBOT.zero_offsets_rad)
+
+
+def state_msg(stamp_ns: int, ticks=STANCE_TICKS, robot="phantomx") -> ServoState:
+    return ServoState(robot=robot, stamp_ns=stamp_ns, ids=ROBOT.servo_ids.tolist(),
+                      position_ticks=[int(t) for t in ticks], speed_raw=[0] * 18, load_raw=[0] * 18,
+                      voltage_dv=[111] * 18, temperature_c=[38] * 18, read_ns=[stamp_ns] * 18)
+
+
+def command_msg(stamp_ns: int, seq: int, ticks=STANCE_TICKS, robot="phantomx") -> ServoCommand:
+    return ServoCommand(robot=robot, stamp_ns=stamp_ns, seq=seq, ids=ROBOT.servo_ids.tolist(),
+                        goal_ticks=[int(t) for t in ticks], moving_speed=[0] * 18)
+
+
+def put_raw(t, topic, payload: bytes) -> None:
+    t.session.put(topic.key("phantomx"), payload)
+
+
+# ---------------------------------------------------------------- leveling
+@pytest.fixture
+def leveling():
+    ep = free_endpoint()
+    proc = start("leveling", endpoint=ep)
+    client = peer(ep)
+    wait_for(lambda: "leveling" in client.alive(0.3), what="the leveling service's liveliness token")
+    yield proc, client
+    client.close()
+    if proc.poll() is None:
+        proc.kill()
+
+
+def feet_request(feet, rid=1, robot="phantomx") -> LevelingRequest:
+    return LevelingRequest(robot=robot, stamp_ns=5, request_id=rid, p_body_foot_m=np.asarray(feet).tolist())
+
+
+def test_leveling_answers_with_the_solver(leveling):
+    _, client = leveling
+    feet = ROBOT.stance_feet()
+    feet[0, 2] += 0.03
+    res = client.query(LEVELING, feet_request(feet, 7), LevelingResult, 2.0)
+    ref = level(feet)
+    assert res.request_id == 7 and res.stamp_ns == 5
+    assert np.allclose(res.rotation, ref.rotation.reshape(-1)) and np.allclose(res.p_body_foot_m, ref.feet)
+
+
+@pytest.mark.parametrize("payload, message", [
+    (b"{nope", "malformed JSON"),
+    (b'{"robot":"phantomx","stamp_ns":1,"request_id":1,"p_body_foot_m":[[0,0,0]]}', "p_body_foot_m"),
+    (json.dumps({"robot": "phantomx", "stamp_ns": 1, "request_id": 1,
+                 "p_body_foot_m": [[0.1 * i, 0.0, -0.1] for i in range(6)]}).encode(), "collinear"),
+    (json.dumps({"robot": "phantomx", "stamp_ns": 1, "request_id": 1,
+                 "p_body_foot_m": [[0.0, 0.0, 1e999]] * 6}).encode(), "malformed JSON"),  # Infinity
+    (json.dumps({"robot": "phantomx", "stamp_ns": 1, "request_id": 1,
+                 "p_body_foot_m": [[0.0, 0.0, 1e300]] * 6}).encode(), "p_body_foot_m"),
+    (encode(LevelingRequest(robot="otherbot", stamp_ns=1, request_id=1,
+                            p_body_foot_m=ROBOT.stance_feet().tolist())), "robot 'otherbot'"),
+], ids=["malformed", "wrong-length", "collinear", "inf", "huge", "wrong-robot"])
+def test_leveling_bad_requests_get_an_error_and_it_keeps_serving(leveling, payload, message):
+    proc, client = leveling
+    replies = list(client.session.get(LEVELING.key("phantomx"), payload=payload, timeout=2.0))
+    assert len(replies) == 1 and replies[0].err is not None
+    assert message in replies[0].err.payload.to_bytes().decode()
+    good = client.query(LEVELING, feet_request(ROBOT.stance_feet(), 2), LevelingResult, 2.0)
+    assert good.request_id == 2 and proc.poll() is None
+    code, took, err = stop(proc, signal.SIGINT)
+    assert code == 0 and took < 2.0
+    assert "rejected" in err and message.split()[0] in err
+
+
+# ---------------------------------------------------------------- gait
+class Recorder:
+    def __init__(self, t, *topics):
+        self.msgs = {tp.suffix: [] for tp in topics}
+        self.cv = threading.Condition()
+        for tp in topics:
+            t.subscribe(tp, lambda m, s=tp.suffix: self._add(s, m))
+
+    def _add(self, suffix, m):
+        with self.cv:
+            self.msgs[suffix].append(m)
+            self.cv.notify_all()
+
+    def wait(self, suffix, pred, timeout_s=10.0):
+        with self.cv:
+            ok = self.cv.wait_for(lambda: any(pred(m) for m in self.msgs[suffix]), timeout_s)
+            assert ok, f"no matching {suffix} message; got {len(self.msgs[suffix])}"
+            return next(m for m in self.msgs[suffix] if pred(m))
+
+
+@pytest.fixture
+def gait():
+    ep = free_endpoint()
+    proc = start("gait", "--leveling-timeout", "0.2", endpoint=ep)
+    t = peer(ep)
+    wait_for(lambda: "gait" in t.alive(0.3), what="the gait's liveliness token")
+    rec = Recorder(t, SERVO_COMMAND, GAIT_STATUS, GAIT_EVENTS)
+    yield proc, t, rec
+    t.close()
+    if proc.poll() is None:
+        proc.kill()
+
+
+def test_gait_answers_each_state_with_a_command_of_the_same_stamp(gait):
+    proc, t, rec = gait
+    for k in range(5):
+        t.publish(SERVO_STATE, state_msg(k * 10_000_000))
+        cmd = rec.wait("servo/command", lambda m, k=k: m.stamp_ns == k * 10_000_000)
+        assert sorted(cmd.ids) == list(range(1, 19))
+    st = rec.wait("gait/status", lambda m: m.stamp_ns == 40_000_000)
+    assert st.phase == "stand" and st.gait == "adaptive"
+
+
+@pytest.mark.parametrize("payload, message", [
+    (b"not json", "malformed JSON"),
+    (json.dumps({**json.loads(encode(state_msg(1))), "position_ticks": [512] * 17}).encode(), "lengths differ"),
+    (json.dumps({**json.loads(encode(state_msg(1))), "position_ticks": [5000] * 18}).encode(), "position_ticks"),
+    (json.dumps({**json.loads(encode(state_msg(1))), "load_raw": ["x"] * 18}).encode(), "load_raw"),
+    (encode(state_msg(1, robot="otherbot")), "robot 'otherbot'"),
+], ids=["malformed", "lengths", "ticks-range", "types", "wrong-robot"])
+def test_gait_rejects_bad_servo_state(gait, payload, message):
+    proc, t, rec = gait
+    put_raw(t, SERVO_STATE, payload)
+    t.publish(SERVO_STATE, state_msg(20_000_000))  # a good one after the bad
+    rec.wait("servo/command", lambda m: m.stamp_ns == 20_000_000)
+    assert all(m.stamp_ns == 20_000_000 for m in rec.msgs["servo/command"])  # nothing from the bad one
+    code, took, err = stop(proc)
+    assert code == 0 and took < 2.0 and "rejected" in err and message.split()[0] in err
+
+
+def test_gait_leveling_timeout_is_safe_and_logged(gait):
+    """No leveling service: the gait reaches its first level phase (the scripted servo
+    reports zero speed, so the descending foot reads as held: a touchdown), waits 0.2 s,
+    reports leveling_failed, keeps every foot where it is and goes on with the next leg."""
+    proc, t, rec = gait
+    ticks = STANCE_TICKS.copy()
+    for k in range(400):
+        stamp = k * 10_000_000
+        t.publish(SERVO_STATE, state_msg(stamp, ticks))
+        cmd = rec.wait("servo/command", lambda m, s=stamp: m.stamp_ns == s)
+        ticks = np.array([cmd.goal_ticks[cmd.ids.index(int(i))] for i in ROBOT.servo_ids])
+        if any(e.kind == "leveling_failed" for e in rec.msgs["gait/events"]):
+            break
+    kinds = [e.kind for e in rec.msgs["gait/events"]]
+    assert kinds.index("leveling_failed") > 0 and kinds[0] in ("touchdown", "no_ground")
+    failed = next(e for e in rec.msgs["gait/events"] if e.kind == "leveling_failed")
+    assert "no reply" in failed.detail
+    held = ticks.copy()
+    for k in range(1, 40):  # the level phase holds every foot, then the next leg lifts
+        s = stamp + k * 10_000_000
+        t.publish(SERVO_STATE, state_msg(s, ticks))
+        cmd = rec.wait("servo/command", lambda m, s=s: m.stamp_ns == s)
+        ticks = np.array([cmd.goal_ticks[cmd.ids.index(int(i))] for i in ROBOT.servo_ids])
+        st = rec.wait("gait/status", lambda m, s=s: m.stamp_ns == s)
+        if st.phase == "level":
+            assert np.array_equal(ticks, held)  # no foot moves
+        else:
+            break
+    assert st.leg == "right_rear" and st.phase == "lift"  # on to the next leg
+    code, _, err = stop(proc)
+    assert code == 0 and "timed out" in err
+
+
+# ---------------------------------------------------------------- servo bridge
+@pytest.fixture
+def bridge():
+    ep = free_endpoint()
+    proc = start("servo-bridge", "--backend", "sim", "--terrain", "flat", endpoint=ep)
+    t = peer(ep)
+    rec = Recorder(t, SERVO_STATE, SIM_TRUTH)
+    wait_for(lambda: "servo_bridge" in t.alive(0.3), what="the bridge's liveliness token")
+    yield proc, t, rec
+    t.close()
+    if proc.poll() is None:
+        proc.kill()
+
+
+def test_bridge_lockstep_advances_one_period_per_command(bridge):
+    proc, t, rec = bridge
+    first = rec.wait("servo/state", lambda m: True)  # repeated until answered
+    assert first.stamp_ns == 0
+    for k in range(3):
+        t.publish(SERVO_COMMAND, command_msg(k * 10_000_000, k))
+        rec.wait("servo/state", lambda m, k=k: m.stamp_ns == (k + 1) * 10_000_000)
+    truth = rec.wait("sim/truth", lambda m: m.stamp_ns == 30_000_000)
+    assert abs(truth.p_world_body_m[2] - 0.11) < 0.01 and all(truth.foot_contact)
+    # Without a command for 30 ms, time does not move.
+    import time
+    time.sleep(0.4)
+    assert max(m.stamp_ns for m in rec.msgs["servo/state"]) == 30_000_000
+
+
+@pytest.mark.parametrize("bad, message", [
+    (lambda c: c.replace(b'"robot":"phantomx"', b'"robot":"otherbot"'), "robot 'otherbot'"),
+    (lambda c: c.replace(b'"ids":[1,', b'"ids":[99,'), "ids must name each"),
+    (lambda c: c.replace(b'"goal_ticks":[', b'"goal_ticks":[1023,', 1).replace(b'],"moving', b'],"moving'), "lengths differ"),
+    (lambda c: b"{]", "malformed JSON"),
+    (lambda c: c.replace(b'"seq":0', b'"seq":NaN'), "malformed JSON"),
+], ids=["wrong-robot", "unknown-id", "length", "malformed", "nan"])
+def test_bridge_rejects_bad_commands(bridge, bad, message):
+    proc, t, rec = bridge
+    rec.wait("servo/state", lambda m: True)
+    put_raw(t, SERVO_COMMAND, bad(encode(command_msg(0, 0))))
+    import time
+    time.sleep(0.3)
+    assert max(m.stamp_ns for m in rec.msgs["servo/state"]) == 0  # never applied
+    t.publish(SERVO_COMMAND, command_msg(0, 0))  # a good one goes through
+    rec.wait("servo/state", lambda m: m.stamp_ns == 10_000_000)
+    code, took, err = stop(proc)
+    assert code == 0 and took < 2.0 and "rejected" in err and message.split()[0] in err
+
+
+def test_bridge_rejects_goals_beyond_joint_limits(bridge):
+    proc, t, rec = bridge
+    rec.wait("servo/state", lambda m: True)
+    ticks = STANCE_TICKS.copy()
+    ticks[1] = 1023  # left_front_femur far past +1.6 rad
+    t.publish(SERVO_COMMAND, command_msg(0, 0, ticks))
+    import time
+    time.sleep(0.3)
+    assert max(m.stamp_ns for m in rec.msgs["servo/state"]) == 0
+    code, _, err = stop(proc)
+    assert code == 0 and "left_front_femur" in err and "outside its joint limits" in err
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize("service", ["servo-bridge", "gait", "leveling"])
+def test_every_service_stops_cleanly_within_2s(service, sig):
+    ep = free_endpoint()
+    proc = start(service, endpoint=ep)
+    t = peer(ep)
+    name = service.replace("-", "_")
+    wait_for(lambda: name in t.alive(0.3), what=f"{service} up")
+    code, took, err = stop(proc, sig)
+    t.close()
+    assert code == 0, err
+    assert took < 2.0

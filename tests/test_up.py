@@ -1,0 +1,92 @@
+"""`blindhex up`, `blindhex status` and `experiment --distributed`, as a user runs them."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import psutil
+import pytest
+
+from blindhex.distributed import run_distributed
+from blindhex.experiment import run_walk
+from services_helpers import free_endpoint, peer, wait_for
+
+
+def up(*extra: str, endpoint: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "blindhex.cli", "up", "--terrain", "flat", "--gait", "adaptive",
+                             "--lockstep", "--zenoh-listen", endpoint, *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ, PYTHONUNBUFFERED="1"))
+
+
+def test_up_publishes_to_any_peer_and_stops_on_sigterm():
+    ep = free_endpoint()
+    proc = up(endpoint=ep)
+    t = peer(ep)  # scouting off, explicit endpoint: what the interface promises
+    keys: dict[str, int] = {}
+    t.subscribe_raw("hexapod/phantomx/**", lambda r: keys.__setitem__(r.key, keys.get(r.key, 0) + 1))
+    try:
+        wait_for(lambda: {"servo_bridge", "gait", "leveling", "up"} <= set(t.alive(0.3)), 20, "all services alive")
+        wait_for(lambda: keys.get("hexapod/phantomx/servo/command", 0) > 50, 20, "commands flowing")
+        assert {"hexapod/phantomx/servo/state", "hexapod/phantomx/sim/truth",
+                "hexapod/phantomx/gait/status", "hexapod/phantomx/gait/feet"} <= set(keys)
+        st = subprocess.run([sys.executable, "-m", "blindhex.cli", "status", "--zenoh-connect", ep,
+                             "--no-scouting", "--duration", "1"], capture_output=True, text=True, timeout=30)
+        assert st.returncode == 0, st.stderr
+        for s in ("servo_bridge", "gait", "leveling", "up"):
+            assert f"  {s}" in st.stdout
+        assert "hexapod/phantomx/servo/state" in st.stdout and "ServoState" in st.stdout and "Hz" in st.stdout
+        children = psutil.Process(proc.pid).children()
+        assert len(children) == 3
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        code = proc.wait(10)
+        out, err = proc.communicate()
+    assert code == 0, err
+    assert "walked" in out and "adaptive" in out  # the live status line
+    assert "servo_bridge 0" in err and "gait 0" in err and "leveling 0" in err
+    assert not any(c.is_running() and c.status() != psutil.STATUS_ZOMBIE for c in children)
+    wait_for(lambda: t.alive(0.3) == [], 5, "liveliness tokens gone")
+    t.close()
+
+
+def test_up_stops_everything_when_a_child_dies():
+    ep = free_endpoint()
+    proc = up(endpoint=ep)
+    t = peer(ep)
+    try:
+        wait_for(lambda: {"servo_bridge", "gait", "leveling"} <= set(t.alive(0.3)), 20, "all services alive")
+        gait = next(c for c in psutil.Process(proc.pid).children() if "gait" in c.cmdline())
+        others = [c for c in psutil.Process(proc.pid).children() if c.pid != gait.pid]
+        gait.send_signal(signal.SIGKILL)
+        code = proc.wait(15)
+        _, err = proc.communicate()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        t.close()
+    assert code == 1
+    assert "gait exited with code -9; stopping everything" in err
+    assert all(not c.is_running() or c.status() == psutil.STATUS_ZOMBIE for c in others)
+
+
+def test_distributed_matches_in_process():
+    """Same seed, lockstep: the same walk, through three processes and a router."""
+    a, _ = run_walk("stairs:3", "adaptive", 0.25, seed=4)
+    b, _ = run_distributed("stairs:3", "adaptive", 0.25, seed=4)
+    assert a.success == b.success and a.touchdowns == b.touchdowns
+    assert abs(a.distance_m - b.distance_m) < 0.01
+    assert (a.sim_time_s, a.max_tilt_deg, a.min_support_legs) == (b.sim_time_s, b.max_tilt_deg, b.min_support_legs)
+
+
+def test_cli_distributed_json():
+    r = subprocess.run([sys.executable, "-m", "blindhex.cli", "experiment", "--terrain", "flat", "--gait", "regular",
+                        "--distance", "0.03", "--distributed", "--json"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out["success"] is True and out["gait"] == "regular"
