@@ -62,13 +62,17 @@ class ServiceSet:
     friction: float | None = None
     endpoints: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
     scouting: bool = False
+    config_file: str | None = None  # the router's zenoh JSON5 config (flags override it)
     log_dir: Path | None = None
     gait_args: tuple[str, ...] = ()
     children: list[Child] = field(default_factory=list)
     router: Transport | None = None
 
     def client_args(self) -> list[str]:
-        return ZenohOptions(mode="client", connect=self.endpoints[:1], scouting=False).as_args()
+        """Children connect to the router's first endpoint; one listening on every
+        interface (0.0.0.0 / [::]) is reached on loopback."""
+        ep = self.endpoints[0].replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]")
+        return ZenohOptions(mode="client", connect=(ep,), scouting=False).as_args()
 
     def plan(self) -> list[Child]:
         if self.log_dir is None:
@@ -85,8 +89,8 @@ class ServiceSet:
                 Child("servo_bridge", bridge, self.log_dir / "servo_bridge.log")]
 
     def open_router(self) -> Transport:
-        self.router = Transport(ZenohOptions(mode="router", listen=self.endpoints, scouting=self.scouting),
-                                self.robot)
+        self.router = Transport(ZenohOptions(mode="router", listen=self.endpoints, scouting=self.scouting,
+                                             config_file=self.config_file), self.robot)
         self.router.announce("up")
         return self.router
 

@@ -14,11 +14,24 @@ from services.transport import DEFAULT_ENDPOINT, Transport, options_from_args
 from schemas.topics import ROOT, TOPICS
 
 
+def config_listen(path: str) -> tuple[str, ...]:
+    """The listen endpoints a zenoh JSON5 config file sets (children connect to the first)."""
+    import json
+
+    from services.transport import ZenohOptions
+    cfg = ZenohOptions(mode="router", config_file=path).config()
+    eps = json.loads(cfg.get_json("listen/endpoints") or "[]")
+    if isinstance(eps, dict):  # per-mode form: {router: [...], peer: [...]}
+        eps = eps.get("router", [])
+    return tuple(eps)
+
+
 def cmd_up(a: argparse.Namespace) -> int:
     stop = stop_on_signals()
-    endpoints = tuple(a.zenoh_listen) or (DEFAULT_ENDPOINT,)
+    endpoints = tuple(a.zenoh_listen) or (config_listen(a.zenoh_config) if a.zenoh_config else ()) \
+        or (DEFAULT_ENDPOINT,)
     services = ServiceSet(robot=a.robot, terrain=a.terrain, gait=a.gait, realtime=a.realtime, seed=a.seed,
-                          endpoints=endpoints, scouting=not a.no_scouting,
+                          endpoints=endpoints, scouting=not a.no_scouting, config_file=a.zenoh_config,
                           log_dir=Path(a.log_dir) if a.log_dir else None)
     router = services.open_router()
     monitor = Monitor(router)

@@ -117,6 +117,43 @@ class BurstLog:
                 self._pending = 0
 
 
+class Closed(Exception):
+    """The inbox was closed (the service is stopping)."""
+
+
+class Inbox:
+    def __init__(self, session: zenoh.Session, sub: zenoh.Subscriber, topic: Topic, robot: str,
+                 burst: BurstLog, check: Callable[[msgspec.Struct], None] | None) -> None:
+        self._session, self._sub = session, sub
+        self.topic, self.robot, self.burst, self.check = topic, robot, burst, check
+        self.closed = False
+
+    def recv(self) -> msgspec.Struct:
+        """The next valid message (bad ones are counted, logged and skipped)."""
+        while True:
+            sample = self._sub.recv()
+            if self.closed:
+                raise Closed(self.topic.suffix)
+            try:
+                msg = decode(self.topic.kind, sample.payload.to_bytes())
+                if getattr(msg, "robot", self.robot) != self.robot:
+                    raise ValueError(f"message for robot {msg.robot!r}, this is {self.robot!r}")  # type: ignore[attr-defined]
+                if self.check is not None:
+                    self.check(msg)
+            except (DecodeError, ValueError) as e:
+                self.burst.reject(str(e))
+                continue
+            return msg
+
+    def close(self) -> None:
+        """Wake a waiting recv() (an empty sample that never leaves this session; the
+        subscriber cannot be undeclared while recv() holds it) and make it raise Closed."""
+        if not self.closed:
+            self.closed = True
+            self._session.put(self.topic.key(self.robot), b"",
+                              allowed_destination=zenoh.Locality.SESSION_LOCAL)
+
+
 @dataclass
 class Received:
     key: str
@@ -142,9 +179,13 @@ class Transport:
             raise TypeError(f"{topic.suffix} carries {topic.kind.__name__}, not {type(msg).__name__}")
         pub = self._pubs.get(topic.suffix)
         if pub is None:
+            # Periodic topics drop under congestion: a laptop whose link stalls must never
+            # block the robot (a lost lockstep message is repeated by the bridge). Events
+            # are rare and each one matters: they block.
+            cc = zenoh.CongestionControl.DROP if topic.rate_hz > 0 else zenoh.CongestionControl.BLOCK
             pub = self._pubs[topic.suffix] = self.session.declare_publisher(
                 topic.key(self.robot), encoding=zenoh.Encoding.APPLICATION_JSON.with_schema(schema_name(topic.kind)),
-                congestion_control=zenoh.CongestionControl.BLOCK)
+                congestion_control=cc)
         pub.put(encode(msg))
 
     # ---- subscribe ----
@@ -172,6 +213,16 @@ class Transport:
                 return
             on_msg(msg)
         self._keep.append(self.session.declare_subscriber(topic.key(self.robot), cb))
+
+    def inbox(self, topic: Topic, check: Callable[[msgspec.Struct], None] | None = None,
+              capacity: int = 64) -> "Inbox":
+        """Pull-style subscription: a FIFO that one worker thread drains with `recv()`,
+        which waits inside zenoh (no Python thread hand-off per message: the lowest
+        latency path). `close()` ends a waiting `recv()` with Closed."""
+        sub = self.session.declare_subscriber(topic.key(self.robot), zenoh.handlers.FifoChannel(capacity))
+        ib = Inbox(self.session, sub, topic, self.robot, self._burst(topic.suffix), check)
+        self._keep.append(ib)
+        return ib
 
     def subscribe_raw(self, key_expr: str, on_sample: Callable[[Received], None]) -> None:
         """Every sample under key_expr, undecoded (for status, the logger)."""
@@ -229,6 +280,9 @@ class Transport:
     def close(self) -> None:
         for b in self.rejected.values():
             b.flush()
+        for k in self._keep:
+            if isinstance(k, Inbox):
+                k.close()  # the owner joins its worker before closing the session
         self._keep.clear()
         self._pubs.clear()
         self.session.close()

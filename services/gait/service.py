@@ -19,7 +19,7 @@ from services.gait.planner import GaitBase
 from services.gait.regular import RegularGait
 from services.leveling.plane import Leveling
 from services.runloop import add_common_args, setup_logging, stop_on_signals
-from services.transport import Transport, add_zenoh_args, options_from_args
+from services.transport import Closed, Transport, add_zenoh_args, options_from_args
 
 log = logging.getLogger("blindhex.gait")
 
@@ -50,32 +50,43 @@ class RemoteLeveler:
 
 
 class GaitService:
+    """One worker thread takes servo states from the inbox and does all the work (tick,
+    leveling query, publishing); the main thread only waits for the stop signal."""
+
     def __init__(self, transport: Transport, gait: GaitBase) -> None:
         self.transport = transport
         self.gait = gait
-        self._latest: ServoState | None = None
-        self._cv = threading.Condition()
         self.last_stamp = -1
         self.last_command = None
         self.ticks = 0
-        transport.subscribe(SERVO_STATE, self._on_state)
+        self.error: BaseException | None = None
+        self.inbox = transport.inbox(SERVO_STATE)
         transport.announce("gait")
 
-    def _on_state(self, msg: ServoState) -> None:  # type: ignore[override]
-        with self._cv:
-            self._latest = msg
-            self._cv.notify()
+    def run(self, stop: threading.Event) -> None:
+        """Serve until stop is set (then the inbox closes and the worker ends)."""
+        worker = threading.Thread(target=self._work, name="gait-worker", daemon=True)
+        worker.start()
+        while not stop.wait(0.1):
+            if not worker.is_alive():
+                break
+        self.inbox.close()
+        worker.join(1.5)
+        if self.error is not None:
+            raise self.error
 
-    def wait_state(self, timeout_s: float) -> ServoState | None:
-        with self._cv:
-            if self._latest is None:
-                self._cv.wait(timeout_s)
-            msg, self._latest = self._latest, None
-            return msg
+    def _work(self) -> None:
+        try:
+            while True:
+                self.step(self.inbox.recv())
+        except Closed:
+            pass
+        except BaseException as e:  # surfaced by run(): the process ends non-zero
+            self.error = e
 
     def step(self, state: ServoState) -> None:
-        """One control tick for one servo state (status and events first, then the
-        command: whoever sees the bridge's next state has seen this tick's status)."""
+        """One control tick for one servo state: the command first (the bridge waits for
+        it), then events, status and feet."""
         if state.stamp_ns <= self.last_stamp:
             # The same state again (the lockstep bridge repeats it until answered).
             if self.last_command is not None and state.stamp_ns == self.last_stamp:
@@ -86,12 +97,12 @@ class GaitService:
         out = self.gait.tick(state)
         self.last_stamp = state.stamp_ns
         self.ticks += 1
+        self.transport.publish(SERVO_COMMAND, out.command)
+        self.last_command = out.command
         for e in out.events:
             self.transport.publish(GAIT_EVENTS, e)
         self.transport.publish(GAIT_STATUS, out.status)
         self.transport.publish(GAIT_FEET, out.feet)
-        self.transport.publish(SERVO_COMMAND, out.command)
-        self.last_command = out.command
 
 
 def build_gait(name: str, robot: Robot, cfg: GaitConfig, transport: Transport, timeout_s: float) -> GaitBase:
@@ -121,10 +132,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         svc = GaitService(transport, build_gait(a.gait, robot, cfg, transport, a.leveling_timeout))
         log.info("%s gait on %s", a.gait, SERVO_STATE.key(robot.name))
-        while not stop.is_set():
-            state = svc.wait_state(0.1)
-            if state is not None:
-                svc.step(state)
+        svc.run(stop)
         log.info("stopping after %d ticks", svc.ticks)
     finally:
         transport.close()

@@ -1,0 +1,180 @@
+"""Benchmarks of the distributed services: servo state -> gait -> servo command latency
+across processes beside a raw zenoh ping-pong over the same router, in the same run; the
+real-time mode's 100 Hz for 60 s; CPU use of each service.
+
+Also `python -m blindhex.bench_services echo ENDPOINT`: the ping-pong's echo process."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import psutil
+
+from blindhex.launch import ServiceSet, free_endpoint
+from robot import ax12a, load_robot
+from robot.kinematics import ik
+from schemas import ServoState
+from schemas.topics import SERVO_COMMAND, SERVO_STATE
+from schemas import decode, encode
+from services.gait import RegularGait
+from services.transport import Received, Transport, ZenohOptions
+
+PING, PONG = "bench/ping", "bench/pong"
+PACE_S = 0.005
+
+
+def echo(endpoint: str) -> None:
+    t = Transport(ZenohOptions(mode="client", connect=(endpoint,), scouting=False), "phantomx")
+    pub = t.session.declare_publisher(PONG)
+    t.subscribe_raw(PING, lambda r: pub.put(r.payload))
+    t.announce("bench_echo")
+    try:
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        t.close()
+
+
+def _states(robot, n: int) -> list[ServoState]:
+    ticks = ax12a.angle_to_ticks(ik(robot, robot.stance_feet()).reshape(-1), robot.directions,
+                                 robot.zero_offsets_rad).tolist()
+    return [ServoState(robot=robot.name, stamp_ns=k * 10_000_000, ids=robot.servo_ids.tolist(),
+                       position_ticks=ticks, speed_raw=[0] * 18, load_raw=[0] * 18, voltage_dv=[111] * 18,
+                       temperature_c=[38] * 18, read_ns=[k * 10_000_000] * 18) for k in range(n)]
+
+
+def latency(n: int = 2000) -> dict[str, float]:
+    robot = load_robot()
+    ep = free_endpoint()
+    router = Transport(ZenohOptions(mode="router", listen=(ep,), scouting=False), robot.name)
+    client = ZenohOptions(mode="client", connect=(ep,), scouting=False).as_args()
+    py = [sys.executable, "-m"]
+    gait = subprocess.Popen([*py, "blindhex.cli", "gait", "--gait", "regular", *client],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    echo_p = subprocess.Popen([*py, "blindhex.bench_services", "echo", ep],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 20
+        while not {"gait", "bench_echo"} <= set(router.alive(0.3)):
+            if time.monotonic() > deadline:
+                raise RuntimeError("gait or echo process did not come up")
+        got = threading.Event()
+        # Both paths raw on the bench's side (pre-encoded out, undecoded in): the
+        # difference between them is the gait service alone.
+        router.subscribe_raw(SERVO_COMMAND.key(robot.name), lambda r: got.set())
+        router.subscribe_raw(PONG, lambda r: got.set())
+        ping = router.session.declare_publisher(PING)
+        time.sleep(0.5)
+        states = _states(robot, n + 100)
+
+        def measure(send) -> np.ndarray:
+            """Round trips paced at PACE_S: at 100 Hz a state comes every 10 ms, so a
+            tick's trailing publishes (status, feet) never delay the next state."""
+            out = []
+            for k in range(n + 100):  # the first 100: warm-up
+                time.sleep(PACE_S)
+                got.clear()
+                t0 = time.perf_counter()
+                send(k)
+                if not got.wait(2.0):
+                    raise RuntimeError(f"no answer to message {k}")
+                if k >= 100:
+                    out.append(time.perf_counter() - t0)
+            return np.array(out)
+
+        payloads = [encode(st) for st in states]
+        state_pub = router.session.declare_publisher(SERVO_STATE.key(robot.name))
+        rtt = measure(lambda k: ping.put(payloads[0]))  # a servo-state-sized payload
+        loop = measure(lambda k: state_pub.put(payloads[k]))
+    finally:
+        for p in (gait, echo_p):
+            p.terminate()
+            p.wait(5)
+        router.close()
+    # The gait service's own compute per tick, in-process, on the same states: decode the
+    # state, tick, encode what it publishes (the same regular gait as above).
+    g = RegularGait(robot)
+    ticks = []
+    for s in states[:n]:
+        data = encode(s)
+        t0 = time.perf_counter()
+        out = g.tick(decode(ServoState, data))
+        for m in (out.command, out.status, out.feet, *out.events):
+            encode(m)
+        ticks.append(time.perf_counter() - t0)
+    compute = float(np.median(ticks))
+    p50_rtt, p50_loop = float(np.median(rtt)), float(np.median(loop))
+    return {"rtt_p50_ms": p50_rtt * 1e3, "rtt_p99_ms": float(np.percentile(rtt, 99)) * 1e3,
+            "loop_p50_ms": p50_loop * 1e3, "loop_p99_ms": float(np.percentile(loop, 99)) * 1e3,
+            "gait_compute_ms": compute * 1e3,
+            "target_ms": (1.5 * p50_rtt + compute) * 1e3, "n": n}
+
+
+def realtime(seconds: float = 60.0) -> dict[str, object]:
+    services = ServiceSet(terrain="flat", gait="adaptive", realtime=True, endpoints=(free_endpoint(),))
+    router = services.open_router()
+    states: list[int] = []
+    commands: list[int] = []
+    router.subscribe_raw(SERVO_STATE.key("phantomx"), lambda r: states.append(1))
+    router.subscribe_raw(SERVO_COMMAND.key("phantomx"), lambda r: commands.append(1))
+    services.start()
+    procs = {c.name: psutil.Process(c.proc.pid) for c in services.children}
+    try:
+        deadline = time.monotonic() + 20
+        while not {"servo_bridge", "gait", "leveling"} <= set(router.alive(0.3)):
+            if time.monotonic() > deadline:
+                raise RuntimeError("services did not come up")
+        time.sleep(2.0)  # settle
+        cpu0 = {k: p.cpu_times() for k, p in procs.items()}
+        n_s0, n_c0, t0 = len(states), len(commands), time.monotonic()
+        time.sleep(seconds)
+        cpu1 = {k: p.cpu_times() for k, p in procs.items()}
+        n_s1, n_c1, t1 = len(states), len(commands), time.monotonic()
+    finally:
+        services.stop()
+    log = (services.log_dir / "servo_bridge.log").read_text()
+    m = re.search(r"(\d+) missed cycles, max overrun ([\d.]+) ms", log)
+    wall = t1 - t0
+    cpu = {k: 100.0 * ((cpu1[k].user + cpu1[k].system) - (cpu0[k].user + cpu0[k].system)) / wall for k in procs}
+    return {"seconds": wall, "state_hz": (n_s1 - n_s0) / wall, "command_hz": (n_c1 - n_c0) / wall,
+            "missed_cycles": int(m.group(1)) if m else None, "max_overrun_ms": float(m.group(2)) if m else None,
+            "cpu_percent": cpu}
+
+
+def report(quick: bool = False) -> list[str]:
+    lat = latency(500 if quick else 2000)
+    print(f"latency: loop p50 {lat['loop_p50_ms']:.2f} ms p99 {lat['loop_p99_ms']:.2f} ms; "
+          f"raw ping-pong p50 {lat['rtt_p50_ms']:.2f} ms", flush=True)
+    rt = realtime(10.0 if quick else 60.0)
+    print(f"real time: {rt['state_hz']:.1f} Hz states, {rt['missed_cycles']} missed cycles", flush=True)
+    ok = "meets" if lat["loop_p50_ms"] <= lat["target_ms"] else "misses"
+    lines = ["", "## Distributed services over zenoh (router in the bench process, services as clients)", "",
+             f"State -> gait -> command round trip across processes, {lat['n']} samples one every "
+             f"{PACE_S * 1e3:g} ms, beside a raw zenoh ping-pong of a servo-state-sized payload through the "
+             "same router, same run:", "",
+             "| path | p50 | p99 |", "|---|---|---|",
+             f"| raw zenoh ping-pong (echo process) | {lat['rtt_p50_ms']:.3f} ms | {lat['rtt_p99_ms']:.3f} ms |",
+             f"| servo state -> gait service -> servo command | {lat['loop_p50_ms']:.3f} ms | {lat['loop_p99_ms']:.3f} ms |",
+             f"| the gait service's own compute per tick (decode, tick, encode; in-process) | {lat['gait_compute_ms']:.3f} ms | |", "",
+             f"Target p50 <= 1.5 x raw round trip + compute = {lat['target_ms']:.3f} ms: **{ok}**.", "",
+             f"Real-time mode (`blindhex up --realtime`), {rt['seconds']:.0f} s at 100 Hz:", "",
+             f"- servo states received {rt['state_hz']:.1f} Hz, commands {rt['command_hz']:.1f} Hz;",
+             f"- missed cycles: **{rt['missed_cycles']}** (a cycle is missed when the bridge falls a whole "
+             f"period behind); largest overrun {rt['max_overrun_ms']} ms;", "",
+             "| service | CPU (% of one core) at 100 Hz |", "|---|---|"]
+    lines += [f"| {k} | {v:.1f} % |" for k, v in rt["cpu_percent"].items()]
+    return lines
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 3 and sys.argv[1] == "echo":
+        echo(sys.argv[2])
+    else:
+        print("\n".join(report("--quick" in sys.argv)))

@@ -1,0 +1,94 @@
+"""Robot computer and laptop as two network namespaces joined by a veth pair: the robot
+side runs `blindhex up` (router, servo bridge, gait, leveling), the laptop side a zenoh
+client. Messages cross, the link is cut for 3 s, and the flow resumes with nothing
+restarted. Needs root and iproute2 (CI runs as root here); skipped otherwise."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import psutil
+import pytest
+
+HERE = Path(__file__).parent
+ROBOT_IP, LAPTOP_IP = "10.77.0.1", "10.77.0.2"  # addresses inside this test's own namespaces only
+
+
+def sh(*cmd: str) -> None:
+    subprocess.run(cmd, check=True, capture_output=True)
+
+
+def netns_available() -> bool:
+    if os.geteuid() != 0 or shutil.which("ip") is None:
+        return False
+    r = subprocess.run(["ip", "netns", "add", "bh_probe"], capture_output=True)
+    subprocess.run(["ip", "netns", "del", "bh_probe"], capture_output=True)
+    return r.returncode == 0
+
+
+pytestmark = pytest.mark.skipif(not netns_available(), reason="needs root and ip netns")
+
+
+@pytest.fixture
+def hosts():
+    tag = str(os.getpid())
+    robot, laptop = f"bh_robot_{tag}", f"bh_laptop_{tag}"
+    vr, vl = f"bhr{tag}"[:15], f"bhl{tag}"[:15]
+    sh("ip", "netns", "add", robot)
+    sh("ip", "netns", "add", laptop)
+    try:
+        sh("ip", "link", "add", vr, "type", "veth", "peer", "name", vl)
+        sh("ip", "link", "set", vr, "netns", robot)
+        sh("ip", "link", "set", vl, "netns", laptop)
+        for ns, dev, ip in ((robot, vr, ROBOT_IP), (laptop, vl, LAPTOP_IP)):
+            sh("ip", "-n", ns, "addr", "add", f"{ip}/30", "dev", dev)
+            sh("ip", "-n", ns, "link", "set", dev, "up")
+            sh("ip", "-n", ns, "link", "set", "lo", "up")
+        yield robot, laptop, vl
+    finally:
+        subprocess.run(["ip", "netns", "del", robot], capture_output=True)
+        subprocess.run(["ip", "netns", "del", laptop], capture_output=True)
+
+
+def test_messages_cross_survive_a_cut_link_and_resume(hosts):
+    robot, laptop, laptop_dev = hosts
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    endpoint = f"tcp/{ROBOT_IP}:7447"
+    up = subprocess.Popen(["ip", "netns", "exec", robot, sys.executable, "-m", "blindhex.cli", "up",
+                           "--terrain", "flat", "--realtime", "--zenoh-listen", endpoint, "--no-scouting"],
+                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+    listener = None
+    try:
+        time.sleep(2.0)  # services up on the robot side
+        listener = subprocess.Popen(["ip", "netns", "exec", laptop, sys.executable, str(HERE / "laptop_listener.py"),
+                                     endpoint, "10"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        assert json.loads(listener.stdout.readline())["ready"]
+        robot_pids = sorted(c.pid for c in psutil.Process(up.pid).children(recursive=True))
+        time.sleep(3.0)
+        sh("ip", "-n", laptop, "link", "set", laptop_dev, "down")   # cut at t ~ 3 s
+        time.sleep(3.0)
+        sh("ip", "-n", laptop, "link", "set", laptop_dev, "up")     # back at t ~ 6 s
+        out, err = listener.communicate(timeout=30)
+        buckets = json.loads(out.strip().splitlines()[-1])["buckets"]
+        assert listener.returncode == 0, err
+        assert sorted(c.pid for c in psutil.Process(up.pid).children(recursive=True)) == robot_pids
+        assert up.poll() is None  # nothing restarted, nothing died
+    finally:
+        if listener is not None and listener.poll() is None:
+            listener.kill()
+        up.send_signal(signal.SIGTERM)
+        code = up.wait(15)
+    before, during, after = buckets[2:11], buckets[14:23], buckets[30:39]
+    # 100 Hz servo states: ~25 per 0.25 s bucket before the cut; none while it is cut
+    # (bucket edges allowed); flowing again within ~1.5 s of the link coming back.
+    assert min(before) >= 15, buckets
+    assert max(during) == 0, buckets
+    assert min(after) >= 15, buckets
+    assert code == 0
