@@ -25,13 +25,23 @@ from services.gait import RegularGait
 from services.transport import Received, Transport, ZenohOptions
 
 PING, PONG = "bench/ping", "bench/pong"
+PING_WORKER = "bench/ping_worker"
 PACE_S = 0.005
 
 
 def echo(endpoint: str) -> None:
+    """Answer PING from zenoh's receive thread (the fastest a Python process can), and
+    PING_WORKER from a worker thread draining a FIFO (the gait service's structure)."""
+    import zenoh
     t = Transport(ZenohOptions(mode="client", connect=(endpoint,), scouting=False), "phantomx")
     pub = t.session.declare_publisher(PONG)
     t.subscribe_raw(PING, lambda r: pub.put(r.payload))
+    fifo = t.session.declare_subscriber(PING_WORKER, zenoh.handlers.FifoChannel(64))
+
+    def worker() -> None:
+        while True:
+            pub.put(fifo.recv().payload.to_bytes())
+    threading.Thread(target=worker, daemon=True).start()
     t.announce("bench_echo")
     try:
         while True:
@@ -71,6 +81,7 @@ def latency(n: int = 2000) -> dict[str, float]:
         router.subscribe_raw(SERVO_COMMAND.key(robot.name), lambda r: got.set())
         router.subscribe_raw(PONG, lambda r: got.set())
         ping = router.session.declare_publisher(PING)
+        ping_worker = router.session.declare_publisher(PING_WORKER)
         time.sleep(0.5)
         states = _states(robot, n + 100)
 
@@ -92,6 +103,7 @@ def latency(n: int = 2000) -> dict[str, float]:
         payloads = [encode(st) for st in states]
         state_pub = router.session.declare_publisher(SERVO_STATE.key(robot.name))
         rtt = measure(lambda k: ping.put(payloads[0]))  # a servo-state-sized payload
+        rtt_worker = measure(lambda k: ping_worker.put(payloads[0]))
         loop = measure(lambda k: state_pub.put(payloads[k]))
     finally:
         for p in (gait, echo_p):
@@ -99,21 +111,28 @@ def latency(n: int = 2000) -> dict[str, float]:
             p.wait(5)
         router.close()
     # The gait service's own compute per tick, in-process, on the same states: decode the
-    # state, tick, encode what it publishes (the same regular gait as above).
-    g = RegularGait(robot)
-    ticks = []
-    for s in states[:n]:
-        data = encode(s)
-        t0 = time.perf_counter()
-        out = g.tick(decode(ServoState, data))
-        for m in (out.command, out.status, out.feet, *out.events):
-            encode(m)
-        ticks.append(time.perf_counter() - t0)
-    compute = float(np.median(ticks))
+    # state, tick, encode what it publishes (the same regular gait as above), paced like
+    # the round trips (after 5 ms idle a tick runs on cold caches, as in the service).
+    def compute_ms(pace_s: float) -> float:
+        g = RegularGait(robot)
+        ticks = []
+        for s in states[:n]:
+            data = encode(s)
+            if pace_s:
+                time.sleep(pace_s)
+            t0 = time.perf_counter()
+            out = g.tick(decode(ServoState, data))
+            for m in (out.command, out.status, out.feet, *out.events):
+                encode(m)
+            ticks.append(time.perf_counter() - t0)
+        return float(np.median(ticks))
+    hot = compute_ms(0.0)
+    compute = compute_ms(PACE_S)
     p50_rtt, p50_loop = float(np.median(rtt)), float(np.median(loop))
     return {"rtt_p50_ms": p50_rtt * 1e3, "rtt_p99_ms": float(np.percentile(rtt, 99)) * 1e3,
+            "rttw_p50_ms": float(np.median(rtt_worker)) * 1e3, "rttw_p99_ms": float(np.percentile(rtt_worker, 99)) * 1e3,
             "loop_p50_ms": p50_loop * 1e3, "loop_p99_ms": float(np.percentile(loop, 99)) * 1e3,
-            "gait_compute_ms": compute * 1e3,
+            "gait_compute_ms": compute * 1e3, "gait_compute_hot_ms": hot * 1e3,
             "target_ms": (1.5 * p50_rtt + compute) * 1e3, "n": n}
 
 
@@ -160,9 +179,11 @@ def report(quick: bool = False) -> list[str]:
              f"{PACE_S * 1e3:g} ms, beside a raw zenoh ping-pong of a servo-state-sized payload through the "
              "same router, same run:", "",
              "| path | p50 | p99 |", "|---|---|---|",
-             f"| raw zenoh ping-pong (echo process) | {lat['rtt_p50_ms']:.3f} ms | {lat['rtt_p99_ms']:.3f} ms |",
+             f"| raw zenoh ping-pong (echo from zenoh's receive thread) | {lat['rtt_p50_ms']:.3f} ms | {lat['rtt_p99_ms']:.3f} ms |",
+             f"| raw zenoh ping-pong, echo from a worker thread draining a FIFO (the gait's structure) | {lat['rttw_p50_ms']:.3f} ms | {lat['rttw_p99_ms']:.3f} ms |",
              f"| servo state -> gait service -> servo command | {lat['loop_p50_ms']:.3f} ms | {lat['loop_p99_ms']:.3f} ms |",
-             f"| the gait service's own compute per tick (decode, tick, encode; in-process) | {lat['gait_compute_ms']:.3f} ms | |", "",
+             f"| the gait service's own compute per tick (decode, tick, encode; in-process, paced the same) | {lat['gait_compute_ms']:.3f} ms | |",
+             f"| the same compute back to back (hot caches) | {lat['gait_compute_hot_ms']:.3f} ms | |", "",
              f"Target p50 <= 1.5 x raw round trip + compute = {lat['target_ms']:.3f} ms: **{ok}**.", "",
              f"Real-time mode (`blindhex up --realtime`), {rt['seconds']:.0f} s at 100 Hz:", "",
              f"- servo states received {rt['state_hz']:.1f} Hz, commands {rt['command_hz']:.1f} Hz;",

@@ -18,13 +18,14 @@ class Topic:
     kind: type[msgspec.Struct]
     rate_hz: float  # nominal, at the 100 Hz control rate (0: on event)
     what: str
+    control_loop: bool = False  # on the servo state -> command path: latency matters
 
     def key(self, robot: str) -> str:
         return f"{ROOT}/{robot}/{self.suffix}"
 
 
-SERVO_STATE = Topic("servo/state", ServoState, 100.0, "registers 36..43 of all 18 servos, from the bridge")
-SERVO_COMMAND = Topic("servo/command", ServoCommand, 100.0, "goal position and moving speed, from the gait")
+SERVO_STATE = Topic("servo/state", ServoState, 100.0, "registers 36..43 of all 18 servos, from the bridge", True)
+SERVO_COMMAND = Topic("servo/command", ServoCommand, 100.0, "goal position and moving speed, from the gait", True)
 SIM_TRUTH = Topic("sim/truth", SimTruth, 100.0, "simulator ground truth (sim backend only; never read by the gait)")
 GAIT_STATUS = Topic("gait/status", GaitStatus, 100.0, "leg, phase, step and touchdown counts")
 GAIT_FEET = Topic("gait/feet", FootState, 100.0, "the gait's feet: measured, goal, contact")

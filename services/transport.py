@@ -182,10 +182,12 @@ class Transport:
             # Periodic topics drop under congestion: a laptop whose link stalls must never
             # block the robot (a lost lockstep message is repeated by the bridge). Events
             # are rare and each one matters: they block.
+            # The control loop's own topics go out `express` (not held for batching with
+            # whatever is published next): in the gait, status and feet follow the command.
             cc = zenoh.CongestionControl.DROP if topic.rate_hz > 0 else zenoh.CongestionControl.BLOCK
             pub = self._pubs[topic.suffix] = self.session.declare_publisher(
                 topic.key(self.robot), encoding=zenoh.Encoding.APPLICATION_JSON.with_schema(schema_name(topic.kind)),
-                congestion_control=cc)
+                congestion_control=cc, express=topic.control_loop)
         pub.put(encode(msg))
 
     # ---- subscribe ----
