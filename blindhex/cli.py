@@ -48,6 +48,10 @@ def cmd_experiment(a: argparse.Namespace) -> int:
                   direction_rad=math.radians(a.direction))
     progress = None if a.quiet else _progress_printer(f"{a.terrain} {a.gait}")
     friction = a.friction[0] if a.friction else FRICTION
+    if (a.record or a.view) and not a.distributed:
+        print("blindhex experiment: --record and --view need --distributed (the services over zenoh)",
+              file=sys.stderr)
+        return 2
     if a.distributed:
         if cfg != GaitConfig():
             print("blindhex experiment: --distributed runs the gait service's defaults; "
@@ -55,7 +59,7 @@ def cmd_experiment(a: argparse.Namespace) -> int:
             return 2
         from blindhex.distributed import run_distributed
         res, _ = run_distributed(a.terrain, a.gait, a.distance, a.seed, robot_name=a.robot,
-                                 friction=friction, progress=progress)
+                                 friction=friction, progress=progress, record=a.record, view=a.view)
     else:
         res, _ = run_walk(a.terrain, a.gait, a.distance, a.seed, robot_name=a.robot, cfg=cfg,
                           friction=friction, progress=progress)
@@ -75,17 +79,29 @@ def cmd_bench(a: argparse.Namespace) -> int:
 
 
 def cmd_demo(a: argparse.Namespace) -> int:
-    from blindhex.experiment import run_walk
+    """The services (servo bridge on the sim, gait, leveling) walk the robot over stairs
+    through zenoh, recorded to MCAP; then the recording becomes an .rrd and a figure."""
+    from blindhex.distributed import run_distributed
     from blindhex.suite import write_outputs
+    from services.logger.service import main as logger_main
     out = Path(a.out)
-    terrain = "stairs:3"
-    print(f"demo: adaptive gait over {terrain} (in-process lockstep sim)", file=sys.stderr)
-    runs = [run_walk(terrain, "adaptive", 1.0, 0, progress=_progress_printer(f"{terrain} adaptive"))]
-    table = write_outputs(runs, out, f"blindhex demo --out {a.out}")
-    res = runs[0][0]
+    mcap, rrd = out / "run.mcap", out / "run.rrd"
+    terrain = a.terrain
+    print(f"demo: servo-bridge (MuJoCo, {terrain}), gait (adaptive) and leveling as processes over zenoh, "
+          f"lockstep; recording every key", file=sys.stderr, flush=True)
+    res, trace = run_distributed(terrain, "adaptive", a.distance, 0, record=mcap,
+                                 progress=_progress_printer(f"{terrain} adaptive"))
+    print("demo: converting the recording for Rerun...", file=sys.stderr, flush=True)
+    logger_main(["view", str(mcap), "--save", str(rrd)])
+    table = write_outputs([(res, trace)], out, f"blindhex demo --out {a.out}")
     print(table)
-    print(f"\n{res.touchdowns} touchdowns, {res.distance_m:.2f} m in {res.sim_time_s:.0f} s sim "
-          f"({res.real_time_factor:.0f}x real time). Figure: {out / 'figure.png'}")
+    print(f"""
+{res.touchdowns} touchdowns, {res.distance_m:.2f} m in {res.sim_time_s:.0f} s sim ({res.wall_time_s:.0f} s wall).
+Files:
+  {mcap}    every zenoh message (open in Foxglove, or: blindhex logger replay {mcap})
+  {rrd}     the Rerun recording: rerun {rrd}
+            (headless: blindhex logger view {mcap} --web, then open http://localhost:9090)
+  {out / 'figure.png'}  progress, height and pitch against time""")
     return 0
 
 
@@ -110,6 +126,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     e.add_argument("--distributed", action="store_true",
                    help="run the walk through separate service processes over zenoh (lockstep)")
+    e.add_argument("--record", metavar="FILE.mcap", help="with --distributed: record every key into an MCAP file")
+    e.add_argument("--view", action="store_true", help="with --distributed: a live Rerun web viewer (port 9090)")
     e.add_argument("--suite", help="run a scenario table instead: paper | quick | friction")
     e.add_argument("--out", default="docs/results", help="suite output folder")
     e.add_argument("--jobs", type=int, default=None, help="suite worker processes (default: cores)")
@@ -138,6 +156,9 @@ def build_parser() -> argparse.ArgumentParser:
     clock.add_argument("--lockstep", dest="realtime", action="store_false", default=False)
     clock.add_argument("--realtime", dest="realtime", action="store_true")
     u.add_argument("--duration", type=float, default=0.0, help="wall seconds, then stop (0: until Ctrl-C)")
+    u.add_argument("--distance", type=float, default=0.0, help="stop once the body has walked this far (m, sim only)")
+    u.add_argument("--record", metavar="FILE.mcap", help="record every key into an MCAP file")
+    u.add_argument("--view", action="store_true", help="serve a live Rerun web viewer (port 9090)")
     u.add_argument("--log-dir", help="children's logs (default: a new temp folder)")
     u.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
                    help="router endpoint(s) (default tcp/127.0.0.1:7447)")
@@ -151,8 +172,10 @@ def build_parser() -> argparse.ArgumentParser:
     add_zenoh_args(st)
     st.set_defaults(func=lambda a: __import__("blindhex.services_cli", fromlist=["cmd_status"]).cmd_status(a))
 
-    d = sub.add_parser("demo", help="one adaptive walk over stairs, with its figure")
+    d = sub.add_parser("demo", help="the services walk the robot over stairs; MCAP, .rrd and a figure")
     d.add_argument("--out", default="out/demo")
+    d.add_argument("--terrain", default="stairs:3")
+    d.add_argument("--distance", type=float, default=1.0)
     d.set_defaults(func=cmd_demo)
     return p
 
@@ -161,6 +184,7 @@ SERVICES = {
     "servo-bridge": ("services.servo_bridge.service", "the servo bridge service (sim backend: MuJoCo)"),
     "gait": ("services.gait.service", "the gait service"),
     "leveling": ("services.leveling.service", "the leveling service (zenoh queryable)"),
+    "logger": ("services.logger.service", "record, replay, repair MCAP; view in Rerun"),
 }
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import queue
 import threading
 import time
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -30,7 +31,10 @@ def quat_to_matrix(q: list[float]) -> np.ndarray:
 def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int = 0,
                     robot_name: str = "phantomx", friction: float = FRICTION,
                     progress: Callable[[float, float], None] | None = None,
-                    endpoint: str | None = None) -> tuple[Result, Trace]:
+                    endpoint: str | None = None, record: str | Path | None = None,
+                    view: bool = False) -> tuple[Result, Trace]:
+    """The walk through separate processes. `record`: an MCAP of every key; `view`: a live
+    Rerun web viewer (port 9090) while it runs."""
     cfg = GaitConfig()
     scorer = Scorer(distance_m, cfg.stand_time_s)
     services = ServiceSet(robot=robot_name, terrain=terrain, gait=gait, realtime=False, seed=seed,
@@ -50,6 +54,15 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
         if e.kind == "no_ground":
             no_ground.append(e.stamp_ns)
 
+    recorder = live = None
+    if record is not None:
+        from services.logger.recorder import Recorder
+        recorder = Recorder(router, record, metadata={"terrain": terrain, "gait": gait, "seed": str(seed),
+                                                      "friction": str(friction), "mode": "lockstep"})
+    if view:
+        from services.logger.live import LiveView
+        live = LiveView(router, terrain)
+        print(f"rerun web viewer: {live.url}", file=__import__("sys").stderr, flush=True)
     router.subscribe(SIM_TRUTH, truths.put)
     router.subscribe(GAIT_STATUS, on_status)
     router.subscribe(GAIT_EVENTS, on_event)
@@ -84,7 +97,12 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
                 raise RuntimeError(f"no gait status for stamp {prev_stamp}")
             last = status[prev_stamp]
     finally:
-        services.stop()
+        services.stop(close_router=False)
+        if recorder is not None:
+            recorder.close()
+        if live is not None:
+            live.close()
+        router.close()
     res = scorer.result(terrain, gait, seed, friction, time.perf_counter() - wall0, last.touchdowns,
                         last.leg_steps, sum(1 for s in no_ground if s <= prev_stamp))
     return res, scorer.trace

@@ -106,8 +106,9 @@ class ServiceSet:
                 return c
         return None
 
-    def stop(self) -> dict[str, int | None]:
-        """SIGTERM every child, wait up to STOP_GRACE_S, SIGKILL what is left."""
+    def stop(self, close_router: bool = True) -> dict[str, int | None]:
+        """SIGTERM every child, wait up to STOP_GRACE_S, SIGKILL what is left; then close
+        the router (unless the caller still drains something through it)."""
         for c in self.children:
             if c.proc is not None and c.proc.poll() is None:
                 c.proc.send_signal(signal.SIGTERM)
@@ -123,7 +124,7 @@ class ServiceSet:
                 codes[c.name] = c.proc.wait()
             if c._log is not None:
                 c._log.close()
-        if self.router is not None:
+        if close_router and self.router is not None:
             self.router.close()
             self.router = None
         return codes

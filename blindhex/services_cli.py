@@ -35,6 +35,15 @@ def cmd_up(a: argparse.Namespace) -> int:
                           log_dir=Path(a.log_dir) if a.log_dir else None)
     router = services.open_router()
     monitor = Monitor(router)
+    recorder = live = None
+    if a.record:
+        from services.logger.recorder import Recorder
+        recorder = Recorder(router, a.record, metadata={"terrain": a.terrain, "gait": a.gait, "seed": str(a.seed),
+                                                        "mode": "realtime" if a.realtime else "lockstep"})
+    if a.view:
+        from services.logger.live import LiveView
+        live = LiveView(router, a.terrain)
+        print(f"up: rerun web viewer at {live.url}", file=sys.stderr, flush=True)
     services.start()
     print(f"up: router on {', '.join(endpoints)}; servo_bridge (sim, {a.terrain}, "
           f"{'real time' if a.realtime else 'lockstep'}), gait ({a.gait}), leveling; logs in {services.log_dir}",
@@ -55,8 +64,18 @@ def cmd_up(a: argparse.Namespace) -> int:
             print(("\r" + line.ljust(110)) if tty else line, end="" if tty else "\n", flush=True)
             if time.monotonic() >= t_end:
                 break
+            if a.distance and monitor.truth is not None and monitor.x0 is not None \
+                    and monitor.truth.p_world_body_m[0] - monitor.x0 >= a.distance:
+                print(f"{chr(10) if tty else ''}up: walked {a.distance:g} m", file=sys.stderr)
+                break
     finally:
-        codes = services.stop()
+        codes = services.stop(close_router=False)
+        if recorder is not None:
+            n = recorder.close()
+            print(f"up: recorded {n} messages into {a.record}", file=sys.stderr)
+        if live is not None:
+            live.close()
+        router.close()
         if tty:
             print()
         print(f"up: stopped ({', '.join(f'{k} {v}' for k, v in codes.items())})", file=sys.stderr)

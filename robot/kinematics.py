@@ -90,3 +90,18 @@ def ik(robot: Robot, p_body_foot: np.ndarray) -> np.ndarray:
 def reachability(robot: Robot, p_body_foot: np.ndarray) -> list[str | None]:
     """Per leg: None when reachable, else why not."""
     return ik_unchecked(robot, p_body_foot)[1]
+
+
+def leg_points(robot: Robot, q: np.ndarray) -> np.ndarray:
+    """(6, 4, 3): coxa joint, femur joint, knee, foot of every leg in the body frame (for
+    drawing the legs; the last point equals fk)."""
+    q = np.asarray(q, dtype=float).reshape(len(robot.legs), 3)
+    psi = robot.mount_yaws_rad + q[:, 0]
+    a, t = q[:, 1], q[:, 2]
+    radial = np.stack([np.cos(psi), np.sin(psi), np.zeros(len(psi))], 1)
+    up = np.array([0.0, 0.0, 1.0])
+    m = robot.mounts
+    hip = m + robot.coxa_m * radial
+    knee = hip + robot.femur_m * (np.cos(a)[:, None] * radial + np.sin(a)[:, None] * up)
+    foot = knee + robot.tibia_m * (np.sin(a + t)[:, None] * radial - np.cos(a + t)[:, None] * up)
+    return np.stack([m, hip, knee, foot], 1)

@@ -1,9 +1,10 @@
 """Message types, the wire codec and JSON Schemas."""
 
-from schemas.codec import DecodeError, decode, encode, json_schema, schema_name, type_by_name
+from schemas.codec import (DecodeError, decode, encode, json_schema, json_schema_bytes, schema_name,
+                           type_by_name)
 from schemas.messages import (MESSAGE_TYPES, FootState, GaitEvent, GaitStatus, LevelingRequest,
                               LevelingResult, ServoCommand, ServoState, SimTruth)
 
-__all__ = ["DecodeError", "decode", "encode", "json_schema", "schema_name", "type_by_name",
+__all__ = ["DecodeError", "decode", "encode", "json_schema", "json_schema_bytes", "schema_name", "type_by_name",
            "MESSAGE_TYPES", "FootState", "GaitEvent", "GaitStatus", "LevelingRequest",
            "LevelingResult", "ServoCommand", "ServoState", "SimTruth"]

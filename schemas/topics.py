@@ -32,8 +32,13 @@ GAIT_FEET = Topic("gait/feet", FootState, 100.0, "the gait's feet: measured, goa
 GAIT_EVENTS = Topic("gait/events", GaitEvent, 0.0, "touchdown, no_ground, leveled, leveling_failed, ...")
 LEVELING = Topic("leveling", LevelingRequest, 0.0, "queryable: LevelingRequest -> LevelingResult, once per step")
 LEVELING_REPLY = LevelingResult
+# Queries are invisible to subscribers: the leveling service publishes a copy of each
+# request it answered and of its reply, for the recorder and the viewer.
+LEVELING_REQUEST_LOG = Topic("leveling/request", LevelingRequest, 0.0, "copy of each leveling request answered")
+LEVELING_RESULT_LOG = Topic("leveling/result", LevelingResult, 0.0, "copy of each leveling reply")
 
-TOPICS = (SERVO_STATE, SERVO_COMMAND, SIM_TRUTH, GAIT_STATUS, GAIT_FEET, GAIT_EVENTS, LEVELING)
+TOPICS = (SERVO_STATE, SERVO_COMMAND, SIM_TRUTH, GAIT_STATUS, GAIT_FEET, GAIT_EVENTS, LEVELING,
+          LEVELING_REQUEST_LOG, LEVELING_RESULT_LOG)
 
 
 def alive_key(robot: str, service: str = "*") -> str:

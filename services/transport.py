@@ -67,6 +67,14 @@ class ZenohOptions:
         return out
 
 
+def key_matches(expr: str, key: str) -> bool:
+    """Does the zenoh key expression `expr` (e.g. hexapod/phantomx/servo/**) cover `key`?"""
+    try:
+        return zenoh.KeyExpr(expr).intersects(zenoh.KeyExpr(key))
+    except Exception as e:  # zenoh's own error for a malformed expression
+        raise ValueError(f"bad key expression {expr!r}: {e}") from None
+
+
 def add_zenoh_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("zenoh")
     g.add_argument("--zenoh-mode", choices=("peer", "client", "router"), default="peer")
@@ -190,6 +198,10 @@ class Transport:
                 congestion_control=cc, express=topic.control_loop)
         pub.put(encode(msg))
 
+    def put_raw(self, key: str, payload: bytes, encoding: str) -> None:
+        """Bytes as they are, e.g. replayed from a recording (encoding as recorded)."""
+        self.session.put(key, payload, encoding=zenoh.Encoding(encoding))
+
     # ---- subscribe ----
     def _burst(self, what: str) -> BurstLog:
         b = self.rejected.get(what)
@@ -254,6 +266,15 @@ class Transport:
                 return
             query.reply(query.key_expr, encode(reply), encoding=enc)
         self._keep.append(self.session.declare_queryable(topic.key(self.robot), cb))
+
+    def query_raw(self, key: str, payload: bytes, schema: str, timeout_s: float) -> bytes:
+        """A query with bytes as they are; the reply's bytes. TimeoutError, ValueError."""
+        enc = zenoh.Encoding.APPLICATION_JSON.with_schema(schema)
+        for r in self.session.get(key, payload=payload, timeout=timeout_s, encoding=enc):
+            if r.ok is not None:
+                return r.ok.payload.to_bytes()
+            raise ValueError(f"{key}: {r.err.payload.to_bytes().decode(errors='replace')}")
+        raise TimeoutError(f"{key}: no reply within {timeout_s:g} s")
 
     def query(self, topic: Topic, request: msgspec.Struct, reply_kind: type[msgspec.Struct],
               timeout_s: float) -> msgspec.Struct:

@@ -6,7 +6,7 @@ import argparse
 
 from robot import load_robot
 from schemas import LevelingRequest, LevelingResult
-from schemas.topics import LEVELING
+from schemas.topics import LEVELING, LEVELING_REQUEST_LOG, LEVELING_RESULT_LOG
 from services.leveling.plane import level
 from services.runloop import add_common_args, setup_logging, stop_on_signals
 from services.transport import Transport, add_zenoh_args, options_from_args
@@ -30,6 +30,8 @@ class LevelingService:
     def _handle(self, req: LevelingRequest) -> LevelingResult:  # type: ignore[override]
         out = solve(req)
         self.solved += 1
+        self.transport.publish(LEVELING_REQUEST_LOG, req)
+        self.transport.publish(LEVELING_RESULT_LOG, out)
         return out
 
 

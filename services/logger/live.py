@@ -1,0 +1,46 @@
+"""A live Rerun view of a running robot, on a thread of its own (the only one that logs)."""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from pathlib import Path
+
+from robot import load_robot
+from schemas.topics import ROOT
+from services.logger.rerun_view import RerunView, recording, serve_web
+from services.transport import Received, Transport
+
+
+class LiveView:
+    def __init__(self, transport: Transport, terrain: str | None = None, save: str | Path | None = None,
+                 web_port: int | None = 9090, connect: str | None = None) -> None:
+        self.rec = recording(save=save)
+        if connect:
+            self.rec.connect_grpc(connect)
+        self.url = serve_web(self.rec, web_port) if web_port else None
+        self.view = RerunView(load_robot(transport.robot), self.rec, terrain)
+        self._q: queue.SimpleQueue[Received] = queue.SimpleQueue()
+        self._stop = threading.Event()
+        transport.subscribe_raw(f"{ROOT}/{transport.robot}/**", self._q.put)
+        self._thread = threading.Thread(target=self._run, name="rerun-live", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        next_flush = time.monotonic()
+        while not self._stop.is_set() or not self._q.empty():
+            try:
+                r = self._q.get(timeout=0.05)
+                self.view.on(r.key, r.payload)
+            except queue.Empty:
+                pass
+            if time.monotonic() >= next_flush:
+                self.view.flush()
+                next_flush = time.monotonic() + 0.1
+        self.view.flush()
+        self.rec.flush()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(10)

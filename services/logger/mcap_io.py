@@ -1,0 +1,170 @@
+"""MCAP files of blindhex runs: the only module that imports mcap.
+
+One channel per zenoh key, named by the key; its schema is the message type's JSON Schema
+(schema encoding `jsonschema`), messages are the bytes exactly as received (message
+encoding `json`). Log time = receive time, publish time = the message's own stamp_ns,
+sequence numbers per channel. Small zstd chunks, so a recorder killed mid-run loses at
+most the chunk it was filling (`repair` recovers every completed chunk).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Iterator
+
+import msgspec
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Channel, Chunk, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.writer import CompressionType, Writer
+
+from schemas import json_schema_bytes, schema_name
+from schemas.topics import Topic
+
+# A chunk ends at this size, or after FLUSH_PERIOD_S, whichever comes first, and goes to
+# the OS at once: a recorder killed with SIGKILL loses at most the chunk in progress.
+CHUNK_BYTES = 128 * 1024
+FLUSH_PERIOD_S = 0.25
+METADATA_NAME = "blindhex"
+
+
+class _Stamp(msgspec.Struct):
+    stamp_ns: int = 0
+
+
+_stamp_decoder = msgspec.json.Decoder(_Stamp)
+
+
+def stamp_of(payload: bytes) -> int:
+    """The message's stamp_ns (0 when it has none or is not JSON)."""
+    try:
+        return max(0, _stamp_decoder.decode(payload).stamp_ns)
+    except (msgspec.DecodeError, msgspec.ValidationError):
+        return 0
+
+
+class McapRecorder:
+    """Writes messages to an MCAP file; one thread only (the recorder's writer thread)."""
+
+    def __init__(self, path: str | Path, metadata: dict[str, str], chunk_bytes: int = CHUNK_BYTES) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._f: IO[bytes] = self.path.open("wb")
+        self._w = Writer(self._f, chunk_size=chunk_bytes, compression=CompressionType.ZSTD)
+        self._w.start(profile="", library="blindhex")
+        self._w.add_metadata(METADATA_NAME, {k: str(v) for k, v in metadata.items()})
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._seq: dict[int, int] = {}
+        self.count = 0
+
+    def _channel(self, key: str, topic: Topic | None) -> int:
+        cid = self._channels.get(key)
+        if cid is None:
+            sid = 0  # a key with no blindhex type: no schema
+            if topic is not None:
+                name = schema_name(topic.kind)
+                sid = self._schemas.get(name) or self._w.register_schema(name, "jsonschema",
+                                                                          json_schema_bytes(topic.kind))
+                self._schemas[name] = sid
+            cid = self._channels[key] = self._w.register_channel(key, "json", sid)
+        return cid
+
+    def flush(self) -> None:
+        """End the chunk in progress and hand it to the OS (survives a killed process)."""
+        self._w.flush()
+
+    def write(self, key: str, topic: Topic | None, payload: bytes, log_time_ns: int) -> None:
+        cid = self._channel(key, topic)
+        seq = self._seq.get(cid, 0)
+        self._seq[cid] = seq + 1
+        self._w.add_message(cid, log_time=log_time_ns, data=payload, publish_time=stamp_of(payload), sequence=seq)
+        self.count += 1
+
+    def close(self) -> None:
+        self._w.finish()
+        self._f.flush()
+        os.fsync(self._f.fileno())
+        self._f.close()
+
+
+@dataclass(frozen=True)
+class Recorded:
+    key: str
+    schema: str
+    log_time_ns: int
+    publish_time_ns: int
+    sequence: int
+    data: bytes
+
+
+def read(path: str | Path, log_time_order: bool = False) -> Iterator[Recorded]:
+    """Every message, in file order: the recorder writes in receive order from one
+    thread, so that is log-time order already (log_time_order=True re-sorts, for files
+    from elsewhere, at several times the cost). A truncated file (a recorder that was
+    killed) raises ValueError naming `blindhex logger repair`."""
+    with Path(path).open("rb") as f:
+        try:
+            reader = make_reader(f)
+            for schema, channel, msg in reader.iter_messages(log_time_order=log_time_order):
+                yield Recorded(channel.topic, schema.name if schema else "", msg.log_time, msg.publish_time,
+                               msg.sequence, msg.data)
+        except (McapError, EOFError, ValueError, OSError) as e:
+            raise ValueError(f"{path}: not a complete MCAP file ({e}); "
+                             f"recover it with `blindhex logger repair {path}`") from None
+
+
+def metadata(path: str | Path) -> dict[str, str]:
+    with Path(path).open("rb") as f:
+        for m in make_reader(f).iter_metadata():
+            if m.name == METADATA_NAME:
+                return dict(m.metadata)
+    return {}
+
+
+def repair(src: str | Path, dst: str | Path) -> dict[str, int]:
+    """Recover every complete record of a truncated MCAP file (a linear scan, chunk by
+    chunk) into a new, valid file. Returns counts of what was kept."""
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    messages: list[Message] = []
+    meta: list[Metadata] = []
+    chunks = 0
+    with Path(src).open("rb") as f:
+        try:
+            for rec in StreamReader(f, emit_chunks=True).records:
+                if isinstance(rec, Chunk):
+                    inner = breakup_chunk(rec)  # raises on a damaged chunk: stop there
+                    chunks += 1
+                else:
+                    inner = [rec]
+                for r in inner:
+                    if isinstance(r, Schema):
+                        schemas[r.id] = r
+                    elif isinstance(r, Channel):
+                        channels[r.id] = r
+                    elif isinstance(r, Message):
+                        messages.append(r)
+                    elif isinstance(r, Metadata):
+                        meta.append(r)
+        except (McapError, EOFError, ValueError, OSError, Exception):  # the truncated tail
+            pass
+    with Path(dst).open("wb") as out:
+        w = Writer(out, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD)
+        w.start(profile="", library="blindhex repair")
+        for m in meta:
+            w.add_metadata(m.name, dict(m.metadata))
+        sid_map = {sid: w.register_schema(s.name, s.encoding, s.data) for sid, s in schemas.items()}
+        cid_map = {cid: w.register_channel(c.topic, c.message_encoding, sid_map.get(c.schema_id, 0), dict(c.metadata))
+                   for cid, c in channels.items()}
+        kept = 0
+        for m in messages:
+            if m.channel_id in cid_map:
+                w.add_message(cid_map[m.channel_id], log_time=m.log_time, data=m.data,
+                              publish_time=m.publish_time, sequence=m.sequence)
+                kept += 1
+        w.finish()
+    return {"messages": kept, "channels": len(cid_map), "chunks": chunks}

@@ -1,0 +1,295 @@
+"""Messages to Rerun archetypes: the only module that imports rerun.
+
+One small function per message type; `RerunView.on(key, payload)` dispatches. Entities:
+world/terrain, world/robot (true body pose, sim only), world/robot/legs, feet, support,
+plane, leveled, world/footholds; plots/...; events.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from robot import Robot, ax12a
+from robot.kinematics import leg_points
+from schemas import (FootState, GaitEvent, GaitStatus, LevelingRequest, LevelingResult, ServoCommand,
+                     ServoState, SimTruth, decode)
+from schemas.messages import Phase
+from schemas.topics import (GAIT_EVENTS, GAIT_FEET, GAIT_STATUS, LEVELING_REQUEST_LOG, LEVELING_RESULT_LOG,
+                            ROOT, SERVO_COMMAND, SERVO_STATE, SIM_TRUTH)
+from services.gait.config import TouchdownConfig
+
+PHASES: tuple[str, ...] = Phase.__args__  # type: ignore[attr-defined]
+# The 3D scene is drawn at this rate (plots keep every sample): plenty to watch, and it
+# keeps an offline conversion far faster than real time.
+SCENE_HZ = 30.0
+CONTACT = (60, 200, 80, 255)
+AIR = (240, 140, 40, 255)
+TIMELINE = "sim_time"
+
+
+def blueprint(robot: Robot) -> rrb.Blueprint:
+    legs = [leg.name for leg in robot.legs]
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(rrb.Spatial3DView(name="robot", origin="world"),
+                         rrb.TextLogView(name="events", origin="events"), row_shares=[3, 1]),
+            rrb.Vertical(
+                rrb.TimeSeriesView(name="pitch (deg)", origin="plots/pitch"),
+                rrb.TimeSeriesView(name="roll (deg)", origin="plots/roll"),
+                rrb.TimeSeriesView(name="height above plane (m)", origin="plots/height"),
+                rrb.TimeSeriesView(name="femur error (ticks)", origin="plots/femur_error",
+                                   contents=[f"plots/femur_error/{n}" for n in legs] + ["plots/femur_error/threshold"]),
+                rrb.TimeSeriesView(name="femur load", origin="plots/femur_load"),
+                rrb.TimeSeriesView(name="leg phase", origin="plots/phase")),
+            column_shares=[3, 2]),
+        collapse_panels=True)
+
+
+class Columns:
+    """Rows buffered per entity and sent with send_columns: one call per entity per
+    flush instead of one rr.log per message (which costs tens of microseconds)."""
+
+    def __init__(self, rec: rr.RecordingStream) -> None:
+        self.rec = rec
+        self.scalars: dict[str, tuple[list[float], list[float]]] = {}
+        self.points: dict[str, tuple[list[float], list[np.ndarray], list[list[tuple[int, int, int, int]]]]] = {}
+        self.strips: dict[str, tuple[list[float], list[list[np.ndarray]]]] = {}
+        self.poses: dict[str, tuple[list[float], list[list[float]], list[list[float]]]] = {}
+        self._last: dict[str, float] = {}
+
+    def due(self, path: str, t: float) -> bool:
+        """Is a scene row for path due at t (at SCENE_HZ)?"""
+        if t - self._last.get(path, -1e9) >= 1.0 / SCENE_HZ - 1e-9:
+            self._last[path] = t
+            return True
+        return False
+
+    def scalar(self, path: str, t: float, v: float) -> None:
+        ts, vs = self.scalars.setdefault(path, ([], []))
+        ts.append(t)
+        vs.append(v)
+
+    def point_set(self, path: str, t: float, pts: np.ndarray, colors: list) -> None:
+        ts, ps, cs = self.points.setdefault(path, ([], [], []))
+        ts.append(t)
+        ps.append(pts)
+        cs.append(colors)
+
+    def strip_set(self, path: str, t: float, strips: list[np.ndarray]) -> None:
+        ts, ss = self.strips.setdefault(path, ([], []))
+        ts.append(t)
+        ss.append(strips)
+
+    def pose(self, path: str, t: float, translation: list[float], quat_xyzw: list[float]) -> None:
+        ts, tr, qs = self.poses.setdefault(path, ([], [], []))
+        ts.append(t)
+        tr.append(translation)
+        qs.append(quat_xyzw)
+
+    def flush(self) -> None:
+        send = self.rec.send_columns
+
+        def index(ts: list[float]) -> list[rr.TimeColumn]:
+            return [rr.TimeColumn(TIMELINE, duration=np.asarray(ts, dtype=np.float64))]
+        for path, (ts, vs) in self.scalars.items():
+            if ts:
+                send(path, indexes=index(ts), columns=rr.Scalars.columns(scalars=np.asarray(vs)))
+        for path, (ts, ps, cs) in self.points.items():
+            if ts:
+                send(path, indexes=index(ts),
+                     columns=rr.Points3D.columns(positions=np.concatenate(ps), colors=[c for row in cs for c in row])
+                     .partition([len(p) for p in ps]))
+        for path, (ts, ss) in self.strips.items():
+            if ts:
+                send(path, indexes=index(ts),
+                     columns=rr.LineStrips3D.columns(strips=[x for row in ss for x in row]).partition([len(r) for r in ss]))
+        for path, (ts, tr, qs) in self.poses.items():
+            if ts:
+                send(path, indexes=index(ts),
+                     columns=rr.Transform3D.columns(translation=tr, quaternion=qs))
+        for d in (self.scalars, self.points, self.strips, self.poses):
+            for v in d.values():
+                for lst in v:
+                    lst.clear()
+
+
+class RerunView:
+    def __init__(self, robot: Robot, rec: rr.RecordingStream, terrain: str | None = None) -> None:
+        self.robot, self.rec = robot, rec
+        self.legs = [leg.name for leg in robot.legs]
+        self.ids = robot.servo_ids
+        self.present_ticks: np.ndarray | None = None
+        self.pose: tuple[np.ndarray, np.ndarray] | None = None  # true body pose (sim)
+        self.feet: np.ndarray | None = None
+        self.footholds: list[list[float]] = []
+        self.count = 0
+        self.cols = Columns(rec)
+        self.t = 0.0
+        rec.send_blueprint(blueprint(robot))
+        body = robot.body_size_m
+        rec.log("world/robot/body", rr.Boxes3D(half_sizes=[(body[0] / 2, body[1] / 2, body[2] / 2)],
+                                               colors=[(50, 90, 160, 255)], fill_mode="solid"), static=True)
+        rec.log("world/robot/legs", rr.LineStrips3D.from_fields(radii=0.006, colors=[(40, 40, 48)]), static=True)
+        rec.log("world/robot/support", rr.LineStrips3D.from_fields(radii=0.003, colors=[(60, 200, 80)]), static=True)
+        rec.log("world/robot/feet", rr.Points3D.from_fields(radii=0.012), static=True)
+        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        rec.log("plots/femur_error/threshold", rr.SeriesLines(colors=[(200, 0, 0)], names=["touchdown rise"]),
+                static=True)
+        if terrain:
+            self.log_terrain(terrain)
+        p = f"{ROOT}/{robot.name}/"
+        self._handlers = {p + SERVO_STATE.suffix: self.servo_state, p + SERVO_COMMAND.suffix: self.servo_command,
+                          p + SIM_TRUTH.suffix: self.truth, p + GAIT_FEET.suffix: self.foot_state,
+                          p + GAIT_STATUS.suffix: self.status, p + GAIT_EVENTS.suffix: self.event,
+                          p + LEVELING_RESULT_LOG.suffix: self.leveling,
+                          p + LEVELING_REQUEST_LOG.suffix: self.leveling_request}
+
+    def log_terrain(self, spec: str) -> None:
+        from services.sim.terrain import parse_terrain  # numpy only: no simulator
+        t = parse_terrain(spec)
+        if t.boxes:
+            quats = [(0.0, math.sin(b.pitch_rad / 2), 0.0, math.cos(b.pitch_rad / 2)) for b in t.boxes]
+            self.rec.log("world/terrain", rr.Boxes3D(centers=[b.center for b in t.boxes],
+                                                     half_sizes=[b.half for b in t.boxes], quaternions=quats,
+                                                     colors=[(184, 140, 92, 255)], fill_mode="solid"), static=True)
+        self.rec.log("world/floor", rr.Boxes3D(centers=[(1.0, 0.0, t.floor_z_m - 0.005)],
+                                               half_sizes=[(2.5, 1.0, 0.005)], colors=[(90, 100, 115, 255)],
+                                               fill_mode="solid"), static=True)
+
+    # ---- dispatch ----
+    def on(self, key: str, payload: bytes) -> None:
+        h = self._handlers.get(key)
+        if h is not None:
+            h(payload)
+            self.count += 1
+
+    def _time(self, stamp_ns: int) -> None:
+        """For the rare messages logged directly (events, leveling)."""
+        self.t = stamp_ns * 1e-9
+        self.rec.set_time(TIMELINE, duration=self.t)
+
+    def flush(self) -> None:
+        self.cols.flush()
+
+    # ---- one function per message type ----
+    def servo_state(self, payload: bytes) -> None:
+        m = decode(ServoState, payload)
+        t = m.stamp_ns * 1e-9
+        idx = self._order(m.ids)
+        ticks = np.asarray(m.position_ticks)[idx]
+        self.present_ticks = ticks
+        if self.cols.due("world/robot/legs", t):
+            q = ax12a.ticks_to_angle(ticks, self.robot.directions, self.robot.zero_offsets_rad)
+            self.cols.strip_set("world/robot/legs", t, list(leg_points(self.robot, q)))
+        load = ax12a.decode_load(np.asarray(m.load_raw)[idx]) * self.robot.directions
+        for k, name in enumerate(self.legs):
+            self.cols.scalar(f"plots/femur_load/{name}", t, float(load[3 * k + 1]))
+
+    def _order(self, ids: list[int]) -> np.ndarray:
+        key = tuple(ids)
+        if getattr(self, "_order_key", None) != key:
+            pos = {sid: i for i, sid in enumerate(ids)}
+            self._order_key, self._order_idx = key, np.array([pos[int(i)] for i in self.ids])
+        return self._order_idx
+
+    def servo_command(self, payload: bytes) -> None:
+        m = decode(ServoCommand, payload)
+        if self.present_ticks is None:
+            return
+        t = m.stamp_ns * 1e-9
+        g = np.asarray(m.goal_ticks)[self._order(m.ids)]
+        # femur error in the joint convention (+ = foot held above its goal)
+        err = (self.present_ticks - g) * self.robot.directions
+        for k, name in enumerate(self.legs):
+            self.cols.scalar(f"plots/femur_error/{name}", t, float(err[3 * k + 1]))
+        self.cols.scalar("plots/femur_error/threshold", t, TouchdownConfig().error_rise_ticks)
+
+    def truth(self, payload: bytes) -> None:
+        m = decode(SimTruth, payload)
+        t = m.stamp_ns * 1e-9
+        w, x, y, z = m.q_world_body
+        self.pose = (np.array(m.p_world_body_m), np.array([w, x, y, z]))
+        if self.cols.due("world/robot", t):
+            self.cols.pose("world/robot", t, m.p_world_body_m, [x, y, z, w])
+        r20 = 2 * (x * z - w * y)
+        r21, r22 = 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+        self.cols.scalar("plots/pitch/truth", t, -math.degrees(math.asin(max(-1.0, min(1.0, r20)))))
+        self.cols.scalar("plots/roll/truth", t, math.degrees(math.atan2(r21, r22)))
+        self.cols.scalar("plots/height/truth", t, m.p_world_body_m[2] - m.terrain_height_m)
+
+    def foot_state(self, payload: bytes) -> None:
+        m = decode(FootState, payload)
+        t = m.stamp_ns * 1e-9
+        feet = np.array(m.p_body_foot_m)
+        self.feet = feet
+        if not self.cols.due("world/robot/feet", t):
+            return
+        self.cols.point_set("world/robot/feet", t, feet, [CONTACT if c else AIR for c in m.contact])
+        on = feet[np.array(m.contact)]
+        if len(on) >= 3:
+            c = on[:, :2].mean(axis=0)
+            ring = on[np.argsort(np.arctan2(on[:, 1] - c[1], on[:, 0] - c[0]))]
+            self.cols.strip_set("world/robot/support", t, [np.vstack([ring, ring[:1]])])
+
+    def status(self, payload: bytes) -> None:
+        m = decode(GaitStatus, payload)
+        t = m.stamp_ns * 1e-9
+        self.cols.scalar("plots/phase/phase", t, float(PHASES.index(m.phase)))
+        self.cols.scalar("plots/phase/leg", t, float(self.legs.index(m.leg)))
+
+    def event(self, payload: bytes) -> None:
+        m = decode(GaitEvent, payload)
+        self._time(m.stamp_ns)
+        vals = " ".join(f"{k}={v:.4g}" for k, v in m.values.items())
+        level = rr.TextLogLevel.WARN if m.kind in ("no_ground", "leveling_failed", "unreachable", "bad_input") \
+            else rr.TextLogLevel.INFO
+        self.rec.log("events", rr.TextLog(f"{m.kind} {m.leg or ''} {m.detail} {vals}".strip(), level=level))
+        if m.kind == "touchdown" and m.leg is not None and self.feet is not None and self.pose is not None:
+            p, (w, x, y, z) = self.pose
+            rot = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+            self.footholds.append((p + rot @ self.feet[self.legs.index(m.leg)]).tolist())
+            self.rec.log("world/footholds", rr.Points3D(self.footholds, radii=0.008, colors=[(230, 60, 160)]))
+
+    def leveling_request(self, payload: bytes) -> None:
+        m = decode(LevelingRequest, payload)
+        self._time(m.stamp_ns)
+        self.rec.log("world/robot/frame_before", rr.Transform3D(translation=[0, 0, 0]))
+        self.rec.log("world/robot/frame_before", rr.TransformAxes3D(axis_length=0.08))
+
+    def leveling(self, payload: bytes) -> None:
+        m = decode(LevelingResult, payload)
+        self._time(m.stamp_ns)
+        a, b, c = m.plane
+        xs, ys = (-0.25, 0.25), (-0.22, 0.22)
+        quad = [[x, y, a * x + b * y + c] for x in xs for y in ys]
+        self.rec.log("world/robot/plane", rr.Mesh3D(vertex_positions=quad, triangle_indices=[[0, 1, 3], [0, 3, 2]],
+                                                    albedo_factor=(80, 160, 255, 90)))
+        rot = np.array(m.rotation).reshape(3, 3)
+        # eq. 1: the new body origin in the old body frame is R t, its axes R.
+        self.rec.log("world/robot/leveled", rr.Transform3D(translation=rot @ np.array(m.translation_m), mat3x3=rot))
+        self.rec.log("world/robot/leveled", rr.TransformAxes3D(axis_length=0.08))
+        self.rec.log("plots/pitch/estimate", rr.Scalars(math.degrees(math.atan(a))))
+        self.rec.log("plots/roll/estimate", rr.Scalars(math.degrees(math.atan(b))))
+        self.rec.log("plots/height/estimate", rr.Scalars(-c / math.sqrt(a * a + b * b + 1)))
+
+
+def recording(application: str = "blindhex", save: str | Path | None = None) -> rr.RecordingStream:
+    rec = rr.RecordingStream(application)
+    if save is not None:
+        Path(save).parent.mkdir(parents=True, exist_ok=True)
+        rec.save(str(save))
+    return rec
+
+
+def serve_web(rec: rr.RecordingStream, web_port: int = 9090, grpc_port: int = 9876) -> str:
+    """A gRPC server holding the recording, and the web viewer connected to it."""
+    url = rec.serve_grpc(grpc_port=grpc_port)
+    rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=url)
+    return f"http://localhost:{web_port}/?url={url}"

@@ -1,0 +1,160 @@
+"""`blindhex logger record|replay|view|repair`: MCAP recordings and the Rerun dashboard."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import queue
+import sys
+import time
+from pathlib import Path
+
+from robot import load_robot
+from schemas.topics import ROOT
+from services.logger.mcap_io import metadata, read, repair
+from services.logger.recorder import Recorder
+from services.logger.replay import replay
+from services.runloop import add_common_args, setup_logging, stop_on_signals
+from services.transport import Received, Transport, add_zenoh_args, key_matches, options_from_args
+
+log = logging.getLogger("blindhex.logger")
+
+
+def cmd_record(a: argparse.Namespace) -> int:
+    stop = stop_on_signals()
+    transport = Transport(options_from_args(a), a.robot)
+    meta = {k: v for k, v in (("terrain", a.terrain), ("gait", a.gait)) if v}
+    rec = Recorder(transport, a.file, a.keys, meta)
+    log.info("recording %s into %s", rec.keys, a.file)
+    try:
+        t_end = time.monotonic() + a.duration if a.duration > 0 else float("inf")
+        while not stop.wait(1.0) and time.monotonic() < t_end:
+            pass
+    finally:
+        transport.close()  # no more samples
+        n = rec.close()
+        log.info("wrote %d messages to %s", n, a.file)
+    return 0
+
+
+def cmd_replay(a: argparse.Namespace) -> int:
+    stop = stop_on_signals()
+    transport = Transport(options_from_args(a), a.robot)
+    try:
+        rep = replay(transport, a.file, a.speed, a.keys, stop, a.loop)
+        print(f"replayed {rep.published} messages, {rep.queries} leveling queries "
+              f"({rep.replies_matching} replies as recorded, {len(rep.replies_differing)} not)")
+        for d in rep.replies_differing[:10]:
+            print(f"  {d}")
+    finally:
+        transport.close()
+    return 0
+
+
+def cmd_repair(a: argparse.Namespace) -> int:
+    out = a.output or str(Path(a.file).with_suffix(".repaired.mcap"))
+    counts = repair(a.file, out)
+    print(f"{a.file}: recovered {counts['messages']} messages on {counts['channels']} channels "
+          f"from {counts['chunks']} complete chunks into {out}")
+    return 0
+
+
+def cmd_view(a: argparse.Namespace) -> int:
+    from services.logger.rerun_view import RerunView, recording, serve_web
+    robot = load_robot(a.robot)
+    rec = recording(save=a.save)
+    if a.connect:
+        rec.connect_grpc(a.connect)
+    if a.web:
+        print(f"web viewer: {serve_web(rec, a.web_port)}", file=sys.stderr, flush=True)
+    if a.file:
+        meta = metadata(a.file)
+        view = RerunView(robot, rec, a.terrain or meta.get("terrain"))
+        t0 = time.perf_counter()
+        first = last = None
+        for m in read(a.file):
+            if a.keys is None or key_matches(a.keys, m.key):
+                view.on(m.key, m.data)
+                first = m.log_time_ns if first is None else first
+                last = m.log_time_ns
+        view.flush()
+        rec.flush()
+        wall = time.perf_counter() - t0
+        span = (last - first) * 1e-9 if first is not None else 0.0
+        print(f"viewed {view.count} messages ({span:.1f} s of recording) in {wall:.1f} s"
+              + (f"; saved {a.save}" if a.save else ""), file=sys.stderr)
+        if a.web:
+            stop = stop_on_signals()
+            while not stop.wait(1.0):
+                pass
+        return 0
+    # Live: the zenoh callback queues; this thread alone logs to Rerun.
+    stop = stop_on_signals()
+    transport = Transport(options_from_args(a), robot.name)
+    q: queue.SimpleQueue[Received] = queue.SimpleQueue()
+    transport.subscribe_raw(a.keys or f"{ROOT}/{robot.name}/**", q.put)
+    transport.announce("viewer")
+    view = RerunView(robot, rec, a.terrain)
+    try:
+        t_end = time.monotonic() + a.duration if a.duration > 0 else float("inf")
+        next_flush = time.monotonic()
+        while not stop.is_set() and time.monotonic() < t_end:
+            try:
+                r = q.get(timeout=0.05)
+                view.on(r.key, r.payload)
+            except queue.Empty:
+                pass
+            if time.monotonic() >= next_flush:  # live: batches of ~0.1 s
+                view.flush()
+                next_flush = time.monotonic() + 0.1
+    finally:
+        transport.close()
+        view.flush()
+        rec.flush()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="blindhex logger", description=__doc__)
+    sub = p.add_subparsers(dest="what", required=True)
+
+    r = sub.add_parser("record", help="record every key under hexapod/<robot>/** into FILE.mcap")
+    r.add_argument("file")
+    r.add_argument("--keys", help="zenoh key expression (default hexapod/<robot>/**)")
+    r.add_argument("--terrain", help="noted in the file's metadata")
+    r.add_argument("--gait", help="noted in the file's metadata")
+    r.add_argument("--duration", type=float, default=0.0, help="seconds, then stop (0: until Ctrl-C)")
+    r.set_defaults(func=cmd_record)
+
+    rp = sub.add_parser("replay", help="republish a recording onto zenoh with its original timing")
+    rp.add_argument("file")
+    rp.add_argument("--speed", type=float, default=1.0, help="1 = as recorded, 0 = as fast as possible")
+    rp.add_argument("--loop", action="store_true")
+    rp.add_argument("--keys", help="zenoh key expression: only these keys")
+    rp.set_defaults(func=cmd_replay)
+
+    v = sub.add_parser("view", help="into Rerun: live from zenoh, or offline from FILE.mcap")
+    v.add_argument("file", nargs="?")
+    v.add_argument("--save", metavar="FILE.rrd", help="also write an .rrd file")
+    v.add_argument("--web", action="store_true", help="serve the Rerun web viewer (port --web-port)")
+    v.add_argument("--web-port", type=int, default=9090)
+    v.add_argument("--connect", metavar="URL", help="send to a running Rerun viewer (rerun+http://host:9876/proxy)")
+    v.add_argument("--terrain", help="terrain spec to draw (offline: taken from the recording)")
+    v.add_argument("--keys", help="zenoh key expression: only these keys")
+    v.add_argument("--duration", type=float, default=0.0, help="live: seconds, then stop (0: until Ctrl-C)")
+    v.set_defaults(func=cmd_view)
+
+    rep = sub.add_parser("repair", help="recover every complete chunk of a truncated recording")
+    rep.add_argument("file")
+    rep.add_argument("-o", "--output", help="default FILE.repaired.mcap")
+    rep.set_defaults(func=cmd_repair)
+
+    for sp in (r, rp, v):
+        add_common_args(sp)
+        add_zenoh_args(sp)
+    rep.add_argument("-v", "--verbose", action="store_true")
+    a = p.parse_args(argv)
+    setup_logging("logger", a.verbose)
+    if not hasattr(a, "robot"):
+        a.robot = "phantomx"
+    return a.func(a)

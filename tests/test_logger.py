@@ -1,0 +1,196 @@
+"""The logger: MCAP written and read back with the real mcap reader, byte for byte; a
+recorder killed mid-run recovered; replay timing; a replayed leveling request answered
+as recorded by a fresh leveling service; the Rerun recording's entities."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from schemas import GaitStatus, encode, schema_name
+from schemas.topics import GAIT_STATUS, TOPICS
+from services.logger.mcap_io import McapRecorder, read, repair
+from services.logger.recorder import Recorder
+from services.logger.replay import replay
+from services.transport import Transport, ZenohOptions
+from services_helpers import free_endpoint, peer, start, stop, wait_for
+from test_schemas import SAMPLES
+
+ENV = dict(os.environ, PYTHONUNBUFFERED="1", RERUN_ANALYTICS="false")
+PUBLISHED = [t for t in TOPICS if t.suffix != "leveling"]  # the queryable is not a sample stream
+
+
+def pair():
+    """Two real zenoh sessions on loopback: one listening, one connected to it."""
+    ep = free_endpoint()
+    return ep, Transport(ZenohOptions(mode="peer", listen=(ep,), scouting=False), "phantomx"), peer(ep)
+
+
+def test_every_message_type_recorded_byte_exact(tmp_path):
+    ep, pub, sub = pair()
+    path = tmp_path / "all.mcap"
+    rec = Recorder(sub, path, metadata={"terrain": "flat", "gait": "adaptive"})
+    time.sleep(0.5)
+    sent: dict[str, list[bytes]] = {}
+    for topic in PUBLISHED:
+        msg = SAMPLES[topic.kind.__name__]
+        for _ in range(3):
+            pub.publish(topic, msg)
+            sent.setdefault(topic.key("phantomx"), []).append(encode(msg))
+    wait_for(lambda: rec.received >= 3 * len(PUBLISHED), what="every message received")
+    sub.close()
+    assert rec.close() == 3 * len(PUBLISHED)
+    pub.close()
+    with path.open("rb") as f:  # the mcap package's own reader
+        reader = make_reader(f)
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}["blindhex"]
+        assert meta["robot"] == "phantomx" and meta["terrain"] == "flat" and meta["software_revision"]
+        got: dict[str, list[bytes]] = {}
+        for schema, channel, m in reader.iter_messages():
+            topic = next(t for t in PUBLISHED if t.key("phantomx") == channel.topic)
+            assert schema.name == schema_name(topic.kind) and schema.encoding == "jsonschema"
+            assert json.loads(schema.data)["title"] == schema.name
+            assert channel.message_encoding == "json"
+            assert m.publish_time == json.loads(m.data).get("stamp_ns", 0)
+            assert m.sequence == len(got.get(channel.topic, []))  # per-channel sequence
+            got.setdefault(channel.topic, []).append(m.data)
+    assert got == sent
+
+
+def test_killed_recorder_loses_at_most_the_last_second(tmp_path):
+    ep = free_endpoint()
+    path = tmp_path / "killed.mcap"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "blindhex.cli", "logger", "record", str(path), "--zenoh-listen", ep, "--no-scouting"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=ENV)
+    pub = peer(ep)
+    wait_for(lambda: "logger" in pub.alive(0.3), what="recorder up")
+    rate_hz, n = 500, 0
+    t_end = time.monotonic() + 3.0
+    base = SAMPLES["GaitStatus"]
+    while time.monotonic() < t_end:
+        pub.publish(GAIT_STATUS, GaitStatus(**{**{f: getattr(base, f) for f in base.__struct_fields__},
+                                              "stamp_ns": n, "leg_steps": n}))
+        n += 1
+        time.sleep(1.0 / rate_hz)
+    time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(5)
+    pub.close()
+    with pytest.raises(ValueError, match="repair"):
+        list(read(path))
+    fixed = tmp_path / "fixed.mcap"
+    counts = repair(path, fixed)
+    stamps = [json.loads(m.data)["leg_steps"] for m in read(fixed)]
+    assert stamps == list(range(len(stamps)))  # a complete prefix, in order, nothing garbled
+    sent_per_s = n / 3.0
+    assert len(stamps) >= n - sent_per_s, f"recovered {len(stamps)} of {n}"
+    assert counts["messages"] == len(stamps) and counts["chunks"] >= 1
+
+
+def make_recording(path, gaps_s):
+    rec = McapRecorder(path, {"robot": "phantomx"})
+    t = 1_000_000_000
+    base = SAMPLES["GaitStatus"]
+    for k, g in enumerate([0.0, *gaps_s]):
+        t += int(g * 1e9)
+        msg = GaitStatus(**{**{f: getattr(base, f) for f in base.__struct_fields__}, "stamp_ns": k})
+        rec.write(GAIT_STATUS.key("phantomx"), GAIT_STATUS, encode(msg), t)
+    rec.close()
+
+
+@pytest.mark.parametrize("speed", [1.0, 2.0])
+def test_replay_keeps_the_original_timing(tmp_path, speed):
+    gaps = [0.05, 0.02, 0.1, 0.03, 0.05] * 4
+    path = tmp_path / "timed.mcap"
+    make_recording(path, gaps)
+    ep, pub, sub = pair()
+    arrivals: list[float] = []
+    sub.subscribe_raw(GAIT_STATUS.key("phantomx"), lambda r: arrivals.append(time.monotonic()))
+    time.sleep(0.5)
+    rep = replay(pub, path, speed=speed)
+    wait_for(lambda: len(arrivals) == len(gaps) + 1, what="all replayed")
+    got = np.diff(arrivals)
+    want = np.array(gaps) / speed
+    assert rep.published == len(gaps) + 1
+    assert np.abs(got - want).max() < 0.008, np.round(got - want, 4)
+    pub.close()
+    sub.close()
+
+
+def test_replay_as_fast_as_possible(tmp_path):
+    path = tmp_path / "fast.mcap"
+    make_recording(path, [0.5] * 10)  # 5 s as recorded
+    ep, pub, sub = pair()
+    t0 = time.monotonic()
+    rep = replay(pub, path, speed=0.0)
+    assert time.monotonic() - t0 < 0.5 and rep.published == 11
+    pub.close()
+    sub.close()
+
+
+@pytest.fixture(scope="module")
+def walk_recording(tmp_path_factory):
+    """A short distributed walk recorded through the CLI (the interface that must hold)."""
+    path = tmp_path_factory.mktemp("walk") / "walk.mcap"
+    r = subprocess.run([sys.executable, "-m", "blindhex.cli", "experiment", "--terrain", "stairs:3", "--gait",
+                        "adaptive", "--distance", "0.05", "--distributed", "--record", str(path), "--json"],
+                       capture_output=True, text=True, timeout=180, env=ENV)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout.strip().splitlines()[-1])["success"] is True
+    return path
+
+
+def test_distributed_record_holds_every_key(walk_recording):
+    keys = {m.key for m in read(walk_recording)}
+    assert {f"hexapod/phantomx/{t.suffix}" for t in PUBLISHED} <= keys
+
+
+def test_replayed_leveling_requests_get_the_recorded_replies(walk_recording):
+    ep = free_endpoint()
+    lev = start("leveling", endpoint=ep)  # a fresh leveling service
+    t = peer(ep)
+    try:
+        wait_for(lambda: "leveling" in t.alive(0.3), what="leveling up")
+        rep = replay(t, walk_recording, speed=0.0, keys="hexapod/phantomx/leveling/**")
+    finally:
+        t.close()
+        stop(lev)
+    assert rep.queries >= 3
+    assert rep.replies_matching == rep.queries, rep.replies_differing
+
+
+def rrd_stats(path) -> dict[str, int]:
+    r = subprocess.run([os.path.join(os.path.dirname(sys.executable), "rerun"), "rrd", "stats", str(path)],
+                       capture_output=True, text=True, timeout=60, env=ENV)
+    assert r.returncode == 0, r.stderr
+    section = r.stdout.split("Num chunks per entity")[1].split("\n\n")[0]
+    return {m.group(1): int(m.group(2)) for m in re.finditer(r"^(/\S+): (\d+)", section, re.M)}
+
+
+def test_rerun_recording_holds_the_dashboard(walk_recording, tmp_path):
+    rrd = tmp_path / "walk.rrd"
+    r = subprocess.run([sys.executable, "-m", "blindhex.cli", "logger", "view", str(walk_recording), "--save", str(rrd)],
+                       capture_output=True, text=True, timeout=120, env=ENV)
+    assert r.returncode == 0, r.stderr
+    v = subprocess.run([os.path.join(os.path.dirname(sys.executable), "rerun"), "rrd", "verify", str(rrd)],
+                       capture_output=True, text=True, timeout=60, env=ENV)
+    assert v.returncode == 0, v.stdout + v.stderr
+    entities = rrd_stats(rrd)
+    for e in ("/world/terrain", "/world/floor", "/world/robot", "/world/robot/body", "/world/robot/legs",
+              "/world/robot/feet", "/world/robot/support", "/world/robot/plane", "/world/robot/leveled",
+              "/world/footholds", "/plots/pitch/truth", "/plots/pitch/estimate", "/plots/height/truth",
+              "/plots/femur_error/left_front", "/plots/femur_error/threshold", "/plots/femur_load/right_middle",
+              "/plots/phase/phase", "/events"):
+        assert e in entities, f"{e} missing from {sorted(entities)}"
+    assert sum(1 for m in read(walk_recording) if m.key.endswith("servo/state")) > 300
