@@ -198,12 +198,18 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as e:
             print(f"blindhex {argv[0]}: error: {e}", file=sys.stderr)
             return 2
+        except (ConnectionError, RuntimeError) as e:
+            print(f"blindhex {argv[0]}: {e}", file=sys.stderr)
+            return 1
     a = build_parser().parse_args(argv)
     try:
         return a.func(a)
     except ValueError as e:
         print(f"blindhex {a.command}: error: {e}", file=sys.stderr)
         return 2
+    except (ConnectionError, RuntimeError) as e:
+        print(f"blindhex {a.command}: {e}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -4,6 +4,7 @@ scored by the same Scorer from the bridge's ground-truth messages."""
 from __future__ import annotations
 
 import queue
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -18,7 +19,7 @@ from schemas.topics import GAIT_EVENTS, GAIT_STATUS, SIM_TRUTH
 from services.gait import GaitConfig
 from services.sim.terrain import FRICTION
 
-NO_MESSAGE_S = 30.0  # lockstep never pauses this long unless a service is gone
+NO_MESSAGE_S = 30.0  # lockstep never pauses this long unless a service is stuck
 
 
 def quat_to_matrix(q: list[float]) -> np.ndarray:
@@ -37,8 +38,9 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
     Rerun web viewer (port 9090) while it runs."""
     cfg = GaitConfig()
     scorer = Scorer(distance_m, cfg.stand_time_s)
+    logs = tempfile.TemporaryDirectory(prefix="blindhex-")
     services = ServiceSet(robot=robot_name, terrain=terrain, gait=gait, realtime=False, seed=seed,
-                          friction=friction, endpoints=(endpoint or free_endpoint(),))
+                          friction=friction, endpoints=(endpoint or free_endpoint(),), log_dir=Path(logs.name))
     router = services.open_router()
     truths: queue.Queue[SimTruth] = queue.Queue()
     status: dict[int, GaitStatus] = {}
@@ -71,12 +73,18 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
     try:
         prev_stamp = None
         while True:
-            try:
-                truth = truths.get(timeout=NO_MESSAGE_S)
-            except queue.Empty:
-                dead = services.dead()
-                raise RuntimeError(f"no ground truth for {NO_MESSAGE_S:g} s"
-                                   + (f": {dead.name} died:\n{dead.tail()}" if dead else "")) from None
+            waited = 0.0
+            while True:
+                try:
+                    truth = truths.get(timeout=1.0)
+                    break
+                except queue.Empty:
+                    waited += 1.0
+                    dead = services.dead()
+                    if dead is not None:
+                        raise RuntimeError(f"{dead.name} exited with code {dead.proc.returncode}:\n{dead.tail()}")
+                    if waited >= NO_MESSAGE_S:
+                        raise RuntimeError(f"no ground truth for {NO_MESSAGE_S:g} s (logs in {services.log_dir})")
             t = truth.stamp_ns * 1e-9
             p = np.array(truth.p_world_body_m)
             if scorer.x0 is None:
@@ -103,6 +111,7 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
         if live is not None:
             live.close()
         router.close()
+        logs.cleanup()
     res = scorer.result(terrain, gait, seed, friction, time.perf_counter() - wall0, last.touchdowns,
                         last.leg_steps, sum(1 for s in no_ground if s <= prev_stamp))
     return res, scorer.trace

@@ -78,7 +78,7 @@ def make_gait(name: str, robot, cfg: GaitConfig) -> GaitBase:
 def tilt_pitch_roll_deg(rot: np.ndarray) -> tuple[float, float, float]:
     tilt = math.degrees(math.acos(max(-1.0, min(1.0, rot[2, 2]))))
     pitch = math.degrees(math.asin(max(-1.0, min(1.0, rot[2, 0]))))   # nose up +
-    roll = math.degrees(math.atan2(-rot[2, 1], rot[2, 2]))           # left side up +
+    roll = math.degrees(math.atan2(rot[2, 1], rot[2, 2]))            # left side up +
     return tilt, pitch, roll
 
 

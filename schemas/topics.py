@@ -31,7 +31,6 @@ GAIT_STATUS = Topic("gait/status", GaitStatus, 100.0, "leg, phase, step and touc
 GAIT_FEET = Topic("gait/feet", FootState, 100.0, "the gait's feet: measured, goal, contact")
 GAIT_EVENTS = Topic("gait/events", GaitEvent, 0.0, "touchdown, no_ground, leveled, leveling_failed, ...")
 LEVELING = Topic("leveling", LevelingRequest, 0.0, "queryable: LevelingRequest -> LevelingResult, once per step")
-LEVELING_REPLY = LevelingResult
 # Queries are invisible to subscribers: the leveling service publishes a copy of each
 # request it answered and of its reply, for the recorder and the viewer.
 LEVELING_REQUEST_LOG = Topic("leveling/request", LevelingRequest, 0.0, "copy of each leveling request answered")

@@ -28,7 +28,7 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
 @dataclass(frozen=True)
 class ZenohOptions:
-    mode: str = "peer"
+    mode: str | None = None  # None: the config file's mode, else peer
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
     config_file: str | None = None
@@ -42,9 +42,10 @@ class ZenohOptions:
                 raise ValueError(f"zenoh config {self.config_file}: {e}") from None
         else:
             cfg = zenoh.Config()
-        if self.mode not in ("peer", "client", "router"):
+        if self.mode is not None and self.mode not in ("peer", "client", "router"):
             raise ValueError(f"zenoh mode must be peer, client or router, got {self.mode!r}")
-        cfg.insert_json5("mode", json.dumps(self.mode))
+        if self.mode is not None or not self.config_file:
+            cfg.insert_json5("mode", json.dumps(self.mode or "peer"))
         if self.connect:
             cfg.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
         if self.listen:
@@ -55,7 +56,7 @@ class ZenohOptions:
 
     def as_args(self) -> list[str]:
         """The same options as command-line flags (for child processes)."""
-        out = ["--zenoh-mode", self.mode]
+        out = ["--zenoh-mode", self.mode] if self.mode else []
         for e in self.connect:
             out += ["--zenoh-connect", e]
         for e in self.listen:
@@ -77,7 +78,8 @@ def key_matches(expr: str, key: str) -> bool:
 
 def add_zenoh_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("zenoh")
-    g.add_argument("--zenoh-mode", choices=("peer", "client", "router"), default="peer")
+    g.add_argument("--zenoh-mode", choices=("peer", "client", "router"), default=None,
+                   help="default: the --zenoh-config file's mode, else peer")
     g.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT",
                    help="e.g. tcp/192.168.1.20:7447 (repeatable)")
     g.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
@@ -125,6 +127,17 @@ class BurstLog:
                 self._pending = 0
 
 
+def _decode_checked(topic: Topic, robot: str, payload: bytes,
+                    check: Callable[[msgspec.Struct], None] | None) -> msgspec.Struct:
+    """Validated decode, right robot, then the caller's own check; ValueError says why."""
+    msg = decode(topic.kind, payload)
+    if getattr(msg, "robot", robot) != robot:
+        raise ValueError(f"message for robot {msg.robot!r}, this is {robot!r}")  # type: ignore[attr-defined]
+    if check is not None:
+        check(msg)
+    return msg
+
+
 class Closed(Exception):
     """The inbox was closed (the service is stopping)."""
 
@@ -143,15 +156,9 @@ class Inbox:
             if self.closed:
                 raise Closed(self.topic.suffix)
             try:
-                msg = decode(self.topic.kind, sample.payload.to_bytes())
-                if getattr(msg, "robot", self.robot) != self.robot:
-                    raise ValueError(f"message for robot {msg.robot!r}, this is {self.robot!r}")  # type: ignore[attr-defined]
-                if self.check is not None:
-                    self.check(msg)
+                return _decode_checked(self.topic, self.robot, sample.payload.to_bytes(), self.check)
             except (DecodeError, ValueError) as e:
                 self.burst.reject(str(e))
-                continue
-            return msg
 
     def close(self) -> None:
         """Wake a waiting recv() (an empty sample that never leaves this session; the
@@ -176,7 +183,12 @@ class Transport:
     def __init__(self, options: ZenohOptions, robot: str) -> None:
         self.robot = robot
         self.options = options
-        self.session = zenoh.open(options.config())
+        try:
+            self.session = zenoh.open(options.config())
+        except zenoh.ZError as e:
+            where = ", ".join([*(f"listen {x}" for x in options.listen), *(f"connect {x}" for x in options.connect)])
+            raise ConnectionError(f"open zenoh session (mode {options.mode or 'from config/peer'}"
+                                  f"{'; ' + where if where else ''}): {e}") from None
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._keep: list[object] = []  # declared entities live as long as the session
         self.rejected: dict[str, BurstLog] = {}
@@ -187,15 +199,13 @@ class Transport:
             raise TypeError(f"{topic.suffix} carries {topic.kind.__name__}, not {type(msg).__name__}")
         pub = self._pubs.get(topic.suffix)
         if pub is None:
-            # Periodic topics drop under congestion: a laptop whose link stalls must never
-            # block the robot (a lost lockstep message is repeated by the bridge). Events
-            # are rare and each one matters: they block.
-            # The control loop's own topics go out `express` (not held for batching with
-            # whatever is published next): in the gait, status and feet follow the command.
-            cc = zenoh.CongestionControl.DROP if topic.rate_hz > 0 else zenoh.CongestionControl.BLOCK
+            # Every topic drops under congestion: a laptop whose link stalls must never
+            # block the robot (a lost lockstep message is repeated by the bridge). The
+            # control loop's own topics go out `express` (not held for batching with what
+            # is published next: in the gait, status and feet follow the command).
             pub = self._pubs[topic.suffix] = self.session.declare_publisher(
                 topic.key(self.robot), encoding=zenoh.Encoding.APPLICATION_JSON.with_schema(schema_name(topic.kind)),
-                congestion_control=cc, express=topic.control_loop)
+                congestion_control=zenoh.CongestionControl.DROP, express=topic.control_loop)
         pub.put(encode(msg))
 
     def put_raw(self, key: str, payload: bytes, encoding: str) -> None:
@@ -217,11 +227,7 @@ class Transport:
 
         def cb(sample: zenoh.Sample) -> None:
             try:
-                msg = decode(topic.kind, sample.payload.to_bytes())
-                if getattr(msg, "robot", self.robot) != self.robot:
-                    raise ValueError(f"message for robot {msg.robot!r}, this is {self.robot!r}")  # type: ignore[attr-defined]
-                if check is not None:
-                    check(msg)
+                msg = _decode_checked(topic, self.robot, sample.payload.to_bytes(), check)
             except (DecodeError, ValueError) as e:
                 burst.reject(str(e))
                 return
@@ -229,11 +235,13 @@ class Transport:
         self._keep.append(self.session.declare_subscriber(topic.key(self.robot), cb))
 
     def inbox(self, topic: Topic, check: Callable[[msgspec.Struct], None] | None = None,
-              capacity: int = 64) -> "Inbox":
-        """Pull-style subscription: a FIFO that one worker thread drains with `recv()`,
-        which waits inside zenoh (no Python thread hand-off per message: the lowest
-        latency path). `close()` ends a waiting `recv()` with Closed."""
-        sub = self.session.declare_subscriber(topic.key(self.robot), zenoh.handlers.FifoChannel(capacity))
+              capacity: int = 2) -> "Inbox":
+        """Pull-style subscription for one worker thread's `recv()`, which waits inside
+        zenoh (the lowest-latency path). A ring: when the worker falls behind, the oldest
+        message is dropped, never zenoh's receive path blocked (the latest state is what
+        a control loop wants; lockstep has one outstanding). `close()` ends a waiting
+        `recv()` with Closed."""
+        sub = self.session.declare_subscriber(topic.key(self.robot), zenoh.handlers.RingChannel(capacity))
         ib = Inbox(self.session, sub, topic, self.robot, self._burst(topic.suffix), check)
         self._keep.append(ib)
         return ib
@@ -246,9 +254,11 @@ class Transport:
 
     # ---- request/reply ----
     def serve(self, topic: Topic, reply_kind: type[msgspec.Struct],
-              handler: Callable[[msgspec.Struct], msgspec.Struct]) -> None:
+              handler: Callable[[msgspec.Struct], msgspec.Struct],
+              after_reply: Callable[[msgspec.Struct], None] | None = None) -> None:
         """A queryable: requests of topic.kind, answers of reply_kind; a bad request gets an
-        error reply naming what is wrong (and is counted)."""
+        error reply naming what is wrong (and is counted). after_reply runs once the
+        answer is sent (for logging copies: never delays the reply)."""
         burst = self._burst(topic.suffix)
         enc = zenoh.Encoding.APPLICATION_JSON.with_schema(schema_name(reply_kind))
 
@@ -256,15 +266,14 @@ class Transport:
             try:
                 if query.payload is None:
                     raise ValueError("query without a payload")
-                req = decode(topic.kind, query.payload.to_bytes())
-                if getattr(req, "robot", self.robot) != self.robot:
-                    raise ValueError(f"request for robot {req.robot!r}, this is {self.robot!r}")  # type: ignore[attr-defined]
-                reply = handler(req)
+                reply = handler(_decode_checked(topic, self.robot, query.payload.to_bytes(), None))
             except (DecodeError, ValueError) as e:
                 burst.reject(str(e))
                 query.reply_err(str(e).encode(), encoding=zenoh.Encoding.TEXT_PLAIN)
                 return
             query.reply(query.key_expr, encode(reply), encoding=enc)
+            if after_reply is not None:
+                after_reply(reply)
         self._keep.append(self.session.declare_queryable(topic.key(self.robot), cb))
 
     def query_raw(self, key: str, payload: bytes, schema: str, timeout_s: float) -> bytes:
@@ -273,20 +282,18 @@ class Transport:
         for r in self.session.get(key, payload=payload, timeout=timeout_s, encoding=enc):
             if r.ok is not None:
                 return r.ok.payload.to_bytes()
-            raise ValueError(f"{key}: {r.err.payload.to_bytes().decode(errors='replace')}")
-        raise TimeoutError(f"{key}: no reply within {timeout_s:g} s")
+            err = r.err.payload.to_bytes().decode(errors="replace")
+            if err == "Timeout":  # zenoh's own error reply when the queryable is too slow
+                raise TimeoutError(f"{key}: no reply within {timeout_s:g} s")
+            raise ValueError(f"{key}: {err}")
+        raise TimeoutError(f"{key}: no service answers (no queryable on this key)")
 
     def query(self, topic: Topic, request: msgspec.Struct, reply_kind: type[msgspec.Struct],
               timeout_s: float) -> msgspec.Struct:
         """Ask the topic's queryable. TimeoutError when nobody answers in time; ValueError
         when the answer is an error or not a valid reply."""
-        replies = self.session.get(topic.key(self.robot), payload=encode(request), timeout=timeout_s,
-                                   encoding=zenoh.Encoding.APPLICATION_JSON.with_schema(schema_name(topic.kind)))
-        for r in replies:
-            if r.ok is not None:
-                return decode(reply_kind, r.ok.payload.to_bytes())
-            raise ValueError(f"{topic.suffix}: {r.err.payload.to_bytes().decode(errors='replace')}")
-        raise TimeoutError(f"{topic.suffix}: no reply within {timeout_s:g} s")
+        data = self.query_raw(topic.key(self.robot), encode(request), schema_name(topic.kind), timeout_s)
+        return decode(reply_kind, data)
 
     # ---- liveliness ----
     def announce(self, service: str) -> None:

@@ -9,7 +9,7 @@ from robot import ax12a
 def test_ticks_are_0_29_deg_and_centred():
     assert np.degrees(ax12a.RAD_PER_TICK) == pytest.approx(0.293, abs=1e-3)
     assert ax12a.angle_to_ticks(0.0) == 512
-    assert ax12a.angle_to_ticks(np.radians(150.0) - 1e-9) == 1024 - 0  # top of 300 deg
+    assert ax12a.angle_to_ticks(np.radians(149.7)) == 1023  # the top register value
     assert ax12a.angle_to_ticks(-np.radians(150.0)) == 0
 
 

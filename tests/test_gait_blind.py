@@ -13,7 +13,7 @@ from schemas import ServoState, decode, encode
 GAIT_DIR = Path(services.gait.__file__).parent
 FORBIDDEN_MODULES = ("mujoco", "services.sim", "services.servo_bridge", "blindhex")
 FORBIDDEN_NAMES = ("SimTruth", "SimWorld", "truth", "feet_world", "foot_contacts", "body_pose",
-                   "qpos", "qvel", "xpos", "xquat")
+                   "qpos", "qvel", "xpos", "xquat", "SIM_TRUTH", "subscribe_raw")
 
 
 def gait_sources():

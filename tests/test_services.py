@@ -166,7 +166,7 @@ def test_gait_leveling_timeout_is_safe_and_logged(gait):
     kinds = [e.kind for e in rec.msgs["gait/events"]]
     assert kinds.index("leveling_failed") > 0 and kinds[0] in ("touchdown", "no_ground")
     failed = next(e for e in rec.msgs["gait/events"] if e.kind == "leveling_failed")
-    assert "no reply" in failed.detail
+    assert "no service answers" in failed.detail
     held = ticks.copy()
     for k in range(1, 40):  # the level phase holds every foot, then the next leg lifts
         s = stamp + k * 10_000_000
@@ -180,7 +180,57 @@ def test_gait_leveling_timeout_is_safe_and_logged(gait):
             break
     assert st.leg == "right_rear" and st.phase == "lift"  # on to the next leg
     code, _, err = stop(proc)
-    assert code == 0 and "timed out" in err
+    assert code == 0 and "failed" in err and "feet stay where they are" in err
+
+
+def drive_to_first_level(t, rec, ticks, n=400):
+    """Play a perfect servo to the gait until its first leveling attempt has ended."""
+    for k in range(n):
+        stamp = k * 10_000_000
+        t.publish(SERVO_STATE, state_msg(stamp, ticks))
+        cmd = rec.wait("servo/command", lambda m, s=stamp: m.stamp_ns == s)
+        ticks = np.array([cmd.goal_ticks[cmd.ids.index(int(i))] for i in ROBOT.servo_ids])
+        if any(e.kind in ("leveled", "leveling_failed") for e in rec.msgs["gait/events"]):
+            return ticks
+    raise AssertionError("no leveling attempt")
+
+
+def test_gait_slow_leveling_service_times_out(gait):
+    """A leveling service that answers after the gait's 0.2 s timeout: a timeout, not a hang."""
+    proc, t, rec = gait
+    import time as _t
+
+    def slow(q):
+        _t.sleep(0.6)
+        q.reply(q.key_expr, b"{}")
+    t._keep.append(t.session.declare_queryable(LEVELING.key("phantomx"), slow))
+    drive_to_first_level(t, rec, STANCE_TICKS.copy())
+    failed = next(e for e in rec.msgs["gait/events"] if e.kind == "leveling_failed")
+    assert "no reply within 0.2 s" in failed.detail
+    code, _, err = stop(proc)
+    assert code == 0 and "no reply within" in err
+
+
+def test_gait_rejects_a_state_naming_the_wrong_servos(gait):
+    proc, t, rec = gait
+    bad = ServoState(robot="phantomx", stamp_ns=0, ids=list(range(2, 20)), position_ticks=[512] * 18,
+                     speed_raw=[0] * 18, load_raw=[0] * 18, voltage_dv=[111] * 18, temperature_c=[38] * 18,
+                     read_ns=[0] * 18)
+    t.publish(SERVO_STATE, bad)
+    t.publish(SERVO_STATE, state_msg(10_000_000))
+    rec.wait("servo/command", lambda m: m.stamp_ns == 10_000_000)
+    assert proc.poll() is None
+    code, _, err = stop(proc)
+    assert code == 0 and "missing [1], unknown [19]" in err
+
+
+def test_gait_stops_on_time_going_backwards(gait):
+    proc, t, rec = gait
+    t.publish(SERVO_STATE, state_msg(50_000_000))
+    rec.wait("servo/command", lambda m: m.stamp_ns == 50_000_000)
+    t.publish(SERVO_STATE, state_msg(0))
+    assert proc.wait(5) == 1
+    assert "went backwards" in proc.stderr.read()
 
 
 # ---------------------------------------------------------------- servo bridge

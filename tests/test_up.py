@@ -90,3 +90,35 @@ def test_cli_distributed_json():
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout.strip().splitlines()[-1])
     assert out["success"] is True and out["gait"] == "regular"
+
+
+@pytest.mark.parametrize("path, mode", [("config/robot-router.json5", "router"),
+                                        ("config/laptop-client.json5", "client")])
+def test_example_configs_keep_their_mode(path, mode):
+    from pathlib import Path
+
+    from blindhex.services_cli import config_listen
+    from services.transport import ZenohOptions
+    root = Path(__file__).resolve().parent.parent
+    cfg = ZenohOptions(config_file=str(root / path)).config()
+    assert json.loads(cfg.get_json("mode")) == mode
+    assert json.loads(ZenohOptions(mode="peer", config_file=str(root / path)).config().get_json("mode")) == "peer"
+    if mode == "router":
+        assert config_listen(str(root / path)) == ("tcp/0.0.0.0:7447",)
+
+
+def test_port_in_use_is_a_clear_error():
+    ep = free_endpoint()
+    first = subprocess.Popen([sys.executable, "-m", "blindhex.cli", "leveling", "--zenoh-listen", ep, "--no-scouting"],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    t = peer(ep)
+    try:
+        wait_for(lambda: "leveling" in t.alive(0.3), 10, "first leveling up")
+        r = subprocess.run([sys.executable, "-m", "blindhex.cli", "leveling", "--zenoh-listen", ep, "--no-scouting"],
+                           capture_output=True, text=True, timeout=30)
+    finally:
+        t.close()
+        first.send_signal(signal.SIGTERM)
+        first.wait(5)
+    assert r.returncode == 1
+    assert "open zenoh session" in r.stderr and ep in r.stderr and "Traceback" not in r.stderr

@@ -45,7 +45,6 @@ class AdaptiveGait(GaitBase):
         self.feet_to = self.goal.copy()
         self.level_time_s = cfg.level_min_time_s
         self.floor_z = -cfg.body_height_m - cfg.search_depth_m
-        self.last_leveling: Leveling | None = None
         # Stand up into the ripple's steady state: leg k last swung 6 - k levelings ago,
         # so it starts (6 - k) * step/6 behind its swing target. Starting from the plain
         # stance instead leaves every later swing short: the stagger is a neutral mode.
@@ -107,7 +106,7 @@ class AdaptiveGait(GaitBase):
         if self.phase == "depress":
             assert self.goal_q is not None and self.prev_goal_q is not None
             err = (fb.q_rad[i, 1] - self.goal_q[i, 1]) / ax12a.RAD_PER_TICK
-            w_goal = (self.goal_q[i, 1] - self.prev_goal_q[i, 1]) / cfg.control_period_s
+            w_goal = (self.goal_q[i, 1] - self.prev_goal_q[i, 1]) / self.dt_s
             if self.detector.update(err, w_goal, fb.speed_rad_s[i, 1]):
                 self.touchdowns += 1
                 self.contact[i] = True
@@ -119,7 +118,7 @@ class AdaptiveGait(GaitBase):
                 self._start_level(t_s, fb)
                 return
             nxt = self.goal[i].copy()
-            nxt[2] -= cfg.descend_speed_m_s * cfg.control_period_s
+            nxt[2] -= cfg.descend_speed_m_s * self.dt_s
             test = self.goal.copy()
             test[i] = nxt
             why = reachability(self.robot, test)[i]
@@ -158,7 +157,6 @@ class AdaptiveGait(GaitBase):
             self.event(fb.stamp_ns, "leveling_failed", self.leg, str(e))
             self.feet_to = self.goal.copy()
         else:
-            self.last_leveling = lev
             # Apply the rigid body motion to the goals (eq. 2): goals keep each servo's
             # compliance offset, the measured feet defined the motion.
             self.feet_to = self.goal @ lev.rotation - lev.translation

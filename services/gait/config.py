@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 
@@ -26,8 +27,8 @@ class GaitConfig:
     # Depth below the nominal stance plane at which a searching foot gives up (no ground):
     # the tibia can reach about 7 cm further down from the stance before full extension.
     search_depth_m: float = 0.06
-    # The body motion of a leveling step is applied over at least this time, with no foot
-    # faster than level_speed (smooth, never a jump).
+    # The body motion of a leveling step is applied over at least this time, its largest
+    # foot displacement at level_speed on average (smoothstep: 1.5x that at the peak).
     level_min_time_s: float = 0.10
     level_speed_m_s: float = 0.15
 
@@ -38,6 +39,8 @@ class GaitConfig:
             v = getattr(self, name)
             if not (v > 0 and v < 1e3):
                 raise ValueError(f"GaitConfig.{name} must be positive and finite, got {v!r}")
+        if not math.isfinite(self.direction_rad):
+            raise ValueError(f"GaitConfig.direction_rad must be finite, got {self.direction_rad!r}")
         if not 0 <= self.step_length_m <= 0.15:
             raise ValueError(f"GaitConfig.step_length_m must be within 0..0.15 m, got {self.step_length_m!r}")
 

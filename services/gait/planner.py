@@ -34,6 +34,8 @@ class GaitBase:
         self.heading = np.array([c, s, 0.0])
         self.seq = 0
         self.t0_ns: int | None = None
+        self.last_ns = 0
+        self.dt_s = cfg.control_period_s
         self.start_feet: np.ndarray | None = None
         self.goal = self.home.copy()
         self.home_start = self.home  # where stand() ends; a gait may stagger it
@@ -62,19 +64,28 @@ class GaitBase:
     def tick(self, state: ServoState) -> GaitOutput:
         fb = self.map.feedback(state)
         if self.t0_ns is None:
-            self.t0_ns = fb.stamp_ns
+            self.t0_ns = self.last_ns = fb.stamp_ns
             self.start_feet = fb.p_body_foot_m.copy()
             self.goal = self.start_feet.copy()
-            self.goal_q = fb.q_rad.copy()
+            # The fallback goal for an unreachable target: the measured pose, within limits
+            # (a joint read a tick past its limit must not make every command invalid).
+            lim = self.robot.limits_rad
+            self.goal_q = np.clip(fb.q_rad, lim[:, 0], lim[:, 1])
             self.prev_goal_q = self.goal_q.copy()
+        # Time between states from their stamps (rounded to 0.1 ms), not an assumed rate.
+        step_ns = fb.stamp_ns - self.last_ns
+        self.dt_s = round(step_ns / 1e5) * 1e-4 if step_ns > 0 else self.cfg.control_period_s
+        self.last_ns = fb.stamp_ns
         t_s = (fb.stamp_ns - self.t0_ns) * 1e-9
         self.plan(t_s, fb)
         assert self.goal_q is not None
         q, reasons = self.map.solve(self.goal, self.goal_q)
         for i, r in enumerate(reasons):
             if r is not None and i not in self._unreachable_said:
-                self._unreachable_said.add(i)
+                self._unreachable_said.add(i)  # once per episode: until it is reachable again
                 self.event(fb.stamp_ns, "unreachable", i, r)
+            elif r is None:
+                self._unreachable_said.discard(i)
         self.prev_goal_q, self.goal_q = self.goal_q, q
         cmd = self.map.command(fb.stamp_ns, self.seq, q)
         self.seq += 1

@@ -1,5 +1,5 @@
 """The gait service: servo state in, servo commands, status, feet and events out; leveling
-by query. All work on the main thread; the zenoh callback only stores the latest state."""
+by query. One worker thread does all the work; the main thread waits for the stop signal."""
 
 from __future__ import annotations
 
@@ -39,9 +39,8 @@ class RemoteLeveler:
                               p_body_foot_m=np.asarray(feet).tolist(), height_m=height)
         try:
             res = self.transport.query(LEVELING, req, LevelingResult, self.timeout_s)
-        except TimeoutError:
-            log.warning("leveling request %d timed out after %.2f s: feet stay where they are",
-                        self.request_id, self.timeout_s)
+        except (TimeoutError, ValueError) as e:
+            log.warning("leveling request %d failed (%s): feet stay where they are", self.request_id, e)
             raise
         if res.request_id != self.request_id:
             raise ValueError(f"leveling reply {res.request_id} for request {self.request_id}")
@@ -60,7 +59,8 @@ class GaitService:
         self.last_command = None
         self.ticks = 0
         self.error: BaseException | None = None
-        self.inbox = transport.inbox(SERVO_STATE)
+        # A state that names the wrong servos is bad input, rejected like a malformed one.
+        self.inbox = transport.inbox(SERVO_STATE, check=lambda st: gait.map.order(st.ids))
         transport.announce("gait")
 
     def run(self, stop: threading.Event) -> None:
@@ -87,11 +87,14 @@ class GaitService:
     def step(self, state: ServoState) -> None:
         """One control tick for one servo state: the command first (the bridge waits for
         it), then events, status and feet."""
-        if state.stamp_ns <= self.last_stamp:
+        if state.stamp_ns == self.last_stamp:
             # The same state again (the lockstep bridge repeats it until answered).
-            if self.last_command is not None and state.stamp_ns == self.last_stamp:
+            if self.last_command is not None:
                 self.transport.publish(SERVO_COMMAND, self.last_command)
             return
+        if state.stamp_ns < self.last_stamp:
+            raise RuntimeError(f"servo state time went backwards ({self.last_stamp} -> {state.stamp_ns} ns): "
+                               "the servo bridge restarted; restart the gait so it stands up afresh")
         if isinstance(self.gait, AdaptiveGait) and isinstance(self.gait.leveler, RemoteLeveler):
             self.gait.leveler.stamp_ns = state.stamp_ns
         out = self.gait.tick(state)
@@ -124,6 +127,8 @@ def main(argv: list[str] | None = None) -> int:
     add_zenoh_args(p)
     a = p.parse_args(argv)
     setup_logging("gait", a.verbose)
+    if not (math.isfinite(a.leveling_timeout) and a.leveling_timeout > 0):
+        raise ValueError(f"--leveling-timeout must be a positive number of seconds, got {a.leveling_timeout!r}")
     robot = load_robot(a.robot)
     cfg = GaitConfig(step_length_m=a.step_length, step_height_m=a.step_height,
                      direction_rad=math.radians(a.direction))

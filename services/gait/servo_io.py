@@ -30,14 +30,21 @@ class ServoMap:
         self.offs = robot.zero_offsets_rad
         self._index: dict[tuple[int, ...], np.ndarray] = {}
 
+    def order(self, ids: list[int]) -> np.ndarray:
+        """Index taking a message's servo order to joint order; ValueError naming missing
+        or unknown servos."""
+        return self._order(ids)
+
     def _order(self, ids: list[int]) -> np.ndarray:
         key = tuple(ids)
         idx = self._index.get(key)
         if idx is None:
             pos = {sid: i for i, sid in enumerate(ids)}
             missing = [int(s) for s in self.ids if int(s) not in pos]
-            if missing:
-                raise ValueError(f"servo state lacks servos {missing}")
+            unknown = sorted(set(ids) - set(self.ids.tolist()))
+            if missing or unknown or len(ids) != len(self.ids):
+                raise ValueError(f"servo state must name each of the {len(self.ids)} servos once "
+                                 f"(missing {missing}, unknown {unknown})")
             idx = self._index[key] = np.array([pos[int(s)] for s in self.ids])
         return idx
 

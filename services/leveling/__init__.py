@@ -1,4 +1,4 @@
-"""Leveling service: the paper's body-leveling solver (a zenoh queryable comes in issue 3)."""
+"""Leveling: the paper's body-leveling solver, and its zenoh queryable service (service.py)."""
 
 from services.leveling.plane import Leveling, fit_plane, level
 

@@ -24,15 +24,18 @@ class LevelingService:
     def __init__(self, transport: Transport) -> None:
         self.transport = transport
         self.solved = 0
-        transport.serve(LEVELING, LevelingResult, self._handle)
+        transport.serve(LEVELING, LevelingResult, self._handle, after_reply=self._log_copy)
         transport.announce("leveling")
 
     def _handle(self, req: LevelingRequest) -> LevelingResult:  # type: ignore[override]
-        out = solve(req)
+        self._req = req
         self.solved += 1
-        self.transport.publish(LEVELING_REQUEST_LOG, req)
-        self.transport.publish(LEVELING_RESULT_LOG, out)
-        return out
+        return solve(req)
+
+    def _log_copy(self, res: LevelingResult) -> None:  # type: ignore[override]
+        """After the reply: copies for the recorder and viewer (queries are invisible)."""
+        self.transport.publish(LEVELING_REQUEST_LOG, self._req)
+        self.transport.publish(LEVELING_RESULT_LOG, res)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -218,7 +218,7 @@ class RerunView:
             self.cols.pose("world/robot", t, m.p_world_body_m, [x, y, z, w])
         r20 = 2 * (x * z - w * y)
         r21, r22 = 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
-        self.cols.scalar("plots/pitch/truth", t, -math.degrees(math.asin(max(-1.0, min(1.0, r20)))))
+        self.cols.scalar("plots/pitch/truth", t, math.degrees(math.asin(max(-1.0, min(1.0, r20)))))  # nose up +
         self.cols.scalar("plots/roll/truth", t, math.degrees(math.atan2(r21, r22)))
         self.cols.scalar("plots/height/truth", t, m.p_world_body_m[2] - m.terrain_height_m)
 

@@ -1,0 +1,132 @@
+"""Logger benchmarks: recorder throughput with zero loss beside the raw mcap writer in the
+same run; offline MCAP -> .rrd as a multiple of real time; the recorder's CPU at the
+demo's message rate. `python -m blindhex.bench_logger publish ENDPOINT N`: the load."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import psutil
+
+from blindhex.launch import ServiceSet, free_endpoint
+from schemas import GaitStatus, encode
+from schemas.topics import GAIT_STATUS
+from services.logger.mcap_io import McapRecorder, read
+from services.logger.recorder import Recorder
+from services.transport import Transport, ZenohOptions
+
+ENV = dict(os.environ, PYTHONUNBUFFERED="1", RERUN_ANALYTICS="false")
+
+
+def payloads(n: int) -> list[bytes]:
+    return [encode(GaitStatus(robot="phantomx", stamp_ns=k, gait="adaptive", leg="left_front", phase="swing",
+                              leg_steps=k, touchdowns=k, support_legs=5)) for k in range(n)]
+
+
+def publish(endpoint: str, n: int) -> None:
+    import zenoh
+    t = Transport(ZenohOptions(mode="client", connect=(endpoint,), scouting=False), "phantomx")
+    pub = t.session.declare_publisher(GAIT_STATUS.key("phantomx"), congestion_control=zenoh.CongestionControl.BLOCK)
+    time.sleep(0.5)
+    for p in payloads(n):
+        pub.put(p)
+    time.sleep(0.5)
+    t.close()
+
+
+def throughput(n: int = 50_000) -> dict[str, float]:
+    data = payloads(n)
+    key = GAIT_STATUS.key("phantomx")
+    with tempfile.TemporaryDirectory() as d:
+        raw = McapRecorder(Path(d) / "raw.mcap", {"robot": "phantomx"})
+        t0 = time.perf_counter()
+        for k, p in enumerate(data):
+            raw.write(key, GAIT_STATUS, p, k)
+        raw.close()
+        raw_rate = n / (time.perf_counter() - t0)
+
+        ep = free_endpoint()
+        router = Transport(ZenohOptions(mode="router", listen=(ep,), scouting=False), "phantomx")
+        path = Path(d) / "rec.mcap"
+        rec = Recorder(router, path)
+        first: list[float] = []
+        router.subscribe_raw(key, lambda r: first.append(time.perf_counter()) if not first else None)
+        pub = subprocess.Popen([sys.executable, "-m", "blindhex.bench_logger", "publish", ep, str(n)], env=ENV)
+        deadline = time.monotonic() + 120
+        while rec.received < n and time.monotonic() < deadline and pub.poll() is None:
+            time.sleep(0.01)
+        while rec.received < n and time.monotonic() < deadline:
+            time.sleep(0.01)
+        router.close()
+        written = rec.close()
+        t_end = time.perf_counter()
+        pub.wait(10)
+        seqs = [int(m.publish_time_ns) for m in read(path)]
+        lost = n - len(set(seqs))
+        rate = written / (t_end - first[0]) if first else 0.0
+    return {"n": n, "raw_msgs_s": raw_rate, "recorder_msgs_s": rate, "ratio": rate / raw_rate, "lost": lost,
+            "in_order": seqs == sorted(seqs)}
+
+
+def realtime_recording(seconds: float = 20.0) -> dict[str, float]:
+    """Services in real time at 100 Hz, recorded by `blindhex logger record` (its own
+    process, for its CPU); then that recording to .rrd, timed."""
+    with tempfile.TemporaryDirectory() as d:
+        services = ServiceSet(terrain="blocks:4:1", gait="adaptive", realtime=True, endpoints=(free_endpoint(),))
+        router = services.open_router()
+        services.start()
+        mcap, rrd = Path(d) / "rt.mcap", Path(d) / "rt.rrd"
+        rec = subprocess.Popen([sys.executable, "-m", "blindhex.cli", "logger", "record", str(mcap),
+                                "--terrain", "blocks:4:1", *services.client_args()], env=ENV,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            proc = psutil.Process(rec.pid)
+            time.sleep(3.0)
+            c0, t0 = proc.cpu_times(), time.monotonic()
+            time.sleep(seconds)
+            c1, t1 = proc.cpu_times(), time.monotonic()
+        finally:
+            rec.terminate()
+            rec.wait(10)
+            services.stop()
+        cpu = 100 * ((c1.user + c1.system) - (c0.user + c0.system)) / (t1 - t0)
+        msgs = list(read(mcap))
+        span = (msgs[-1].log_time_ns - msgs[0].log_time_ns) * 1e-9
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "blindhex.cli", "logger", "view", str(mcap), "--save", str(rrd)],
+                       check=True, capture_output=True, env=ENV)
+        conv = time.perf_counter() - t0
+    return {"span_s": span, "messages": len(msgs), "msg_rate": len(msgs) / span, "cpu_percent": cpu,
+            "convert_s": conv, "rtf": span / conv}
+
+
+def report(quick: bool = False) -> list[str]:
+    tp = throughput(10_000 if quick else 50_000)
+    print(f"recorder: {tp['recorder_msgs_s']:.0f} msg/s ({tp['lost']} lost), raw writer {tp['raw_msgs_s']:.0f} msg/s",
+          flush=True)
+    rt = realtime_recording(5.0 if quick else 20.0)
+    print(f"mcap -> rrd: {rt['rtf']:.0f}x real time; recorder CPU {rt['cpu_percent']:.1f} %", flush=True)
+    return ["", "## Logger", "",
+            f"Recorder throughput, {tp['n']} GaitStatus messages from another process as fast as zenoh takes them "
+            "(publisher blocking, not dropping), beside the raw mcap writer on the same payloads, same run:", "",
+            "| path | messages/s | lost | relative |", "|---|---|---|---|",
+            f"| raw `McapRecorder.write` loop (no zenoh) | {tp['raw_msgs_s']:.0f} | - | 1.00 |",
+            f"| `blindhex logger record` path (zenoh -> queue -> writer thread) | {tp['recorder_msgs_s']:.0f} | "
+            f"{tp['lost']} (sequence checked) | {tp['ratio']:.2f} |", "",
+            f"Real-time services at 100 Hz on `blocks:4:1` recorded for {rt['span_s']:.0f} s by `blindhex logger "
+            f"record` in its own process: {rt['messages']} messages ({rt['msg_rate']:.0f}/s); recorder CPU "
+            f"**{rt['cpu_percent']:.1f} %** of one core.", "",
+            f"Offline MCAP -> .rrd (`blindhex logger view FILE --save FILE.rrd`, whole process): {rt['convert_s']:.2f} s "
+            f"for {rt['span_s']:.0f} s of recording: **{rt['rtf']:.0f}x real time**.", ""]
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 4 and sys.argv[1] == "publish":
+        publish(sys.argv[2], int(sys.argv[3]))
+    else:
+        print("\n".join(report("--quick" in sys.argv)))
