@@ -169,6 +169,25 @@ class Inbox:
                               allowed_destination=zenoh.Locality.SESSION_LOCAL)
 
 
+class RawInbox:
+    def __init__(self, session: zenoh.Session, sub: zenoh.Subscriber, wake_key: str) -> None:
+        self._session, self._sub, self._wake_key = session, sub, wake_key
+        self.closed = False
+
+    def recv(self) -> "Received":
+        """The next sample; its t_wall is when it was taken (time.time_ns)."""
+        s = self._sub.recv()
+        if self.closed:
+            raise Closed(self._wake_key)
+        return Received(str(s.key_expr), s.payload.to_bytes(), str(s.encoding), time.time_ns())
+
+    def close(self) -> None:
+        """Wake the draining thread (a sample that never leaves this session) and end it."""
+        if not self.closed:
+            self.closed = True
+            self._session.put(self._wake_key, b"", allowed_destination=zenoh.Locality.SESSION_LOCAL)
+
+
 @dataclass
 class Received:
     key: str
@@ -246,6 +265,15 @@ class Transport:
         self._keep.append(ib)
         return ib
 
+    def raw_inbox(self, key_expr: str, capacity: int = 1 << 18) -> "RawInbox":
+        """Every sample under key_expr, undecoded, for one thread to drain with recv():
+        no Python call per message on zenoh's receive thread (the recorder's fast path).
+        Large FIFO: a recorder must not drop; it blocks zenoh only if it falls 256k behind."""
+        sub = self.session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(capacity))
+        ib = RawInbox(self.session, sub, f"{key_expr.rstrip('*').rstrip('/')}/_wake")
+        self._keep.append(ib)
+        return ib
+
     def subscribe_raw(self, key_expr: str, on_sample: Callable[[Received], None]) -> None:
         """Every sample under key_expr, undecoded (for status, the logger)."""
         def cb(sample: zenoh.Sample) -> None:
@@ -311,7 +339,7 @@ class Transport:
         for b in self.rejected.values():
             b.flush()
         for k in self._keep:
-            if isinstance(k, Inbox):
+            if isinstance(k, (Inbox, RawInbox)):
                 k.close()  # the owner joins its worker before closing the session
         self._keep.clear()
         self._pubs.clear()

@@ -194,3 +194,30 @@ def test_rerun_recording_holds_the_dashboard(walk_recording, tmp_path):
               "/plots/phase/phase", "/events"):
         assert e in entities, f"{e} missing from {sorted(entities)}"
     assert sum(1 for m in read(walk_recording) if m.key.endswith("servo/state")) > 300
+
+
+@pytest.mark.skipif(__import__("browser").chromium() is None, reason="needs chromium (apt-get install chromium)")
+def test_web_viewer_renders_in_headless_chromium(walk_recording, tmp_path):
+    from browser import screenshot
+    web, grpc = free_endpoint().rsplit(":", 1)[1], free_endpoint().rsplit(":", 1)[1]
+    proc = subprocess.Popen([sys.executable, "-m", "blindhex.cli", "logger", "view", str(walk_recording), "--web",
+                             "--web-port", web, "--grpc-port", grpc], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=ENV)
+    try:
+        line = ""
+        t_end = time.monotonic() + 30
+        while "web viewer:" not in line and time.monotonic() < t_end:
+            line = proc.stderr.readline()
+        url = line.split("web viewer:", 1)[1].strip()
+        png = screenshot(url, wait_s=20.0)
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(10)
+    (tmp_path / "viewer.png").write_bytes(png)
+    from PIL import Image
+    img = np.asarray(Image.open(tmp_path / "viewer.png").convert("RGB")).astype(float)
+    assert img.shape[0] >= 900 and img.shape[1] >= 1500
+    # Not blank, and past the loading screen: the viewer's panels fill the page with
+    # many colours (the loading screen is two).
+    assert img.std() > 20
+    assert len(np.unique((img // 16).reshape(-1, 3), axis=0)) > 50

@@ -1,23 +1,22 @@
 """`blindhex logger record`: every key under hexapod/<robot>/** into an MCAP file.
 
-The zenoh callback only queues (bytes, receive time); one writer thread owns the file.
-On SIGINT/SIGTERM the queue is drained and the file finished (summary, index): nothing
-received is dropped. A recorder killed with SIGKILL leaves completed chunks that
-`blindhex logger repair` recovers.
+One writer thread drains a zenoh FIFO (no Python call per message on zenoh's receive
+thread) and owns the file; the log time is when it takes each sample. On SIGINT/SIGTERM
+the file is finished (summary, index). A recorder killed with SIGKILL leaves completed
+chunks (at most FLUSH_PERIOD_S apart) that `blindhex logger repair` recovers.
 """
 
 from __future__ import annotations
 
 import logging
-import queue
 import subprocess
 import threading
 import time
 from pathlib import Path
 
-from schemas.topics import ROOT, topic_for_key
+from schemas.topics import ROOT, Topic, topic_for_key
 from services.logger.mcap_io import FLUSH_PERIOD_S, McapRecorder
-from services.transport import Received, Transport
+from services.transport import Closed, Transport
 
 log = logging.getLogger("blindhex.logger")
 
@@ -40,39 +39,43 @@ class Recorder:
                 "started_unix_ns": str(time.time_ns())}
         meta.update(metadata or {})
         self.mcap = McapRecorder(path, meta)
-        self._q: queue.SimpleQueue[Received | None] = queue.SimpleQueue()
         self.received = 0
+        self._topics: dict[str, Topic | None] = {}
+        self._inbox = transport.raw_inbox(self.keys)
+        self._lock = threading.Lock()  # the writer and the flusher share the file
+        self._stop = threading.Event()
         self._writer = threading.Thread(target=self._write, name="mcap-writer", daemon=True)
+        self._flusher = threading.Thread(target=self._flush_periodically, name="mcap-flush", daemon=True)
         self._writer.start()
-        transport.subscribe_raw(self.keys, self._on)
+        self._flusher.start()
         transport.announce("logger")
 
-    def _on(self, r: Received) -> None:
-        r.t_wall = time.time_ns()  # log time: when it was received, on the wall clock
-        self.received += 1
-        self._q.put(r)
-
     def _write(self) -> None:
-        next_flush = time.monotonic() + FLUSH_PERIOD_S
-        pending = 0
         while True:
             try:
-                r = self._q.get(timeout=FLUSH_PERIOD_S)
-            except queue.Empty:
-                r = False
-            if r is None:
+                r = self._inbox.recv()
+            except Closed:
                 return
-            if r:
-                self.mcap.write(r.key, topic_for_key(r.key, self.robot), r.payload, int(r.t_wall))
-                pending += 1
-            if pending and time.monotonic() >= next_flush:
-                self.mcap.flush()
-                pending = 0
-                next_flush = time.monotonic() + FLUSH_PERIOD_S
+            if r.key not in self._topics:
+                self._topics[r.key] = topic_for_key(r.key, self.robot)
+            with self._lock:
+                self.mcap.write(r.key, self._topics[r.key], r.payload, int(r.t_wall))
+            self.received += 1
+
+    def _flush_periodically(self) -> None:
+        """End the chunk in progress every FLUSH_PERIOD_S, so a kill loses at most that."""
+        written = 0
+        while not self._stop.wait(FLUSH_PERIOD_S):
+            if self.received != written:
+                with self._lock:
+                    self.mcap.flush()
+                written = self.received
 
     def close(self) -> int:
-        """Drain, finish the file; the number of messages written."""
-        self._q.put(None)
+        """Write what has arrived, finish the file; the number of messages written."""
+        self._inbox.close()
         self._writer.join()
+        self._stop.set()
+        self._flusher.join()
         self.mcap.close()
         return self.mcap.count

@@ -140,6 +140,13 @@ class RerunView:
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         rec.log("plots/femur_error/threshold", rr.SeriesLines(colors=[(200, 0, 0)], names=["touchdown rise"]),
                 static=True)
+        for what in ("pitch", "roll", "height"):
+            rec.log(f"plots/{what}/truth", rr.SeriesLines(colors=[(30, 30, 30)], names=["truth (sim)"]), static=True)
+            rec.log(f"plots/{what}/estimate", rr.SeriesLines(colors=[(30, 120, 230)], names=["robot's estimate"]),
+                    static=True)
+        # The robot's own estimate of its attitude: the sum of its leveling rotations since
+        # the start (it stood level), i.e. dead reckoning from the feet it felt.
+        self.pitch_est = self.roll_est = 0.0
         if terrain:
             self.log_terrain(terrain)
         p = f"{ROOT}/{robot.name}/"
@@ -275,8 +282,11 @@ class RerunView:
         # eq. 1: the new body origin in the old body frame is R t, its axes R.
         self.rec.log("world/robot/leveled", rr.Transform3D(translation=rot @ np.array(m.translation_m), mat3x3=rot))
         self.rec.log("world/robot/leveled", rr.TransformAxes3D(axis_length=0.08))
-        self.rec.log("plots/pitch/estimate", rr.Scalars(math.degrees(math.atan(a))))
-        self.rec.log("plots/roll/estimate", rr.Scalars(math.degrees(math.atan(b))))
+        self.pitch_est += math.degrees(math.atan(a))
+        self.roll_est += math.degrees(math.atan(b))
+        self.rec.log("plots/pitch/estimate", rr.Scalars(self.pitch_est))
+        self.rec.log("plots/roll/estimate", rr.Scalars(self.roll_est))
+        # the body's height above its feet's plane, before this step's leveling
         self.rec.log("plots/height/estimate", rr.Scalars(-c / math.sqrt(a * a + b * b + 1)))
 
 

@@ -66,7 +66,7 @@ def cmd_view(a: argparse.Namespace) -> int:
     if a.connect:
         rec.connect_grpc(a.connect)
     if a.web:
-        print(f"web viewer: {serve_web(rec, a.web_port)}", file=sys.stderr, flush=True)
+        print(f"web viewer: {serve_web(rec, a.web_port, a.grpc_port)}", file=sys.stderr, flush=True)
     if a.file:
         meta = metadata(a.file)
         view = RerunView(robot, rec, a.terrain or meta.get("terrain"))
@@ -138,6 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     v.add_argument("--save", metavar="FILE.rrd", help="also write an .rrd file")
     v.add_argument("--web", action="store_true", help="serve the Rerun web viewer (port --web-port)")
     v.add_argument("--web-port", type=int, default=9090)
+    v.add_argument("--grpc-port", type=int, default=9876, help="with --web: the data server's port")
     v.add_argument("--connect", metavar="URL", help="send to a running Rerun viewer (rerun+http://host:9876/proxy)")
     v.add_argument("--terrain", help="terrain spec to draw (offline: taken from the recording)")
     v.add_argument("--keys", help="zenoh key expression: only these keys")

@@ -1,0 +1,74 @@
+"""Headless Chromium over the DevTools protocol: open a page, wait, take a screenshot.
+Used by the web-viewer test and to make the README's dashboard picture."""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import json
+import shutil
+import socket
+import subprocess
+import tempfile
+import time
+import urllib.request
+
+import websockets
+
+FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+         "--disable-background-networking", "--disable-component-update", "--disable-sync",
+         "--enable-unsafe-swiftshader", "--use-angle=swiftshader", "--window-size=1600,1000"]
+
+
+def chromium() -> str | None:
+    return shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+def _port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+async def _shoot(ws_url: str, url: str, wait_s: float) -> bytes:
+    async with websockets.connect(ws_url, max_size=64 * 2**20) as ws:
+        n = 0
+
+        async def call(method: str, **params):
+            nonlocal n
+            n += 1
+            await ws.send(json.dumps({"id": n, "method": method, "params": params}))
+            while True:
+                msg = json.loads(await ws.recv())
+                if msg.get("id") == n:
+                    return msg.get("result", {})
+        await call("Page.enable")
+        await call("Emulation.setDeviceMetricsOverride", width=1600, height=1000, deviceScaleFactor=1, mobile=False)
+        await call("Page.navigate", url=url)
+        await asyncio.sleep(wait_s)
+        shot = await call("Page.captureScreenshot", format="png")
+        return base64.b64decode(shot["data"])
+
+
+def screenshot(url: str, wait_s: float = 20.0) -> bytes:
+    exe = chromium()
+    if exe is None:
+        raise RuntimeError("chromium is not installed (apt-get install chromium)")
+    port = _port()
+    with tempfile.TemporaryDirectory() as profile:
+        proc = subprocess.Popen([exe, *FLAGS, f"--remote-debugging-port={port}", f"--user-data-dir={profile}",
+                                 "about:blank"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            for _ in range(100):
+                try:
+                    pages = json.load(urllib.request.urlopen(f"http://127.0.0.1:{port}/json", timeout=1))
+                    ws = next(p["webSocketDebuggerUrl"] for p in pages if p.get("type") == "page")
+                    break
+                except (OSError, StopIteration, ValueError):
+                    time.sleep(0.1)
+            else:
+                raise RuntimeError("chromium's DevTools endpoint did not come up")
+            return asyncio.run(_shoot(ws, url, wait_s))
+        finally:
+            proc.terminate()
+            proc.wait(10)
