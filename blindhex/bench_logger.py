@@ -127,13 +127,13 @@ def report(quick: bool = False) -> list[str]:
             "(publisher blocking, not dropping), beside the raw mcap writer on the same payloads, same run:", "",
             "| path | messages/s | lost | relative |", "|---|---|---|---|",
             f"| raw `McapRecorder.write` loop (no zenoh) | {tp['raw_msgs_s']:.0f} | - | 1.00 |",
-            f"| `blindhex logger record` path (zenoh -> queue -> writer thread) | {tp['recorder_msgs_s']:.0f} | "
+            f"| `blindhex logger record` path (zenoh FIFO -> writer thread -> file) | {tp['recorder_msgs_s']:.0f} | "
             f"{tp['lost']} (sequence checked) | {tp['ratio']:.2f} |",
             f"| (the publisher's own send rate, for reference) | {tp['publisher_msgs_s']:.0f} | | |", "",
             f"Target >= 0.8x the raw writer: **{'met' if tp['ratio'] >= 0.8 else 'missed'}**. The publisher is not the "
             "limit (it enqueues far faster); the recorder's receive path is: zenoh-python builds a Python "
             "sample object for each message before the writer thread sees it. Zero loss at that rate is "
-            "~150x the demo's message rate.", "",
+            f"{tp['recorder_msgs_s'] / rt['msg_rate']:.0f}x the demo's message rate (below).", "",
             f"Real-time services at 100 Hz on `blocks:4:1` recorded for {rt['span_s']:.0f} s by `blindhex logger "
             f"record` in its own process: {rt['messages']} messages ({rt['msg_rate']:.0f}/s); recorder CPU "
             f"**{rt['cpu_percent']:.1f} %** of one core.", "",

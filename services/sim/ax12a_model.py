@@ -78,10 +78,14 @@ class ServoLaw:
         self.settings = s
         self.refresh()
 
+    def _settings_key(self) -> tuple[bytes, ...]:
+        s = self.settings
+        return (s.margin_ticks.tobytes(), s.slope_ticks.tobytes(), s.punch.tobytes(),
+                s.torque_limit.tobytes(), np.asarray(s.moving_speed, float).tobytes())
+
     def refresh(self) -> None:
         s = self.settings
-        self._key = (s.margin_ticks.tobytes(), s.slope_ticks.tobytes(), s.punch.tobytes(),
-                     s.torque_limit.tobytes(), np.asarray(s.moving_speed, float).tobytes())
+        self._key = self._settings_key()
         self.margin_rad = s.margin_ticks * ax12a.RAD_PER_TICK
         self.inv_slope_rad = 1.0 / (np.maximum(s.slope_ticks, 1.0) * ax12a.RAD_PER_TICK)
         self.limit = s.torque_limit / 1023.0
@@ -92,10 +96,7 @@ class ServoLaw:
 
     def check(self) -> None:
         """Re-derive if the settings changed (cheap enough to call each control period)."""
-        s = self.settings
-        key = (s.margin_ticks.tobytes(), s.slope_ticks.tobytes(), s.punch.tobytes(),
-               s.torque_limit.tobytes(), np.asarray(s.moving_speed, float).tobytes())
-        if key != self._key:
+        if self._settings_key() != self._key:
             self.refresh()
 
     def advance_setpoint(self, setpoint: np.ndarray, goal: np.ndarray, dt_s: float) -> np.ndarray:
