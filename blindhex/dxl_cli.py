@@ -1,0 +1,113 @@
+"""`blindhex dxl`: bring-up tools for a Protocol 1.0 Dynamixel bus (scan, read, write, set-id)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from services.servo_bridge.dynamixel_port import Bus, register_of
+
+MODELS = {12: "AX-12A", 18: "AX-18A", 300: "AX-12W", 29: "MX-28", 310: "MX-64", 320: "MX-106"}
+
+
+def _bus(a: argparse.Namespace) -> Bus:
+    return Bus(a.port, a.baud, a.latency_ms)
+
+
+def cmd_scan(a: argparse.Namespace) -> int:
+    bus = _bus(a)
+    found = []
+    try:
+        for sid in range(a.first, a.last + 1):
+            model = bus.ping(sid)
+            if model is not None:
+                found.append({"id": sid, "model": model, "name": MODELS.get(model, "unknown")})
+                if not a.json:
+                    print(f"id {sid:3d}: model {model} ({MODELS.get(model, 'unknown')})", flush=True)
+    finally:
+        bus.close()
+    if a.json:
+        print(json.dumps({"servos": found}))
+    else:
+        print(f"{len(found)} servo(s) on {a.port} at {a.baud} baud")
+    return 0
+
+
+def cmd_read(a: argparse.Namespace) -> int:
+    register_of(a.register)
+    bus = _bus(a)
+    try:
+        print(bus.read(a.id, a.register))
+    finally:
+        bus.close()
+    return 0
+
+
+def cmd_write(a: argparse.Namespace) -> int:
+    register_of(a.register)
+    bus = _bus(a)
+    try:
+        bus.write(a.id, a.register, a.value)
+        print(f"id {a.id}: {a.register} = {bus.read(a.id, a.register)}")
+    finally:
+        bus.close()
+    return 0
+
+
+def cmd_set_id(a: argparse.Namespace) -> int:
+    if not 0 <= a.new <= 252:
+        raise ValueError(f"new id must be within 0..252, got {a.new}")
+    bus = _bus(a)
+    try:
+        if bus.ping(a.old) is None:
+            raise ConnectionError(f"set-id: no servo answers at id {a.old}")
+        if bus.ping(a.new) is not None:
+            raise ValueError(f"set-id: id {a.new} is already taken on {a.port}")
+        bus.write(a.old, "ID", a.new)
+        if bus.ping(a.new) is None:
+            raise ConnectionError(f"set-id: the servo did not answer at its new id {a.new}")
+        print(f"id {a.old} -> {a.new}")
+    finally:
+        bus.close()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="blindhex dxl", description=__doc__)
+    sub = p.add_subparsers(dest="what", required=True)
+
+    def common(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("--port", required=True, help="serial port, e.g. /dev/ttyUSB0")
+        sp.add_argument("--baud", type=int, default=1_000_000)
+        sp.add_argument("--latency-ms", type=float, default=16.0,
+                        help="the USB adapter's latency timer (FTDI default 16; set it to 1 for speed)")
+
+    s = sub.add_parser("scan", help="ping every id, list what answers")
+    common(s)
+    s.add_argument("--json", action="store_true", help='last line: {"servos": [{"id": ..., "model": ...}]}')
+    s.add_argument("--first", type=int, default=0)
+    s.add_argument("--last", type=int, default=252)
+    s.set_defaults(func=cmd_scan)
+    r = sub.add_parser("read", help="read a register by control-table name")
+    common(r)
+    r.add_argument("id", type=int)
+    r.add_argument("register")
+    r.set_defaults(func=cmd_read)
+    w = sub.add_parser("write", help="write a register by control-table name")
+    common(w)
+    w.add_argument("id", type=int)
+    w.add_argument("register")
+    w.add_argument("value", type=int)
+    w.set_defaults(func=cmd_write)
+    i = sub.add_parser("set-id", help="give a servo a new id (EEPROM)")
+    common(i)
+    i.add_argument("old", type=int)
+    i.add_argument("new", type=int)
+    i.set_defaults(func=cmd_set_id)
+    a = p.parse_args(argv)
+    return a.func(a)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,263 @@
+"""An emulated AX-12A bus on a pseudo-terminal: Protocol 1.0 as the ROBOTIS e-Manual
+defines it, so the real dynamixel-sdk and serial code can be tested without hardware.
+
+Instructions: PING, READ, WRITE, REG_WRITE, ACTION, RESET, SYNC_WRITE; broadcast id 254.
+Control table with EEPROM (0..23) and RAM (24..49), range checks and error bits, Status
+Return Level, Return Delay Time (when wire timing is on, also 10 us per byte at 1 Mbps).
+Servos move toward their goal at the Moving Speed (0: 59 rpm). Fault injection: a silent
+servo, corrupted status packets, the overload bit, a voltage drop.
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import threading
+import time
+import tty
+from dataclasses import dataclass, field
+
+from robot import ax12a
+
+BROADCAST = 254
+PING, READ, WRITE, REG_WRITE, ACTION, RESET, SYNC_WRITE = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 0x83
+ERR_VOLTAGE, ERR_ANGLE, ERR_OVERHEAT, ERR_RANGE, ERR_CHECKSUM, ERR_OVERLOAD, ERR_INSTRUCTION = (
+    1 << b for b in range(7))
+EEPROM_END = 24  # addresses below are EEPROM (kept across RESET only as factory values here)
+TABLE_SIZE = 50
+
+# Factory defaults (AX-12A e-Manual, control table), address -> value.
+DEFAULTS = {0: ax12a.MODEL_NUMBER, 2: 24, 3: 1, 4: 1, 5: 250, 6: 0, 8: 1023, 11: 70, 12: 60, 13: 140, 14: 1023,
+            16: 2, 17: 36, 18: 36, 24: 0, 25: 0, 26: 1, 27: 1, 28: 32, 29: 32, 30: 512, 32: 0, 34: 1023,
+            36: 512, 38: 0, 40: 0, 42: 120, 43: 35, 44: 0, 46: 0, 47: 0, 48: 32}
+# (address, size) -> (min, max) writable values; read-only addresses are not here.
+WRITABLE = {(3, 1): (0, 253), (4, 1): (0, 254), (5, 1): (0, 254), (6, 2): (0, 1023), (8, 2): (0, 1023),
+            (11, 1): (0, 150), (12, 1): (50, 250), (13, 1): (50, 250), (14, 2): (0, 1023), (16, 1): (0, 2),
+            (17, 1): (0, 127), (18, 1): (0, 127), (24, 1): (0, 1), (25, 1): (0, 1), (26, 1): (0, 254),
+            (27, 1): (0, 254), (28, 1): (1, 254), (29, 1): (1, 254), (30, 2): (0, 1023), (32, 2): (0, 1023),
+            (34, 2): (0, 1023), (44, 1): (0, 1), (47, 1): (0, 1), (48, 2): (0, 1023)}
+
+
+def checksum(body: bytes) -> int:
+    return (~sum(body)) & 0xFF
+
+
+def packet(servo_id: int, first: int, params: bytes = b"") -> bytes:
+    """An instruction (first = instruction) or status (first = error) packet."""
+    body = bytes([servo_id, len(params) + 2, first]) + params
+    return b"\xff\xff" + body + bytes([checksum(body)])
+
+
+@dataclass
+class EmulatedServo:
+    servo_id: int
+    table: bytearray = field(default_factory=lambda: bytearray(TABLE_SIZE))
+    registered: dict[int, bytes] = field(default_factory=dict)  # REG_WRITE, applied by ACTION
+    position: float = 512.0
+    overload: bool = False  # injected: the overload alarm
+
+    def __post_init__(self) -> None:
+        self.reset()
+        self.table[3] = self.servo_id
+
+    def reset(self) -> None:
+        keep_id = self.table[3] or self.servo_id
+        self.table[:] = bytes(TABLE_SIZE)
+        for addr, v in DEFAULTS.items():
+            self.table[addr] = v & 0xFF
+            if v > 0xFF:
+                self.table[addr + 1] = v >> 8
+        self.table[3] = keep_id
+        self.position = float(self.word(36))
+
+    def word(self, addr: int) -> int:
+        return self.table[addr] | (self.table[addr + 1] << 8)
+
+    def write(self, addr: int, data: bytes) -> int:
+        """Write data at addr; the error bits of the status packet (0 = fine)."""
+        if addr + len(data) > TABLE_SIZE:
+            return ERR_RANGE
+        i = 0
+        while i < len(data):
+            a = addr + i
+            size = 2 if (a, 2) in WRITABLE and i + 1 < len(data) else 1
+            lim = WRITABLE.get((a, size))
+            if lim is None:
+                i += size  # read-only: ignored, as the servo does
+                continue
+            v = data[i] | (data[i + 1] << 8 if size == 2 else 0)
+            if not lim[0] <= v <= lim[1]:
+                return ERR_RANGE
+            if a == 30 and not self.word(6) <= v <= self.word(8):
+                return ERR_ANGLE
+            self.table[a] = data[i]
+            if size == 2:
+                self.table[a + 1] = data[i + 1]
+            i += size
+        return 0
+
+    def step(self, dt_s: float) -> None:
+        if not self.table[24]:  # torque off: the shaft stays where it is
+            return
+        goal = float(self.word(30))
+        speed = self.word(32) & 0x3FF
+        rad_s = speed * ax12a.SPEED_UNIT_RAD_S if speed else ax12a.NO_LOAD_SPEED_RAD_S
+        step = rad_s * dt_s / ax12a.RAD_PER_TICK
+        d = goal - self.position
+        self.position += max(-step, min(step, d))
+        p = int(round(self.position))
+        self.table[36], self.table[37] = p & 0xFF, p >> 8
+        self.table[46] = 1 if abs(goal - self.position) > 0.5 else 0
+
+
+class Ax12Bus:
+    """The emulated bus: `path` is the tty to open with dynamixel-sdk (any baud works)."""
+
+    def __init__(self, ids: list[int], wire_timing: bool = False, baud: int = 1_000_000) -> None:
+        self.servos = {i: EmulatedServo(i) for i in ids}
+        self.wire_timing = wire_timing
+        self.byte_s = 10.0 / baud
+        self.silent: set[int] = set()      # these ids (present ID register) never answer
+        self.corrupt: set[int] = set()     # their status packets carry a wrong checksum
+        self.packets: list[bytes] = []     # every instruction packet received, raw
+        self.instructions = 0
+        self.last_reply_delay_s = 0.0
+        self._master, slave = os.openpty()
+        tty.setraw(self._master)
+        tty.setraw(slave)
+        self._slave = slave
+        self.path = os.ttyname(slave)
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._thread = threading.Thread(target=self._run, name="ax12-bus", daemon=True)
+        self._thread.start()
+
+    # ---- fault injection ----
+    def set_overload(self, servo_id: int, on: bool = True) -> None:
+        """The overload alarm: the servo sets error bit 5 and, as its Shutdown register
+        says, drops Torque Limit to 0."""
+        with self._lock:
+            s = self.servos[servo_id]
+            s.overload = on
+            if on:
+                s.table[34] = s.table[35] = 0
+
+    def set_voltage(self, servo_id: int, volts: float) -> None:
+        with self._lock:
+            self.servos[servo_id].table[42] = max(0, min(255, int(round(volts * 10))))
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2)
+        os.close(self._master)
+        os.close(self._slave)
+
+    # ---- the wire ----
+    def _run(self) -> None:
+        buf = b""
+        last = time.monotonic()
+        while not self._stop.is_set():
+            r, _, _ = select.select([self._master], [], [], 0.01)
+            now = time.monotonic()
+            with self._lock:
+                for s in self.servos.values():
+                    s.step(now - last)
+            last = now
+            if not r:
+                continue
+            try:
+                buf += os.read(self._master, 4096)
+            except OSError:
+                return
+            buf = self._parse(buf)
+
+    def _parse(self, buf: bytes) -> bytes:
+        while True:
+            start = buf.find(b"\xff\xff")
+            if start < 0:
+                return buf[-1:] if buf.endswith(b"\xff") else b""
+            buf = buf[start:]
+            if len(buf) < 4:
+                return buf
+            length = buf[3]
+            if len(buf) < 4 + length:
+                return buf
+            pkt, buf = buf[:4 + length], buf[4 + length:]
+            self.packets.append(pkt)
+            self._handle(pkt)
+
+    def _reply(self, s: EmulatedServo, error: int, params: bytes = b"", instr: int = READ,
+               level: int | None = None) -> None:
+        level = s.table[16] if level is None else level
+        sid = s.table[3]  # its present ID register (set-id changes it)
+        if sid in self.silent or (level == 0 and instr != PING) or (level == 1 and instr not in (PING, READ)):
+            return
+        if s.overload:
+            error |= ERR_OVERLOAD
+        if s.table[42] < s.table[12] or s.table[42] > s.table[13]:
+            error |= ERR_VOLTAGE
+        out = packet(sid, error, params)
+        if sid in self.corrupt:
+            out = out[:-1] + bytes([(out[-1] + 1) & 0xFF])
+        if self.wire_timing:
+            # Return Delay Time (2 us a unit), then the status packet on the wire.
+            self.last_reply_delay_s = s.table[5] * 2e-6 + len(out) * self.byte_s
+            time.sleep(self.last_reply_delay_s)
+        os.write(self._master, out)
+
+    def _handle(self, pkt: bytes) -> None:
+        sid, length, instr, params = pkt[2], pkt[3], pkt[4], pkt[5:-1]
+        if self.wire_timing:
+            time.sleep(len(pkt) * self.byte_s)
+        with self._lock:
+            self.instructions += 1
+            # Addressed by the ID register (set-id changes it), not by how it was created.
+            targets = list(self.servos.values()) if sid == BROADCAST else [
+                s for s in self.servos.values() if s.table[3] == sid]
+            if checksum(pkt[2:-1]) != pkt[-1]:
+                for s in targets:
+                    if sid != BROADCAST:
+                        self._reply(s, ERR_CHECKSUM, instr=instr)
+                return
+            if instr == SYNC_WRITE:
+                addr, n = params[0], params[1]
+                by_id = {s.table[3]: s for s in self.servos.values()}
+                for k in range(2, len(params), n + 1):
+                    s = by_id.get(params[k])
+                    if s is not None:
+                        s.write(addr, params[k + 1:k + 1 + n])
+                return
+            for s in targets:
+                reply = sid != BROADCAST
+                if instr == PING:
+                    if reply:
+                        self._reply(s, 0, instr=PING)
+                elif instr == READ:
+                    addr, n = params[0], params[1]
+                    if addr + n > TABLE_SIZE:
+                        if reply:
+                            self._reply(s, ERR_RANGE)
+                        continue
+                    if reply:
+                        self._reply(s, 0, bytes(s.table[addr:addr + n]))
+                elif instr == WRITE:
+                    level = s.table[16]  # the answer follows the level in force on arrival
+                    err = s.write(params[0], params[1:])
+                    if reply:
+                        self._reply(s, err, instr=WRITE, level=level)
+                elif instr == REG_WRITE:
+                    s.registered[params[0]] = bytes(params[1:])
+                    s.table[44] = 1
+                    if reply:
+                        self._reply(s, 0, instr=REG_WRITE)
+                elif instr == ACTION:
+                    for addr, data in s.registered.items():
+                        s.write(addr, data)
+                    s.registered.clear()
+                    s.table[44] = 0
+                elif instr == RESET:
+                    s.reset()
+                    if reply:
+                        self._reply(s, 0, instr=RESET)
+                elif reply:
+                    self._reply(s, ERR_INSTRUCTION, instr=instr)

@@ -1,0 +1,96 @@
+"""The AX-12A bus through dynamixel-sdk, Protocol 1.0: the only module that imports it.
+
+Register access by control-table name; errors say what was being done ("read
+Present_Position from id 7: no status packet") as ConnectionError (the wire) or
+RuntimeError (the device's error bits).
+"""
+
+from __future__ import annotations
+
+import dynamixel_sdk as dxl
+
+from robot import ax12a
+
+PROTOCOL = 1.0
+
+
+class Port(dxl.PortHandler):
+    """A PortHandler whose packet timeout follows the adapter's real latency timer (the
+    SDK assumes 16 ms: 34 ms per missing servo; an FTDI set to 1 ms needs far less)."""
+
+    def __init__(self, port: str, latency_ms: float = 16.0) -> None:
+        super().__init__(port)
+        self.latency_ms = latency_ms
+
+    def setPacketTimeout(self, packet_length):  # noqa: N802 (the SDK's name)
+        self.packet_start_time = self.getCurrentTime()
+        self.packet_timeout = (self.tx_time_per_byte * packet_length) + (self.latency_ms * 2.0) + 2.0
+
+
+def _error_text(err: int) -> str:
+    return ", ".join(name for bit, name in ax12a.ERROR_BITS.items() if err & (1 << bit)) or "none"
+
+
+class Bus:
+    def __init__(self, port: str, baud: int = 1_000_000, latency_ms: float = 16.0) -> None:
+        self.name = port
+        self.port = Port(port, latency_ms)
+        self.packets = dxl.PacketHandler(PROTOCOL)
+        if not self.port.openPort():
+            raise ConnectionError(f"open {port}: cannot open the serial port")
+        if not self.port.setBaudRate(baud):
+            self.port.closePort()
+            raise ConnectionError(f"open {port}: cannot set {baud} baud")
+
+    def close(self) -> None:
+        self.port.closePort()
+
+    def _check(self, what: str, result: int, error: int) -> None:
+        if result != dxl.COMM_SUCCESS:
+            raise ConnectionError(f"{what}: {self.packets.getTxRxResult(result)}")
+        if error:
+            raise RuntimeError(f"{what}: servo reports error bits {error:#04x} ({_error_text(error)})")
+
+    def ping(self, servo_id: int) -> int | None:
+        """The model number, or None when nothing answers."""
+        model, result, error = self.packets.ping(self.port, servo_id)
+        if result != dxl.COMM_SUCCESS:
+            return None
+        return model
+
+    def read(self, servo_id: int, register: str) -> int:
+        addr, size = register_of(register)
+        fn = {1: self.packets.read1ByteTxRx, 2: self.packets.read2ByteTxRx}[size]
+        value, result, error = fn(self.port, servo_id, addr)
+        self._check(f"read {register} from id {servo_id}", result, error)
+        return value
+
+    def write(self, servo_id: int, register: str, value: int) -> None:
+        addr, size = register_of(register)
+        if not 0 <= value < (1 << (8 * size)):
+            raise ValueError(f"{register} takes {size} byte(s): {value} does not fit")
+        fn = {1: self.packets.write1ByteTxRx, 2: self.packets.write2ByteTxRx}[size]
+        result, error = fn(self.port, servo_id, addr, value)
+        self._check(f"write {register}={value} to id {servo_id}", result, error)
+
+    def sync_write(self, register: str, values: dict[int, int]) -> None:
+        """One SYNC_WRITE packet for many servos (no status packets come back)."""
+        addr, size = register_of(register)
+        group = dxl.GroupSyncWrite(self.port, self.packets, addr, size)
+        for sid, v in values.items():
+            data = [v & 0xFF] if size == 1 else [v & 0xFF, (v >> 8) & 0xFF]
+            if not group.addParam(sid, data):
+                raise ValueError(f"sync write {register}: id {sid} twice")
+        result = group.txPacket()
+        if result != dxl.COMM_SUCCESS:
+            raise ConnectionError(f"sync write {register} to {sorted(values)}: {self.packets.getTxRxResult(result)}")
+
+
+def register_of(name: str) -> tuple[int, int]:
+    try:
+        return ax12a.CONTROL_TABLE[name]
+    except KeyError:
+        close = [n for n in ax12a.CONTROL_TABLE if name.lower().replace("-", "_") in n.lower()]
+        raise ValueError(f"unknown AX-12A register {name!r}"
+                         + (f" (did you mean {', '.join(close)}?)" if close else
+                            f" (known: {', '.join(ax12a.CONTROL_TABLE)})")) from None

@@ -1,0 +1,153 @@
+"""The real dynamixel-sdk over a pseudo-terminal, against the project's AX-12A bus
+emulator: scan, read and write by name, set-id, the SYNC_WRITE packet byte for byte,
+REG_WRITE/ACTION, RESET, status return level, and injected faults."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+
+import pytest
+
+from services.servo_bridge.ax12_emulator import Ax12Bus, checksum
+from services.servo_bridge.dynamixel_port import Bus
+
+IDS = list(range(1, 19))
+
+
+@pytest.fixture
+def emu():
+    bus = Ax12Bus(IDS)
+    yield bus
+    bus.close()
+
+
+@pytest.fixture
+def bus(emu):
+    b = Bus(emu.path)
+    yield b
+    b.close()
+
+
+def dxl(*args):
+    return subprocess.run([sys.executable, "-m", "blindhex.cli", "dxl", *args], capture_output=True, text=True,
+                          timeout=60)
+
+
+def test_scan_json_finds_every_servo(emu):
+    r = dxl("scan", "--port", emu.path, "--baud", "1000000", "--json", "--last", "25", "--latency-ms", "4")
+    assert r.returncode == 0, r.stderr
+    servos = json.loads(r.stdout.strip().splitlines()[-1])["servos"]
+    assert [s["id"] for s in servos] == IDS and {s["model"] for s in servos} == {12}
+
+
+def test_scan_skips_a_silent_servo_and_reading_it_names_it(emu):
+    emu.silent.add(7)
+    r = dxl("scan", "--port", emu.path, "--json", "--last", "20", "--latency-ms", "4")
+    assert 7 not in [s["id"] for s in json.loads(r.stdout.strip().splitlines()[-1])["servos"]]
+    t0 = time.monotonic()
+    r = dxl("read", "--port", emu.path, "7", "Present_Position")
+    assert r.returncode == 1 and "read Present_Position from id 7" in r.stderr and "no status packet" in r.stderr
+    assert time.monotonic() - t0 < 10  # no hang: the SDK's packet timeout applies
+
+
+def test_read_and_write_by_register_name(bus, emu):
+    assert bus.read(3, "Present_Position") == 512 and bus.read(3, "Model_Number") == 12
+    bus.write(3, "Torque_Enable", 1)
+    bus.write(3, "Goal_Position", 600)
+    assert bus.read(3, "Goal_Position") == 600
+    time.sleep(0.2)  # the emulated servo moves at 59 rpm
+    assert bus.read(3, "Present_Position") == 600
+
+
+@pytest.mark.parametrize("args, code, message", [
+    (("write", "3", "Goal_Position", "70000"), 2, "Goal_Position takes 2 byte"),
+    (("write", "3", "Goal_Position", "2000"), 1, "error bits 0x08 (range)"),
+    (("write", "3", "Goal_Position", "1023"), 0, "Goal_Position = 1023"),
+    (("write", "3", "Torque_Enable", "3"), 1, "error bits 0x08 (range)"),
+    (("read", "3", "Present_Pos"), 2, "did you mean Present_Position"),
+], ids=["too-big", "out-of-range", "max", "range-bit", "unknown-register"])
+def test_cli_read_write_errors(emu, args, code, message):
+    r = dxl(args[0], "--port", emu.path, *args[1:])
+    assert r.returncode == code, r.stdout + r.stderr
+    assert message in r.stdout + r.stderr and "Traceback" not in r.stderr
+
+
+def test_goal_outside_the_angle_limits_sets_the_angle_bit(bus):
+    bus.write(4, "CCW_Angle_Limit", 800)
+    with pytest.raises(RuntimeError, match=r"write Goal_Position=900 to id 4: .*angle limit"):
+        bus.write(4, "Goal_Position", 900)
+
+
+def test_set_id(emu):
+    r = dxl("set-id", "--port", emu.path, "3", "30")
+    assert r.returncode == 0 and "id 3 -> 30" in r.stdout, r.stderr
+    assert emu.servos[3].table[3] == 30
+    r = dxl("set-id", "--port", emu.path, "30", "4")
+    assert r.returncode == 2 and "id 4 is already taken" in r.stderr
+
+
+def test_sync_write_packet_is_protocol_1(bus, emu):
+    bus.sync_write("Goal_Position", {1: 512, 2: 600, 18: 1023})
+    time.sleep(0.05)
+    # FF FF FE LEN 83 addr len (id lo hi)... checksum  (e-Manual, SYNC WRITE)
+    params = bytes([0x1E, 0x02, 1, 0x00, 0x02, 2, 0x58, 0x02, 18, 0xFF, 0x03])
+    body = bytes([0xFE, len(params) + 2, 0x83]) + params
+    assert emu.packets[-1] == b"\xff\xff" + body + bytes([checksum(body)])
+    assert [emu.servos[i].word(30) for i in (1, 2, 18)] == [512, 600, 1023]
+
+
+def test_reg_write_action_and_reset(bus, emu):
+    import dynamixel_sdk as dx
+    r, e = bus.packets.regWriteTxRx(bus.port, 5, 30, 2, [0x20, 0x03])
+    assert (r, e) == (dx.COMM_SUCCESS, 0) and emu.servos[5].word(30) == 512 and bus.read(5, "Registered") == 1
+    bus.packets.action(bus.port, dx.BROADCAST_ID)
+    time.sleep(0.05)
+    assert bus.read(5, "Goal_Position") == 800 and bus.read(5, "Registered") == 0
+    bus.write(5, "Return_Delay_Time", 0)
+    bus.packets.factoryReset(bus.port, 5)
+    time.sleep(0.05)
+    assert bus.read(5, "Return_Delay_Time") == 250 and bus.read(5, "Goal_Position") == 512
+    assert bus.read(5, "ID") == 5
+
+
+def test_status_return_level_one_answers_reads_only(bus):
+    bus.write(6, "Status_Return_Level", 1)  # answered under the level it arrived at
+    assert bus.read(6, "Present_Voltage") == 120
+    with pytest.raises(ConnectionError, match="write Goal_Position=700 to id 6"):
+        bus.write(6, "Goal_Position", 700)  # applied, but no status packet comes back
+    assert bus.read(6, "Goal_Position") == 700
+
+
+@pytest.mark.parametrize("fault, error, message", [
+    (lambda e: e.corrupt.add(9), ConnectionError, "read Present_Position from id 9: .*(corrupt|Incorrect)"),
+    (lambda e: e.set_overload(9), RuntimeError, r"id 9: servo reports error bits 0x20 \(overload\)"),
+    (lambda e: e.set_voltage(9, 5.5), RuntimeError, r"id 9: .*input voltage"),
+], ids=["checksum", "overload", "low-voltage"])
+def test_injected_faults_give_clear_errors(bus, emu, fault, error, message):
+    fault(emu)
+    with pytest.raises(error, match=message):
+        bus.read(9, "Present_Position")
+    assert bus.read(10, "Present_Position") == 512  # the rest of the bus is fine
+
+
+def test_overload_drops_torque_limit(bus, emu):
+    emu.set_overload(11)
+    emu.servos[11].overload = False  # alarm cleared, the torque limit stays at 0 (e-Manual)
+    assert bus.read(11, "Torque_Limit") == 0
+
+
+def test_return_delay_is_honoured_with_wire_timing():
+    emu = Ax12Bus([1], wire_timing=True)
+    b = Bus(emu.path)
+    try:
+        b.read(1, "Present_Position")  # 8-byte status packet at 10 us a byte
+        assert emu.last_reply_delay_s == pytest.approx(250 * 2e-6 + 8 * 10e-6)
+        b.write(1, "Return_Delay_Time", 0)
+        b.read(1, "Present_Position")
+        assert emu.last_reply_delay_s == pytest.approx(8 * 10e-6)
+    finally:
+        b.close()
+        emu.close()
