@@ -187,9 +187,11 @@ class Ax12Bus:
             self._handle(pkt)
 
     def _reply(self, s: EmulatedServo, error: int, params: bytes = b"", instr: int = READ,
-               level: int | None = None) -> None:
+               level: int | None = None, reply_id: int | None = None) -> None:
         level = s.table[16] if level is None else level
-        sid = s.table[3]  # its present ID register (set-id changes it)
+        # The status answers the id the instruction was addressed to (a write to the ID
+        # register is answered from the old id); otherwise the present ID register.
+        sid = s.table[3] if reply_id is None else reply_id
         if sid in self.silent or (level == 0 and instr != PING) or (level == 1 and instr not in (PING, READ)):
             return
         if s.overload:
@@ -244,7 +246,7 @@ class Ax12Bus:
                     level = s.table[16]  # the answer follows the level in force on arrival
                     err = s.write(params[0], params[1:])
                     if reply:
-                        self._reply(s, err, instr=WRITE, level=level)
+                        self._reply(s, err, instr=WRITE, level=level, reply_id=sid)
                 elif instr == REG_WRITE:
                     s.registered[params[0]] = bytes(params[1:])
                     s.table[44] = 1
