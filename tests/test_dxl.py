@@ -151,3 +151,78 @@ def test_return_delay_is_honoured_with_wire_timing():
     finally:
         b.close()
         emu.close()
+
+
+# ---------------------------------------------------------------- the servo bridge on a real bus
+import os
+import signal
+
+from robot import load_robot
+from robot.kinematics import ik
+from schemas import ServoCommand, ServoState
+from schemas.topics import SERVO_COMMAND, SERVO_STATE
+from services_helpers import free_endpoint, peer, wait_for
+
+ROBOT = load_robot()
+
+
+def bridge(emu, *extra):
+    ep = free_endpoint()
+    proc = subprocess.Popen([sys.executable, "-m", "blindhex.cli", "servo-bridge", "--backend", "dynamixel",
+                             "--port", emu.path, "--rate-hz", "20", "--zenoh-listen", ep, "--no-scouting", *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    return proc, ep
+
+
+def test_bridge_drives_a_real_bus_and_shuts_down_safely(emu):
+    proc, ep = bridge(emu)
+    t = peer(ep)
+    states: list[ServoState] = []
+    t.subscribe(SERVO_STATE, states.append)
+    try:
+        wait_for(lambda: len(states) >= 3, 20, "servo states from the bus")
+        s = states[-1]
+        assert sorted(s.ids) == IDS and set(s.voltage_dv) == {120} and len(set(s.read_ns)) > 1
+        assert all(emu.servos[i].table[24] == 1 for i in IDS)  # torque on after start-up
+        assert all(emu.servos[i].table[5] == 0 for i in IDS)   # return delay 0
+        q = ik(ROBOT, ROBOT.stance_feet()).reshape(-1)
+        from robot import ax12a
+        goal = ax12a.angle_to_ticks(q, ROBOT.directions, ROBOT.zero_offsets_rad).tolist()
+        t.publish(SERVO_COMMAND, ServoCommand(robot="phantomx", stamp_ns=1, seq=1, ids=ROBOT.servo_ids.tolist(),
+                                              goal_ticks=goal, moving_speed=[0] * 18))
+        wait_for(lambda: [emu.servos[int(i)].word(30) for i in ROBOT.servo_ids] == goal, 10, "goals on the bus")
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        code = proc.wait(15)
+        t.close()
+    assert code == 0, proc.stderr.read()
+    assert all(emu.servos[i].table[24] == 0 for i in IDS)  # torque off
+
+
+def test_bridge_start_up_names_a_missing_servo(emu):
+    emu.silent.add(13)
+    proc, _ = bridge(emu)
+    assert proc.wait(30) == 1
+    err = proc.stderr.read()
+    assert "no answer from servo ids [13]" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("fault, message", [
+    (lambda e: e.set_voltage(5, 9.5), "low voltage: id 5 reads 9.5 V"),
+    (lambda e: e.set_overload(7), r"id 7: servo reports error bits 0x20 (overload)"),
+], ids=["low-voltage", "overload"])
+def test_bridge_stops_safely_on_a_fault(emu, fault, message):
+    proc, ep = bridge(emu)
+    t = peer(ep)
+    states: list[ServoState] = []
+    t.subscribe(SERVO_STATE, states.append)
+    try:
+        wait_for(lambda: len(states) >= 2, 20, "running")
+        fault(emu)
+        code = proc.wait(15)
+    finally:
+        t.close()
+    err = proc.stderr.read()
+    assert code == 1 and message in err, err
+    assert sum(emu.servos[i].table[24] for i in IDS) <= 1  # torque off (an overloaded one may refuse)

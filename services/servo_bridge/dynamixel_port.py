@@ -73,6 +73,21 @@ class Bus:
         result, error = fn(self.port, servo_id, addr, value)
         self._check(f"write {register}={value} to id {servo_id}", result, error)
 
+    def read_block(self, servo_id: int, addr: int, length: int) -> bytes:
+        """One READ instruction of `length` bytes from `addr` (the AX-12A has no sync read)."""
+        data, result, error = self.packets.readTxRx(self.port, servo_id, addr, length)
+        self._check(f"read {length} bytes at {addr} from id {servo_id}", result, error)
+        return bytes(data)
+
+    def sync_write_block(self, addr: int, length: int, values: dict[int, bytes]) -> None:
+        group = dxl.GroupSyncWrite(self.port, self.packets, addr, length)
+        for sid, data in values.items():
+            group.addParam(sid, list(data))
+        result = group.txPacket()
+        if result != dxl.COMM_SUCCESS:
+            raise ConnectionError(f"sync write {length} bytes at {addr} to {len(values)} servos: "
+                                  f"{self.packets.getTxRxResult(result)}")
+
     def sync_write(self, register: str, values: dict[int, int]) -> None:
         """One SYNC_WRITE packet for many servos (no status packets come back)."""
         addr, size = register_of(register)

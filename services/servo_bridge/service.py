@@ -77,6 +77,28 @@ class ServoBridgeService:
             stamp = self._publish()
             last_sent = time.monotonic()
 
+    def run_hardware(self, stop: threading.Event) -> None:
+        """A real bus: each period, write the latest command, read, publish. Time is the
+        bridge's monotonic clock; there is no ground truth."""
+        next_t = time.monotonic()
+        applied_seq = -1
+        while not stop.is_set():
+            with self._cv:
+                cmd = self._cmd
+            if cmd is not None and cmd.seq != applied_seq:
+                self.bus.write(cmd)
+                applied_seq = cmd.seq
+                self.applied += 1
+            self.transport.publish(SERVO_STATE, self.bus.read())
+            self.cycles += 1
+            next_t += self.period_s
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                stop.wait(delay)
+            elif -delay > self.period_s:
+                self.missed_cycles += 1
+                next_t = time.monotonic()
+
     def run_realtime(self, stop: threading.Event) -> None:
         next_t = time.monotonic()
         applied_seq = -1
@@ -104,8 +126,13 @@ class ServoBridgeService:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="blindhex servo-bridge", description=__doc__)
     add_common_args(p)
-    p.add_argument("--backend", choices=("sim",), default="sim",
-                   help="sim: MuJoCo (the AX-12A backend on dynamixel-sdk is issue 5)")
+    p.add_argument("--backend", choices=("sim", "dynamixel"), default="sim",
+                   help="sim: MuJoCo; dynamixel: real AX-12As through dynamixel-sdk (needs --port)")
+    p.add_argument("--port", help="dynamixel: the serial port, e.g. /dev/ttyUSB0")
+    p.add_argument("--baud", type=int, default=1_000_000, help="dynamixel: baud rate")
+    p.add_argument("--latency-ms", type=float, default=16.0, help="dynamixel: the USB adapter's latency timer")
+    p.add_argument("--reads-per-cycle", type=int, default=None,
+                   help="dynamixel: servos read per cycle, in rotation (default all 18)")
     p.add_argument("--terrain", default="flat", help="sim: terrain spec (flat, slope:DEG, stairs:RISE_CM, blocks:MAX_CM)")
     p.add_argument("--seed", type=int, default=0, help="sim: readout-noise seed")
     p.add_argument("--friction", type=float, default=None, help="sim: contact friction (default 0.5)")
@@ -120,11 +147,28 @@ def main(argv: list[str] | None = None) -> int:
     if not 1.0 <= a.rate_hz <= 500.0:
         raise ValueError(f"--rate-hz must be within 1..500, got {a.rate_hz:g}")
     robot = load_robot(a.robot)
+    stop = stop_on_signals()
+    if a.backend == "dynamixel":
+        if not a.port:
+            raise ValueError("--backend dynamixel needs --port (e.g. /dev/ttyUSB0)")
+        from services.servo_bridge.dynamixel_backend import DynamixelServoBus
+        hw = DynamixelServoBus(robot, a.port, a.baud, a.latency_ms, a.reads_per_cycle)
+        transport = Transport(options_from_args(a), robot.name)
+        svc = ServoBridgeService(transport, robot, hw, 1.0 / a.rate_hz)  # type: ignore[arg-type]
+        try:
+            hw.start()
+            log_.info("dynamixel backend on %s, %g Hz", a.port, a.rate_hz)
+            svc.run_hardware(stop)
+            log_.info("stopping after %d cycles (%d commands applied, %d bad, %d missed cycles)",
+                      svc.cycles, svc.applied, sum(b.count for b in transport.rejected.values()), svc.missed_cycles)
+        finally:
+            hw.close()  # sit down, torque off: on Ctrl-C, SIGTERM and errors too
+            transport.close()
+        return 0
     from services.sim.terrain import FRICTION, parse_terrain
     from services.sim.world import SimWorld
     world = SimWorld(robot, parse_terrain(a.terrain), seed=a.seed,
                      friction=FRICTION if a.friction is None else a.friction)
-    stop = stop_on_signals()
     transport = Transport(options_from_args(a), robot.name)
     svc = ServoBridgeService(transport, robot, SimServoBus(world), 1.0 / a.rate_hz)
     try:

@@ -1,0 +1,111 @@
+"""The real AX-12A backend of the servo bus: dynamixel-sdk, Protocol 1.0 (DESIGN.md §3).
+
+Per cycle: one SYNC_WRITE of Goal Position + Moving Speed (30..33) for all 18 servos,
+then READs of 36..43 (8 bytes: position, speed, load, voltage, temperature), servo by
+servo (no sync read on Protocol 1.0), `reads_per_cycle` of them in a fixed rotation; the
+state message carries each value's read time, so the gait sees how old it is.
+Start-up: ping all, return delay 0, status return level 2, compliance and torque limit,
+read present positions, goals := present, torque on (no jump; the gait's stand phase
+ramps to the stance). Shutdown: lower the body slowly, then torque off. Safety stops:
+low voltage (under 10 V, PhantomX firmware's threshold), over-temperature, and the
+overload / overheating error bits raise RuntimeError after a safe shutdown attempt.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+
+from robot import Robot, ax12a
+from schemas import ServoCommand, ServoState
+from services.servo_bridge.bus import checked_command
+from services.servo_bridge.dynamixel_port import Bus
+
+log = logging.getLogger("blindhex.servo_bridge")
+
+LOW_VOLTAGE_DV = 100        # 10.0 V: where the PhantomX firmwares stop (a 3S LiPo at 3.3 V a cell)
+MAX_TEMPERATURE_C = 70      # the AX-12A's own default temperature limit
+READ_ADDR, READ_LEN = 36, 8  # Present Position .. Present Temperature
+SIT_SPEED = 60               # Moving Speed units (~6.7 rpm) for the sit-down on shutdown
+
+
+class DynamixelServoBus:
+    def __init__(self, robot: Robot, port: str, baud: int = 1_000_000, latency_ms: float = 16.0,
+                 reads_per_cycle: int | None = None) -> None:
+        self.robot = robot
+        self.ids = [int(i) for i in robot.servo_ids]
+        self.bus = Bus(port, baud, latency_ms)
+        self.reads_per_cycle = reads_per_cycle or len(self.ids)
+        n = len(self.ids)
+        self._regs = np.zeros((n, 5), dtype=np.int64)  # position, speed, load, voltage, temp
+        self._read_ns = np.zeros(n, dtype=np.int64)
+        self._next = 0
+        self._t0 = time.monotonic_ns()
+        self.cycles = 0
+        self.started = False
+
+    def now_ns(self) -> int:
+        return time.monotonic_ns() - self._t0
+
+    def start(self) -> None:
+        missing = [i for i in self.ids if self.bus.ping(i) is None]
+        if missing:
+            raise ConnectionError(f"start-up on {self.bus.name}: no answer from servo ids {missing} "
+                                  "(power, wiring, baud rate, ids: try `blindhex dxl scan`)")
+        if self.bus.read(1, "Present_Voltage") < LOW_VOLTAGE_DV:
+            raise RuntimeError("start-up: id 1 reads under 10 V (brown-out or a flat battery): charge, then retry")
+        for i in self.ids:
+            self.bus.write(i, "Return_Delay_Time", 0)
+            for reg, v in (("CW_Compliance_Margin", 1), ("CCW_Compliance_Margin", 1),
+                           ("CW_Compliance_Slope", 32), ("CCW_Compliance_Slope", 32), ("Torque_Limit", 1023)):
+                self.bus.write(i, reg, v)
+        present = {i: self.bus.read(i, "Present_Position") for i in self.ids}
+        self.bus.sync_write("Goal_Position", present)  # hold where it is: no jump at torque on
+        self.bus.sync_write("Torque_Enable", {i: 1 for i in self.ids})
+        for k in range(len(self.ids)):
+            self._read_one(k)
+        self.started = True
+        log.info("started %d servos on %s", len(self.ids), self.bus.name)
+
+    def write(self, cmd: ServoCommand) -> None:
+        goal, speed = checked_command(self.robot, cmd)
+        self.bus.sync_write_block(30, 4, {sid: bytes([g & 0xFF, g >> 8, s & 0xFF, s >> 8])
+                                          for sid, g, s in zip(self.ids, goal.tolist(), speed.tolist())})
+
+    def _read_one(self, k: int) -> None:
+        sid = self.ids[k]
+        d = self.bus.read_block(sid, READ_ADDR, READ_LEN)  # error bits raise RuntimeError
+        self._regs[k] = (d[0] | d[1] << 8, d[2] | d[3] << 8, d[4] | d[5] << 8, d[6], d[7])
+        self._read_ns[k] = self.now_ns()
+        if d[6] < LOW_VOLTAGE_DV:
+            raise RuntimeError(f"low voltage: id {sid} reads {d[6] / 10:.1f} V (stop at 10 V): charge the battery")
+        if d[7] > MAX_TEMPERATURE_C:
+            raise RuntimeError(f"over temperature: id {sid} at {d[7]} C (limit {MAX_TEMPERATURE_C}): let it cool")
+
+    def read(self) -> ServoState:
+        for _ in range(self.reads_per_cycle):
+            self._read_one(self._next)
+            self._next = (self._next + 1) % len(self.ids)
+        self.cycles += 1
+        r = self._regs
+        return ServoState(robot=self.robot.name, stamp_ns=self.now_ns(), ids=self.ids,
+                          position_ticks=r[:, 0].tolist(), speed_raw=r[:, 1].tolist(), load_raw=r[:, 2].tolist(),
+                          voltage_dv=r[:, 3].tolist(), temperature_c=r[:, 4].tolist(), read_ns=self._read_ns.tolist())
+
+    def close(self) -> None:
+        """Sit down (femurs up slowly, the body settles), then torque off; always closes the port."""
+        try:
+            if self.started:
+                q_sit = np.zeros((6, 3))
+                q_sit[:, 1] = 0.6   # femurs up: the body comes down onto its belly
+                q_sit[:, 2] = -0.3
+                ticks = ax12a.angle_to_ticks(q_sit.reshape(-1), self.robot.directions, self.robot.zero_offsets_rad)
+                self.bus.sync_write_block(30, 4, {sid: bytes([t & 0xFF, t >> 8, SIT_SPEED, 0])
+                                                  for sid, t in zip(self.ids, ticks.tolist())})
+                time.sleep(1.5)
+                self.bus.sync_write("Torque_Enable", {i: 0 for i in self.ids})
+                log.info("sat down, torque off")
+        finally:
+            self.bus.close()
