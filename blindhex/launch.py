@@ -65,6 +65,8 @@ class ServiceSet:
     config_file: str | None = None  # the router's zenoh JSON5 config (flags override it)
     log_dir: Path | None = None
     gait_args: tuple[str, ...] = ()
+    backend: str = "sim"
+    bridge_args: tuple[str, ...] = ()
     children: list[Child] = field(default_factory=list)
     router: Transport | None = None
 
@@ -80,8 +82,9 @@ class ServiceSet:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         py = [sys.executable, "-m", "blindhex.cli"]
         common = ["--robot", self.robot, *self.client_args()]
-        bridge = [*py, "servo-bridge", "--backend", "sim", "--terrain", self.terrain, "--seed", str(self.seed),
-                  "--realtime" if self.realtime else "--lockstep", *common]
+        bridge = [*py, "servo-bridge", "--backend", self.backend, "--terrain", self.terrain, "--seed", str(self.seed),
+                  *(("--realtime" if self.realtime else "--lockstep",) if self.backend == "sim" else ()),
+                  *self.bridge_args, *common]
         if self.friction is not None:
             bridge += ["--friction", str(self.friction)]
         return [Child("leveling", [*py, "leveling", *common], self.log_dir / "leveling.log"),

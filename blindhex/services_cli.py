@@ -30,7 +30,12 @@ def cmd_up(a: argparse.Namespace) -> int:
     stop = stop_on_signals()
     endpoints = tuple(a.zenoh_listen) or (config_listen(a.zenoh_config) if a.zenoh_config else ()) \
         or (DEFAULT_ENDPOINT,)
-    services = ServiceSet(robot=a.robot, terrain=a.terrain, gait=a.gait, realtime=a.realtime, seed=a.seed,
+    if a.backend != "sim" and not a.realtime:
+        print("up: --backend emulated runs in real time (a serial bus has no lockstep): --realtime implied",
+              file=sys.stderr)
+    services = ServiceSet(robot=a.robot, terrain=a.terrain, gait=a.gait, realtime=a.realtime or a.backend != "sim",
+                          seed=a.seed, backend=a.backend,
+                          bridge_args=("--rate-hz", str(a.rate_hz)) if a.backend != "sim" else (),
                           endpoints=endpoints, scouting=not a.no_scouting, config_file=a.zenoh_config,
                           log_dir=Path(a.log_dir) if a.log_dir else None)
     router = services.open_router()

@@ -226,3 +226,40 @@ def test_bridge_stops_safely_on_a_fault(emu, fault, message):
     err = proc.stderr.read()
     assert code == 1 and message in err, err
     assert sum(emu.servos[i].table[24] for i in IDS) <= 1  # torque off (an overloaded one may refuse)
+
+
+def test_a_short_walk_through_the_emulated_bus():
+    """`up --backend emulated`: the MuJoCo robot behind the emulated AX-12A bus, driven
+    through the real dynamixel-sdk at 50 Hz. The gait gets register-level state like the
+    MuJoCo backend's (all 18 servos, ticks, load, voltage, each value's read time) and
+    walks: touchdowns are felt and the body moves forward."""
+    from schemas import GaitEvent, SimTruth
+    from schemas.topics import GAIT_EVENTS, SIM_TRUTH
+    ep = free_endpoint()
+    proc = subprocess.Popen([sys.executable, "-m", "blindhex.cli", "up", "--backend", "emulated", "--terrain", "flat",
+                             "--zenoh-listen", ep, "--no-scouting", "--distance", "0.04", "--duration", "60"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    t = peer(ep)
+    states: list[ServoState] = []
+    events: list[GaitEvent] = []
+    truth: list[SimTruth] = []
+    t.subscribe(SERVO_STATE, states.append)
+    t.subscribe(GAIT_EVENTS, events.append)
+    t.subscribe(SIM_TRUTH, truth.append)
+    try:
+        code = proc.wait(90)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        t.close()
+    err = proc.stderr.read()
+    assert code == 0, err
+    assert "walked 0.04 m" in err
+    s = states[-1]
+    assert sorted(s.ids) == IDS and all(0 <= p <= 1023 for p in s.position_ticks)
+    assert set(s.voltage_dv) == {120} and any(ld > 0 for ld in s.load_raw) and max(s.read_ns) <= s.stamp_ns
+    # The subscriber joins after up has started: it sees part of the walk, and `up` itself
+    # reported the 4 cm from ground truth above.
+    assert sum(1 for e in events if e.kind == "touchdown") >= 2
+    assert truth[-1].p_world_body_m[0] > truth[0].p_world_body_m[0]

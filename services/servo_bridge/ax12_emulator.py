@@ -113,8 +113,14 @@ class EmulatedServo:
 class Ax12Bus:
     """The emulated bus: `path` is the tty to open with dynamixel-sdk (any baud works)."""
 
-    def __init__(self, ids: list[int], wire_timing: bool = False, baud: int = 1_000_000) -> None:
+    def __init__(self, ids: list[int], wire_timing: bool = False, baud: int = 1_000_000,
+                 world: object | None = None, period_s: float = 0.01) -> None:
+        """`world`: a services.sim.world.SimWorld whose joints are these servos (ids in
+        robot order): the emulator then runs its physics in real time, `period_s` a step,
+        goal registers in, register readings out (instead of the simple servo model)."""
         self.servos = {i: EmulatedServo(i) for i in ids}
+        self.world = world
+        self.period_s = period_s
         self.wire_timing = wire_timing
         self.byte_s = 10.0 / baud
         self.silent: set[int] = set()      # these ids (present ID register) never answer
@@ -153,15 +159,37 @@ class Ax12Bus:
         os.close(self._slave)
 
     # ---- the wire ----
+    def _physics(self, now: float) -> None:
+        """Sim-driven: advance the MuJoCo world to wall-clock time, 10 ms at a time."""
+        import numpy as np
+        w = self.world
+        order = list(self.servos.values())
+        while now >= self._next_step:
+            goal = np.array([s.word(30) for s in order])
+            speed = np.array([s.word(32) & 0x3FF for s in order])
+            torque = np.array([s.table[24] for s in order])
+            w.set_goals(np.where(torque > 0, goal, [s.word(36) for s in order]), speed)  # type: ignore[attr-defined]
+            w.advance(self.period_s)  # type: ignore[attr-defined]
+            st = w.read_state()  # type: ignore[attr-defined]
+            for s, p, v, ld in zip(order, st.position_ticks, st.speed_raw, st.load_raw):
+                s.table[36], s.table[37] = p & 0xFF, p >> 8
+                s.table[38], s.table[39] = v & 0xFF, v >> 8
+                s.table[40], s.table[41] = ld & 0xFF, ld >> 8
+            self._next_step += self.period_s
+
     def _run(self) -> None:
         buf = b""
         last = time.monotonic()
+        self._next_step = last
         while not self._stop.is_set():
-            r, _, _ = select.select([self._master], [], [], 0.01)
+            r, _, _ = select.select([self._master], [], [], 0.002 if self.world is not None else 0.01)
             now = time.monotonic()
             with self._lock:
-                for s in self.servos.values():
-                    s.step(now - last)
+                if self.world is not None:
+                    self._physics(now)
+                else:
+                    for s in self.servos.values():
+                        s.step(now - last)
             last = now
             if not r:
                 continue

@@ -41,6 +41,7 @@ class ServoBridgeService:
         self.missed_cycles = 0
         self.cycles = 0
         self.max_overrun_s = 0.0
+        self.truth_source = None  # hardware backends: ground truth only when emulated
         # Validation runs in the subscriber: a malformed or out-of-limit command is
         # counted and logged there and never reaches the bus.
         transport.subscribe(SERVO_COMMAND, self._on_command, check=lambda c: checked_command(robot, c))
@@ -90,6 +91,8 @@ class ServoBridgeService:
                 applied_seq = cmd.seq
                 self.applied += 1
             self.transport.publish(SERVO_STATE, self.bus.read())
+            if self.truth_source is not None:
+                self.transport.publish(SIM_TRUTH, self.truth_source())
             self.cycles += 1
             next_t += self.period_s
             delay = next_t - time.monotonic()
@@ -126,8 +129,10 @@ class ServoBridgeService:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="blindhex servo-bridge", description=__doc__)
     add_common_args(p)
-    p.add_argument("--backend", choices=("sim", "dynamixel"), default="sim",
-                   help="sim: MuJoCo; dynamixel: real AX-12As through dynamixel-sdk (needs --port)")
+    p.add_argument("--backend", choices=("sim", "dynamixel", "emulated"), default="sim",
+                   help="sim: MuJoCo; dynamixel: real AX-12As through dynamixel-sdk (needs --port); "
+                        "emulated: the MuJoCo robot behind an emulated AX-12A bus on a pty, driven "
+                        "through dynamixel-sdk like real hardware")
     p.add_argument("--port", help="dynamixel: the serial port, e.g. /dev/ttyUSB0")
     p.add_argument("--baud", type=int, default=1_000_000, help="dynamixel: baud rate")
     p.add_argument("--latency-ms", type=float, default=16.0, help="dynamixel: the USB adapter's latency timer")
@@ -148,22 +153,36 @@ def main(argv: list[str] | None = None) -> int:
         raise ValueError(f"--rate-hz must be within 1..500, got {a.rate_hz:g}")
     robot = load_robot(a.robot)
     stop = stop_on_signals()
-    if a.backend == "dynamixel":
-        if not a.port:
-            raise ValueError("--backend dynamixel needs --port (e.g. /dev/ttyUSB0)")
+    if a.backend in ("dynamixel", "emulated"):
         from services.servo_bridge.dynamixel_backend import DynamixelServoBus
-        hw = DynamixelServoBus(robot, a.port, a.baud, a.latency_ms, a.reads_per_cycle)
+        emulator = world = None
+        port = a.port
+        if a.backend == "emulated":
+            from services.servo_bridge.ax12_emulator import Ax12Bus
+            from services.sim.terrain import FRICTION, parse_terrain
+            from services.sim.world import SimWorld
+            world = SimWorld(robot, parse_terrain(a.terrain), seed=a.seed,
+                             friction=FRICTION if a.friction is None else a.friction)
+            emulator = Ax12Bus([int(i) for i in robot.servo_ids], world=world)
+            port = emulator.path
+        elif not port:
+            raise ValueError("--backend dynamixel needs --port (e.g. /dev/ttyUSB0)")
+        hw = DynamixelServoBus(robot, port, a.baud, a.latency_ms, a.reads_per_cycle)
         transport = Transport(options_from_args(a), robot.name)
         svc = ServoBridgeService(transport, robot, hw, 1.0 / a.rate_hz)  # type: ignore[arg-type]
+        if world is not None:
+            svc.truth_source = lambda: world.truth()  # the emulated robot has ground truth
         try:
             hw.start()
-            log_.info("dynamixel backend on %s, %g Hz", a.port, a.rate_hz)
+            log_.info("%s backend on %s, %g Hz", a.backend, port, a.rate_hz)
             svc.run_hardware(stop)
             log_.info("stopping after %d cycles (%d commands applied, %d bad, %d missed cycles)",
                       svc.cycles, svc.applied, sum(b.count for b in transport.rejected.values()), svc.missed_cycles)
         finally:
             hw.close()  # sit down, torque off: on Ctrl-C, SIGTERM and errors too
             transport.close()
+            if emulator is not None:
+                emulator.close()
         return 0
     from services.sim.terrain import FRICTION, parse_terrain
     from services.sim.world import SimWorld
