@@ -192,28 +192,26 @@ SERVICES = {
 }
 
 
+def _guarded(name: str, run) -> int:
+    """Bad input: exit 2 with the message; the wire or the device failing: exit 1."""
+    try:
+        return run()
+    except ValueError as e:
+        print(f"blindhex {name}: error: {e}", file=sys.stderr)
+        return 2
+    except (ConnectionError, RuntimeError) as e:
+        print(f"blindhex {name}: {e}", file=sys.stderr)
+        return 1
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] in SERVICES:
         import importlib
         module = importlib.import_module(SERVICES[argv[0]][0])
-        try:
-            return module.main(argv[1:])
-        except ValueError as e:
-            print(f"blindhex {argv[0]}: error: {e}", file=sys.stderr)
-            return 2
-        except (ConnectionError, RuntimeError) as e:
-            print(f"blindhex {argv[0]}: {e}", file=sys.stderr)
-            return 1
+        return _guarded(argv[0], lambda: module.main(argv[1:]))
     a = build_parser().parse_args(argv)
-    try:
-        return a.func(a)
-    except ValueError as e:
-        print(f"blindhex {a.command}: error: {e}", file=sys.stderr)
-        return 2
-    except (ConnectionError, RuntimeError) as e:
-        print(f"blindhex {a.command}: {e}", file=sys.stderr)
-        return 1
+    return _guarded(a.command, lambda: a.func(a))
 
 
 if __name__ == "__main__":

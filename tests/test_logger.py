@@ -221,3 +221,23 @@ def test_web_viewer_renders_in_headless_chromium(walk_recording, tmp_path):
     # many colours (the loading screen is two).
     assert img.std() > 20
     assert len(np.unique((img // 16).reshape(-1, 3), axis=0)) > 50
+
+
+def test_live_view_from_zenoh_saves_a_valid_rrd(tmp_path):
+    ep = free_endpoint()
+    up = subprocess.Popen([sys.executable, "-m", "blindhex.cli", "up", "--terrain", "flat", "--zenoh-listen", ep,
+                           "--no-scouting"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV)
+    rrd = tmp_path / "live.rrd"
+    try:
+        t = peer(ep)
+        wait_for(lambda: "servo_bridge" in t.alive(0.3), 20, "services up")
+        t.close()
+        r = subprocess.run([sys.executable, "-m", "blindhex.cli", "logger", "view", "--save", str(rrd), "--terrain",
+                            "flat", "--zenoh-mode", "client", "--zenoh-connect", ep, "--no-scouting", "--duration", "3"],
+                           capture_output=True, text=True, timeout=60, env=ENV)
+    finally:
+        up.send_signal(signal.SIGTERM)
+        up.wait(15)
+    assert r.returncode == 0, r.stderr
+    entities = rrd_stats(rrd)
+    assert {"/world/robot/legs", "/world/robot", "/plots/pitch/truth", "/world/floor"} <= set(entities)

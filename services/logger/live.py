@@ -15,8 +15,11 @@ from services.transport import Received, Transport
 
 class LiveView:
     def __init__(self, transport: Transport, terrain: str | None = None, save: str | Path | None = None,
-                 web_port: int | None = 9090, connect: str | None = None) -> None:
-        self.rec = recording(save=save)
+                 web_port: int | None = 9090, connect: str | None = None,
+                 recording_stream=None) -> None:
+        """`recording_stream`: an already set-up Rerun recording (sinks chosen by the
+        caller); otherwise one is made here: saved, connected and/or served on the web."""
+        self.rec = recording_stream if recording_stream is not None else recording(save=save)
         if connect:
             self.rec.connect_grpc(connect)
         self.url = serve_web(self.rec, web_port) if web_port else None

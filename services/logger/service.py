@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import queue
 import sys
 import time
 from pathlib import Path
@@ -15,7 +14,7 @@ from services.logger.mcap_io import metadata, read, repair
 from services.logger.recorder import Recorder
 from services.logger.replay import replay
 from services.runloop import add_common_args, setup_logging, stop_on_signals
-from services.transport import Received, Transport, add_zenoh_args, key_matches, options_from_args
+from services.transport import Transport, add_zenoh_args, key_matches, options_from_args
 
 log = logging.getLogger("blindhex.logger")
 
@@ -88,29 +87,20 @@ def cmd_view(a: argparse.Namespace) -> int:
             while not stop.wait(1.0):
                 pass
         return 0
-    # Live: the zenoh callback queues; this thread alone logs to Rerun.
+    # Live: LiveView's own thread alone logs to Rerun.
+    from services.logger.live import LiveView
+    rec.flush()
     stop = stop_on_signals()
     transport = Transport(options_from_args(a), robot.name)
-    q: queue.SimpleQueue[Received] = queue.SimpleQueue()
-    transport.subscribe_raw(a.keys or f"{ROOT}/{robot.name}/**", q.put)
     transport.announce("viewer")
-    view = RerunView(robot, rec, a.terrain)
+    live = LiveView(transport, a.terrain, web_port=None, recording_stream=rec)
     try:
         t_end = time.monotonic() + a.duration if a.duration > 0 else float("inf")
-        next_flush = time.monotonic()
-        while not stop.is_set() and time.monotonic() < t_end:
-            try:
-                r = q.get(timeout=0.05)
-                view.on(r.key, r.payload)
-            except queue.Empty:
-                pass
-            if time.monotonic() >= next_flush:  # live: batches of ~0.1 s
-                view.flush()
-                next_flush = time.monotonic() + 0.1
+        while not stop.wait(0.2) and time.monotonic() < t_end:
+            pass
     finally:
+        live.close()
         transport.close()
-        view.flush()
-        rec.flush()
     return 0
 
 

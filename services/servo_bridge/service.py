@@ -79,30 +79,24 @@ class ServoBridgeService:
             last_sent = time.monotonic()
 
     def run_hardware(self, stop: threading.Event) -> None:
-        """A real bus: each period, write the latest command, read, publish. Time is the
-        bridge's monotonic clock; there is no ground truth."""
-        next_t = time.monotonic()
-        applied_seq = -1
-        while not stop.is_set():
-            with self._cv:
-                cmd = self._cmd
-            if cmd is not None and cmd.seq != applied_seq:
-                self.bus.write(cmd)
-                applied_seq = cmd.seq
-                self.applied += 1
+        """A real (or emulated) bus: each period, write the latest command, read, publish.
+        Time is the bridge's monotonic clock; ground truth only from an emulated robot."""
+        def cycle() -> None:
             self.transport.publish(SERVO_STATE, self.bus.read())
             if self.truth_source is not None:
                 self.transport.publish(SIM_TRUTH, self.truth_source())
-            self.cycles += 1
-            next_t += self.period_s
-            delay = next_t - time.monotonic()
-            if delay > 0:
-                stop.wait(delay)
-            elif -delay > self.period_s:
-                self.missed_cycles += 1
-                next_t = time.monotonic()
+        self._run_paced(stop, cycle)
 
     def run_realtime(self, stop: threading.Event) -> None:
+        """The sim paced to the wall clock: advance one period, publish."""
+        def cycle() -> None:
+            self.bus.world.advance(self.period_s)
+            self._publish()
+        self._run_paced(stop, cycle)
+
+    def _run_paced(self, stop: threading.Event, cycle) -> None:
+        """Every period: apply the newest command (once), run `cycle`, wait for the next
+        deadline. A cycle a whole period late is counted as missed."""
         next_t = time.monotonic()
         applied_seq = -1
         while not stop.is_set():
@@ -112,8 +106,7 @@ class ServoBridgeService:
                 self.bus.write(cmd)
                 applied_seq = cmd.seq
                 self.applied += 1
-            self.bus.world.advance(self.period_s)
-            self._publish()
+            cycle()
             self.cycles += 1
             next_t += self.period_s
             delay = next_t - time.monotonic()
@@ -121,7 +114,7 @@ class ServoBridgeService:
                 stop.wait(delay)
             else:
                 self.max_overrun_s = max(self.max_overrun_s, -delay)
-                if -delay > self.period_s:  # a whole period late: that cycle was missed
+                if -delay > self.period_s:
                     self.missed_cycles += 1
                     next_t = time.monotonic()
 
