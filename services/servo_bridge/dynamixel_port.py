@@ -7,6 +7,8 @@ RuntimeError (the device's error bits).
 
 from __future__ import annotations
 
+import select
+
 import dynamixel_sdk as dxl
 
 from robot import ax12a
@@ -21,6 +23,14 @@ class Port(dxl.PortHandler):
     def __init__(self, port: str, latency_ms: float = 16.0) -> None:
         super().__init__(port)
         self.latency_ms = latency_ms
+
+    def readPort(self, length):  # noqa: N802 (the SDK's name)
+        """The SDK polls this in a tight loop while it waits for a status packet (a core at
+        100 %). Contained: with nothing pending, wait in select() for at most 1 ms; a byte
+        that arrives ends the wait at once, so latency does not grow."""
+        if self.is_open and self.ser.in_waiting == 0:
+            select.select([self.ser.fileno()], [], [], 0.001)
+        return self.ser.read(length)
 
     def setPacketTimeout(self, packet_length):  # noqa: N802 (the SDK's name)
         self.packet_start_time = self.getCurrentTime()
