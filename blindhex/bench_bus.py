@@ -21,10 +21,10 @@ def cycle_bytes(n_servos: int, reads: int) -> int:
     return sync_write + reads * read
 
 
-def measure(reads_per_cycle: int, cycles: int) -> dict[str, float]:
+def measure(reads_per_cycle: int, cycles: int, latency_ms: float = 4.0) -> dict[str, float]:
     robot = load_robot()
     emu = Ax12Bus([int(i) for i in robot.servo_ids], wire_timing=True)
-    bus = DynamixelServoBus(robot, emu.path, latency_ms=4.0, reads_per_cycle=reads_per_cycle)
+    bus = DynamixelServoBus(robot, emu.path, latency_ms=latency_ms, reads_per_cycle=reads_per_cycle)
     try:
         bus.start()  # return delay 0 on every servo
         from blindhex.experiment import make_gait  # a real command to write each cycle
@@ -58,7 +58,9 @@ def busy_poll_measure(reads: int, cycles: int) -> dict[str, float]:
     contained = dynamixel_port.Port.readPort
     dynamixel_port.Port.readPort = dx.PortHandler.readPort
     try:
-        return measure(reads, cycles)
+        # The spinning SDK starves the emulator's thread (one process, one GIL): give its
+        # replies the SDK's default 16 ms latency allowance.
+        return measure(reads, cycles, latency_ms=16.0)
     finally:
         dynamixel_port.Port.readPort = contained
 

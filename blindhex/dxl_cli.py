@@ -73,6 +73,37 @@ def cmd_set_id(a: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_monitor(a: argparse.Namespace) -> int:
+    """A live table of every servo's position, load, voltage and temperature."""
+    import time
+
+    from robot import ax12a, load_robot
+    robot = load_robot(a.robot)
+    names = dict(zip(robot.servo_ids.tolist(), robot.joint_names))
+    bus = _bus(a)
+    tty = sys.stdout.isatty()
+    n = 0
+    try:
+        while a.count == 0 or n < a.count:
+            rows = [f"{'id':>3} {'joint':22s} {'position':>8} {'load':>6} {'volts':>6} {'temp':>5}  status"]
+            for sid, name in names.items():
+                try:
+                    d = bus.read_block(sid, 36, 8)
+                    load = float(ax12a.decode_load(d[4] | d[5] << 8))
+                    rows.append(f"{sid:3d} {name:22s} {d[0] | d[1] << 8:8d} {load:+6.2f} {d[6] / 10:6.1f} {d[7]:4d}C  ok")
+                except (ConnectionError, RuntimeError) as e:
+                    rows.append(f"{sid:3d} {name:22s} {'':8s} {'':6s} {'':6s} {'':5s}  {str(e).split(': ', 1)[-1]}")
+            print(("\x1b[H\x1b[2J" if tty else "") + "\n".join(rows), flush=True)
+            n += 1
+            if a.count == 0 or n < a.count:
+                time.sleep(a.period)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        bus.close()
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="blindhex dxl", description=__doc__)
     sub = p.add_subparsers(dest="what", required=True)
@@ -105,6 +136,12 @@ def main(argv: list[str] | None = None) -> int:
     i.add_argument("old", type=int)
     i.add_argument("new", type=int)
     i.set_defaults(func=cmd_set_id)
+    m = sub.add_parser("monitor", help="a live table: position, load, voltage, temperature of every servo")
+    common(m)
+    m.add_argument("--robot", default="phantomx", help="robot file: which ids, and their joint names")
+    m.add_argument("--period", type=float, default=0.5, help="seconds between refreshes")
+    m.add_argument("--count", type=int, default=0, help="refreshes, then stop (0: until Ctrl-C)")
+    m.set_defaults(func=cmd_monitor)
     a = p.parse_args(argv)
     return a.func(a)
 

@@ -263,3 +263,15 @@ def test_a_short_walk_through_the_emulated_bus():
     # reported the 4 cm from ground truth above.
     assert sum(1 for e in events if e.kind == "touchdown") >= 2
     assert truth[-1].p_world_body_m[0] > truth[0].p_world_body_m[0]
+
+
+def test_monitor_table(emu):
+    emu.silent.add(12)
+    emu.set_voltage(2, 10.4)
+    r = dxl("monitor", "--port", emu.path, "--count", "1")
+    assert r.returncode == 0, r.stderr
+    rows = {int(line.split()[0]): line for line in r.stdout.splitlines()[1:]}
+    assert set(rows) == set(IDS)
+    assert "left_front_coxa" in rows[1] and " 512 " in rows[1] and "12.0" in rows[1] and "35C" in rows[1]
+    assert "10.4" in rows[2]
+    assert "no status packet" in rows[12]  # right_rear_tibia, silent: said in its row
