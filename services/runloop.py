@@ -20,6 +20,21 @@ def stop_on_signals() -> threading.Event:
     return ev
 
 
+def realtime_process(log: logging.Logger) -> None:
+    """For a paced control loop: ask for SCHED_FIFO (the loop sleeps every period, so it
+    cannot starve the machine) and move everything allocated so far out of the garbage
+    collector's way (gc.freeze: shorter collections mid-run). Without the privilege the
+    loop runs at normal priority, and says so."""
+    import gc
+    import os
+    gc.freeze()
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+        log.info("real-time scheduling (SCHED_FIFO 10)")
+    except (AttributeError, PermissionError, OSError) as e:
+        log.info("normal scheduling (no SCHED_FIFO: %s)", e)
+
+
 def setup_logging(service: str, verbose: bool = False) -> logging.Logger:
     logging.basicConfig(stream=sys.stderr, level=logging.DEBUG if verbose else logging.INFO,
                         format=f"%(asctime)s {service} %(levelname)s %(message)s", datefmt="%H:%M:%S")

@@ -17,7 +17,7 @@ import time
 from robot import Robot, load_robot
 from schemas import ServoCommand
 from schemas.topics import SERVO_COMMAND, SERVO_STATE, SIM_TRUTH
-from services.runloop import add_common_args, setup_logging, stop_on_signals
+from services.runloop import add_common_args, realtime_process, setup_logging, stop_on_signals
 from services.servo_bridge.bus import checked_command
 from services.servo_bridge.sim_backend import SimServoBus
 from services.transport import Transport, add_zenoh_args, options_from_args
@@ -97,6 +97,7 @@ class ServoBridgeService:
     def _run_paced(self, stop: threading.Event, cycle) -> None:
         """Every period: apply the newest command (once), run `cycle`, wait for the next
         deadline. A cycle a whole period late is counted as missed."""
+        realtime_process(log)
         next_t = time.monotonic()
         applied_seq = -1
         while not stop.is_set():
