@@ -22,17 +22,26 @@ def stop_on_signals() -> threading.Event:
 
 def realtime_process(log: logging.Logger) -> None:
     """For a paced control loop: ask for SCHED_FIFO (the loop sleeps every period, so it
-    cannot starve the machine) and move everything allocated so far out of the garbage
-    collector's way (gc.freeze: shorter collections mid-run). Without the privilege the
-    loop runs at normal priority, and says so."""
+    cannot starve the machine), move everything allocated so far out of the garbage
+    collector's way (gc.freeze) and turn automatic collection off (the loop calls
+    collect_young() between cycles instead). Without the privilege the loop runs at
+    normal priority, and says so."""
     import gc
     import os
     gc.freeze()
+    gc.disable()  # the loop's messages are acyclic (freed by refcount); see collect_young()
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
         log.info("real-time scheduling (SCHED_FIFO 10)")
     except (AttributeError, PermissionError, OSError) as e:
         log.info("normal scheduling (no SCHED_FIFO: %s)", e)
+
+
+def collect_young() -> None:
+    """With the cyclic GC off in a paced loop, a cheap youngest-generation pass (call it
+    about once a second) still reclaims any reference cycles."""
+    import gc
+    gc.collect(0)
 
 
 def setup_logging(service: str, verbose: bool = False) -> logging.Logger:

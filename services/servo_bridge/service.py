@@ -17,7 +17,7 @@ import time
 from robot import Robot, load_robot
 from schemas import ServoCommand
 from schemas.topics import SERVO_COMMAND, SERVO_STATE, SIM_TRUTH
-from services.runloop import add_common_args, realtime_process, setup_logging, stop_on_signals
+from services.runloop import add_common_args, collect_young, realtime_process, setup_logging, stop_on_signals
 from services.servo_bridge.bus import checked_command
 from services.servo_bridge.sim_backend import SimServoBus
 from services.transport import Transport, add_zenoh_args, options_from_args
@@ -109,6 +109,8 @@ class ServoBridgeService:
                 self.applied += 1
             cycle()
             self.cycles += 1
+            if self.cycles % int(max(1, round(1.0 / self.period_s))) == 0:
+                collect_young()
             next_t += self.period_s
             delay = next_t - time.monotonic()
             if delay > 0:
