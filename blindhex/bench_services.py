@@ -22,7 +22,7 @@ from schemas import ServoState
 from schemas.topics import SERVO_COMMAND, SERVO_STATE
 from schemas import decode, encode
 from services.gait import RegularGait
-from services.transport import Received, Transport, ZenohOptions
+from services.transport import Transport, ZenohOptions
 
 PING, PONG = "bench/ping", "bench/pong"
 PING_WORKER = "bench/ping_worker"

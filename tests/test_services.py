@@ -13,8 +13,7 @@ import pytest
 
 from robot import ax12a, load_robot
 from robot.kinematics import ik
-from schemas import (GaitEvent, GaitStatus, LevelingRequest, LevelingResult, ServoCommand, ServoState,
-                     SimTruth, decode, encode)
+from schemas import LevelingRequest, LevelingResult, ServoCommand, ServoState, encode
 from schemas.topics import (GAIT_EVENTS, GAIT_STATUS, LEVELING, SERVO_COMMAND, SERVO_STATE, SIM_TRUTH)
 from services.leveling import level
 from services_helpers import free_endpoint, peer, start, stop, wait_for

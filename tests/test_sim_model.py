@@ -5,7 +5,6 @@ import mujoco
 import numpy as np
 import pytest
 
-from robot.kinematics import fk
 from services.sim.ax12a_model import BACK_EMF_DAMPING_NM_S
 from services.sim.mjcf import ARMATURE_KG_M2
 from services.sim.terrain import FRICTION, block_heights, parse_terrain

@@ -9,7 +9,6 @@ import time
 from pathlib import Path
 
 from robot import load_robot
-from schemas.topics import ROOT
 from services.logger.mcap_io import metadata, read, repair
 from services.logger.recorder import Recorder
 from services.logger.replay import replay
