@@ -188,7 +188,8 @@ SERVICES = {
     "gait": ("services.gait.service", "the gait service"),
     "leveling": ("services.leveling.service", "the leveling service (zenoh queryable)"),
     "logger": ("services.logger.service", "record, replay, repair MCAP; view in Rerun"),
-    "dxl": ("blindhex.dxl_cli", "bring-up tools for the Dynamixel bus: scan, read, write, set-id"),
+    "dxl": ("blindhex.dxl_cli", "bring-up tools for the Dynamixel bus: scan, read, write, set-id, monitor"),
+    "calibrate": ("blindhex.calibrate", "measure the joints' zero offsets and write them into the robot file"),
 }
 
 

@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from services.servo_bridge.ax12_emulator import Ax12Bus, checksum
@@ -275,3 +276,29 @@ def test_monitor_table(emu):
     assert "left_front_coxa" in rows[1] and " 512 " in rows[1] and "12.0" in rows[1] and "35C" in rows[1]
     assert "10.4" in rows[2]
     assert "no status packet" in rows[12]  # right_rear_tibia, silent: said in its row
+
+
+def test_calibrate_writes_the_measured_offsets(emu, tmp_path):
+    from robot import ax12a, load_robot
+    robot = load_robot()
+    rng = np.random.default_rng(3)
+    true_off = rng.uniform(-0.1, 0.1, 18)
+    for k, sid in enumerate(robot.servo_ids):  # the robot in its joint-zero pose, servos a bit off
+        t = int(ax12a.angle_to_ticks(0.0, int(robot.directions[k]), float(true_off[k])))
+        emu.servos[int(sid)].table[36], emu.servos[int(sid)].table[37] = t & 0xFF, t >> 8
+    out = tmp_path / "calibrated.toml"
+    r = subprocess.run([sys.executable, "-m", "blindhex.cli", "calibrate", "--port", emu.path, "--yes",
+                        "--out", str(out)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    cal = load_robot(str(out))
+    assert np.abs(cal.zero_offsets_rad - true_off).max() <= ax12a.RAD_PER_TICK / 2 + 1e-9
+    assert "# PhantomX Hexapod Mark II" in out.read_text()  # comments kept
+    assert all(emu.servos[i].table[24] == 0 for i in IDS)  # torque off to pose the legs
+
+
+def test_calibrate_refuses_a_leg_out_of_pose(emu, tmp_path):
+    emu.servos[9].table[36], emu.servos[9].table[37] = 0x00, 0x03  # 768 ticks: 75 deg off
+    r = subprocess.run([sys.executable, "-m", "blindhex.cli", "calibrate", "--port", emu.path, "--yes",
+                        "--out", str(tmp_path / "x.toml")], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "left_rear_femur reads 768 ticks" in r.stderr
+    assert not (tmp_path / "x.toml").exists()

@@ -1,0 +1,80 @@
+"""`blindhex calibrate`: measure each joint's zero offset on the real robot and write it
+into the robot file.
+
+The calibration pose is the joint zero of robot/phantomx.toml: every coxa along its mount
+direction, every femur horizontal, every tibia perpendicular to its femur, pointing down.
+Support the body so that the legs hang free, with torque off, and hold each leg in that
+pose. Each servo's Present Position then gives its offset:
+tick = 512 + direction * (0 - offset) / rad_per_tick, so offset = -(tick - 512) * rad_per_tick * direction.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from robot import ax12a, load_robot
+from robot.description import ROBOT_DIR, parse_robot
+from services.servo_bridge.dynamixel_port import Bus
+
+MAX_OFFSET_RAD = 0.5  # more is a leg out of pose or a horn on the wrong spline, not an offset
+
+
+def offsets_from_ticks(ticks: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    return -(np.asarray(ticks, dtype=float) - ax12a.CENTER_TICK) * ax12a.RAD_PER_TICK * directions
+
+
+def write_offsets(text: str, leg_names: list[str], offsets: np.ndarray) -> str:
+    """The robot file's text with each leg's zero_offsets_rad replaced (comments kept)."""
+    out = text
+    for k, name in enumerate(leg_names):
+        block = re.search(rf'name = "{name}".*?zero_offsets_rad = \[[^\]]*\]', out, re.S)
+        if block is None:
+            raise ValueError(f"robot file: no zero_offsets_rad for leg {name!r}")
+        new = re.sub(r"zero_offsets_rad = \[[^\]]*\]",
+                     "zero_offsets_rad = [" + ", ".join(f"{v:.4f}" for v in offsets[k]) + "]", block.group(0))
+        out = out[:block.start()] + new + out[block.end():]
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="blindhex calibrate", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--port", required=True)
+    p.add_argument("--baud", type=int, default=1_000_000)
+    p.add_argument("--latency-ms", type=float, default=16.0)
+    p.add_argument("--robot", default="phantomx")
+    p.add_argument("--out", help="robot file to write (default: the robot's own file, robot/<name>.toml)")
+    p.add_argument("--yes", action="store_true", help="do not wait for Enter (the robot is in pose already)")
+    a = p.parse_args(argv)
+    robot = load_robot(a.robot)
+    src = ROBOT_DIR / f"{a.robot}.toml" if not a.robot.endswith(".toml") else Path(a.robot)
+    bus = Bus(a.port, a.baud, a.latency_ms)
+    try:
+        ids = [int(i) for i in robot.servo_ids]
+        bus.sync_write("Torque_Enable", {i: 0 for i in ids})
+        if not a.yes:
+            print(__doc__.split("\n\n")[1], file=sys.stderr)
+            input("Legs in the calibration pose? Press Enter to measure... ")
+        ticks = np.array([bus.read(i, "Present_Position") for i in ids])
+    finally:
+        bus.close()
+    offsets = offsets_from_ticks(ticks, robot.directions).reshape(6, 3)
+    far = [(robot.joint_names[k], int(ticks[k]), float(offsets.reshape(-1)[k]))
+           for k in range(len(ids)) if abs(offsets.reshape(-1)[k]) > MAX_OFFSET_RAD]
+    if far:
+        raise ValueError("not in the calibration pose (or a servo horn on the wrong spline): "
+                         + "; ".join(f"{n} reads {t} ticks, {o:+.2f} rad from zero" for n, t, o in far))
+    text = write_offsets(src.read_text(), [leg.name for leg in robot.legs], offsets)
+    import tomllib
+    parse_robot(tomllib.loads(text))  # the file stays valid
+    out = Path(a.out) if a.out else src
+    out.write_text(text)
+    for leg, off in zip(robot.legs, offsets):
+        print(f"{leg.name:13s} zero offsets (rad): " + " ".join(f"{v:+.4f}" for v in off))
+    print(f"wrote {out}")
+    return 0
