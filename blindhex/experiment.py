@@ -14,13 +14,14 @@ from typing import Callable
 import numpy as np
 
 from robot import load_robot
-from services.gait import AdaptiveGait, GaitBase, GaitConfig, RegularGait
+from services.gait import GAIT_NAMES, GaitBase, GaitConfig
+from services.gait import make_gait as gait_by_name
 from services.leveling import level
 from services.servo_bridge.sim_backend import SimServoBus
 from services.sim.terrain import FRICTION, parse_terrain
 from services.sim.world import SimWorld
 
-GAITS = ("adaptive", "regular")
+GAITS = GAIT_NAMES
 # Time budget: the adaptive gait needs ~110 s of sim time per metre on flat ground; we
 # allow 2.5 times that (slopes shorten the forward part of each step, stairs cost steps).
 BUDGET_S_PER_M = 270.0
@@ -68,11 +69,8 @@ class Result:
 
 
 def make_gait(name: str, robot, cfg: GaitConfig) -> GaitBase:
-    if name == "adaptive":
-        return AdaptiveGait(robot, leveler=lambda feet, h: level(feet, h), cfg=cfg)
-    if name == "regular":
-        return RegularGait(robot, cfg)
-    raise ValueError(f"unknown gait {name!r} (known: {', '.join(GAITS)})")
+    """In-process: the adaptive gait calls the solver directly."""
+    return gait_by_name(name, robot, cfg, leveler=level)
 
 
 def tilt_pitch_roll_deg(rot: np.ndarray) -> tuple[float, float, float]:

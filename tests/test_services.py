@@ -154,14 +154,7 @@ def test_gait_leveling_timeout_is_safe_and_logged(gait):
     reports zero speed, so the descending foot reads as held: a touchdown), waits 0.2 s,
     reports leveling_failed, keeps every foot where it is and goes on with the next leg."""
     proc, t, rec = gait
-    ticks = STANCE_TICKS.copy()
-    for k in range(400):
-        stamp = k * 10_000_000
-        t.publish(SERVO_STATE, state_msg(stamp, ticks))
-        cmd = rec.wait("servo/command", lambda m, s=stamp: m.stamp_ns == s)
-        ticks = np.array([cmd.goal_ticks[cmd.ids.index(int(i))] for i in ROBOT.servo_ids])
-        if any(e.kind == "leveling_failed" for e in rec.msgs["gait/events"]):
-            break
+    ticks, stamp = drive_to_first_level(t, rec, STANCE_TICKS.copy())
     kinds = [e.kind for e in rec.msgs["gait/events"]]
     assert kinds.index("leveling_failed") > 0 and kinds[0] in ("touchdown", "no_ground")
     failed = next(e for e in rec.msgs["gait/events"] if e.kind == "leveling_failed")
@@ -190,7 +183,7 @@ def drive_to_first_level(t, rec, ticks, n=400):
         cmd = rec.wait("servo/command", lambda m, s=stamp: m.stamp_ns == s)
         ticks = np.array([cmd.goal_ticks[cmd.ids.index(int(i))] for i in ROBOT.servo_ids])
         if any(e.kind in ("leveled", "leveling_failed") for e in rec.msgs["gait/events"]):
-            return ticks
+            return ticks, stamp
     raise AssertionError("no leveling attempt")
 
 

@@ -7,5 +7,19 @@ from services.gait.planner import GaitBase, GaitOutput
 from services.gait.regular import RegularGait
 from services.gait.touchdown import TouchdownDetector
 
-__all__ = ["AdaptiveGait", "GaitBase", "GaitConfig", "GaitOutput", "Leveler", "RegularGait",
+GAIT_NAMES = ("adaptive", "regular")
+
+
+def make_gait(name: str, robot, cfg: GaitConfig, leveler: Leveler | None = None) -> GaitBase:
+    """The gait by name; the adaptive one needs its leveler (in-process solver or query)."""
+    if name == "adaptive":
+        if leveler is None:
+            raise ValueError("the adaptive gait needs a leveler")
+        return AdaptiveGait(robot, leveler=leveler, cfg=cfg)
+    if name == "regular":
+        return RegularGait(robot, cfg)
+    raise ValueError(f"unknown gait {name!r} (known: {', '.join(GAIT_NAMES)})")
+
+
+__all__ = ["GAIT_NAMES", "make_gait", "AdaptiveGait", "GaitBase", "GaitConfig", "GaitOutput", "Leveler", "RegularGait",
            "TouchdownConfig", "TouchdownDetector"]

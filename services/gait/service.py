@@ -16,7 +16,7 @@ from schemas.topics import GAIT_EVENTS, GAIT_FEET, GAIT_STATUS, LEVELING, SERVO_
 from services.gait.adaptive import AdaptiveGait
 from services.gait.config import GaitConfig
 from services.gait.planner import GaitBase
-from services.gait.regular import RegularGait
+from services.gait import make_gait
 from services.leveling.plane import Leveling
 from services.runloop import add_common_args, setup_logging, stop_on_signals
 from services.transport import Closed, Transport, add_zenoh_args, options_from_args
@@ -109,11 +109,8 @@ class GaitService:
 
 
 def build_gait(name: str, robot: Robot, cfg: GaitConfig, transport: Transport, timeout_s: float) -> GaitBase:
-    if name == "adaptive":
-        return AdaptiveGait(robot, leveler=RemoteLeveler(transport, robot, timeout_s), cfg=cfg)
-    if name == "regular":
-        return RegularGait(robot, cfg)
-    raise ValueError(f"unknown gait {name!r} (known: adaptive, regular)")
+    """Over zenoh: the adaptive gait asks the leveling service."""
+    return make_gait(name, robot, cfg, leveler=RemoteLeveler(transport, robot, timeout_s))
 
 
 def main(argv: list[str] | None = None) -> int:
