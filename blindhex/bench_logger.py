@@ -5,6 +5,7 @@ demo's message rate. `python -m blindhex.bench_logger publish ENDPOINT N`: the l
 from __future__ import annotations
 
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -42,39 +43,55 @@ def publish(endpoint: str, n: int) -> None:
     t.close()
 
 
-def throughput(n: int = 50_000) -> dict[str, float]:
-    data = payloads(n)
+def raw_writer_rate(data: list[bytes], path: Path) -> float:
+    """The baseline: the same payloads through McapRecorder.write in a plain loop, file
+    finished and synced (no zenoh)."""
     key = GAIT_STATUS.key("phantomx")
-    with tempfile.TemporaryDirectory() as d:
-        raw = McapRecorder(Path(d) / "raw.mcap", {"robot": "phantomx"})
-        t0 = time.perf_counter()
-        for k, p in enumerate(data):
-            raw.write(key, GAIT_STATUS, p, k)
-        raw.close()
-        raw_rate = n / (time.perf_counter() - t0)
+    raw = McapRecorder(path, {"robot": "phantomx"})
+    t0 = time.perf_counter()
+    for k, p in enumerate(data):
+        raw.write(key, GAIT_STATUS, p, k)
+    raw.close()
+    return len(data) / (time.perf_counter() - t0)
 
-        ep = free_endpoint()
-        router = Transport(ZenohOptions(mode="router", listen=(ep,), scouting=False), "phantomx")
-        path = Path(d) / "rec.mcap"
-        rec = Recorder(router, path)
-        first: list[float] = []
-        router.subscribe_raw(key, lambda r: first.append(time.perf_counter()) if not first else None)
-        pub = subprocess.Popen([sys.executable, "-m", "blindhex.bench_logger", "publish", ep, str(n)], env=ENV,
-                               stdout=subprocess.PIPE, text=True)
-        deadline = time.monotonic() + 120
-        while rec.received < n and time.monotonic() < deadline and pub.poll() is None:
-            time.sleep(0.01)
-        while rec.received < n and time.monotonic() < deadline:
-            time.sleep(0.01)
-        router.close()
-        written = rec.close()
-        t_end = time.perf_counter()
-        send_rate = float(pub.communicate(timeout=30)[0].strip() or 0)
-        seqs = [int(m.publish_time_ns) for m in read(path)]
-        lost = n - len(set(seqs))
-        rate = written / (t_end - first[0]) if first else 0.0
-    return {"n": n, "raw_msgs_s": raw_rate, "recorder_msgs_s": rate, "ratio": rate / raw_rate, "lost": lost,
-            "in_order": seqs == sorted(seqs), "publisher_msgs_s": send_rate}
+
+def recorder_rate(n: int, path: Path) -> dict[str, float]:
+    """n messages published as fast as zenoh takes them by another process, recorded by
+    the Recorder (the `blindhex logger record` path) in this one; rate, loss, order."""
+    ep = free_endpoint()
+    router = Transport(ZenohOptions(mode="router", listen=(ep,), scouting=False), "phantomx")
+    rec = Recorder(router, path)
+    pub = subprocess.Popen([sys.executable, "-m", "blindhex.bench_logger", "publish", ep, str(n)], env=ENV,
+                           stdout=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while rec.received < n and time.monotonic() < deadline:
+        time.sleep(0.005)
+    written = rec.close()  # the file finished and synced, as the raw loop's is
+    t_end = time.time_ns()
+    router.close()
+    send_rate = float(pub.communicate(timeout=30)[0].strip() or 0)
+    msgs = list(read(path))
+    seqs = [int(m.publish_time_ns) for m in msgs]
+    # From the first sample's receive time (its log time) to the finished file: no probe
+    # on the receive path, which would compete with the recorder for the GIL.
+    rate = written / ((t_end - msgs[0].log_time_ns) * 1e-9) if msgs else 0.0
+    return {"rate": rate, "lost": n - len(set(seqs)), "in_order": seqs == sorted(seqs), "publisher": send_rate}
+
+
+def throughput(n: int = 50_000, rounds: int = 5) -> dict[str, float]:
+    """Rounds of (raw writer, recorder) back to back on the same payloads; the ratio of
+    the two medians (this 2-core VM's speed drifts by tens of % between seconds)."""
+    data = payloads(n)
+    raws, recs = [], []
+    with tempfile.TemporaryDirectory() as d:
+        for k in range(rounds):
+            raws.append(raw_writer_rate(data, Path(d) / f"raw{k}.mcap"))
+            recs.append(recorder_rate(n, Path(d) / f"rec{k}.mcap"))
+    raw, rate = statistics.median(raws), statistics.median(r["rate"] for r in recs)
+    return {"n": n, "rounds": rounds, "raw_msgs_s": raw, "recorder_msgs_s": rate, "ratio": rate / raw,
+            "ratios": [r["rate"] / w for r, w in zip(recs, raws)], "lost": sum(r["lost"] for r in recs),
+            "in_order": all(r["in_order"] for r in recs),
+            "publisher_msgs_s": statistics.median(r["publisher"] for r in recs)}
 
 
 def realtime_recording(seconds: float = 20.0) -> dict[str, float]:

@@ -173,16 +173,34 @@ class RawInbox:
     def __init__(self, session: zenoh.Session, sub: zenoh.Subscriber, wake_key: str) -> None:
         self._session, self._sub, self._wake_key = session, sub, wake_key
         self.closed = False
+        self._drained = False
 
-    def recv(self) -> "Received":
-        """The next sample; its t_wall is when it was taken (time.time_ns)."""
-        s = self._sub.recv()
-        if self.closed:
+    def recv_batch(self, max_n: int = 1024) -> list[tuple[str, bytes, int]]:
+        """Wait for one sample, then take whatever else is queued (up to max_n), as
+        (key, payload, receive time.time_ns) each: the recorder's drain, with no Python
+        object per message beyond those three (the GIL is the recorder's limit). After
+        close(), everything that arrived before it is still returned; then Closed."""
+        if self._drained:
             raise Closed(self._wake_key)
-        return Received(str(s.key_expr), s.payload.to_bytes(), str(s.encoding), time.time_ns())
+        out: list[tuple[str, bytes, int]] = []
+        try_recv, now, wake = self._sub.try_recv, time.time_ns, self._wake_key
+        s = self._sub.recv()
+        while s is not None:
+            key = str(s.key_expr)
+            if key == wake and self.closed:
+                self._drained = True
+                if out:
+                    return out
+                raise Closed(wake)
+            out.append((key, s.payload.to_bytes(), now()))
+            if len(out) >= max_n:
+                break
+            s = try_recv()
+        return out
 
     def close(self) -> None:
-        """Wake the draining thread (a sample that never leaves this session) and end it."""
+        """Wake the draining thread (a sample that never leaves this session, queued
+        behind everything that has arrived) and end it once it has taken those."""
         if not self.closed:
             self.closed = True
             self._session.put(self._wake_key, b"", allowed_destination=zenoh.Locality.SESSION_LOCAL)

@@ -1,7 +1,7 @@
 """`blindhex logger record`: every key under hexapod/<robot>/** into an MCAP file.
 
-One writer thread drains a zenoh FIFO (no Python call per message on zenoh's receive
-thread) and owns the file; the log time is when it takes each sample. On SIGINT/SIGTERM
+One writer thread drains a zenoh FIFO in batches (no Python call per message on zenoh's
+receive thread) and owns the file; the log time is when it takes each sample. On SIGINT/SIGTERM
 the file is finished (summary, index). A recorder killed with SIGKILL leaves completed
 chunks (at most FLUSH_PERIOD_S apart) that `blindhex logger repair` recovers.
 """
@@ -51,16 +51,19 @@ class Recorder:
         transport.announce("logger")
 
     def _write(self) -> None:
+        topics, write = self._topics, self.mcap.write
         while True:
             try:
-                r = self._inbox.recv()
+                batch = self._inbox.recv_batch()
             except Closed:
                 return
-            if r.key not in self._topics:
-                self._topics[r.key] = topic_for_key(r.key, self.robot)
             with self._lock:
-                self.mcap.write(r.key, self._topics[r.key], r.payload, int(r.t_wall))
-            self.received += 1
+                for key, payload, t_ns in batch:
+                    topic = topics.get(key, False)
+                    if topic is False:
+                        topic = topics[key] = topic_for_key(key, self.robot)
+                    write(key, topic, payload, t_ns)
+            self.received += len(batch)
 
     def _flush_periodically(self) -> None:
         """End the chunk in progress every FLUSH_PERIOD_S, so a kill loses at most that."""
