@@ -78,7 +78,7 @@ def recorder_rate(n: int, path: Path) -> dict[str, float]:
     return {"rate": rate, "lost": n - len(set(seqs)), "in_order": seqs == sorted(seqs), "publisher": send_rate}
 
 
-def throughput(n: int = 50_000, rounds: int = 5) -> dict[str, float]:
+def throughput(n: int = 200_000, rounds: int = 5) -> dict[str, float]:
     """Rounds of (raw writer, recorder) back to back on the same payloads; the ratio of
     the two medians (this 2-core VM's speed drifts by tens of % between seconds)."""
     data = payloads(n)
@@ -106,16 +106,16 @@ def realtime_recording(seconds: float = 20.0) -> dict[str, float]:
                                 "--terrain", "blocks:4:1", *services.client_args()], env=ENV,
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
-            proc = psutil.Process(rec.pid)
             time.sleep(3.0)
-            c0, t0 = proc.cpu_times(), time.monotonic()
+            procs = [psutil.Process(rec.pid), *psutil.Process(rec.pid).children()]  # with its writer process
+            c0, t0 = [p.cpu_times() for p in procs], time.monotonic()
             time.sleep(seconds)
-            c1, t1 = proc.cpu_times(), time.monotonic()
+            c1, t1 = [p.cpu_times() for p in procs], time.monotonic()
         finally:
             rec.terminate()
             rec.wait(10)
             services.stop()
-        cpu = 100 * ((c1.user + c1.system) - (c0.user + c0.system)) / (t1 - t0)
+        cpu = 100 * sum((b.user + b.system) - (a.user + a.system) for a, b in zip(c0, c1)) / (t1 - t0)
         msgs = list(read(mcap))
         span = (msgs[-1].log_time_ns - msgs[0].log_time_ns) * 1e-9
         t0 = time.perf_counter()
@@ -133,7 +133,7 @@ def realtime_recording(seconds: float = 20.0) -> dict[str, float]:
 
 
 def report(quick: bool = False) -> list[str]:
-    tp = throughput(10_000 if quick else 50_000)
+    tp = throughput(20_000 if quick else 200_000, 3 if quick else 5)
     print(f"recorder: {tp['recorder_msgs_s']:.0f} msg/s ({tp['lost']} lost), raw writer {tp['raw_msgs_s']:.0f} msg/s",
           flush=True)
     rt = realtime_recording(5.0 if quick else 20.0)
@@ -141,19 +141,22 @@ def report(quick: bool = False) -> list[str]:
           f"recorder CPU {rt['cpu_percent']:.1f} %", flush=True)
     return ["", "## Logger", "",
             f"Recorder throughput, {tp['n']} GaitStatus messages from another process as fast as zenoh takes them "
-            "(publisher blocking, not dropping), beside the raw mcap writer on the same payloads, same run:", "",
+            "(publisher blocking, not dropping), beside the raw mcap writer on the same payloads; "
+            f"{tp['rounds']} rounds of the two back to back, medians:", "",
             "| path | messages/s | lost | relative |", "|---|---|---|---|",
-            f"| raw `McapRecorder.write` loop (no zenoh) | {tp['raw_msgs_s']:.0f} | - | 1.00 |",
-            f"| `blindhex logger record` path (zenoh FIFO -> writer thread -> file) | {tp['recorder_msgs_s']:.0f} | "
-            f"{tp['lost']} (sequence checked) | {tp['ratio']:.2f} |",
+            f"| raw `McapRecorder.write` loop (no zenoh, one thread) | {tp['raw_msgs_s']:.0f} | - | 1.00 |",
+            f"| `blindhex logger record` path (zenoh FIFO -> pipe -> writer process -> file) | "
+            f"{tp['recorder_msgs_s']:.0f} | {tp['lost']} (sequence checked) | {tp['ratio']:.2f} |",
             f"| (the publisher's own send rate, for reference) | {tp['publisher_msgs_s']:.0f} | | |", "",
-            f"Target >= 0.8x the raw writer: **{'met' if tp['ratio'] >= 0.8 else 'missed'}**. The publisher is not the "
-            "limit (it enqueues far faster); the recorder's receive path is: zenoh-python builds a Python "
-            "sample object for each message before the writer thread sees it. Zero loss at that rate is "
-            f"{tp['recorder_msgs_s'] / rt['msg_rate']:.0f}x the demo's message rate (below).", "",
+            f"Per-round ratios: {', '.join(f'{r:.2f}' for r in tp['ratios'])}. Target >= 0.8x the raw writer: "
+            f"**{'met' if tp['ratio'] >= 0.8 else 'missed'}**. The recorder is two processes: one takes samples off "
+            "zenoh and reads each one's stamp, the other writes the MCAP records; in one process they shared "
+            "one GIL and reached 0.73x (zenoh-python's per-sample object costs about a third of the writer's "
+            f"time). Zero loss at that rate is {tp['recorder_msgs_s'] / rt['msg_rate']:.0f}x the demo's message "
+            "rate (below).", "",
             f"Real-time services at 100 Hz on `blocks:4:1` recorded for {rt['span_s']:.0f} s by `blindhex logger "
-            f"record` in its own process: {rt['messages']} messages ({rt['msg_rate']:.0f}/s); recorder CPU "
-            f"**{rt['cpu_percent']:.1f} %** of one core.", "",
+            f"record`: {rt['messages']} messages ({rt['msg_rate']:.0f}/s); recorder CPU, its two processes "
+            f"together, **{rt['cpu_percent']:.1f} %** of one core.", "",
             f"Offline MCAP -> .rrd (`blindhex logger view FILE --save FILE.rrd`): {rt['convert_in_s']:.2f} s for "
             f"{rt['span_s']:.0f} s of recording, **{rt['rtf_in']:.0f}x real time** (in-process); as a command, "
             f"interpreter start-up and imports included, {rt['convert_s']:.2f} s ({rt['rtf']:.0f}x).", ""]

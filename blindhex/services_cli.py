@@ -65,6 +65,10 @@ def cmd_up(a: argparse.Namespace) -> int:
                       file=sys.stderr, flush=True)
                 code = 1
                 break
+            if recorder is not None and recorder.error:
+                print(f"\nup: {recorder.error}; stopping everything", file=sys.stderr, flush=True)
+                code = 1
+                break
             line = monitor.line()
             print(("\r" + line.ljust(110)) if tty else line, end="" if tty else "\n", flush=True)
             if time.monotonic() >= t_end:
@@ -76,8 +80,12 @@ def cmd_up(a: argparse.Namespace) -> int:
     finally:
         codes = services.stop(close_router=False)
         if recorder is not None:
-            n = recorder.close()
-            print(f"up: recorded {n} messages into {a.record}", file=sys.stderr)
+            try:
+                n = recorder.close()
+                print(f"up: recorded {n} messages into {a.record}", file=sys.stderr)
+            except RuntimeError as e:  # WriterFailed: said why; the file holds what was written
+                print(f"up: {e}", file=sys.stderr)
+                code = 1
         if live is not None:
             live.close()
         router.close()

@@ -13,6 +13,7 @@ import sys
 import time
 
 import numpy as np
+import psutil
 import pytest
 from mcap.reader import make_reader
 
@@ -66,12 +67,33 @@ def test_every_message_type_recorded_byte_exact(tmp_path):
     assert got == sent
 
 
-def test_killed_recorder_loses_at_most_the_last_second(tmp_path):
+def test_bad_input_is_recorded_as_it_came(tmp_path):
+    """Payloads that are not valid messages (not JSON, a stamp out of uint64 range, a
+    negative one) are recorded byte-exact, with publish time 0, and do not stop the recorder."""
+    ep, pub, sub = pair()
+    path = tmp_path / "bad.mcap"
+    rec = Recorder(sub, path)
+    time.sleep(0.5)
+    key = GAIT_STATUS.key("phantomx")
+    bad = [b"not json", b'{"stamp_ns": 100000000000000000000000}', b'{"stamp_ns": -5}', b"", b'{"stamp_ns": 7}']
+    for b in bad:
+        pub.session.put(key, b)
+    wait_for(lambda: rec.received >= len(bad), what="every payload received")
+    assert rec.close() == len(bad)
+    got = list(read(path))
+    assert [m.data for m in got] == bad
+    assert [m.publish_time_ns for m in got] == [0, 0, 0, 0, 7]
+    pub.close()
+    sub.close()
+
+
+def record_then_kill(path, kill) -> int:
+    """`blindhex logger record` (its own session: recorder and writer process) fed 500
+    GaitStatus/s for 3 s, then kill(proc); the number sent (leg_steps 0..n-1)."""
     ep = free_endpoint()
-    path = tmp_path / "killed.mcap"
     proc = subprocess.Popen(
         [sys.executable, "-m", "blindhex.cli", "logger", "record", str(path), "--zenoh-listen", ep, "--no-scouting"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=ENV)
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=ENV, start_new_session=True)
     pub = peer(ep)
     wait_for(lambda: "logger" in pub.alive(0.3), what="recorder up")
     rate_hz, n = 500, 0
@@ -83,9 +105,16 @@ def test_killed_recorder_loses_at_most_the_last_second(tmp_path):
         n += 1
         time.sleep(1.0 / rate_hz)
     time.sleep(0.05)
-    proc.send_signal(signal.SIGKILL)
+    kill(proc)
     proc.wait(5)
     pub.close()
+    return n
+
+
+def test_killed_recorder_and_writer_lose_at_most_the_last_second(tmp_path):
+    """Both processes killed at once (as by a power cut): every completed chunk recovered."""
+    path = tmp_path / "killed.mcap"
+    n = record_then_kill(path, lambda proc: os.killpg(proc.pid, signal.SIGKILL))
     with pytest.raises(ValueError, match="repair"):
         list(read(path))
     fixed = tmp_path / "fixed.mcap"
@@ -95,6 +124,50 @@ def test_killed_recorder_loses_at_most_the_last_second(tmp_path):
     sent_per_s = n / 3.0
     assert len(stamps) >= n - sent_per_s, f"recovered {len(stamps)} of {n}"
     assert counts["messages"] == len(stamps) and counts["chunks"] >= 1
+
+
+def test_killed_recorder_leaves_its_writer_to_finish_the_file(tmp_path):
+    """The recorder alone killed: the writer process sees the pipe close and finishes the
+    file (summary and index), with everything the recorder had passed on."""
+    path = tmp_path / "killed.mcap"
+    n = record_then_kill(path, lambda proc: proc.send_signal(signal.SIGKILL))
+    wait_for(lambda: subprocess.run(["pgrep", "-f", f"services.logger.writer {path}"]).returncode != 0,
+             what="the writer process to finish", timeout_s=10)
+    stamps = [json.loads(m.data)["leg_steps"] for m in read(path)]  # no repair needed
+    assert stamps == list(range(len(stamps)))
+    assert len(stamps) >= n - 0.1 * n / 3.0, f"{len(stamps)} of {n}"  # what was in flight at the kill
+    with path.open("rb") as f:
+        assert make_reader(f).get_summary().statistics.message_count == len(stamps)
+
+
+def test_recorder_stops_with_a_clear_error_when_its_writer_dies(tmp_path):
+    ep = free_endpoint()
+    path = tmp_path / "w.mcap"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "blindhex.cli", "logger", "record", str(path), "--zenoh-listen", ep, "--no-scouting"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=ENV, text=True)
+    pub = peer(ep)
+    wait_for(lambda: "logger" in pub.alive(0.3), what="recorder up")
+    writer = psutil.Process(proc.pid).children()[0]
+    assert "services.logger.writer" in " ".join(writer.cmdline())
+    writer.kill()
+    for k in range(20):
+        pub.publish(GAIT_STATUS, SAMPLES["GaitStatus"])
+        time.sleep(0.05)
+    _, err = proc.communicate(timeout=10)
+    pub.close()
+    assert proc.returncode == 1
+    assert re.search(r"MCAP writer .*w\.mcap", err), err
+
+
+def test_recorder_names_a_file_it_cannot_write(tmp_path):
+    ep, pub, sub = pair()
+    (tmp_path / "runs").write_text("a file where the recording's folder should be")
+    target = tmp_path / "runs" / "x.mcap"
+    with pytest.raises(RuntimeError, match="cannot write .*x.mcap"):
+        Recorder(sub, target)
+    pub.close()
+    sub.close()
 
 
 def make_recording(path, gaps_s):

@@ -38,12 +38,17 @@ class _Stamp(msgspec.Struct):
 _stamp_decoder = msgspec.json.Decoder(_Stamp)
 
 
+U64_MAX = (1 << 64) - 1
+
+
 def stamp_of(payload: bytes) -> int:
-    """The message's stamp_ns (0 when it has none or is not JSON)."""
+    """The message's stamp_ns (0 when it has none, is not JSON, or is no uint64: bad input
+    is recorded as it came, with no publish time)."""
     try:
-        return max(0, _stamp_decoder.decode(payload).stamp_ns)
+        stamp = _stamp_decoder.decode(payload).stamp_ns
     except (msgspec.DecodeError, msgspec.ValidationError):
         return 0
+    return stamp if 0 <= stamp <= U64_MAX else 0
 
 
 class McapRecorder:
@@ -77,11 +82,14 @@ class McapRecorder:
         """End the chunk in progress and hand it to the OS (survives a killed process)."""
         self._w.flush()
 
-    def write(self, key: str, topic: Topic | None, payload: bytes, log_time_ns: int) -> None:
+    def write(self, key: str, topic: Topic | None, payload: bytes, log_time_ns: int,
+              publish_time_ns: int | None = None) -> None:
+        """publish_time_ns: the payload's stamp_of, when the caller has it already."""
         cid = self._channel(key, topic)
         seq = self._seq.get(cid, 0)
         self._seq[cid] = seq + 1
-        self._w.add_message(cid, log_time=log_time_ns, data=payload, publish_time=stamp_of(payload), sequence=seq)
+        self._w.add_message(cid, log_time=log_time_ns, data=payload, sequence=seq,
+                            publish_time=stamp_of(payload) if publish_time_ns is None else publish_time_ns)
         self.count += 1
 
     def close(self) -> None:

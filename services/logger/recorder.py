@@ -1,24 +1,35 @@
 """`blindhex logger record`: every key under hexapod/<robot>/** into an MCAP file.
 
-One writer thread drains a zenoh FIFO in batches (no Python call per message on zenoh's
-receive thread) and owns the file; the log time is when it takes each sample. On SIGINT/SIGTERM
-the file is finished (summary, index). A recorder killed with SIGKILL leaves completed
-chunks (at most FLUSH_PERIOD_S apart) that `blindhex logger repair` recovers.
+Two processes, so that receiving and writing each get a core (in one process they share
+the GIL, and zenoh-python's per-sample object costs a third of the writer's time):
+this one drains a zenoh FIFO in batches (no Python call per message on zenoh's receive
+thread), stamps each sample's receive time (its log time) and passes them through a pipe
+to the writer process (writer.py), which owns the file. Every FLUSH_PERIOD_S with new
+messages the writer is told to end its chunk, so a recorder whose whole process group is
+killed with SIGKILL leaves completed chunks that `blindhex logger repair` recovers; if
+this process alone dies, the writer finishes the file on its own.
 """
 
 from __future__ import annotations
 
+import fcntl
+import json
 import logging
+import os
 import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
 
-from schemas.topics import ROOT, Topic, topic_for_key
-from services.logger.mcap_io import FLUSH_PERIOD_S, McapRecorder
+from schemas.topics import ROOT
+from services.logger.mcap_io import FLUSH_PERIOD_S, stamp_of
+from services.logger.writer import ENTRY, FLUSH, KEY, KEY_ID, MESSAGES, frame
 from services.transport import Closed, Transport
 
 log = logging.getLogger("blindhex.logger")
+PIPE_BYTES = 1 << 20  # the pipe's buffer: a few batches, so the writer never waits on us
+WRITER_START_S = 30.0
 
 
 def software_revision() -> str:
@@ -29,56 +40,119 @@ def software_revision() -> str:
         return "unknown"
 
 
+class WriterFailed(RuntimeError):
+    """The writer process exited before the recording was finished."""
+
+
 class Recorder:
     def __init__(self, transport: Transport, path: str | Path, keys: str | None = None,
                  metadata: dict[str, str] | None = None) -> None:
         self.transport = transport
         self.robot = transport.robot
+        self.path = Path(path)
         self.keys = keys or f"{ROOT}/{self.robot}/**"
         meta = {"robot": self.robot, "keys": self.keys, "software_revision": software_revision(),
                 "started_unix_ns": str(time.time_ns())}
         meta.update(metadata or {})
-        self.mcap = McapRecorder(path, meta)
+        self._proc = subprocess.Popen([sys.executable, "-m", "services.logger.writer", str(self.path),
+                                       "--metadata", json.dumps(meta)],
+                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+        self._await_ready()
+        self._fd = self._proc.stdin.fileno()
+        try:
+            fcntl.fcntl(self._fd, fcntl.F_SETPIPE_SZ, PIPE_BYTES)
+        except OSError:  # capped by /proc/sys/fs/pipe-max-size: the default works, a little slower
+            pass
         self.received = 0
-        self._topics: dict[str, Topic | None] = {}
+        self._error: str | None = None
+        self._key_ids: dict[str, int] = {}
         self._inbox = transport.raw_inbox(self.keys)
-        self._lock = threading.Lock()  # the writer and the flusher share the file
+        self._send_lock = threading.Lock()  # the drain and the flusher share the pipe
         self._stop = threading.Event()
-        self._writer = threading.Thread(target=self._write, name="mcap-writer", daemon=True)
-        self._flusher = threading.Thread(target=self._flush_periodically, name="mcap-flush", daemon=True)
-        self._writer.start()
+        self._drain = threading.Thread(target=self._forward, name="recorder-drain", daemon=True)
+        self._flusher = threading.Thread(target=self._flush_periodically, name="recorder-flush", daemon=True)
+        self._drain.start()
         self._flusher.start()
         transport.announce("logger")
 
-    def _write(self) -> None:
-        topics, write = self._topics, self.mcap.write
-        while True:
-            try:
-                batch = self._inbox.recv_batch()
-            except Closed:
-                return
-            with self._lock:
+    def _await_ready(self) -> None:
+        line = b""
+        timer = threading.Timer(WRITER_START_S, self._proc.kill)
+        timer.start()
+        try:
+            line = self._proc.stdout.readline()
+        finally:
+            timer.cancel()
+        if line.strip() != b"ready":
+            self._proc.kill()
+            self._proc.wait()
+            why = json.loads(line).get("error") if line.startswith(b"{") else None
+            raise WriterFailed(why or f"the MCAP writer for {self.path} did not start "
+                                      f"(exit code {self._proc.returncode})")
+
+    def _send(self, data: bytes) -> None:
+        view = memoryview(data)
+        with self._send_lock:
+            while view:
+                view = view[os.write(self._fd, view):]
+
+    def _forward(self) -> None:
+        ids, pack = self._key_ids, ENTRY.pack
+        try:
+            while True:
+                try:
+                    batch = self._inbox.recv_batch()
+                except Closed:
+                    return
+                parts: list[bytes] = []
                 for key, payload, t_ns in batch:
-                    topic = topics.get(key, False)
-                    if topic is False:
-                        topic = topics[key] = topic_for_key(key, self.robot)
-                    write(key, topic, payload, t_ns)
-            self.received += len(batch)
+                    kid = ids.get(key)
+                    if kid is None:
+                        kid = ids[key] = len(ids)
+                        self._send(frame(KEY, KEY_ID.pack(kid) + key.encode()))
+                    parts.append(pack(kid, len(payload), t_ns, stamp_of(payload)))
+                    parts.append(payload)
+                body = b"".join(parts)
+                self._send(frame(MESSAGES, body))
+                self.received += len(batch)
+        except OSError as e:  # EPIPE: the writer is gone
+            self._error = f"the MCAP writer process for {self.path} is gone ({e.strerror or e}); recording ended"
 
     def _flush_periodically(self) -> None:
         """End the chunk in progress every FLUSH_PERIOD_S, so a kill loses at most that."""
-        written = 0
+        flushed = 0
         while not self._stop.wait(FLUSH_PERIOD_S):
-            if self.received != written:
-                with self._lock:
-                    self.mcap.flush()
-                written = self.received
+            if self.received != flushed and self._error is None:
+                flushed = self.received
+                try:
+                    self._send(frame(FLUSH))
+                except OSError:
+                    pass  # the drain thread reports it
+
+    @property
+    def error(self) -> str | None:
+        """Why the recording stopped early (the writer process died), or None."""
+        if self._error is None and self._proc.poll() is not None:
+            self._error = (f"the MCAP writer process for {self.path} exited with code {self._proc.returncode} "
+                           "during the recording")
+        return self._error
 
     def close(self) -> int:
-        """Write what has arrived, finish the file; the number of messages written."""
+        """Pass on what has arrived, let the writer finish the file; the number of
+        messages in it. Raises WriterFailed if the writer did not finish cleanly."""
         self._inbox.close()
-        self._writer.join()
+        self._drain.join()
         self._stop.set()
         self._flusher.join()
-        self.mcap.close()
-        return self.mcap.count
+        out, _ = self._proc.communicate()  # closes our end of the pipe: the writer finishes
+        result = {}
+        for line in out.decode(errors="replace").splitlines():
+            if line.startswith("{"):
+                result = json.loads(line)
+        if self._proc.returncode != 0 or "messages" not in result:
+            raise WriterFailed(f"the MCAP writer for {self.path} exited with code {self._proc.returncode}"
+                               + (f": {result['error']}" if "error" in result else "")
+                               + (f"; {self._error}" if self._error else ""))
+        if result["messages"] != self.received:
+            raise WriterFailed(f"{self.path}: {self.received} messages received, {result['messages']} written")
+        return int(result["messages"])

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from robot import load_robot
 from services.logger.mcap_io import metadata, read, repair
-from services.logger.recorder import Recorder
+from services.logger.recorder import Recorder, WriterFailed
 from services.logger.replay import replay
 from services.runloop import add_common_args, setup_logging, stop_on_signals
 from services.transport import Transport, add_zenoh_args, key_matches, options_from_args
@@ -22,17 +22,27 @@ def cmd_record(a: argparse.Namespace) -> int:
     stop = stop_on_signals()
     transport = Transport(options_from_args(a), a.robot)
     meta = {k: v for k, v in (("terrain", a.terrain), ("gait", a.gait)) if v}
-    rec = Recorder(transport, a.file, a.keys, meta)
+    try:
+        rec = Recorder(transport, a.file, a.keys, meta)
+    except WriterFailed as e:
+        log.error("%s", e)
+        transport.close()
+        return 2
     log.info("recording %s into %s", rec.keys, a.file)
+    code = 0
     try:
         t_end = time.monotonic() + a.duration if a.duration > 0 else float("inf")
-        while not stop.wait(1.0) and time.monotonic() < t_end:
+        while not stop.wait(1.0) and time.monotonic() < t_end and rec.error is None:
             pass
     finally:
-        transport.close()  # no more samples
-        n = rec.close()
-        log.info("wrote %d messages to %s", n, a.file)
-    return 0
+        try:
+            n = rec.close()  # everything that arrived before this is in the file
+            log.info("wrote %d messages to %s", n, a.file)
+        except WriterFailed as e:
+            log.error("%s", e)
+            code = 1
+        transport.close()
+    return code
 
 
 def cmd_replay(a: argparse.Namespace) -> int:
