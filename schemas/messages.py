@@ -59,7 +59,12 @@ class ServoState(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
 
 
 class ServoCommand(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
-    """Goals for the servos: Goal Position (30) and Moving Speed (32, 0 = no limit)."""
+    """Goals for the servos: Goal Position (30) and Moving Speed (32, 0 = no limit).
+
+    `watch_ids`: servos whose state the gait needs fresh every cycle (the moving leg's
+    femur and tibia, whose touchdown it is watching). A bus that cannot read every servo
+    each cycle (the AX-12A's: one READ per servo) reads these first, the rest in turn.
+    """
 
     robot: RobotName
     stamp_ns: Stamp
@@ -67,9 +72,12 @@ class ServoCommand(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     ids: list[ServoId]
     goal_ticks: list[Ticks]
     moving_speed: list[Annotated[int, Meta(ge=0, le=1023)]]
+    watch_ids: list[ServoId] = []
 
     def __post_init__(self) -> None:
         _same_length(self, "ids", "goal_ticks", "moving_speed")
+        if len(set(self.watch_ids)) != len(self.watch_ids) or not set(self.watch_ids) <= set(self.ids):
+            raise ValueError(f"watch_ids {self.watch_ids} must be distinct ids of this command")
 
 
 class FootState(msgspec.Struct, forbid_unknown_fields=True, frozen=True):

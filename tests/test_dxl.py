@@ -140,6 +140,40 @@ def test_overload_drops_torque_limit(bus, emu):
     assert bus.read(11, "Torque_Limit") == 0
 
 
+def test_read_schedule_watched_first_the_rest_in_turn():
+    from services.servo_bridge.dynamixel_backend import read_schedule
+    seen, cursor = [], 0
+    for _ in range(4):
+        picks, cursor = read_schedule(18, 6, [4, 5], cursor)
+        assert picks[:2] == [4, 5] and len(picks) == 6 and len(set(picks)) == 6
+        seen += picks[2:]
+    assert sorted(seen) == [k for k in range(18) if k not in (4, 5)]  # each other servo once in 4 cycles
+    assert read_schedule(18, 1, [4, 5], 0)[0] == [4, 5]  # the watched ones even beyond the budget
+    assert read_schedule(3, 18, [], 2) == ([2, 0, 1], 2)   # never more than every servo once
+
+
+def test_bus_cycle_sync_writes_speed_only_when_it_changes_and_reads_the_watched_leg(emu):
+    """Through the real SDK: the first command writes 30..33, an equal-speed one 30..31
+    alone; the READs after a command watching ids 5 and 6 start with 5 and 6."""
+    from services.servo_bridge.dynamixel_backend import DynamixelServoBus
+    hw = DynamixelServoBus(ROBOT, emu.path, latency_ms=4)
+    try:
+        hw.start()
+        goal = [emu.servos[int(i)].word(36) for i in ROBOT.servo_ids]
+        cmd = dict(robot="phantomx", stamp_ns=1, seq=1, ids=ROBOT.servo_ids.tolist(), goal_ticks=goal,
+                   moving_speed=[0] * 18)
+        for watch in ([], [5, 6]):
+            n0 = len(emu.packets)
+            hw.write(ServoCommand(**cmd, watch_ids=watch))
+            hw.read()
+            sync, reads = emu.packets[n0], emu.packets[n0 + 1:]
+            assert sync[4] == 0x83 and sync[5] == 30 and sync[6] == (4 if not watch else 2)
+            assert len(reads) == 6 and all(p[4] == 0x02 and p[5:7] == bytes([36, 8]) for p in reads)
+        assert [p[2] for p in reads[:2]] == [5, 6]
+    finally:
+        hw.close()
+
+
 def test_return_delay_is_honoured_with_wire_timing():
     emu = Ax12Bus([1], wire_timing=True)
     b = Bus(emu.path)

@@ -15,7 +15,7 @@ SAMPLES = {
                              speed_raw=[0, 1030], load_raw=[5, 2047], voltage_dv=[111, 111],
                              temperature_c=[38, 40], read_ns=[10, 11]),
     "ServoCommand": ServoCommand(robot="phantomx", stamp_ns=10, seq=3, ids=[1, 2],
-                                 goal_ticks=[512, 1023], moving_speed=[0, 100]),
+                                 goal_ticks=[512, 1023], moving_speed=[0, 100], watch_ids=[2]),
     "FootState": FootState(robot="phantomx", stamp_ns=1, p_body_foot_m=FEET, goal_body_foot_m=FEET,
                            contact=[True] * 5 + [False]),
     "LevelingRequest": LevelingRequest(robot="phantomx", stamp_ns=1, request_id=4, p_body_foot_m=FEET),
@@ -64,7 +64,10 @@ def test_json_schema_names_every_field(name):
     (lambda d: d.pop("seq"), "seq"),
     (lambda d: d.update(extra=1), "extra"),
     (lambda d: d.update(stamp_ns=-5), r"\$\.stamp_ns"),
-], ids=["tick-range", "tick-type", "length", "robot-name", "missing", "unknown-field", "negative-stamp"])
+    (lambda d: d.update(watch_ids=[7]), r"watch_ids \[7\] must be distinct ids of this command"),
+    (lambda d: d.update(watch_ids=[1, 1]), r"watch_ids \[1, 1\] must be distinct"),
+], ids=["tick-range", "tick-type", "length", "robot-name", "missing", "unknown-field", "negative-stamp",
+        "watch-unknown", "watch-twice"])
 def test_bad_command_names_the_field(mutate, field):
     d = msgspec.to_builtins(SAMPLES["ServoCommand"])
     mutate(d)
@@ -89,3 +92,10 @@ def test_encode_refuses_nan():
                           p_body_foot_m=[[0.0, 0.0, float("nan")]] * 6)
     with pytest.raises(ValueError, match="p_body_foot_m"):
         encode(bad)
+
+
+def test_a_command_without_watch_ids_still_decodes():
+    """Recordings from before the field existed: it defaults to none."""
+    d = msgspec.to_builtins(SAMPLES["ServoCommand"])
+    d.pop("watch_ids")
+    assert decode(ServoCommand, json.dumps(d).encode()).watch_ids == []

@@ -13,6 +13,10 @@ from services.gait.config import GaitConfig
 from services.gait.servo_io import Feedback, ServoMap
 from services.gait.trajectory import ease, lerp
 
+# The phases in which one leg moves on its own: the bus is asked to read its femur and
+# tibia every cycle (ServoCommand.watch_ids), touchdown is detected from them.
+MOVING_PHASES = ("lift", "swing", "depress")
+
 
 @dataclass
 class GaitOutput:
@@ -87,7 +91,8 @@ class GaitBase:
             elif r is None:
                 self._unreachable_said.discard(i)
         self.prev_goal_q, self.goal_q = self.goal_q, q
-        cmd = self.map.command(fb.stamp_ns, self.seq, q)
+        moving = self.leg if self.phase in MOVING_PHASES else None
+        cmd = self.map.command(fb.stamp_ns, self.seq, q, watch_leg=moving)
         self.seq += 1
         events, self._events = self._events, []
         return GaitOutput(

@@ -1,9 +1,11 @@
 """The real AX-12A backend of the servo bus: dynamixel-sdk, Protocol 1.0 (DESIGN.md §3).
 
-Per cycle: one SYNC_WRITE of Goal Position + Moving Speed (30..33) for all 18 servos,
-then READs of 36..43 (8 bytes: position, speed, load, voltage, temperature), servo by
-servo (no sync read on Protocol 1.0), `reads_per_cycle` of them in a fixed rotation; the
-state message carries each value's read time, so the gait sees how old it is.
+Per cycle: one SYNC_WRITE for all 18 servos, of Goal Position and Moving Speed (30..33)
+when a speed changed, else of Goal Position alone (30..31); then READs of 36..43 (8
+bytes: position, speed, load, voltage, temperature), servo by servo (no sync read on
+Protocol 1.0), `reads_per_cycle` of them: first the servos the command watches (the
+moving leg's femur and tibia), then the others in turn (`read_schedule`). The state
+message carries each value's read time, so the gait sees how old it is.
 Start-up: ping all, return delay 0, status return level 2, compliance and torque limit,
 read present positions, goals := present, torque on (no jump; the gait's stand phase
 ramps to the stance). Shutdown: lower the body slowly, then torque off. Safety stops:
@@ -29,6 +31,22 @@ LOW_VOLTAGE_DV = 100        # 10.0 V: where the PhantomX firmwares stop (a 3S Li
 MAX_TEMPERATURE_C = 70      # the AX-12A's own default temperature limit
 READ_ADDR, READ_LEN = 36, 8  # Present Position .. Present Temperature
 SIT_SPEED = 60               # Moving Speed units (~6.7 rpm) for the sit-down on shutdown
+# 2 watched + 4 in turn: the moving leg fresh every cycle, every other servo every 4th;
+# 194 bytes a cycle (2 ms at 1 Mbps), so 100 Hz fits with room for USB latency.
+READS_PER_CYCLE = 6
+
+
+def read_schedule(n: int, budget: int, watch: list[int], cursor: int) -> tuple[list[int], int]:
+    """Which servos (joint indices 0..n-1) to read this cycle: the watched ones, then the
+    others in turn from `cursor`, `budget` in all (the watched ones even beyond it).
+    Returns (indices, the cursor for the next cycle)."""
+    picks = list(watch)
+    k, seen = cursor % n, 0
+    while len(picks) < budget and seen < n:
+        if k not in watch:
+            picks.append(k)
+        k, seen = (k + 1) % n, seen + 1
+    return picks, k
 
 
 class DynamixelServoBus:
@@ -37,8 +55,13 @@ class DynamixelServoBus:
         self.robot = robot
         self.ids = [int(i) for i in robot.servo_ids]
         self.bus = Bus(port, baud, latency_ms)
-        self.reads_per_cycle = reads_per_cycle or len(self.ids)
         n = len(self.ids)
+        self.reads_per_cycle = min(n, reads_per_cycle or READS_PER_CYCLE)
+        if self.reads_per_cycle < 1:
+            raise ValueError(f"reads per cycle must be 1..{n}, got {reads_per_cycle}")
+        self._index = {sid: k for k, sid in enumerate(self.ids)}
+        self._watch: list[int] = []
+        self._speed_sent: list[int] | None = None
         self._regs = np.zeros((n, 5), dtype=np.int64)  # position, speed, load, voltage, temp
         self._read_ns = np.zeros(n, dtype=np.int64)
         self._next = 0
@@ -71,8 +94,14 @@ class DynamixelServoBus:
 
     def write(self, cmd: ServoCommand) -> None:
         goal, speed = checked_command(self.robot, cmd)
-        self.bus.sync_write_block(30, 4, {sid: bytes([g & 0xFF, g >> 8, s & 0xFF, s >> 8])
-                                          for sid, g, s in zip(self.ids, goal.tolist(), speed.tolist())})
+        g, v = goal.tolist(), speed.tolist()
+        if v == self._speed_sent:  # Moving Speed as last sent: Goal Position alone
+            self.bus.sync_write_block(30, 2, {sid: bytes([a & 0xFF, a >> 8]) for sid, a in zip(self.ids, g)})
+        else:
+            self.bus.sync_write_block(30, 4, {sid: bytes([a & 0xFF, a >> 8, b & 0xFF, b >> 8])
+                                              for sid, a, b in zip(self.ids, g, v)})
+            self._speed_sent = v
+        self._watch = [self._index[i] for i in cmd.watch_ids]
 
     def _read_one(self, k: int) -> None:
         sid = self.ids[k]
@@ -85,9 +114,9 @@ class DynamixelServoBus:
             raise RuntimeError(f"over temperature: id {sid} at {d[7]} C (limit {MAX_TEMPERATURE_C}): let it cool")
 
     def read(self) -> ServoState:
-        for _ in range(self.reads_per_cycle):
-            self._read_one(self._next)
-            self._next = (self._next + 1) % len(self.ids)
+        picks, self._next = read_schedule(len(self.ids), self.reads_per_cycle, self._watch, self._next)
+        for k in picks:
+            self._read_one(k)
         self.cycles += 1
         r = self._regs
         return ServoState(robot=self.robot.name, stamp_ns=self.now_ns(), ids=self.ids,

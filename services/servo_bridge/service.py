@@ -133,7 +133,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--baud", type=int, default=1_000_000, help="dynamixel: baud rate")
     p.add_argument("--latency-ms", type=float, default=16.0, help="dynamixel: the USB adapter's latency timer")
     p.add_argument("--reads-per-cycle", type=int, default=None,
-                   help="dynamixel: servos read per cycle, in rotation (default all 18)")
+                   help="dynamixel: servos read per cycle: the moving leg's femur and tibia, then the "
+                        "others in turn (default 6; 18 reads every servo every cycle)")
     p.add_argument("--terrain", default="flat", help="sim: terrain spec (flat, slope:DEG, stairs:RISE_CM, blocks:MAX_CM)")
     p.add_argument("--seed", type=int, default=0, help="sim: readout-noise seed")
     p.add_argument("--friction", type=float, default=None, help="sim: contact friction (default 0.5)")
