@@ -1,4 +1,5 @@
-"""`blindhex dxl`: bring-up tools for a Protocol 1.0 Dynamixel bus (scan, read, write, set-id)."""
+"""`blindhex dxl`: bring-up tools for a Protocol 1.0 Dynamixel bus (scan, read, write, set-id,
+monitor), and `emulate`: the project's AX-12A bus emulator on a pty, for use without hardware."""
 
 from __future__ import annotations
 
@@ -104,6 +105,42 @@ def cmd_monitor(a: argparse.Namespace) -> int:
     return 0
 
 
+def parse_ids(text: str) -> list[int]:
+    """"1-18" or "1,2,5-7" -> ids; ValueError naming the bad part."""
+    ids: list[int] = []
+    for part in text.split(","):
+        lo, _, hi = part.strip().partition("-")
+        try:
+            ids += list(range(int(lo), int(hi or lo) + 1))
+        except ValueError:
+            raise ValueError(f"--ids: {part!r} is not an id or a range like 1-18") from None
+    if not ids or len(set(ids)) != len(ids) or not all(0 <= i <= 253 for i in ids):
+        raise ValueError(f"--ids {text!r}: distinct ids within 0..253, please")
+    return ids
+
+
+def cmd_emulate(a: argparse.Namespace) -> int:
+    """Serve the emulated bus until Ctrl-C; print its port first (and to --port-file)."""
+    import signal
+
+    from services.servo_bridge.ax12_emulator import Ax12Bus
+    ids = parse_ids(a.ids)
+    emu = Ax12Bus(ids, wire_timing=a.wire_timing, baud=a.baud, hot_poll_s=a.hot_poll_us * 1e-6)
+    try:
+        if a.port_file:
+            with open(a.port_file, "w") as f:
+                f.write(emu.path + "\n")
+        print(f"port: {emu.path}", flush=True)
+        print(f"emulating {len(ids)} AX-12A ({a.ids}) on {emu.path}"
+              f"{', wire timing at %d baud' % a.baud if a.wire_timing else ''}; Ctrl-C to stop", file=sys.stderr)
+        signal.pthread_sigmask(signal.SIG_BLOCK, [signal.SIGINT, signal.SIGTERM])
+        signal.sigwait([signal.SIGINT, signal.SIGTERM])
+    finally:
+        emu.close()
+    print(f"served {emu.instructions} instructions, {emu.wire_bytes} bytes on the wire", file=sys.stderr)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="blindhex dxl", description=__doc__)
     sub = p.add_subparsers(dest="what", required=True)
@@ -142,6 +179,15 @@ def main(argv: list[str] | None = None) -> int:
     m.add_argument("--period", type=float, default=0.5, help="seconds between refreshes")
     m.add_argument("--count", type=int, default=0, help="refreshes, then stop (0: until Ctrl-C)")
     m.set_defaults(func=cmd_monitor)
+    e = sub.add_parser("emulate", help="serve an emulated AX-12A bus on a pty (prints `port: PATH`)")
+    e.add_argument("--ids", default="1-18", help="servo ids, e.g. 1-18 or 1,2,5-7")
+    e.add_argument("--wire-timing", action="store_true",
+                   help="answer no sooner than the bytes would take on a real wire (and return delay)")
+    e.add_argument("--baud", type=int, default=1_000_000, help="with --wire-timing: the wire's speed")
+    e.add_argument("--hot-poll-us", type=float, default=2000.0,
+                   help="poll the pty this long after each packet instead of sleeping (0: always sleep)")
+    e.add_argument("--port-file", help="also write the port's path into this file")
+    e.set_defaults(func=cmd_emulate)
     a = p.parse_args(argv)
     return a.func(a)
 

@@ -5,6 +5,7 @@ REG_WRITE/ACTION, RESET, status return level, and injected faults."""
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 import time
@@ -186,6 +187,58 @@ def test_return_delay_is_honoured_with_wire_timing():
     finally:
         b.close()
         emu.close()
+
+
+def test_wire_timing_never_answers_before_the_bytes_could_arrive():
+    """The emulator's wire timeline: 50 READs of 8 bytes take at least 50 x 22 bytes x
+    10 us, and the emulator counts every byte on the wire."""
+    emu = Ax12Bus(IDS, wire_timing=True)
+    b = Bus(emu.path, latency_ms=4)
+    try:
+        for i in IDS:
+            b.write(i, "Return_Delay_Time", 0)
+        w0 = emu.wire_bytes
+        t0 = time.monotonic()
+        for k in range(50):
+            b.read_block(IDS[k % 18], 36, 8)
+        assert time.monotonic() - t0 >= 50 * 22 * 10e-6
+        assert emu.wire_bytes - w0 == 50 * 22
+    finally:
+        b.close()
+        emu.close()
+
+
+def test_emulate_command_serves_a_bus_until_sigterm(tmp_path):
+    proc = subprocess.Popen([sys.executable, "-m", "blindhex.cli", "dxl", "emulate", "--ids", "1-3,7",
+                             "--wire-timing", "--port-file", str(tmp_path / "port")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        path = proc.stdout.readline().removeprefix("port: ").strip()
+        assert (tmp_path / "port").read_text().strip() == path
+        r = dxl("scan", "--port", path, "--json", "--last", "10", "--latency-ms", "4")
+        assert [s["id"] for s in json.loads(r.stdout.strip().splitlines()[-1])["servos"]] == [1, 2, 3, 7]
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=10)
+    assert proc.returncode == 0 and "instructions" in err and "bytes on the wire" in err
+
+
+def test_emulate_rejects_bad_ids():
+    r = subprocess.run([sys.executable, "-m", "blindhex.cli", "dxl", "emulate", "--ids", "1-x"],
+                       capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2 and "'1-x' is not an id" in r.stderr
+
+
+def test_a_vanished_port_is_a_clear_connection_error():
+    emu = Ax12Bus([1])
+    b = Bus(emu.path, latency_ms=4)
+    try:
+        assert b.read(1, "ID") == 1
+        emu.close()  # the adapter unplugged: the pty's other side is gone
+        with pytest.raises(ConnectionError, match="read .*id 1|disconnected|Input/output"):
+            b.read(1, "ID")
+    finally:
+        b.close()
 
 
 # ---------------------------------------------------------------- the servo bridge on a real bus

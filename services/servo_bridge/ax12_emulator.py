@@ -114,15 +114,28 @@ class Ax12Bus:
     """The emulated bus: `path` is the tty to open with dynamixel-sdk (any baud works)."""
 
     def __init__(self, ids: list[int], wire_timing: bool = False, baud: int = 1_000_000,
-                 world: object | None = None, period_s: float = 0.01) -> None:
+                 world: object | None = None, period_s: float = 0.01, hot_poll_s: float = 0.0) -> None:
         """`world`: a services.sim.world.SimWorld whose joints are these servos (ids in
         robot order): the emulator then runs its physics in real time, `period_s` a step,
-        goal registers in, register readings out (instead of the simple servo model)."""
+        goal registers in, register readings out (instead of the simple servo model).
+
+        Wire timing: the bus is a timeline. An instruction occupies the wire from when it
+        is seen (or the wire is free) for 10 bits a byte; the status packet is written to
+        the pty when its last byte would have arrived (Return Delay Time, then its own
+        bytes), never before; the emulator's own work overlaps the wire time, as a
+        servo's does. `hot_poll_s`: for that long after each packet, poll the pty instead
+        of sleeping in select(), so the next instruction is seen within microseconds, not
+        a scheduler wake-up (a core's worth while the bus is busy: for an emulator in its
+        own process, `blindhex dxl emulate`; 0 in-process, where it would starve the SDK)."""
         self.servos = {i: EmulatedServo(i) for i in ids}
         self.world = world
         self.period_s = period_s
         self.wire_timing = wire_timing
         self.byte_s = 10.0 / baud
+        self.hot_poll_s = hot_poll_s
+        self.wire_bytes = 0                # bytes on the wire, both ways (instructions + status)
+        self._bus_free_s = 0.0             # wire timing: when the last byte on the wire ends
+        self._seen_s = 0.0                 # when the packet being handled was first seen
         self.silent: set[int] = set()      # these ids (present ID register) never answer
         self.corrupt: set[int] = set()     # their status packets carry a wrong checksum
         self.packets: list[bytes] = []     # every instruction packet received, raw
@@ -181,23 +194,48 @@ class Ax12Bus:
         buf = b""
         last = time.monotonic()
         self._next_step = last
+        idle_timeout = 0.002 if self.world is not None else 0.01
+        hot_until = 0.0
         while not self._stop.is_set():
-            r, _, _ = select.select([self._master], [], [], 0.002 if self.world is not None else 0.01)
+            hot = time.monotonic() < hot_until
+            r, _, _ = select.select([self._master], [], [], 0.0 if hot else idle_timeout)
             now = time.monotonic()
-            with self._lock:
-                if self.world is not None:
-                    self._physics(now)
-                else:
-                    for s in self.servos.values():
-                        s.step(now - last)
-            last = now
+            if now - last >= 0.001 or r:  # the servos' model: at most every 1 ms, and per packet
+                with self._lock:
+                    if self.world is not None:
+                        self._physics(now)
+                    else:
+                        for s in self.servos.values():
+                            s.step(now - last)
+                last = now
             if not r:
                 continue
             try:
-                buf += os.read(self._master, 4096)
+                data = os.read(self._master, 4096)
             except OSError:
                 return
-            buf = self._parse(buf)
+            if not buf:
+                self._seen_s = now  # the first byte of a packet: it is on the wire from here
+            buf = self._parse(buf + data)
+            if self.hot_poll_s:
+                hot_until = time.monotonic() + self.hot_poll_s
+
+    def _wire(self, n_bytes: int, after_s: float = 0.0) -> float:
+        """n_bytes on the wire as soon as it is free (after `after_s` more): when they end."""
+        start = max(self._bus_free_s, self._seen_s) + after_s
+        self._bus_free_s = start + n_bytes * self.byte_s
+        self.wire_bytes += n_bytes
+        return self._bus_free_s
+
+    @staticmethod
+    def _until(t_s: float) -> None:
+        """Wait until monotonic time t_s: sleep most of it, spin the last 0.2 ms (a sleep
+        overshoots by 50-100 us, the length of a short status packet)."""
+        left = t_s - time.monotonic()
+        if left > 3e-4:
+            time.sleep(left - 2e-4)
+        while time.monotonic() < t_s:
+            pass
 
     def _parse(self, buf: bytes) -> bytes:
         while True:
@@ -213,6 +251,7 @@ class Ax12Bus:
             pkt, buf = buf[:4 + length], buf[4 + length:]
             self.packets.append(pkt)
             self._handle(pkt)
+            self._seen_s = time.monotonic()  # a packet that follows: seen from here on
 
     def _reply(self, s: EmulatedServo, error: int, params: bytes = b"", instr: int = READ,
                level: int | None = None, reply_id: int | None = None) -> None:
@@ -229,16 +268,16 @@ class Ax12Bus:
         out = packet(sid, error, params)
         if sid in self.corrupt:
             out = out[:-1] + bytes([(out[-1] + 1) & 0xFF])
+        # Return Delay Time (2 us a unit), then the status packet on the wire.
+        self.last_reply_delay_s = s.table[5] * 2e-6 + len(out) * self.byte_s
+        done = self._wire(len(out), after_s=s.table[5] * 2e-6)
         if self.wire_timing:
-            # Return Delay Time (2 us a unit), then the status packet on the wire.
-            self.last_reply_delay_s = s.table[5] * 2e-6 + len(out) * self.byte_s
-            time.sleep(self.last_reply_delay_s)
+            self._until(done)
         os.write(self._master, out)
 
     def _handle(self, pkt: bytes) -> None:
         sid, length, instr, params = pkt[2], pkt[3], pkt[4], pkt[5:-1]
-        if self.wire_timing:
-            time.sleep(len(pkt) * self.byte_s)
+        self._seen_s = self._wire(len(pkt))  # the servos act once its last byte is in
         with self._lock:
             self.instructions += 1
             # Addressed by the ID register (set-id changes it), not by how it was created.

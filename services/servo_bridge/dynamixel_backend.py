@@ -51,10 +51,10 @@ def read_schedule(n: int, budget: int, watch: list[int], cursor: int) -> tuple[l
 
 class DynamixelServoBus:
     def __init__(self, robot: Robot, port: str, baud: int = 1_000_000, latency_ms: float = 16.0,
-                 reads_per_cycle: int | None = None) -> None:
+                 reads_per_cycle: int | None = None, spin_us: float = 0.0) -> None:
         self.robot = robot
         self.ids = [int(i) for i in robot.servo_ids]
-        self.bus = Bus(port, baud, latency_ms)
+        self.bus = Bus(port, baud, latency_ms, spin_us)
         n = len(self.ids)
         self.reads_per_cycle = min(n, reads_per_cycle or READS_PER_CYCLE)
         if self.reads_per_cycle < 1:

@@ -7,34 +7,90 @@ RuntimeError (the device's error bits).
 
 from __future__ import annotations
 
+import os
 import select
+import termios
+import time
 
 import dynamixel_sdk as dxl
 
 from robot import ax12a
 
 PROTOCOL = 1.0
+WRITE_TIMEOUT_S = 0.1  # an instruction packet is 100 bytes at most: 1 ms at 1 Mbps
 
 
 class Port(dxl.PortHandler):
     """A PortHandler whose packet timeout follows the adapter's real latency timer (the
-    SDK assumes 16 ms: 34 ms per missing servo; an FTDI set to 1 ms needs far less)."""
+    SDK assumes 16 ms: 34 ms per missing servo; an FTDI set to 1 ms needs far less).
 
-    def __init__(self, port: str, latency_ms: float = 16.0) -> None:
+    `spin_us`: after an instruction, poll without sleeping for up to this long while its
+    status packet is due, then wait in select(). 0 (the default) suits USB adapters,
+    whose latency timer (1-16 ms) dwarfs a scheduler wake-up; a low-latency link (a
+    native UART behind a tri-state buffer, the emulator) answers within ~300 us at 1 Mbps,
+    and spinning that long saves a wake-up per READ at the cost of that CPU."""
+
+    def __init__(self, port: str, latency_ms: float = 16.0, spin_us: float = 0.0) -> None:
         super().__init__(port)
         self.latency_ms = latency_ms
+        self.spin_s = spin_us * 1e-6
+        self._spin_until = 0.0
 
     def readPort(self, length):  # noqa: N802 (the SDK's name)
         """The SDK polls this in a tight loop while it waits for a status packet (a core at
-        100 %). Contained: with nothing pending, wait in select() for at most 1 ms; a byte
-        that arrives ends the wait at once, so latency does not grow."""
-        if self.is_open and self.ser.in_waiting == 0:
-            select.select([self.ser.fileno()], [], [], 0.001)
-        return self.ser.read(length)
+        100 %). Contained: with nothing pending, wait in select() for at most 1 ms (after
+        the spin_us window, if any); a byte that arrives ends the wait at once, so latency
+        does not grow. One os.read on the port's non-blocking descriptor, not pyserial's
+        read (a select and a timeout object per call): the SDK calls this twice or more
+        per status packet."""
+        fd = self.ser.fd
+        try:
+            data = os.read(fd, length)  # the SDK's termios (VMIN 0): b"" when nothing is pending
+            while not data and time.monotonic() < self._spin_until:
+                data = os.read(fd, length)
+            if data:
+                return data
+            ready, _, _ = select.select([fd], [], [], 0.001)
+            if not ready:
+                return b""
+            data = os.read(fd, length)
+        except OSError as e:  # the adapter unplugged, the pty closed
+            raise ConnectionError(f"read {self.port_name}: {e.strerror or e}") from None
+        if not data:  # readable, yet nothing: what a vanished device looks like
+            raise ConnectionError(f"read {self.port_name}: the device reports data but returns none "
+                                  "(disconnected?)")
+        return data
+
+    def clearPort(self):  # noqa: N802 (the SDK's name)
+        """Drop stale input before an instruction (the SDK's), as a ConnectionError when the
+        port is gone (termios.error otherwise escapes the SDK)."""
+        try:
+            self.ser.reset_input_buffer()
+        except (termios.error, OSError) as e:
+            raise ConnectionError(f"clear {self.port_name}: {e.args[-1] if e.args else e} (disconnected?)") from None
+
+    def writePort(self, packet):  # noqa: N802 (the SDK's name)
+        """The whole packet with os.write (retrying a partial write); the count written,
+        short if the port stays unwritable for WRITE_TIMEOUT_S (the SDK reports TX_FAIL)."""
+        data = bytes(packet)
+        fd, done = self.ser.fd, 0
+        deadline = time.monotonic() + WRITE_TIMEOUT_S
+        while done < len(data):
+            try:
+                done += os.write(fd, data[done:])
+            except BlockingIOError:
+                if time.monotonic() > deadline:
+                    break
+                select.select([], [fd], [], 0.01)
+            except OSError as e:
+                raise ConnectionError(f"write {self.port_name}: {e.strerror or e}") from None
+        return done
 
     def setPacketTimeout(self, packet_length):  # noqa: N802 (the SDK's name)
         self.packet_start_time = self.getCurrentTime()
         self.packet_timeout = (self.tx_time_per_byte * packet_length) + (self.latency_ms * 2.0) + 2.0
+        if self.spin_s:  # the SDK calls this right after writing an instruction
+            self._spin_until = time.monotonic() + self.spin_s
 
 
 def _error_text(err: int) -> str:
@@ -42,9 +98,9 @@ def _error_text(err: int) -> str:
 
 
 class Bus:
-    def __init__(self, port: str, baud: int = 1_000_000, latency_ms: float = 16.0) -> None:
+    def __init__(self, port: str, baud: int = 1_000_000, latency_ms: float = 16.0, spin_us: float = 0.0) -> None:
         self.name = port
-        self.port = Port(port, latency_ms)
+        self.port = Port(port, latency_ms, spin_us)
         self.packets = dxl.PacketHandler(PROTOCOL)
         if not self.port.openPort():
             raise ConnectionError(f"open {port}: cannot open the serial port")

@@ -132,6 +132,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--port", help="dynamixel: the serial port, e.g. /dev/ttyUSB0")
     p.add_argument("--baud", type=int, default=1_000_000, help="dynamixel: baud rate")
     p.add_argument("--latency-ms", type=float, default=16.0, help="dynamixel: the USB adapter's latency timer")
+    p.add_argument("--spin-us", type=float, default=0.0,
+                   help="dynamixel: poll without sleeping this long for each status packet (0: never; "
+                        "~300 for a native UART at 1 Mbps, useless behind a USB adapter's latency timer)")
     p.add_argument("--reads-per-cycle", type=int, default=None,
                    help="dynamixel: servos read per cycle: the moving leg's femur and tibia, then the "
                         "others in turn (default 6; 18 reads every servo every cycle)")
@@ -164,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
             port = emulator.path
         elif not port:
             raise ValueError("--backend dynamixel needs --port (e.g. /dev/ttyUSB0)")
-        hw = DynamixelServoBus(robot, port, a.baud, a.latency_ms, a.reads_per_cycle)
+        hw = DynamixelServoBus(robot, port, a.baud, a.latency_ms, a.reads_per_cycle, a.spin_us)
         transport = Transport(options_from_args(a), robot.name)
         svc = ServoBridgeService(transport, robot, hw, 1.0 / a.rate_hz)  # type: ignore[arg-type]
         if world is not None:
