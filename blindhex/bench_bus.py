@@ -14,7 +14,8 @@ from contextlib import contextmanager
 import psutil
 
 from robot import load_robot
-from services.servo_bridge.dynamixel_backend import READ_LEN, READS_PER_CYCLE, DynamixelServoBus
+from services.servo_bridge.dynamixel_backend import (HEALTH_ADDR, READ_ADDR, READ_LEN, READS_PER_CYCLE,
+                                                     DynamixelServoBus)
 
 BYTE_S = 10e-6  # 1 Mbps, 8N1
 SPIN_US = 300.0  # the low-latency setting: a READ's status packet is due within 220 us
@@ -23,9 +24,10 @@ SPIN_US = 300.0  # the low-latency setting: a READ's status packet is due within
 def cycle_bytes(n_servos: int, reads: int, with_speed: bool = False) -> int:
     """Bytes on the wire per cycle: SYNC_WRITE FF FF FE LEN 83 addr len (id data..)* chk,
     of Goal Position (2 bytes a servo) or Goal Position + Moving Speed (4); then each READ
-    instruction (8 bytes) and its status packet (6 + READ_LEN)."""
+    instruction (8 bytes) and its status packet (6 + READ_LEN), one of them the health
+    READ from HEALTH_ADDR (12 bytes more)."""
     sync_write = 7 + n_servos * (1 + (4 if with_speed else 2)) + 1
-    return sync_write + reads * (8 + 6 + READ_LEN)
+    return sync_write + reads * (8 + 6 + READ_LEN) + (READ_ADDR - HEALTH_ADDR)
 
 
 class Emulator:
@@ -126,7 +128,8 @@ def report(quick: bool = False) -> list[str]:
     lines = ["", "## AX-12A bus through dynamixel-sdk (emulator in its own process, wire timing at 1 Mbps, "
              "return delay 0)", "",
              "Each cycle: one SYNC_WRITE of Goal Position (Moving Speed unchanged) for 18 servos, then the "
-             "READs of 36..43 the schedule picks (the moving leg's femur and tibia, then the others in turn), "
+             "READs of 36..43 the schedule picks (the moving leg's femur and tibia, then the others in turn; one "
+             "of them the health READ of 24..43), "
              "with the regular gait's commands. The physical limit is the cycle's bytes at 10 us each.", "",
              "| schedule | status wait | bytes per cycle | physical limit | measured | fraction | bridge CPU |",
              "|---|---|---|---|---|---|---|"]

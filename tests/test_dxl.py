@@ -169,7 +169,9 @@ def test_bus_cycle_sync_writes_speed_only_when_it_changes_and_reads_the_watched_
             hw.read()
             sync, reads = emu.packets[n0], emu.packets[n0 + 1:]
             assert sync[4] == 0x83 and sync[5] == 30 and sync[6] == (4 if not watch else 2)
-            assert len(reads) == 6 and all(p[4] == 0x02 and p[5:7] == bytes([36, 8]) for p in reads)
+            assert len(reads) == 6 and all(p[4] == 0x02 for p in reads)
+            blocks = sorted(bytes(p[5:7]) for p in reads)  # 36..43, and one health READ of 24..43
+            assert blocks == [bytes([24, 20])] + [bytes([36, 8])] * 5
         assert [p[2] for p in reads[:2]] == [5, 6]
     finally:
         hw.close()
@@ -296,10 +298,54 @@ def test_bridge_start_up_names_a_missing_servo(emu):
     assert "no answer from servo ids [13]" in err and "Traceback" not in err
 
 
+def test_health_reads_reach_every_servo():
+    """One health READ a cycle, of the servo checked longest ago: every servo within a
+    few rotations, whatever the schedule's step."""
+    from services.servo_bridge.dynamixel_backend import DynamixelServoBus
+    emu = Ax12Bus(IDS)
+    hw = DynamixelServoBus(ROBOT, emu.path, latency_ms=4)
+    try:
+        hw.start()
+        n0 = len(emu.packets)
+        for _ in range(30):
+            hw.read()
+        health = {p[2] for p in emu.packets[n0:] if p[4] == 0x02 and p[5] == 24}
+        assert health == set(IDS)
+        assert sum(1 for p in emu.packets[n0:] if p[4] == 0x02 and p[5] == 24) == 30  # one a cycle
+    finally:
+        hw.close()
+        emu.close()
+
+
+def test_two_servos_on_one_id_collide():
+    emu = Ax12Bus([1, 2])
+    b = Bus(emu.path, latency_ms=4)
+    try:
+        emu.servos[2].position = 300.0
+        emu.factory_reset(2)  # now two servos answer at id 1
+        assert b.ping(2) is None
+        with pytest.raises(ConnectionError, match="read 8 bytes at 36 from id 1: .*(Incorrect|corrupt)"):
+            b.read_block(1, 36, 8)
+    finally:
+        b.close()
+        emu.close()
+
+
+def test_bridge_start_up_recognises_a_servo_reset_to_id_1(emu):
+    emu.servos[7].position = 300.0
+    emu.factory_reset(7)
+    proc, _ = bridge(emu)
+    assert proc.wait(30) == 1
+    err = proc.stderr.read()
+    assert "no answer from servo ids [7]" in err and "two servos answer at id 1" in err
+    assert "blindhex dxl set-id 1 7" in err and "Traceback" not in err
+
+
 @pytest.mark.parametrize("fault, message", [
     (lambda e: e.set_voltage(5, 9.5), "low voltage: id 5 reads 9.5 V"),
     (lambda e: e.set_overload(7), r"id 7: servo reports error bits 0x20 (overload)"),
-], ids=["low-voltage", "overload"])
+    (lambda e: e.brown_out(11), "brown-out: id 11"),
+], ids=["low-voltage", "overload", "brown-out"])
 def test_bridge_stops_safely_on_a_fault(emu, fault, message):
     proc, ep = bridge(emu)
     t = peer(ep)

@@ -5,7 +5,10 @@ Instructions: PING, READ, WRITE, REG_WRITE, ACTION, RESET, SYNC_WRITE; broadcast
 Control table with EEPROM (0..23) and RAM (24..49), range checks and error bits, Status
 Return Level, Return Delay Time (when wire timing is on, also 10 us per byte at 1 Mbps).
 Servos move toward their goal at the Moving Speed (0: 59 rpm). Fault injection: a silent
-servo, corrupted status packets, the overload bit, a voltage drop.
+servo, corrupted status packets, the overload bit, a voltage drop, a brown-out reset
+(RAM back to factory values: torque off), an EEPROM reset to the factory id 1. Two
+servos on one id both answer: their status packets collide on the wire (bitwise AND, as
+on a line that any driver can pull low), so a READ comes back garbled.
 """
 
 from __future__ import annotations
@@ -136,6 +139,7 @@ class Ax12Bus:
         self.wire_bytes = 0                # bytes on the wire, both ways (instructions + status)
         self._bus_free_s = 0.0             # wire timing: when the last byte on the wire ends
         self._seen_s = 0.0                 # when the packet being handled was first seen
+        self._collided: list[tuple[bytes, int]] | None = None  # status packets on a shared id
         self.silent: set[int] = set()      # these ids (present ID register) never answer
         self.corrupt: set[int] = set()     # their status packets carry a wrong checksum
         self.packets: list[bytes] = []     # every instruction packet received, raw
@@ -160,6 +164,31 @@ class Ax12Bus:
             s.overload = on
             if on:
                 s.table[34] = s.table[35] = 0
+
+    def brown_out(self, servo_id: int) -> None:
+        """A supply dip resets the servo: RAM at factory values (torque off, the leg limp),
+        EEPROM kept; the shaft stays where it is."""
+        with self._lock:
+            s = self.servos[servo_id]
+            eeprom, pos = bytes(s.table[:EEPROM_END]), s.position
+            s.reset()
+            s.table[:EEPROM_END] = eeprom
+            s.position = pos
+            p = int(round(pos))
+            s.table[36], s.table[37] = p & 0xFF, p >> 8
+            s.table[30], s.table[31] = p & 0xFF, p >> 8
+
+    def factory_reset(self, servo_id: int) -> None:
+        """The EEPROM back to factory values, id 1 included (a brown-out during an EEPROM
+        write can do this)."""
+        with self._lock:
+            s = self.servos[servo_id]
+            pos = s.position
+            s.reset()
+            s.table[3] = 1
+            s.position = pos
+            p = int(round(pos))
+            s.table[36], s.table[37] = p & 0xFF, p >> 8
 
     def set_voltage(self, servo_id: int, volts: float) -> None:
         with self._lock:
@@ -268,12 +297,30 @@ class Ax12Bus:
         out = packet(sid, error, params)
         if sid in self.corrupt:
             out = out[:-1] + bytes([(out[-1] + 1) & 0xFF])
+        if self._collided is not None:  # another servo answers on this id too
+            self._collided.append((out, s.table[5]))
+            return
+        self._send(out, s.table[5])
+
+    def _send(self, out: bytes, return_delay: int) -> None:
         # Return Delay Time (2 us a unit), then the status packet on the wire.
-        self.last_reply_delay_s = s.table[5] * 2e-6 + len(out) * self.byte_s
-        done = self._wire(len(out), after_s=s.table[5] * 2e-6)
+        self.last_reply_delay_s = return_delay * 2e-6 + len(out) * self.byte_s
+        done = self._wire(len(out), after_s=return_delay * 2e-6)
         if self.wire_timing:
             self._until(done)
         os.write(self._master, out)
+
+    def _send_collided(self) -> None:
+        """Status packets sent at once by servos sharing an id: bitwise AND on the wire."""
+        outs, self._collided = self._collided or [], None
+        if not outs:
+            return
+        n = max(len(o) for o, _ in outs)
+        mixed = bytearray(b"\xff" * n)
+        for o, _ in outs:
+            for i, b in enumerate(o):
+                mixed[i] &= b
+        self._send(bytes(mixed), min(d for _, d in outs))
 
     def _handle(self, pkt: bytes) -> None:
         sid, length, instr, params = pkt[2], pkt[3], pkt[4], pkt[5:-1]
@@ -296,37 +343,45 @@ class Ax12Bus:
                     if s is not None:
                         s.write(addr, params[k + 1:k + 1 + n])
                 return
-            for s in targets:
-                reply = sid != BROADCAST
-                if instr == PING:
+            if sid != BROADCAST and len(targets) > 1:
+                self._collided = []
+            try:
+                self._answer(targets, sid, instr, params)
+            finally:
+                self._send_collided()
+
+    def _answer(self, targets: list[EmulatedServo], sid: int, instr: int, params: bytes) -> None:
+        for s in targets:
+            reply = sid != BROADCAST
+            if instr == PING:
+                if reply:
+                    self._reply(s, 0, instr=PING)
+            elif instr == READ:
+                addr, n = params[0], params[1]
+                if addr + n > TABLE_SIZE:
                     if reply:
-                        self._reply(s, 0, instr=PING)
-                elif instr == READ:
-                    addr, n = params[0], params[1]
-                    if addr + n > TABLE_SIZE:
-                        if reply:
-                            self._reply(s, ERR_RANGE)
-                        continue
-                    if reply:
-                        self._reply(s, 0, bytes(s.table[addr:addr + n]))
-                elif instr == WRITE:
-                    level = s.table[16]  # the answer follows the level in force on arrival
-                    err = s.write(params[0], params[1:])
-                    if reply:
-                        self._reply(s, err, instr=WRITE, level=level, reply_id=sid)
-                elif instr == REG_WRITE:
-                    s.registered[params[0]] = bytes(params[1:])
-                    s.table[44] = 1
-                    if reply:
-                        self._reply(s, 0, instr=REG_WRITE)
-                elif instr == ACTION:
-                    for addr, data in s.registered.items():
-                        s.write(addr, data)
-                    s.registered.clear()
-                    s.table[44] = 0
-                elif instr == RESET:
-                    s.reset()
-                    if reply:
-                        self._reply(s, 0, instr=RESET)
-                elif reply:
-                    self._reply(s, ERR_INSTRUCTION, instr=instr)
+                        self._reply(s, ERR_RANGE)
+                    continue
+                if reply:
+                    self._reply(s, 0, bytes(s.table[addr:addr + n]))
+            elif instr == WRITE:
+                level = s.table[16]  # the answer follows the level in force on arrival
+                err = s.write(params[0], params[1:])
+                if reply:
+                    self._reply(s, err, instr=WRITE, level=level, reply_id=sid)
+            elif instr == REG_WRITE:
+                s.registered[params[0]] = bytes(params[1:])
+                s.table[44] = 1
+                if reply:
+                    self._reply(s, 0, instr=REG_WRITE)
+            elif instr == ACTION:
+                for addr, data in s.registered.items():
+                    s.write(addr, data)
+                s.registered.clear()
+                s.table[44] = 0
+            elif instr == RESET:
+                s.reset()
+                if reply:
+                    self._reply(s, 0, instr=RESET)
+            elif reply:
+                self._reply(s, ERR_INSTRUCTION, instr=instr)

@@ -5,12 +5,20 @@ when a speed changed, else of Goal Position alone (30..31); then READs of 36..43
 bytes: position, speed, load, voltage, temperature), servo by servo (no sync read on
 Protocol 1.0), `reads_per_cycle` of them: first the servos the command watches (the
 moving leg's femur and tibia), then the others in turn (`read_schedule`). The state
-message carries each value's read time, so the gait sees how old it is.
+message carries each value's read time, so the gait sees how old it is. One READ a cycle
+(of the servo checked longest ago) starts at 24 instead (20 bytes): the health check below.
 Start-up: ping all, return delay 0, status return level 2, compliance and torque limit,
 read present positions, goals := present, torque on (no jump; the gait's stand phase
 ramps to the stance). Shutdown: lower the body slowly, then torque off. Safety stops:
 low voltage (under 10 V, PhantomX firmware's threshold), over-temperature, and the
 overload / overheating error bits raise RuntimeError after a safe shutdown attempt.
+
+Brown-outs (the battery sagging under load): an AX-12A whose supply dips resets, and
+comes back with its RAM at factory values, torque off, the leg limp; one that was
+writing its EEPROM at the time can come back with the factory id 1, so that two servos
+answer at id 1 and one id is missing. Start-up checks id 1's voltage and, when ids are
+missing, whether id 1 answers garbled (two servos on it); in the loop, the health READ
+finds a servo whose torque went off without being told to.
 """
 
 from __future__ import annotations
@@ -30,6 +38,7 @@ log = logging.getLogger("blindhex.servo_bridge")
 LOW_VOLTAGE_DV = 100        # 10.0 V: where the PhantomX firmwares stop (a 3S LiPo at 3.3 V a cell)
 MAX_TEMPERATURE_C = 70      # the AX-12A's own default temperature limit
 READ_ADDR, READ_LEN = 36, 8  # Present Position .. Present Temperature
+HEALTH_ADDR = 24             # Torque Enable .. Present Temperature: 20 bytes, one servo a cycle
 SIT_SPEED = 60               # Moving Speed units (~6.7 rpm) for the sit-down on shutdown
 # 2 watched + 4 in turn: the moving leg fresh every cycle, every other servo every 4th;
 # 194 bytes a cycle (2 ms at 1 Mbps), so 100 Hz fits with room for USB latency.
@@ -64,6 +73,7 @@ class DynamixelServoBus:
         self._speed_sent: list[int] | None = None
         self._regs = np.zeros((n, 5), dtype=np.int64)  # position, speed, load, voltage, temp
         self._read_ns = np.zeros(n, dtype=np.int64)
+        self._health_cycle = [-1] * n  # the cycle of each servo's last health READ
         self._next = 0
         self._t0 = time.monotonic_ns()
         self.cycles = 0
@@ -73,12 +83,19 @@ class DynamixelServoBus:
         return time.monotonic_ns() - self._t0
 
     def start(self) -> None:
-        missing = [i for i in self.ids if self.bus.ping(i) is None]
+        models = {i: self.bus.ping(i) for i in self.ids}
+        missing = [i for i, m in models.items() if m is None]
         if missing:
-            raise ConnectionError(f"start-up on {self.bus.name}: no answer from servo ids {missing} "
-                                  "(power, wiring, baud rate, ids: try `blindhex dxl scan`)")
-        if self.bus.read(1, "Present_Voltage") < LOW_VOLTAGE_DV:
-            raise RuntimeError("start-up: id 1 reads under 10 V (brown-out or a flat battery): charge, then retry")
+            raise ConnectionError(self._missing_message(missing))
+        wrong = {i: m for i, m in models.items() if m != ax12a.MODEL_NUMBER}
+        if wrong:
+            raise RuntimeError(f"start-up on {self.bus.name}: not AX-12As (model {ax12a.MODEL_NUMBER}): "
+                               + ", ".join(f"id {i} is model {m}" for i, m in wrong.items()))
+        first = 1 if 1 in self.ids else self.ids[0]  # the PhantomX firmwares watch id 1's voltage
+        volts = self.bus.read(first, "Present_Voltage")
+        if volts < LOW_VOLTAGE_DV:
+            raise RuntimeError(f"start-up: id {first} reads {volts / 10:.1f} V, under 10 V (a flat battery, or a "
+                               "supply that browns out): charge, then retry")
         for i in self.ids:
             self.bus.write(i, "Return_Delay_Time", 0)
             for reg, v in (("CW_Compliance_Margin", 1), ("CCW_Compliance_Margin", 1),
@@ -92,6 +109,21 @@ class DynamixelServoBus:
         self.started = True
         log.info("started %d servos on %s", len(self.ids), self.bus.name)
 
+    def _missing_message(self, missing: list[int]) -> str:
+        """Missing ids, and whether the brown-out signature is there: id 1 answering garbled."""
+        text = (f"start-up on {self.bus.name}: no answer from servo ids {missing} "
+                "(power, wiring, baud rate, ids: try `blindhex dxl scan`)")
+        try:
+            self.bus.read_block(1, READ_ADDR, READ_LEN)
+        except ConnectionError as e:
+            if "corrupt" in str(e).lower() or "incorrect" in str(e).lower():
+                text += (f". Id 1 answers garbled: two servos answer at id 1. A servo that browned out while "
+                         f"writing its EEPROM comes back with the factory id 1; connect servo "
+                         f"{missing[0]} alone and run `blindhex dxl set-id 1 {missing[0]}`")
+        except RuntimeError:
+            pass
+        return text
+
     def write(self, cmd: ServoCommand) -> None:
         goal, speed = checked_command(self.robot, cmd)
         g, v = goal.tolist(), speed.tolist()
@@ -103,9 +135,17 @@ class DynamixelServoBus:
             self._speed_sent = v
         self._watch = [self._index[i] for i in cmd.watch_ids]
 
-    def _read_one(self, k: int) -> None:
+    def _read_one(self, k: int, health: bool = False) -> None:
         sid = self.ids[k]
-        d = self.bus.read_block(sid, READ_ADDR, READ_LEN)  # error bits raise RuntimeError
+        if health:  # 24..43: Torque Enable .. Present Temperature
+            h = self.bus.read_block(sid, HEALTH_ADDR, READ_ADDR + READ_LEN - HEALTH_ADDR)
+            d = h[READ_ADDR - HEALTH_ADDR:]
+            if h[0] == 0:
+                raise RuntimeError(f"brown-out: id {sid} ({self.robot.joint_names[k]}) has reset, its torque off "
+                                   f"(reading {d[6] / 10:.1f} V now): the battery sagged under load, or a loose "
+                                   "power lead; check both, then restart")
+        else:
+            d = self.bus.read_block(sid, READ_ADDR, READ_LEN)  # error bits raise RuntimeError
         self._regs[k] = (d[0] | d[1] << 8, d[2] | d[3] << 8, d[4] | d[5] << 8, d[6], d[7])
         self._read_ns[k] = self.now_ns()
         if d[6] < LOW_VOLTAGE_DV:
@@ -115,8 +155,11 @@ class DynamixelServoBus:
 
     def read(self) -> ServoState:
         picks, self._next = read_schedule(len(self.ids), self.reads_per_cycle, self._watch, self._next)
+        # The health READ: of this cycle's servos, the one checked longest ago.
+        health = min(picks, key=self._health_cycle.__getitem__)
+        self._health_cycle[health] = self.cycles
         for k in picks:
-            self._read_one(k)
+            self._read_one(k, health=k == health)
         self.cycles += 1
         r = self._regs
         return ServoState(robot=self.robot.name, stamp_ns=self.now_ns(), ids=self.ids,
