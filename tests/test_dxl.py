@@ -435,3 +435,53 @@ def test_calibrate_refuses_a_leg_out_of_pose(emu, tmp_path):
                         "--out", str(tmp_path / "x.toml")], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "left_rear_femur reads 768 ticks" in r.stderr
     assert not (tmp_path / "x.toml").exists()
+
+
+def set_ticks(emu, sid, t):
+    emu.servos[int(sid)].table[36], emu.servos[int(sid)].table[37] = int(t) & 0xFF, int(t) >> 8
+
+
+def test_calibrate_measures_directions_from_a_second_pose(emu, tmp_path, monkeypatch):
+    """A robot built with some servos the other way round: the zero pose, then every joint
+    turned the positive way by 30 deg (as prompted); directions and offsets both come out."""
+    from blindhex import calibrate
+    from robot import ax12a, load_robot
+    robot = load_robot()
+    rng = np.random.default_rng(5)
+    true_dir = np.where(rng.random(18) < 0.3, -robot.directions, robot.directions).astype(int)
+    true_off = rng.uniform(-0.1, 0.1, 18)
+
+    def pose(q):
+        for k, sid in enumerate(robot.servo_ids):
+            set_ticks(emu, sid, ax12a.angle_to_ticks(q, int(true_dir[k]), float(true_off[k])))
+    pose(0.0)  # held in the zero pose for the first measurement
+    prompts = []
+
+    def answer(prompt=""):
+        prompts.append(prompt)
+        if len(prompts) == 2:  # the second prompt: every joint turned the positive way
+            pose(np.radians(30))
+        return ""
+    monkeypatch.setattr("builtins.input", answer)
+    out = tmp_path / "cal.toml"
+    assert calibrate.main(["--port", emu.path, "--directions", "--out", str(out), "--latency-ms", "4"]) == 0
+    cal = load_robot(str(out))
+    assert (cal.directions == true_dir).all()
+    assert np.abs(cal.zero_offsets_rad - true_off).max() <= ax12a.RAD_PER_TICK / 2 + 1e-9
+    assert len(prompts) == 2 and "positive way" in prompts[1]
+
+
+def test_calibrate_names_a_joint_not_turned_in_the_second_pose(emu, tmp_path, monkeypatch):
+    from blindhex import calibrate
+    prompts = []
+
+    def answer(prompt=""):
+        prompts.append(prompt)
+        if len(prompts) == 2:  # every joint turned, but the right_rear tibia (id 12) forgotten
+            for sid in IDS:
+                set_ticks(emu, sid, 512 if sid == 12 else 600)
+        return ""
+    monkeypatch.setattr("builtins.input", answer)
+    with pytest.raises(ValueError, match="right_rear_tibia moved \\+0 ticks"):
+        calibrate.main(["--port", emu.path, "--directions", "--out", str(tmp_path / "x.toml"), "--latency-ms", "4"])
+    assert not (tmp_path / "x.toml").exists()
