@@ -485,3 +485,12 @@ def test_calibrate_names_a_joint_not_turned_in_the_second_pose(emu, tmp_path, mo
     with pytest.raises(ValueError, match="right_rear_tibia moved \\+0 ticks"):
         calibrate.main(["--port", emu.path, "--directions", "--out", str(tmp_path / "x.toml"), "--latency-ms", "4"])
     assert not (tmp_path / "x.toml").exists()
+
+
+def test_bad_bus_settings_are_named(emu):
+    from services.servo_bridge.dynamixel_backend import DynamixelServoBus
+    with pytest.raises(ValueError, match="reads per cycle must be 1..18, got 0"):
+        DynamixelServoBus(ROBOT, emu.path, reads_per_cycle=0)
+    r = subprocess.run([sys.executable, "-m", "blindhex.cli", "servo-bridge", "--backend", "dynamixel", "--port",
+                        emu.path, "--spin-us", "-1"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--spin-us must be within 0..5000" in r.stderr

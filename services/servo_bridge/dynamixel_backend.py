@@ -63,11 +63,11 @@ class DynamixelServoBus:
                  reads_per_cycle: int | None = None, spin_us: float = 0.0) -> None:
         self.robot = robot
         self.ids = [int(i) for i in robot.servo_ids]
-        self.bus = Bus(port, baud, latency_ms, spin_us)
         n = len(self.ids)
-        self.reads_per_cycle = min(n, reads_per_cycle or READS_PER_CYCLE)
+        self.reads_per_cycle = min(n, READS_PER_CYCLE if reads_per_cycle is None else reads_per_cycle)
         if self.reads_per_cycle < 1:
             raise ValueError(f"reads per cycle must be 1..{n}, got {reads_per_cycle}")
+        self.bus = Bus(port, baud, latency_ms, spin_us)
         self._index = {sid: k for k, sid in enumerate(self.ids)}
         self._watch: list[int] = []
         self._speed_sent: list[int] | None = None

@@ -151,6 +151,8 @@ def main(argv: list[str] | None = None) -> int:
     log_ = setup_logging("servo_bridge", a.verbose)
     if not 1.0 <= a.rate_hz <= 500.0:
         raise ValueError(f"--rate-hz must be within 1..500, got {a.rate_hz:g}")
+    if not 0.0 <= a.spin_us <= 5000.0:
+        raise ValueError(f"--spin-us must be within 0..5000 (a status packet is due within ~1 ms), got {a.spin_us:g}")
     robot = load_robot(a.robot)
     stop = stop_on_signals()
     if a.backend in ("dynamixel", "emulated"):
