@@ -170,8 +170,12 @@ class Inbox:
 
 
 class RawInbox:
-    def __init__(self, session: zenoh.Session, sub: zenoh.Subscriber, wake_key: str) -> None:
-        self._session, self._sub, self._wake_key = session, sub, wake_key
+    # Marks the wake-up sample close() puts on the subscription's own key expression
+    # (the only key sure to match it, whatever the expression).
+    WAKE = b"blindhex:wake"
+
+    def __init__(self, session: zenoh.Session, sub: zenoh.Subscriber, key_expr: str) -> None:
+        self._session, self._sub, self._key_expr = session, sub, key_expr
         self.closed = False
         self._drained = False
 
@@ -181,18 +185,17 @@ class RawInbox:
         object per message beyond those three (the GIL is the recorder's limit). After
         close(), everything that arrived before it is still returned; then Closed."""
         if self._drained:
-            raise Closed(self._wake_key)
+            raise Closed(self._key_expr)
         out: list[tuple[str, bytes, int]] = []
-        try_recv, now, wake = self._sub.try_recv, time.time_ns, self._wake_key
+        try_recv, now = self._sub.try_recv, time.time_ns
         s = self._sub.recv()
         while s is not None:
-            key = str(s.key_expr)
-            if key == wake and self.closed:
+            if self.closed and s.attachment is not None and s.attachment.to_bytes() == self.WAKE:
                 self._drained = True
                 if out:
                     return out
-                raise Closed(wake)
-            out.append((key, s.payload.to_bytes(), now()))
+                raise Closed(self._key_expr)
+            out.append((str(s.key_expr), s.payload.to_bytes(), now()))
             if len(out) >= max_n:
                 break
             s = try_recv()
@@ -203,7 +206,8 @@ class RawInbox:
         behind everything that has arrived) and end it once it has taken those."""
         if not self.closed:
             self.closed = True
-            self._session.put(self._wake_key, b"", allowed_destination=zenoh.Locality.SESSION_LOCAL)
+            self._session.put(self._key_expr, b"", attachment=self.WAKE,
+                              allowed_destination=zenoh.Locality.SESSION_LOCAL)
 
 
 @dataclass
@@ -284,11 +288,11 @@ class Transport:
         return ib
 
     def raw_inbox(self, key_expr: str, capacity: int = 1 << 18) -> "RawInbox":
-        """Every sample under key_expr, undecoded, for one thread to drain with recv():
+        """Every sample under key_expr, undecoded, for one thread to drain with recv_batch():
         no Python call per message on zenoh's receive thread (the recorder's fast path).
         Large FIFO: a recorder must not drop; it blocks zenoh only if it falls 256k behind."""
         sub = self.session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(capacity))
-        ib = RawInbox(self.session, sub, f"{key_expr.rstrip('*').rstrip('/')}/_wake")
+        ib = RawInbox(self.session, sub, key_expr)
         self._keep.append(ib)
         return ib
 

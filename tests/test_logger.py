@@ -10,6 +10,7 @@ import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -18,7 +19,7 @@ import pytest
 from mcap.reader import make_reader
 
 from schemas import GaitStatus, encode, schema_name
-from schemas.topics import GAIT_STATUS, TOPICS
+from schemas.topics import GAIT_STATUS, SERVO_STATE, TOPICS
 from services.logger.mcap_io import McapRecorder, read, repair
 from services.logger.recorder import Recorder
 from services.logger.replay import replay
@@ -65,6 +66,26 @@ def test_every_message_type_recorded_byte_exact(tmp_path):
             assert m.sequence == len(got.get(channel.topic, []))  # per-channel sequence
             got.setdefault(channel.topic, []).append(m.data)
     assert got == sent
+
+
+@pytest.mark.parametrize("keys", ["hexapod/phantomx/gait/status", "hexapod/phantomx/*/status"])
+def test_a_recorder_of_one_key_records_it_and_stops(tmp_path, keys):
+    """--keys naming one key (or a one-level wildcard) records that key alone and closes:
+    the wake-up that ends the drain must match any key expression."""
+    ep, pub, sub = pair()
+    path = tmp_path / "one.mcap"
+    rec = Recorder(sub, path, keys=keys)
+    time.sleep(0.5)
+    pub.publish(SERVO_STATE, SAMPLES["ServoState"])  # another key: not recorded
+    pub.publish(GAIT_STATUS, SAMPLES["GaitStatus"])
+    wait_for(lambda: rec.received >= 1, what="the status received")
+    closer = threading.Thread(target=rec.close)
+    closer.start()
+    closer.join(10)
+    assert not closer.is_alive(), "close() hung"
+    assert [m.key for m in read(path)] == ["hexapod/phantomx/gait/status"]
+    pub.close()
+    sub.close()
 
 
 def test_bad_input_is_recorded_as_it_came(tmp_path):
