@@ -20,7 +20,7 @@ from mcap.reader import make_reader
 
 from schemas import GaitStatus, encode, schema_name
 from schemas.topics import GAIT_STATUS, SERVO_STATE, TOPICS
-from services.logger.mcap_io import McapRecorder, read, repair
+from services.logger.mcap_io import McapRecorder, metadata, read, repair
 from services.logger.recorder import Recorder
 from services.logger.replay import replay
 from services.transport import Transport, ZenohOptions
@@ -200,6 +200,18 @@ def make_recording(path, gaps_s):
         msg = GaitStatus(**{**{f: getattr(base, f) for f in base.__struct_fields__}, "stamp_ns": k})
         rec.write(GAIT_STATUS.key("phantomx"), GAIT_STATUS, encode(msg), t)
     rec.close()
+
+
+def test_viewing_a_truncated_recording_says_to_repair_it(tmp_path):
+    path = tmp_path / "cut.mcap"
+    make_recording(path, [0.01] * 50)
+    path.write_bytes(path.read_bytes()[:-200])  # the summary and footer gone, as after a kill
+    with pytest.raises(ValueError, match="logger repair"):
+        metadata(path)
+    r = subprocess.run([sys.executable, "-m", "blindhex.cli", "logger", "view", str(path)], capture_output=True,
+                       text=True, timeout=60, env=ENV)
+    assert r.returncode == 2 and f"blindhex logger repair {path}" in r.stderr and "Traceback" not in r.stderr
+
 
 
 @pytest.mark.parametrize("speed", [1.0, 2.0])

@@ -10,13 +10,14 @@ most the chunk it was filling (`repair` recovers every completed chunk).
 from __future__ import annotations
 
 import os
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Iterator
 
 import msgspec
 from mcap.exceptions import McapError
-from mcap.reader import make_reader
+from mcap.reader import McapReader, make_reader
 from mcap.records import Channel, Chunk, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
@@ -109,25 +110,30 @@ class Recorded:
     data: bytes
 
 
-def read(path: str | Path, log_time_order: bool = False) -> Iterator[Recorded]:
-    """Every message, in file order: the recorder writes in receive order from one
-    thread, so that is log-time order already (log_time_order=True re-sorts, for files
-    from elsewhere, at several times the cost). A truncated file (a recorder that was
-    killed) raises ValueError naming `blindhex logger repair`."""
+@contextmanager
+def _reader(path: str | Path) -> Iterator[McapReader]:
+    """The mcap reader on path; a truncated file (a recorder that was killed) raises
+    ValueError naming `blindhex logger repair`, wherever in the file it shows."""
     with Path(path).open("rb") as f:
         try:
-            reader = make_reader(f)
-            for schema, channel, msg in reader.iter_messages(log_time_order=log_time_order):
-                yield Recorded(channel.topic, schema.name if schema else "", msg.log_time, msg.publish_time,
-                               msg.sequence, msg.data)
+            yield make_reader(f)
         except (McapError, EOFError, ValueError, OSError) as e:
             raise ValueError(f"{path}: not a complete MCAP file ({e}); "
                              f"recover it with `blindhex logger repair {path}`") from None
 
 
+def read(path: str | Path) -> Iterator[Recorded]:
+    """Every message, in file order: the writer writes in receive order, so that is
+    log-time order already."""
+    with _reader(path) as reader:
+        for schema, channel, msg in reader.iter_messages(log_time_order=False):
+            yield Recorded(channel.topic, schema.name if schema else "", msg.log_time, msg.publish_time,
+                           msg.sequence, msg.data)
+
+
 def metadata(path: str | Path) -> dict[str, str]:
-    with Path(path).open("rb") as f:
-        for m in make_reader(f).iter_metadata():
+    with _reader(path) as reader:
+        for m in reader.iter_metadata():
             if m.name == METADATA_NAME:
                 return dict(m.metadata)
     return {}
