@@ -160,6 +160,7 @@ def test_bus_cycle_sync_writes_speed_only_when_it_changes_and_reads_the_watched_
     hw = DynamixelServoBus(ROBOT, emu.path, latency_ms=4)
     try:
         hw.start()
+        hw.bus.ping(1)  # answered once start-up's last SYNC_WRITEs are in
         goal = [emu.servos[int(i)].word(36) for i in ROBOT.servo_ids]
         cmd = dict(robot="phantomx", stamp_ns=1, seq=1, ids=ROBOT.servo_ids.tolist(), goal_ticks=goal,
                    moving_speed=[0] * 18)
@@ -296,6 +297,30 @@ def test_bridge_start_up_names_a_missing_servo(emu):
     assert proc.wait(30) == 1
     err = proc.stderr.read()
     assert "no answer from servo ids [13]" in err and "Traceback" not in err
+
+
+def test_start_up_checks_every_servo_before_any_torque_and_sets_the_status_level(emu):
+    """A servo left at status return level 1 (WRITEs unanswered) is set back to 2; a low
+    voltage on any servo stops start-up before torque goes on anywhere."""
+    from services.servo_bridge.dynamixel_backend import DynamixelServoBus
+    emu.servos[6].table[16] = 1
+    hw = DynamixelServoBus(ROBOT, emu.path, latency_ms=4)
+    try:
+        hw.start()
+        assert all(emu.servos[i].table[16] == 2 for i in IDS)
+    finally:
+        hw.close()
+    emu.set_voltage(5, 9.5)
+    hw = DynamixelServoBus(ROBOT, emu.path, latency_ms=4)
+    hw.bus.ping(1)  # answered once every earlier packet (the SYNC_WRITEs of the sit-down) is in
+    n0 = len(emu.packets)
+    try:
+        with pytest.raises(RuntimeError, match="low voltage: id 5 reads 9.5 V"):
+            hw.start()
+    finally:
+        hw.close()
+    assert not any(p[4] == 0x83 and p[5] == 24 for p in emu.packets[n0:])  # torque never written
+    assert all(emu.servos[i].table[24] == 0 for i in IDS)
 
 
 def test_health_reads_reach_every_servo():

@@ -7,8 +7,9 @@ Protocol 1.0), `reads_per_cycle` of them: first the servos the command watches (
 moving leg's femur and tibia), then the others in turn (`read_schedule`). The state
 message carries each value's read time, so the gait sees how old it is. One READ a cycle
 (of the servo checked longest ago) starts at 24 instead (20 bytes): the health check below.
-Start-up: ping all, return delay 0, status return level 2, compliance and torque limit,
-read present positions, goals := present, torque on (no jump; the gait's stand phase
+Start-up: ping all (models checked), status return level 2, read every servo (voltage,
+temperature and error bits checked before any torque), return delay 0, compliance and
+torque limit, goals := present positions, torque on (no jump; the gait's stand phase
 ramps to the stance). Shutdown: lower the body slowly, then torque off. Safety stops:
 low voltage (under 10 V, PhantomX firmware's threshold), over-temperature, and the
 overload / overheating error bits raise RuntimeError after a safe shutdown attempt.
@@ -16,9 +17,9 @@ overload / overheating error bits raise RuntimeError after a safe shutdown attem
 Brown-outs (the battery sagging under load): an AX-12A whose supply dips resets, and
 comes back with its RAM at factory values, torque off, the leg limp; one that was
 writing its EEPROM at the time can come back with the factory id 1, so that two servos
-answer at id 1 and one id is missing. Start-up checks id 1's voltage and, when ids are
-missing, whether id 1 answers garbled (two servos on it); in the loop, the health READ
-finds a servo whose torque went off without being told to.
+answer at id 1 and one id is missing. Start-up checks every servo's voltage and, when
+ids are missing, whether id 1 answers garbled (two servos on it); in the loop, the
+health READ finds a servo whose torque went off without being told to.
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ READ_ADDR, READ_LEN = 36, 8  # Present Position .. Present Temperature
 HEALTH_ADDR = 24             # Torque Enable .. Present Temperature: 20 bytes, one servo a cycle
 SIT_SPEED = 60               # Moving Speed units (~6.7 rpm) for the sit-down on shutdown
 # 2 watched + 4 in turn: the moving leg fresh every cycle, every other servo every 4th;
-# 194 bytes a cycle (2 ms at 1 Mbps), so 100 Hz fits with room for USB latency.
+# 206 bytes a cycle with the health READ (2 ms at 1 Mbps): 100 Hz fits with room for USB latency.
 READS_PER_CYCLE = 6
 
 
@@ -91,22 +92,22 @@ class DynamixelServoBus:
         if wrong:
             raise RuntimeError(f"start-up on {self.bus.name}: not AX-12As (model {ax12a.MODEL_NUMBER}): "
                                + ", ".join(f"id {i} is model {m}" for i, m in wrong.items()))
-        first = 1 if 1 in self.ids else self.ids[0]  # the PhantomX firmwares watch id 1's voltage
-        volts = self.bus.read(first, "Present_Voltage")
-        if volts < LOW_VOLTAGE_DV:
-            raise RuntimeError(f"start-up: id {first} reads {volts / 10:.1f} V, under 10 V (a flat battery, or a "
-                               "supply that browns out): charge, then retry")
+        # Every servo answers every instruction from here on (a status packet for WRITEs too).
+        self.bus.sync_write("Status_Return_Level", {i: 2 for i in self.ids})
+        for k in range(len(self.ids)):  # voltage, temperature, error bits: all checked before torque on
+            self._read_one(k)
         for i in self.ids:
             self.bus.write(i, "Return_Delay_Time", 0)
-            for reg, v in (("CW_Compliance_Margin", 1), ("CCW_Compliance_Margin", 1),
-                           ("CW_Compliance_Slope", 32), ("CCW_Compliance_Slope", 32), ("Torque_Limit", 1023)):
+            for reg, v in (("CW_Compliance_Margin", ax12a.DEFAULT_COMPLIANCE_MARGIN_TICKS),
+                           ("CCW_Compliance_Margin", ax12a.DEFAULT_COMPLIANCE_MARGIN_TICKS),
+                           ("CW_Compliance_Slope", ax12a.DEFAULT_COMPLIANCE_SLOPE_TICKS),
+                           ("CCW_Compliance_Slope", ax12a.DEFAULT_COMPLIANCE_SLOPE_TICKS),
+                           ("Torque_Limit", ax12a.DEFAULT_TORQUE_LIMIT)):
                 self.bus.write(i, reg, v)
-        present = {i: self.bus.read(i, "Present_Position") for i in self.ids}
+        present = dict(zip(self.ids, self._regs[:, 0].tolist()))
         self.bus.sync_write("Goal_Position", present)  # hold where it is: no jump at torque on
         self.bus.sync_write("Torque_Enable", {i: 1 for i in self.ids})
-        for k in range(len(self.ids)):
-            self._read_one(k)
-        self.started = True
+        self.started = True  # from here on, close() sits down and turns torque off
         log.info("started %d servos on %s", len(self.ids), self.bus.name)
 
     def _missing_message(self, missing: list[int]) -> str:
