@@ -105,13 +105,15 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
                 raise RuntimeError(f"no gait status for stamp {prev_stamp}")
             last = status[prev_stamp]
     finally:
-        services.stop(close_router=False)
-        if recorder is not None:
-            recorder.close()
-        if live is not None:
-            live.close()
-        router.close()
-        logs.cleanup()
+        try:
+            services.stop(close_router=False)
+            if recorder is not None:
+                recorder.close()  # WriterFailed (a RuntimeError) says why the recording failed
+        finally:
+            if live is not None:
+                live.close()
+            router.close()
+            logs.cleanup()
     res = scorer.result(terrain, gait, seed, friction, time.perf_counter() - wall0, last.touchdowns,
                         last.leg_steps, sum(1 for s in no_ground if s <= prev_stamp))
     return res, scorer.trace

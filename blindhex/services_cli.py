@@ -30,10 +30,11 @@ def cmd_up(a: argparse.Namespace) -> int:
     stop = stop_on_signals()
     endpoints = tuple(a.zenoh_listen) or (config_listen(a.zenoh_config) if a.zenoh_config else ()) \
         or (DEFAULT_ENDPOINT,)
-    if a.backend != "sim" and not a.realtime:
+    realtime = a.realtime or a.backend != "sim"
+    if realtime and not a.realtime:
         print("up: --backend emulated runs in real time (a serial bus has no lockstep): --realtime implied",
               file=sys.stderr)
-    services = ServiceSet(robot=a.robot, terrain=a.terrain, gait=a.gait, realtime=a.realtime or a.backend != "sim",
+    services = ServiceSet(robot=a.robot, terrain=a.terrain, gait=a.gait, realtime=realtime,
                           seed=a.seed, backend=a.backend,
                           bridge_args=("--rate-hz", str(a.rate_hz)) if a.backend != "sim" else (),
                           endpoints=endpoints, scouting=not a.no_scouting, config_file=a.zenoh_config,
@@ -44,14 +45,15 @@ def cmd_up(a: argparse.Namespace) -> int:
     if a.record:
         from services.logger.recorder import Recorder
         recorder = Recorder(router, a.record, metadata={"terrain": a.terrain, "gait": a.gait, "seed": str(a.seed),
-                                                        "mode": "realtime" if a.realtime else "lockstep"})
+                                                        "backend": a.backend,
+                                                        "mode": "realtime" if realtime else "lockstep"})
     if a.view:
         from services.logger.live import LiveView
         live = LiveView(router, a.terrain)
         print(f"up: rerun web viewer at {live.url}", file=sys.stderr, flush=True)
     services.start()
-    print(f"up: router on {', '.join(endpoints)}; servo_bridge (sim, {a.terrain}, "
-          f"{'real time' if a.realtime else 'lockstep'}), gait ({a.gait}), leveling; logs in {services.log_dir}",
+    print(f"up: router on {', '.join(endpoints)}; servo_bridge ({a.backend}, {a.terrain}, "
+          f"{'real time' if realtime else 'lockstep'}), gait ({a.gait}), leveling; logs in {services.log_dir}",
           file=sys.stderr, flush=True)
     tty = sys.stdout.isatty()
     t_end = time.monotonic() + a.duration if a.duration > 0 else float("inf")

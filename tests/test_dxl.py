@@ -414,7 +414,7 @@ def test_a_short_walk_through_the_emulated_bus():
         t.close()
     err = proc.stderr.read()
     assert code == 0, err
-    assert "walked 0.04 m" in err
+    assert "walked 0.04 m" in err and "servo_bridge (emulated, flat, real time)" in err
     s = states[-1]
     assert sorted(s.ids) == IDS and all(0 <= p <= 1023 for p in s.position_ticks)
     assert set(s.voltage_dv) == {120} and any(ld > 0 for ld in s.load_raw) and max(s.read_ns) <= s.stamp_ns
