@@ -125,7 +125,8 @@ def cmd_emulate(a: argparse.Namespace) -> int:
 
     from services.servo_bridge.ax12_emulator import Ax12Bus
     ids = parse_ids(a.ids)
-    emu = Ax12Bus(ids, wire_timing=a.wire_timing, baud=a.baud, hot_poll_s=a.hot_poll_us * 1e-6)
+    emu = Ax12Bus(ids, wire_timing=a.wire_timing, baud=a.baud, hot_poll_s=a.hot_poll_us * 1e-6,
+                  keep_packets=False)
     try:
         if a.port_file:
             with open(a.port_file, "w") as f:

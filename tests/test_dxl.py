@@ -179,14 +179,21 @@ def test_bus_cycle_sync_writes_speed_only_when_it_changes_and_reads_the_watched_
 
 
 def test_return_delay_is_honoured_with_wire_timing():
+    """At the factory Return Delay Time (250: 500 us) 20 READs of Present_Position take at
+    least 20 x (500 us + 16 bytes x 10 us); at 0, the delay is gone."""
     emu = Ax12Bus([1], wire_timing=True)
-    b = Bus(emu.path)
+    b = Bus(emu.path, latency_ms=4)
+
+    def twenty_reads() -> float:
+        t0 = time.monotonic()
+        for _ in range(20):
+            b.read(1, "Present_Position")
+        return time.monotonic() - t0
     try:
-        b.read(1, "Present_Position")  # 8-byte status packet at 10 us a byte
-        assert emu.last_reply_delay_s == pytest.approx(250 * 2e-6 + 8 * 10e-6)
+        slow = twenty_reads()
+        assert slow >= 20 * (250 * 2e-6 + 16 * 10e-6)
         b.write(1, "Return_Delay_Time", 0)
-        b.read(1, "Present_Position")
-        assert emu.last_reply_delay_s == pytest.approx(8 * 10e-6)
+        assert twenty_reads() < slow - 20 * 250 * 2e-6 * 0.5  # at least half the delay saved
     finally:
         b.close()
         emu.close()
@@ -451,7 +458,8 @@ def test_calibrate_writes_the_measured_offsets(emu, tmp_path):
     cal = load_robot(str(out))
     assert np.abs(cal.zero_offsets_rad - true_off).max() <= ax12a.RAD_PER_TICK / 2 + 1e-9
     assert "# PhantomX Hexapod Mark II" in out.read_text()  # comments kept
-    assert all(emu.servos[i].table[24] == 0 for i in IDS)  # torque off to pose the legs
+    torque_off = [p for p in emu.packets if p[4] == 0x83 and p[5] == 24]  # SYNC_WRITE of Torque_Enable
+    assert torque_off and all(p[8:-1:2] == b"\x00" * 18 for p in torque_off)  # off, to pose the legs
 
 
 def test_calibrate_refuses_a_leg_out_of_pose(emu, tmp_path):

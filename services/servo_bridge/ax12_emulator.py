@@ -104,7 +104,8 @@ class EmulatedServo:
             return
         goal = float(self.word(30))
         speed = self.word(32) & 0x3FF
-        rad_s = speed * ax12a.SPEED_UNIT_RAD_S if speed else ax12a.NO_LOAD_SPEED_RAD_S
+        # Moving Speed, at most the no-load speed (59 rpm at 12 V; 0 = as fast as it goes).
+        rad_s = min(speed * ax12a.SPEED_UNIT_RAD_S, ax12a.NO_LOAD_SPEED_RAD_S) if speed else ax12a.NO_LOAD_SPEED_RAD_S
         step = rad_s * dt_s / ax12a.RAD_PER_TICK
         d = goal - self.position
         self.position += max(-step, min(step, d))
@@ -117,10 +118,13 @@ class Ax12Bus:
     """The emulated bus: `path` is the tty to open with dynamixel-sdk (any baud works)."""
 
     def __init__(self, ids: list[int], wire_timing: bool = False, baud: int = 1_000_000,
-                 world: object | None = None, period_s: float = 0.01, hot_poll_s: float = 0.0) -> None:
+                 world: object | None = None, period_s: float = 0.01, hot_poll_s: float = 0.0,
+                 keep_packets: bool = True) -> None:
         """`world`: a services.sim.world.SimWorld whose joints are these servos (ids in
         robot order): the emulator then runs its physics in real time, `period_s` a step,
         goal registers in, register readings out (instead of the simple servo model).
+        `keep_packets`: keep every instruction packet in `packets` (for tests; a
+        long-running emulator passes False, the list would grow without end).
 
         Wire timing: the bus is a timeline. An instruction occupies the wire from when it
         is seen (or the wire is free) for 10 bits a byte; the status packet is written to
@@ -142,9 +146,9 @@ class Ax12Bus:
         self._collided: list[tuple[bytes, int]] | None = None  # status packets on a shared id
         self.silent: set[int] = set()      # these ids (present ID register) never answer
         self.corrupt: set[int] = set()     # their status packets carry a wrong checksum
-        self.packets: list[bytes] = []     # every instruction packet received, raw
+        self.packets: list[bytes] = []     # every instruction packet received, raw (keep_packets)
+        self.keep_packets = keep_packets
         self.instructions = 0
-        self.last_reply_delay_s = 0.0
         self._master, slave = os.openpty()
         tty.setraw(self._master)
         tty.setraw(slave)
@@ -278,7 +282,8 @@ class Ax12Bus:
             if len(buf) < 4 + length:
                 return buf
             pkt, buf = buf[:4 + length], buf[4 + length:]
-            self.packets.append(pkt)
+            if self.keep_packets:
+                self.packets.append(pkt)
             self._handle(pkt)
             self._seen_s = time.monotonic()  # a packet that follows: seen from here on
 
@@ -304,7 +309,6 @@ class Ax12Bus:
 
     def _send(self, out: bytes, return_delay: int) -> None:
         # Return Delay Time (2 us a unit), then the status packet on the wire.
-        self.last_reply_delay_s = return_delay * 2e-6 + len(out) * self.byte_s
         done = self._wire(len(out), after_s=return_delay * 2e-6)
         if self.wire_timing:
             self._until(done)

@@ -165,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
             from services.sim.world import SimWorld
             world = SimWorld(robot, parse_terrain(a.terrain), seed=a.seed,
                              friction=FRICTION if a.friction is None else a.friction)
-            emulator = Ax12Bus([int(i) for i in robot.servo_ids], world=world)
+            emulator = Ax12Bus([int(i) for i in robot.servo_ids], world=world, keep_packets=False)
             port = emulator.path
         elif not port:
             raise ValueError("--backend dynamixel needs --port (e.g. /dev/ttyUSB0)")
