@@ -34,13 +34,20 @@ def test_gait_imports_no_simulator_and_names_no_ground_truth():
                 mods = []
             for m in mods:
                 assert not any(m == b or m.startswith(b + ".") for b in FORBIDDEN_MODULES), f"{f.name} imports {m}"
+            if isinstance(node, (ast.Import, ast.ImportFrom)):  # an alias must not hide a name
+                for a in node.names:
+                    assert a.name.split(".")[-1] not in FORBIDDEN_NAMES, f"{f.name}:{node.lineno} imports {a.name}"
             if isinstance(node, (ast.Name, ast.Attribute)):
                 name = node.id if isinstance(node, ast.Name) else node.attr
                 assert name not in FORBIDDEN_NAMES, f"{f.name}:{node.lineno} uses {name}"
+            if isinstance(node, ast.Constant) and isinstance(node.value, str):
+                text = node.value.lower()
+                assert "sim/truth" not in text and "mujoco" not in text and "services.sim" not in text, \
+                    f"{f.name}:{node.lineno} names {node.value!r}"
 
 
-def test_importing_the_gait_loads_no_simulator():
-    code = ("import sys, services.gait, services.leveling; "
+def test_importing_the_gait_and_its_service_loads_no_simulator():
+    code = ("import sys, services.gait, services.gait.service, services.leveling; "
             "bad = [m for m in sys.modules if m == 'mujoco' or m.startswith('services.sim')]; "
             "print(bad); sys.exit(1 if bad else 0)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
