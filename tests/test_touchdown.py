@@ -8,6 +8,7 @@ import pytest
 
 from robot import ax12a
 from services.gait import TouchdownConfig, TouchdownDetector
+from services.gait.touchdown import femur_signals
 from services.gait.config import GaitConfig
 from services.gait.servo_io import ServoMap
 from services.sim.terrain import parse_terrain
@@ -40,9 +41,7 @@ def lower_leg(robot, leg, base_z, speed_m_s, seed=0, steps=200, floor="flat"):
         true_z = float(w.feet_world()[leg, 2] - base_z)
         if contact is None and w.foot_contacts()[leg]:
             contact = true_z
-        err = (fb.q_rad[leg, 1] - q_goal[leg, 1]) / ax12a.RAD_PER_TICK
-        w_goal = (q_goal[leg, 1] - prev_q[leg, 1]) / DT
-        if det.update(err, w_goal, fb.speed_rad_s[leg, 1]):
+        if det.update(*femur_signals(fb.q_rad, fb.speed_rad_s, leg, q_goal, prev_q, DT)):  # as the gait does
             detected = true_z
             break
         if feet[leg, 2] < -0.16:
@@ -74,7 +73,7 @@ def test_no_false_touchdown_in_free_air(robot, leg, speed):
 def test_detector_units():
     det = TouchdownDetector(TouchdownConfig(baseline_skip_samples=0, baseline_samples=2, confirm_samples=2))
     w_goal = -1.5
-    lag = -32 * w_goal / ax12a.NO_LOAD_SPEED_RAD_S  # expected free-air lag
+    lag = -TouchdownConfig().slope_ticks * w_goal / ax12a.NO_LOAD_SPEED_RAD_S  # expected free-air lag
     for _ in range(10):  # steady free-air descent: lag as predicted, speed as commanded
         assert not det.update(lag + 1.0, w_goal, w_goal)
     assert not det.update(lag + 6.0, w_goal, w_goal)  # one sample over: not yet

@@ -12,12 +12,12 @@ from typing import Callable
 
 import numpy as np
 
-from robot import Robot, ax12a
+from robot import Robot
 from robot.kinematics import reachability
 from services.gait.config import GaitConfig, TouchdownConfig
 from services.gait.planner import GaitBase
 from services.gait.servo_io import Feedback
-from services.gait.touchdown import TouchdownDetector
+from services.gait.touchdown import TouchdownDetector, femur_signals
 from services.gait.trajectory import ease, lerp
 from services.leveling import Leveling
 
@@ -105,9 +105,8 @@ class AdaptiveGait(GaitBase):
             return
         if self.phase == "depress":
             assert self.goal_q is not None and self.prev_goal_q is not None
-            err = (fb.q_rad[i, 1] - self.goal_q[i, 1]) / ax12a.RAD_PER_TICK
-            w_goal = (self.goal_q[i, 1] - self.prev_goal_q[i, 1]) / self.dt_s
-            if self.detector.update(err, w_goal, fb.speed_rad_s[i, 1]):
+            signals = femur_signals(fb.q_rad, fb.speed_rad_s, i, self.goal_q, self.prev_goal_q, self.dt_s)
+            if self.detector.update(*signals):
                 self.touchdowns += 1
                 self.contact[i] = True
                 rise, ratio = self.detector.last

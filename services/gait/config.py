@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from robot import ax12a
+
 
 @dataclass(frozen=True)
 class GaitConfig:
@@ -57,7 +59,7 @@ class TouchdownConfig:
     """
 
     # The servo's compliance slope (reg 28/29), used to predict the free-air lag.
-    slope_ticks: float = 32.0
+    slope_ticks: float = float(ax12a.DEFAULT_COMPLIANCE_SLOPE_TICKS)
     # 4 ticks = 1.2 deg of femur: twice the free-air spread of the residual.
     error_rise_ticks: float = 4.0
     # Femur slower than 75 % of its goal's speed: well past the 5 % free-air deviation.

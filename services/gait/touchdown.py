@@ -10,8 +10,19 @@ the gait itself commanded:
 
 from __future__ import annotations
 
+import numpy as np
+
 from robot import ax12a
 from services.gait.config import TouchdownConfig
+
+
+def femur_signals(q_rad: np.ndarray, speed_rad_s: np.ndarray, leg: int, goal_q: np.ndarray,
+                  prev_goal_q: np.ndarray, dt_s: float) -> tuple[float, float, float]:
+    """The detector's inputs for one leg: (present - goal error in ticks, the goal's speed
+    over the last period, Present Speed), femur joint, from (6, 3) arrays."""
+    err_ticks = (q_rad[leg, 1] - goal_q[leg, 1]) / ax12a.RAD_PER_TICK
+    goal_speed = (goal_q[leg, 1] - prev_goal_q[leg, 1]) / dt_s
+    return float(err_ticks), float(goal_speed), float(speed_rad_s[leg, 1])
 
 
 class TouchdownDetector:
