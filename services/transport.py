@@ -249,9 +249,10 @@ class Transport:
                 congestion_control=zenoh.CongestionControl.DROP, express=topic.control_loop)
         pub.put(encode(msg))
 
-    def put_raw(self, key: str, payload: bytes, encoding: str) -> None:
-        """Bytes as they are, e.g. replayed from a recording (encoding as recorded)."""
-        self.session.put(key, payload, encoding=zenoh.Encoding(encoding))
+    def put_raw(self, key: str, payload: bytes, schema: str = "") -> None:
+        """Bytes as they are, e.g. replayed from a recording, as JSON of that schema."""
+        enc = zenoh.Encoding.APPLICATION_JSON
+        self.session.put(key, payload, encoding=enc.with_schema(schema) if schema else enc)
 
     # ---- subscribe ----
     def _burst(self, what: str) -> BurstLog:

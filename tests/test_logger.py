@@ -13,12 +13,13 @@ import sys
 import threading
 import time
 
+import msgspec
 import numpy as np
 import psutil
 import pytest
 from mcap.reader import make_reader
 
-from schemas import GaitStatus, encode, schema_name
+from schemas import encode, schema_name
 from schemas.topics import GAIT_STATUS, SERVO_STATE, TOPICS
 from services.logger.mcap_io import McapRecorder, metadata, read, repair
 from services.logger.recorder import Recorder
@@ -121,8 +122,7 @@ def record_then_kill(path, kill) -> int:
     t_end = time.monotonic() + 3.0
     base = SAMPLES["GaitStatus"]
     while time.monotonic() < t_end:
-        pub.publish(GAIT_STATUS, GaitStatus(**{**{f: getattr(base, f) for f in base.__struct_fields__},
-                                              "stamp_ns": n, "leg_steps": n}))
+        pub.publish(GAIT_STATUS, msgspec.structs.replace(base, stamp_ns=n, leg_steps=n))
         n += 1
         time.sleep(1.0 / rate_hz)
     time.sleep(0.05)
@@ -197,7 +197,7 @@ def make_recording(path, gaps_s):
     base = SAMPLES["GaitStatus"]
     for k, g in enumerate([0.0, *gaps_s]):
         t += int(g * 1e9)
-        msg = GaitStatus(**{**{f: getattr(base, f) for f in base.__struct_fields__}, "stamp_ns": k})
+        msg = msgspec.structs.replace(base, stamp_ns=k)
         rec.write(GAIT_STATUS.key("phantomx"), GAIT_STATUS, encode(msg), t)
     rec.close()
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import queue
 import threading
 import time
-from pathlib import Path
 
 from robot import load_robot
 from schemas.topics import ROOT
@@ -14,14 +13,11 @@ from services.transport import Received, Transport
 
 
 class LiveView:
-    def __init__(self, transport: Transport, terrain: str | None = None, save: str | Path | None = None,
-                 web_port: int | None = 9090, connect: str | None = None,
+    def __init__(self, transport: Transport, terrain: str | None = None, web_port: int | None = 9090,
                  recording_stream=None) -> None:
         """`recording_stream`: an already set-up Rerun recording (sinks chosen by the
-        caller); otherwise one is made here: saved, connected and/or served on the web."""
-        self.rec = recording_stream if recording_stream is not None else recording(save=save)
-        if connect:
-            self.rec.connect_grpc(connect)
+        caller); otherwise one is made here, served on the web at web_port."""
+        self.rec = recording_stream if recording_stream is not None else recording()
         self.url = serve_web(self.rec, web_port) if web_port else None
         self.view = RerunView(load_robot(transport.robot), self.rec, terrain)
         self._q: queue.SimpleQueue[Received] = queue.SimpleQueue()

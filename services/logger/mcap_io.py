@@ -53,13 +53,13 @@ def stamp_of(payload: bytes) -> int:
 
 
 class McapRecorder:
-    """Writes messages to an MCAP file; one thread only (the recorder's writer thread)."""
+    """Writes messages to an MCAP file, from one thread (the writer process's)."""
 
-    def __init__(self, path: str | Path, metadata: dict[str, str], chunk_bytes: int = CHUNK_BYTES) -> None:
+    def __init__(self, path: str | Path, metadata: dict[str, str]) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._f: IO[bytes] = self.path.open("wb")
-        self._w = Writer(self._f, chunk_size=chunk_bytes, compression=CompressionType.ZSTD)
+        self._w = Writer(self._f, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD)
         self._w.start(profile="", library="blindhex")
         self._w.add_metadata(METADATA_NAME, {k: str(v) for k, v in metadata.items()})
         self._schemas: dict[str, int] = {}
@@ -164,7 +164,7 @@ def repair(src: str | Path, dst: str | Path) -> dict[str, int]:
                         messages.append(r)
                     elif isinstance(r, Metadata):
                         meta.append(r)
-        except (McapError, EOFError, ValueError, OSError, Exception):  # the truncated tail
+        except Exception:  # the truncated tail: whatever the reader makes of it, stop there
             pass
     with Path(dst).open("wb") as out:
         w = Writer(out, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD)

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import fcntl
 import json
-import logging
 import os
 import subprocess
 import sys
@@ -27,7 +26,6 @@ from services.logger.mcap_io import FLUSH_PERIOD_S, stamp_of
 from services.logger.writer import ENTRY, FLUSH, KEY, KEY_ID, MESSAGES, frame
 from services.transport import Closed, Transport
 
-log = logging.getLogger("blindhex.logger")
 PIPE_BYTES = 1 << 20  # the pipe's buffer: a few batches, so the writer never waits on us
 WRITER_START_S = 30.0
 
@@ -47,7 +45,6 @@ class WriterFailed(RuntimeError):
 class Recorder:
     def __init__(self, transport: Transport, path: str | Path, keys: str | None = None,
                  metadata: dict[str, str] | None = None) -> None:
-        self.transport = transport
         self.robot = transport.robot
         self.path = Path(path)
         self.keys = keys or f"{ROOT}/{self.robot}/**"

@@ -8,18 +8,16 @@ reply that was recorded.
 
 from __future__ import annotations
 
-import logging
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from schemas import LevelingResult, decode
+from schemas import LevelingRequest, LevelingResult, decode
 from schemas.topics import LEVELING, LEVELING_REQUEST_LOG, LEVELING_RESULT_LOG
 from services.logger.mcap_io import Recorded, read
 from services.transport import Transport, key_matches
 
-log = logging.getLogger("blindhex.logger")
 
 
 @dataclass
@@ -28,7 +26,6 @@ class ReplayReport:
     queries: int = 0
     replies_matching: int = 0
     replies_differing: list[str] = field(default_factory=list)
-    max_lag_s: float = 0.0
 
 
 def replay(transport: Transport, path: str | Path, speed: float = 1.0, keys: str | None = None,
@@ -53,25 +50,18 @@ def replay(transport: Transport, path: str | Path, speed: float = 1.0, keys: str
                 delay = due - time.monotonic()
                 if delay > 0:
                     stop.wait(delay)
-                else:
-                    rep.max_lag_s = max(rep.max_lag_s, -delay)
             if m.key == req_key:
                 _requery(transport, m, recorded_results, rep, query_timeout_s)
             elif m.key != res_key:  # recorded replies are compared, not republished
-                transport.put_raw(m.key, m.data, _encoding(m))
+                transport.put_raw(m.key, m.data, m.schema)
                 rep.published += 1
         if not loop:
             break
     return rep
 
 
-def _encoding(m: Recorded) -> str:
-    return f"application/json;{m.schema}" if m.schema else "application/json"
-
-
 def _requery(transport: Transport, m: Recorded, recorded: dict[int, bytes], rep: ReplayReport,
              timeout_s: float) -> None:
-    from schemas import LevelingRequest
     req = decode(LevelingRequest, m.data)
     rep.queries += 1
     try:

@@ -155,6 +155,4 @@ def main(argv: list[str] | None = None) -> int:
     rep.add_argument("-v", "--verbose", action="store_true")
     a = p.parse_args(argv)
     setup_logging("logger", a.verbose)
-    if not hasattr(a, "robot"):
-        a.robot = "phantomx"
     return a.func(a)
