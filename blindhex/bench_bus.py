@@ -13,20 +13,19 @@ from contextlib import contextmanager
 
 import psutil
 
-from robot import load_robot
+from robot import ax12a, load_robot
 from services.servo_bridge.dynamixel_backend import (HEALTH_ADDR, READ_ADDR, READ_LEN, READS_PER_CYCLE,
                                                      DynamixelServoBus)
 
-BYTE_S = 10e-6  # 1 Mbps, 8N1
 SPIN_US = 300.0  # the low-latency setting: a READ's status packet is due within 220 us
 
 
-def cycle_bytes(n_servos: int, reads: int, with_speed: bool = False) -> int:
+def cycle_bytes(n_servos: int, reads: int) -> int:
     """Bytes on the wire per cycle: SYNC_WRITE FF FF FE LEN 83 addr len (id data..)* chk,
-    of Goal Position (2 bytes a servo) or Goal Position + Moving Speed (4); then each READ
-    instruction (8 bytes) and its status packet (6 + READ_LEN), one of them the health
-    READ from HEALTH_ADDR (12 bytes more)."""
-    sync_write = 7 + n_servos * (1 + (4 if with_speed else 2)) + 1
+    of Goal Position (2 bytes a servo: Moving Speed unchanged); then each READ instruction
+    (8 bytes) and its status packet (6 + READ_LEN), one of them the health READ from
+    HEALTH_ADDR (12 bytes more)."""
+    sync_write = 7 + n_servos * (1 + 2) + 1
     return sync_write + reads * (8 + 6 + READ_LEN) + (READ_ADDR - HEALTH_ADDR)
 
 
@@ -93,7 +92,7 @@ def measure(emu: Emulator, reads_per_cycle: int, cycles: int, spin_us: float = 0
         bus.close()
     n = len(robot.servo_ids)
     nbytes = cycle_bytes(n, reads_per_cycle)
-    limit_s = nbytes * BYTE_S
+    limit_s = nbytes * ax12a.BYTE_TIME_S
     per = wall / cycles
     return {"reads": reads_per_cycle, "spin_us": spin_us, "bytes": nbytes, "limit_hz": 1 / limit_s,
             "hz": 1 / per, "fraction": limit_s / per,

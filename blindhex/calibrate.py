@@ -34,7 +34,8 @@ MIN_MOVE_TICKS = 30  # ~9 deg: less is a joint not moved in the second pose
 
 
 def offsets_from_ticks(ticks: np.ndarray, directions: np.ndarray) -> np.ndarray:
-    return -(np.asarray(ticks, dtype=float) - ax12a.CENTER_TICK) * ax12a.RAD_PER_TICK * directions
+    """Each servo's zero offset from its ticks in the joint-zero pose (angle 0)."""
+    return -ax12a.ticks_to_angle(ticks, directions)
 
 
 def directions_from_ticks(zero: np.ndarray, turned: np.ndarray, joint_names: list[str]) -> np.ndarray:

@@ -79,6 +79,7 @@ def cmd_monitor(a: argparse.Namespace) -> int:
     import time
 
     from robot import ax12a, load_robot
+    from services.servo_bridge.dynamixel_backend import READ_ADDR, READ_LEN
     robot = load_robot(a.robot)
     names = dict(zip(robot.servo_ids.tolist(), robot.joint_names))
     bus = _bus(a)
@@ -89,7 +90,7 @@ def cmd_monitor(a: argparse.Namespace) -> int:
             rows = [f"{'id':>3} {'joint':22s} {'position':>8} {'load':>6} {'volts':>6} {'temp':>5}  status"]
             for sid, name in names.items():
                 try:
-                    d = bus.read_block(sid, 36, 8)
+                    d = bus.read_block(sid, READ_ADDR, READ_LEN)
                     load = float(ax12a.decode_load(d[4] | d[5] << 8))
                     rows.append(f"{sid:3d} {name:22s} {d[0] | d[1] << 8:8d} {load:+6.2f} {d[6] / 10:6.1f} {d[7]:4d}C  ok")
                 except (ConnectionError, RuntimeError) as e:

@@ -38,8 +38,9 @@ log = logging.getLogger("blindhex.servo_bridge")
 
 LOW_VOLTAGE_DV = 100        # 10.0 V: where the PhantomX firmwares stop (a 3S LiPo at 3.3 V a cell)
 MAX_TEMPERATURE_C = 70      # the AX-12A's own default temperature limit
-READ_ADDR, READ_LEN = 36, 8  # Present Position .. Present Temperature
-HEALTH_ADDR = 24             # Torque Enable .. Present Temperature: 20 bytes, one servo a cycle
+READ_ADDR, READ_LEN = ax12a.CONTROL_TABLE["Present_Position"][0], 8  # .. Present Temperature (43)
+HEALTH_ADDR = ax12a.CONTROL_TABLE["Torque_Enable"][0]  # 24..43: 20 bytes, one servo a cycle
+GOAL_ADDR = ax12a.CONTROL_TABLE["Goal_Position"][0]    # 30..33 with Moving Speed
 SIT_SPEED = 60               # Moving Speed units (~6.7 rpm) for the sit-down on shutdown
 # 2 watched + 4 in turn: the moving leg fresh every cycle, every other servo every 4th;
 # 206 bytes a cycle with the health READ (2 ms at 1 Mbps): 100 Hz fits with room for USB latency.
@@ -129,9 +130,9 @@ class DynamixelServoBus:
         goal, speed = checked_command(self.robot, cmd)
         g, v = goal.tolist(), speed.tolist()
         if v == self._speed_sent:  # Moving Speed as last sent: Goal Position alone
-            self.bus.sync_write_block(30, 2, {sid: bytes([a & 0xFF, a >> 8]) for sid, a in zip(self.ids, g)})
+            self.bus.sync_write("Goal_Position", dict(zip(self.ids, g)))
         else:
-            self.bus.sync_write_block(30, 4, {sid: bytes([a & 0xFF, a >> 8, b & 0xFF, b >> 8])
+            self.bus.sync_write_block(GOAL_ADDR, 4, {sid: bytes([a & 0xFF, a >> 8, b & 0xFF, b >> 8])
                                               for sid, a, b in zip(self.ids, g, v)})
             self._speed_sent = v
         self._watch = [self._index[i] for i in cmd.watch_ids]
@@ -175,7 +176,7 @@ class DynamixelServoBus:
                 q_sit[:, 1] = 0.6   # femurs up: the body comes down onto its belly
                 q_sit[:, 2] = -0.3
                 ticks = ax12a.angle_to_ticks(q_sit.reshape(-1), self.robot.directions, self.robot.zero_offsets_rad)
-                self.bus.sync_write_block(30, 4, {sid: bytes([t & 0xFF, t >> 8, SIT_SPEED, 0])
+                self.bus.sync_write_block(GOAL_ADDR, 4, {sid: bytes([t & 0xFF, t >> 8, SIT_SPEED, 0])
                                                   for sid, t in zip(self.ids, ticks.tolist())})
                 time.sleep(1.5)
                 self.bus.sync_write("Torque_Enable", {i: 0 for i in self.ids})

@@ -145,26 +145,21 @@ class Bus:
         self._check(f"read {length} bytes at {addr} from id {servo_id}", result, error)
         return bytes(data)
 
-    def sync_write_block(self, addr: int, length: int, values: dict[int, bytes]) -> None:
+    def sync_write_block(self, addr: int, length: int, values: dict[int, bytes], what: str = "") -> None:
+        """One SYNC_WRITE packet: `length` bytes at `addr` for each servo (no status packets
+        come back)."""
         group = dxl.GroupSyncWrite(self.port, self.packets, addr, length)
         for sid, data in values.items():
             group.addParam(sid, list(data))
         result = group.txPacket()
         if result != dxl.COMM_SUCCESS:
-            raise ConnectionError(f"sync write {length} bytes at {addr} to {len(values)} servos: "
+            raise ConnectionError(f"sync write {what or f'{length} bytes at {addr}'} to {sorted(values)}: "
                                   f"{self.packets.getTxRxResult(result)}")
 
     def sync_write(self, register: str, values: dict[int, int]) -> None:
-        """One SYNC_WRITE packet for many servos (no status packets come back)."""
+        """One SYNC_WRITE of a register, by name, for many servos."""
         addr, size = register_of(register)
-        group = dxl.GroupSyncWrite(self.port, self.packets, addr, size)
-        for sid, v in values.items():
-            data = [v & 0xFF] if size == 1 else [v & 0xFF, (v >> 8) & 0xFF]
-            if not group.addParam(sid, data):
-                raise ValueError(f"sync write {register}: id {sid} twice")
-        result = group.txPacket()
-        if result != dxl.COMM_SUCCESS:
-            raise ConnectionError(f"sync write {register} to {sorted(values)}: {self.packets.getTxRxResult(result)}")
+        self.sync_write_block(addr, size, {sid: v.to_bytes(size, "little") for sid, v in values.items()}, register)
 
 
 def register_of(name: str) -> tuple[int, int]:
