@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from services.gait import GAIT_NAMES
+
 
 def _progress_printer(label: str):
     state = {"next": 0.0}
@@ -111,7 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("experiment", help="one walk in simulation (in-process, lockstep), scored by ground truth")
     e.add_argument("--terrain", help="flat | slope:DEG | stairs:RISE_CM[:TREAD_CM] | blocks:MAX_CM[:SEED]")
-    e.add_argument("--gait", choices=("adaptive", "regular"), default="adaptive")
+    e.add_argument("--gait", choices=GAIT_NAMES, default="adaptive")
     e.add_argument("--distance", type=float, default=1.0, help="metres forward for success (default 1.0)")
     e.add_argument("--seed", type=int, default=0, help="readout-noise seed (default 0)")
     e.add_argument("--robot", default="phantomx")
@@ -150,7 +152,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "not know where the robot is mid-step). Ctrl-C or SIGTERM stops all.")
     u.add_argument("--robot", default="phantomx")
     u.add_argument("--terrain", default="flat")
-    u.add_argument("--gait", choices=("adaptive", "regular"), default="adaptive")
+    u.add_argument("--gait", choices=GAIT_NAMES, default="adaptive")
     u.add_argument("--seed", type=int, default=0)
     u.add_argument("--backend", choices=("sim", "emulated"), default="sim",
                    help="emulated: the sim behind an emulated AX-12A bus, driven through dynamixel-sdk")

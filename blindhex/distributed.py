@@ -4,6 +4,7 @@ scored by the same Scorer from the bridge's ground-truth messages."""
 from __future__ import annotations
 
 import queue
+import sys
 import tempfile
 import threading
 import time
@@ -32,7 +33,7 @@ def quat_to_matrix(q: list[float]) -> np.ndarray:
 def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int = 0,
                     robot_name: str = "phantomx", friction: float = FRICTION,
                     progress: Callable[[float, float], None] | None = None,
-                    endpoint: str | None = None, record: str | Path | None = None,
+                    record: str | Path | None = None,
                     view: bool = False) -> tuple[Result, Trace]:
     """The walk through separate processes. `record`: an MCAP of every key; `view`: a live
     Rerun web viewer (port 9090) while it runs."""
@@ -40,7 +41,7 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
     scorer = Scorer(distance_m, cfg.stand_time_s)
     logs = tempfile.TemporaryDirectory(prefix="blindhex-")
     services = ServiceSet(robot=robot_name, terrain=terrain, gait=gait, realtime=False, seed=seed,
-                          friction=friction, endpoints=(endpoint or free_endpoint(),), log_dir=Path(logs.name))
+                          friction=friction, endpoints=(free_endpoint(),), log_dir=Path(logs.name))
     router = services.open_router()
     truths: queue.Queue[SimTruth] = queue.Queue()
     status: dict[int, GaitStatus] = {}
@@ -64,7 +65,7 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
     if view:
         from services.logger.live import LiveView
         live = LiveView(router, terrain)
-        print(f"rerun web viewer: {live.url}", file=__import__("sys").stderr, flush=True)
+        print(f"rerun web viewer: {live.url}", file=sys.stderr, flush=True)
     router.subscribe(SIM_TRUTH, truths.put)
     router.subscribe(GAIT_STATUS, on_status)
     router.subscribe(GAIT_EVENTS, on_event)

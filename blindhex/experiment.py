@@ -14,14 +14,13 @@ from typing import Callable
 import numpy as np
 
 from robot import load_robot
-from services.gait import GAIT_NAMES, GaitBase, GaitConfig
+from services.gait import GaitBase, GaitConfig
 from services.gait import make_gait as gait_by_name
 from services.leveling import level
 from services.servo_bridge.sim_backend import SimServoBus
 from services.sim.terrain import FRICTION, parse_terrain
 from services.sim.world import SimWorld
 
-GAITS = GAIT_NAMES
 # Time budget: the adaptive gait needs ~110 s of sim time per metre on flat ground; we
 # allow 2.5 times that (slopes shorten the forward part of each step, stairs cost steps).
 BUDGET_S_PER_M = 270.0

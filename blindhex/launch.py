@@ -64,7 +64,6 @@ class ServiceSet:
     scouting: bool = False
     config_file: str | None = None  # the router's zenoh JSON5 config (flags override it)
     log_dir: Path | None = None
-    gait_args: tuple[str, ...] = ()
     backend: str = "sim"
     bridge_args: tuple[str, ...] = ()
     children: list[Child] = field(default_factory=list)
@@ -88,7 +87,7 @@ class ServiceSet:
         if self.friction is not None:
             bridge += ["--friction", str(self.friction)]
         return [Child("leveling", [*py, "leveling", *common], self.log_dir / "leveling.log"),
-                Child("gait", [*py, "gait", "--gait", self.gait, *self.gait_args, *common], self.log_dir / "gait.log"),
+                Child("gait", [*py, "gait", "--gait", self.gait, *common], self.log_dir / "gait.log"),
                 Child("servo_bridge", bridge, self.log_dir / "servo_bridge.log")]
 
     def open_router(self) -> Transport:

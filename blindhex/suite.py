@@ -9,7 +9,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Callable
 
-from blindhex.experiment import GAITS, Result, Trace, run_walk
+from blindhex.experiment import Result, Trace, run_walk
+from services.gait import GAIT_NAMES
 from services.sim.terrain import FRICTION
 
 BLOCK_SEEDS = (1, 2, 3, 4, 5)
@@ -44,7 +45,7 @@ def run_suite(name: str, distance_m: float = 1.0, jobs: int | None = None,
               frictions: tuple[float, ...] = (FRICTION,)) -> list[tuple[Result, Trace]]:
     if name not in SUITES:
         raise ValueError(f"unknown suite {name!r} (known: {', '.join(SUITES)})")
-    todo = [Job(t, g, seed_of(t), distance_m, mu) for mu in frictions for t in SUITES[name] for g in GAITS]
+    todo = [Job(t, g, seed_of(t), distance_m, mu) for mu in frictions for t in SUITES[name] for g in GAIT_NAMES]
     workers = jobs or max(1, min(len(todo), os.cpu_count() or 1))
     out: dict[Job, tuple[Result, Trace]] = {}
     with ProcessPoolExecutor(max_workers=workers) as pool:

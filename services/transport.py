@@ -223,7 +223,6 @@ class Transport:
 
     def __init__(self, options: ZenohOptions, robot: str) -> None:
         self.robot = robot
-        self.options = options
         try:
             self.session = zenoh.open(options.config())
         except zenoh.ZError as e:

@@ -34,12 +34,12 @@ def wait_for(pred: Callable[[], object], timeout_s: float = 10.0, what: str = "c
     raise AssertionError(f"timed out waiting for {what}")
 
 
-def stop(proc: subprocess.Popen, sig: int = signal.SIGTERM, within_s: float = 2.0) -> tuple[int, float, str]:
+def stop(proc: subprocess.Popen, sig: int = signal.SIGTERM) -> tuple[int, float, str]:
     """Signal a service; (exit code, seconds it took, its stderr)."""
     t0 = time.monotonic()
     proc.send_signal(sig)
     try:
-        code = proc.wait(within_s + 3.0)
+        code = proc.wait(5.0)
     except subprocess.TimeoutExpired:
         proc.kill()
         code = proc.wait()

@@ -257,7 +257,7 @@ def test_bridge_lockstep_advances_one_period_per_command(bridge):
 @pytest.mark.parametrize("bad, message", [
     (lambda c: c.replace(b'"robot":"phantomx"', b'"robot":"otherbot"'), "robot 'otherbot'"),
     (lambda c: c.replace(b'"ids":[1,', b'"ids":[99,'), "ids must name each"),
-    (lambda c: c.replace(b'"goal_ticks":[', b'"goal_ticks":[1023,', 1).replace(b'],"moving', b'],"moving'), "lengths differ"),
+    (lambda c: c.replace(b'"goal_ticks":[', b'"goal_ticks":[1023,', 1), "lengths differ"),
     (lambda c: b"{]", "malformed JSON"),
     (lambda c: c.replace(b'"seq":0', b'"seq":NaN'), "malformed JSON"),
 ], ids=["wrong-robot", "unknown-id", "length", "malformed", "nan"])

@@ -16,7 +16,7 @@ from schemas.topics import GAIT_EVENTS, GAIT_FEET, GAIT_STATUS, LEVELING, SERVO_
 from services.gait.adaptive import AdaptiveGait
 from services.gait.config import GaitConfig
 from services.gait.planner import GaitBase
-from services.gait import make_gait
+from services.gait import GAIT_NAMES, make_gait
 from services.leveling.plane import Leveling
 from services.runloop import add_common_args, setup_logging, stop_on_signals
 from services.transport import Closed, Transport, add_zenoh_args, options_from_args
@@ -116,7 +116,7 @@ def build_gait(name: str, robot: Robot, cfg: GaitConfig, transport: Transport, t
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="blindhex gait", description=__doc__)
     add_common_args(p)
-    p.add_argument("--gait", choices=("adaptive", "regular"), default="adaptive")
+    p.add_argument("--gait", choices=GAIT_NAMES, default="adaptive")
     p.add_argument("--step-length", type=float, default=GaitConfig.step_length_m, help="m")
     p.add_argument("--step-height", type=float, default=GaitConfig.step_height_m, help="m")
     p.add_argument("--direction", type=float, default=0.0, help="degrees in the body frame, 0 = forward")

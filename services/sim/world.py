@@ -52,7 +52,6 @@ class SimWorld:
         self.goal_rad = q0.copy()
         self.setpoint_rad = q0.copy()
         self.duty = np.zeros(n)
-        self.steps = 0
 
     @property
     def time_s(self) -> float:
@@ -83,7 +82,6 @@ class SimWorld:
             self.duty = law.duty(self.setpoint_rad, d.qpos[qadr], d.qvel[dadr])
             d.ctrl[act] = stall * self.duty
             mujoco.mj_step(m, d)
-        self.steps += 1
 
     def read_state(self) -> ServoState:
         """One bus cycle: every servo's registers 36..43 as the AX-12A would report them.
