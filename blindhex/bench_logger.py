@@ -1,6 +1,6 @@
 """Logger benchmarks: recorder throughput with zero loss beside the raw mcap writer in the
-same run; offline MCAP -> .rrd as a multiple of real time; the recorder's CPU at the
-demo's message rate. `python -m blindhex.bench_logger publish ENDPOINT N`: the load."""
+same run; offline MCAP -> .rrd as a multiple of real time; the recorder's CPU with the
+services running in real time at 100 Hz. `python -m blindhex.bench_logger publish ENDPOINT N`: the load."""
 
 from __future__ import annotations
 
@@ -150,10 +150,9 @@ def report(quick: bool = False) -> list[str]:
             f"| (the publisher's own send rate, for reference) | {tp['publisher_msgs_s']:.0f} | | |", "",
             f"Per-round ratios: {', '.join(f'{r:.2f}' for r in tp['ratios'])}. Target >= 0.8x the raw writer: "
             f"**{'met' if tp['ratio'] >= 0.8 else 'missed'}**. The recorder is two processes: one takes samples off "
-            "zenoh and reads each one's stamp, the other writes the MCAP records; in one process they shared "
-            "one GIL and reached 0.73x (zenoh-python's per-sample object costs about a third of the writer's "
-            f"time). Zero loss at that rate is {tp['recorder_msgs_s'] / rt['msg_rate']:.0f}x the demo's message "
-            "rate (below).", "",
+            "zenoh and reads each one's stamp, the other writes the MCAP records, each on its own core (in "
+            "one process they would share one GIL). Zero loss at that rate is "
+            f"{tp['recorder_msgs_s'] / rt['msg_rate']:.0f}x the message rate of the real-time services below.", "",
             f"Real-time services at 100 Hz on `blocks:4:1` recorded for {rt['span_s']:.0f} s by `blindhex logger "
             f"record`: {rt['messages']} messages ({rt['msg_rate']:.0f}/s); recorder CPU, its two processes "
             f"together, **{rt['cpu_percent']:.1f} %** of one core.", "",
