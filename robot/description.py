@@ -5,12 +5,24 @@ from __future__ import annotations
 import math
 import tomllib
 from dataclasses import dataclass
+from functools import cached_property, lru_cache
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 JOINTS: tuple[str, str, str] = ("coxa", "femur", "tibia")
+
+
+@lru_cache(maxsize=64)
+def _joint_order(robot_ids: tuple[int, ...], ids: tuple[int, ...]) -> np.ndarray | None:
+    """Index taking `ids` order to `robot_ids` order; None unless ids is a permutation."""
+    if sorted(ids) != sorted(robot_ids):
+        return None
+    pos = {sid: i for i, sid in enumerate(ids)}
+    idx = np.array([pos[s] for s in robot_ids])
+    idx.setflags(write=False)  # cached: shared by every caller
+    return idx
 ROBOT_DIR = Path(__file__).resolve().parent
 
 
@@ -52,6 +64,23 @@ class Robot:
     def servo_ids(self) -> np.ndarray:
         """(18,) servo ids in joint_names order."""
         return np.array([i for leg in self.legs for i in leg.ids], dtype=np.int64)
+
+    @cached_property
+    def _servo_id_tuple(self) -> tuple[int, ...]:
+        return tuple(int(i) for i in self.servo_ids)
+
+    def joint_order(self, ids: list[int] | tuple[int, ...], what: str = "message") -> np.ndarray:
+        """Index taking a message's servo order (`ids`) to joint order (cached per order);
+        ValueError, naming `what`, unless ids name each of this robot's servos once."""
+        idx = _joint_order(self._servo_id_tuple, tuple(ids))
+        if idx is None:
+            mine = set(self.servo_ids.tolist())
+            missing = sorted(mine - set(ids))
+            unknown = sorted(set(ids) - mine)
+            repeated = ", repeated ids" if len(ids) != len(set(ids)) else ""
+            raise ValueError(f"{what} ids must name each of the {len(mine)} servos once "
+                             f"(missing {missing}, unknown {unknown}{repeated})")
+        return idx
 
     @property
     def directions(self) -> np.ndarray:

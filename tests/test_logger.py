@@ -301,6 +301,24 @@ def test_rerun_recording_holds_the_dashboard(walk_recording, tmp_path):
     assert sum(1 for m in read(walk_recording) if m.key.endswith("servo/state")) > 300
 
 
+def test_bad_payloads_in_a_recording_become_warnings_not_the_end_of_the_view(tmp_path):
+    """Recordings keep bad input as it came; viewing one warns about each bad payload in
+    the event log and draws everything else."""
+    path, rrd = tmp_path / "bad.mcap", tmp_path / "bad.rrd"
+    rec = McapRecorder(path, {"robot": "phantomx"})
+    rec.write(GAIT_STATUS.key("phantomx"), GAIT_STATUS, encode(SAMPLES["GaitStatus"]), 1)
+    rec.write(SERVO_STATE.key("phantomx"), SERVO_STATE, b"not json", 2)
+    rec.write(SERVO_STATE.key("phantomx"), SERVO_STATE,
+              encode(msgspec.structs.replace(SAMPLES["ServoState"], ids=[1, 99])), 3)  # no such servo
+    rec.write(GAIT_STATUS.key("phantomx"), GAIT_STATUS, encode(SAMPLES["GaitStatus"]), 4)
+    rec.close()
+    r = subprocess.run([sys.executable, "-m", "blindhex.cli", "logger", "view", str(path), "--save", str(rrd)],
+                       capture_output=True, text=True, timeout=60, env=ENV)
+    assert r.returncode == 0, r.stderr
+    assert "viewed 2 messages" in r.stderr and "2 bad payloads" in r.stderr
+    assert "/events" in rrd_stats(rrd)
+
+
 @pytest.mark.skipif(__import__("browser").chromium() is None, reason="needs chromium (apt-get install chromium)")
 def test_web_viewer_renders_in_headless_chromium(walk_recording, tmp_path):
     from browser import screenshot

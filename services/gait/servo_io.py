@@ -28,30 +28,16 @@ class ServoMap:
         self.ids = robot.servo_ids
         self.dirs = robot.directions
         self.offs = robot.zero_offsets_rad
-        self._index: dict[tuple[int, ...], np.ndarray] = {}
 
     def order(self, ids: list[int]) -> np.ndarray:
-        """Index taking a message's servo order to joint order; ValueError naming missing
+        """Index taking a servo state's order to joint order; ValueError naming missing
         or unknown servos."""
-        return self._order(ids)
-
-    def _order(self, ids: list[int]) -> np.ndarray:
-        key = tuple(ids)
-        idx = self._index.get(key)
-        if idx is None:
-            pos = {sid: i for i, sid in enumerate(ids)}
-            missing = [int(s) for s in self.ids if int(s) not in pos]
-            unknown = sorted(set(ids) - set(self.ids.tolist()))
-            if missing or unknown or len(ids) != len(self.ids):
-                raise ValueError(f"servo state must name each of the {len(self.ids)} servos once "
-                                 f"(missing {missing}, unknown {unknown})")
-            idx = self._index[key] = np.array([pos[int(s)] for s in self.ids])
-        return idx
+        return self.robot.joint_order(ids, "servo state")
 
     def feedback(self, state: ServoState) -> Feedback:
         if state.robot != self.robot.name:
             raise ValueError(f"servo state from robot {state.robot!r}, expected {self.robot.name!r}")
-        idx = self._order(state.ids)
+        idx = self.order(state.ids)
         ticks = np.asarray(state.position_ticks)[idx]
         q = ax12a.ticks_to_angle(ticks, self.dirs, self.offs).reshape(-1, 3)
         load = (ax12a.decode_load(np.asarray(state.load_raw)[idx]) * self.dirs).reshape(-1, 3)

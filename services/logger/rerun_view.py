@@ -30,6 +30,7 @@ SCENE_HZ = 30.0
 CONTACT = (60, 200, 80, 255)
 AIR = (240, 140, 40, 255)
 TIMELINE = "sim_time"
+BAD_SHOWN = 20  # bad payloads shown one by one in the event log; after that every 100th
 
 
 def blueprint(robot: Robot) -> rrb.Blueprint:
@@ -128,6 +129,7 @@ class RerunView:
         self.feet: np.ndarray | None = None
         self.footholds: list[list[float]] = []
         self.count = 0
+        self.bad = 0  # payloads that are no valid message of their key's type
         self.cols = Columns(rec)
         self.t = 0.0
         rec.send_blueprint(blueprint(robot))
@@ -170,10 +172,20 @@ class RerunView:
 
     # ---- dispatch ----
     def on(self, key: str, payload: bytes) -> None:
+        """One message. A bad one (recordings keep bad input as it came) becomes a warning
+        in the event log, not the end of the view."""
         h = self._handlers.get(key)
-        if h is not None:
+        if h is None:
+            return
+        try:
             h(payload)
-            self.count += 1
+        except ValueError as e:  # DecodeError, or a state naming the wrong servos
+            self.bad += 1
+            if self.bad <= BAD_SHOWN or self.bad % 100 == 0:
+                self.rec.log("events", rr.TextLog(f"bad input on {key} (#{self.bad}): {e}",
+                                                  level=rr.TextLogLevel.WARN))
+            return
+        self.count += 1
 
     def _time(self, stamp_ns: int) -> None:
         """For the rare messages logged directly (events, leveling)."""
@@ -187,7 +199,7 @@ class RerunView:
     def servo_state(self, payload: bytes) -> None:
         m = decode(ServoState, payload)
         t = m.stamp_ns * 1e-9
-        idx = self._order(m.ids)
+        idx = self.robot.joint_order(m.ids)
         ticks = np.asarray(m.position_ticks)[idx]
         self.present_ticks = ticks
         if self.cols.due("world/robot/legs", t):
@@ -197,19 +209,12 @@ class RerunView:
         for k, name in enumerate(self.legs):
             self.cols.scalar(f"plots/femur_load/{name}", t, float(load[3 * k + 1]))
 
-    def _order(self, ids: list[int]) -> np.ndarray:
-        key = tuple(ids)
-        if getattr(self, "_order_key", None) != key:
-            pos = {sid: i for i, sid in enumerate(ids)}
-            self._order_key, self._order_idx = key, np.array([pos[int(i)] for i in self.ids])
-        return self._order_idx
-
     def servo_command(self, payload: bytes) -> None:
         m = decode(ServoCommand, payload)
         if self.present_ticks is None:
             return
         t = m.stamp_ns * 1e-9
-        g = np.asarray(m.goal_ticks)[self._order(m.ids)]
+        g = np.asarray(m.goal_ticks)[self.robot.joint_order(m.ids)]
         # femur error in the joint convention (+ = foot held above its goal)
         err = (self.present_ticks - g) * self.robot.directions
         for k, name in enumerate(self.legs):

@@ -41,13 +41,7 @@ def checked_command(robot: Robot, cmd: ServoCommand) -> tuple[np.ndarray, np.nda
     if cmd.robot != robot.name:
         raise ValueError(f"command for robot {cmd.robot!r}, this bus drives {robot.name!r}")
     ids = robot.servo_ids
-    idx = _order(tuple(ids.tolist()), tuple(cmd.ids))
-    if idx is None:
-        missing = sorted(set(ids.tolist()) - set(cmd.ids))
-        extra = sorted(set(cmd.ids) - set(ids.tolist()))
-        dup = len(cmd.ids) != len(set(cmd.ids))
-        raise ValueError(f"command ids must name each of the {len(ids)} servos once "
-                         f"(missing {missing}, unknown {extra}{', repeated ids' if dup else ''})")
+    idx = robot.joint_order(cmd.ids, "command")
     goal = np.asarray(cmd.goal_ticks)[idx]
     speed = np.asarray(cmd.moving_speed)[idx]
     lim = tick_limits(robot)
@@ -57,12 +51,3 @@ def checked_command(robot: Robot, cmd: ServoCommand) -> tuple[np.ndarray, np.nda
         raise ValueError(f"goal {int(goal[j])} ticks for servo {int(ids[j])} ({robot.joint_names[j]}) "
                          f"is outside its joint limits [{int(lim[j, 0])}, {int(lim[j, 1])}]")
     return goal, speed
-
-
-@lru_cache(maxsize=64)
-def _order(robot_ids: tuple[int, ...], cmd_ids: tuple[int, ...]) -> np.ndarray | None:
-    """Index taking cmd order to robot joint order, None unless cmd_ids is a permutation."""
-    if sorted(cmd_ids) != sorted(robot_ids):
-        return None
-    pos = {sid: i for i, sid in enumerate(cmd_ids)}
-    return np.array([pos[s] for s in robot_ids])
