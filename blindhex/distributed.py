@@ -15,19 +15,13 @@ import numpy as np
 
 from blindhex.experiment import Result, Scorer, Trace
 from blindhex.launch import ServiceSet, free_endpoint
+from robot.kinematics import quat_to_matrix
 from schemas import GaitEvent, GaitStatus, SimTruth
 from schemas.topics import GAIT_EVENTS, GAIT_STATUS, SIM_TRUTH
 from services.gait import GaitConfig
 from services.sim.terrain import FRICTION
 
 NO_MESSAGE_S = 30.0  # lockstep never pauses this long unless a service is stuck
-
-
-def quat_to_matrix(q: list[float]) -> np.ndarray:
-    w, x, y, z = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
 
 
 def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int = 0,

@@ -14,6 +14,7 @@ from typing import Callable
 import numpy as np
 
 from robot import load_robot
+from robot.kinematics import tilt_pitch_roll_deg
 from services.gait import GaitBase, GaitConfig
 from services.gait import make_gait as gait_by_name
 from services.leveling import level
@@ -70,13 +71,6 @@ class Result:
 def make_gait(name: str, robot, cfg: GaitConfig) -> GaitBase:
     """In-process: the adaptive gait calls the solver directly."""
     return gait_by_name(name, robot, cfg, leveler=level)
-
-
-def tilt_pitch_roll_deg(rot: np.ndarray) -> tuple[float, float, float]:
-    tilt = math.degrees(math.acos(max(-1.0, min(1.0, rot[2, 2]))))
-    pitch = math.degrees(math.asin(max(-1.0, min(1.0, rot[2, 0]))))   # nose up +
-    roll = math.degrees(math.atan2(rot[2, 1], rot[2, 2]))            # left side up +
-    return tilt, pitch, roll
 
 
 class Scorer:

@@ -6,6 +6,8 @@ q[:, 1] femur pitch (+ up), q[:, 2] tibia angle from perpendicular-down (+ outwa
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from robot.description import JOINTS, Robot
@@ -105,3 +107,20 @@ def leg_points(robot: Robot, q: np.ndarray) -> np.ndarray:
     knee = hip + robot.femur_m * (np.cos(a)[:, None] * radial + np.sin(a)[:, None] * up)
     foot = knee + robot.tibia_m * (np.sin(a + t)[:, None] * radial - np.cos(a + t)[:, None] * up)
     return np.stack([m, hip, knee, foot], 1)
+
+
+def quat_to_matrix(q: list[float] | np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) -> 3x3 rotation matrix."""
+    w, x, y, z = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def tilt_pitch_roll_deg(rot: np.ndarray) -> tuple[float, float, float]:
+    """A body's tilt from vertical, pitch (nose up +) and roll (left side up +), degrees,
+    from its world rotation matrix."""
+    tilt = math.degrees(math.acos(max(-1.0, min(1.0, rot[2, 2]))))
+    pitch = math.degrees(math.asin(max(-1.0, min(1.0, rot[2, 0]))))
+    roll = math.degrees(math.atan2(rot[2, 1], rot[2, 2]))
+    return tilt, pitch, roll

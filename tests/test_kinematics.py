@@ -63,3 +63,20 @@ def test_fk_matches_mujoco_within_1mm_across_workspace(robot):
         p_body_foot = (world.feet_world() - p_world_body) @ rot
         worst = max(worst, float(np.abs(p_body_foot - fk(robot, q)).max()))
     assert worst < 1e-3, f"FK differs from MuJoCo by {worst * 1000:.3f} mm"
+
+
+def test_quaternion_matrix_and_tilt_pitch_roll():
+    from robot.kinematics import quat_to_matrix, tilt_pitch_roll_deg
+    a = np.radians(10.0)
+    nose_up = quat_to_matrix([np.cos(a / 2), 0.0, -np.sin(a / 2), 0.0])  # about -y: the nose (+x) goes up
+    assert np.allclose(nose_up @ nose_up.T, np.eye(3)) and (nose_up @ [1, 0, 0])[2] > 0
+    tilt, pitch, roll = tilt_pitch_roll_deg(nose_up)
+    assert tilt == pytest.approx(10.0) and pitch == pytest.approx(10.0) and roll == pytest.approx(0.0, abs=1e-9)
+    left_up = quat_to_matrix([np.cos(a / 2), np.sin(a / 2), 0.0, 0.0])   # about +x: the left side (+y) goes up
+    assert tilt_pitch_roll_deg(left_up)[2] == pytest.approx(10.0)
+
+
+def test_leg_points_end_at_the_feet(robot):
+    from robot.kinematics import leg_points
+    q = ik(robot, robot.stance_feet())
+    assert np.allclose(leg_points(robot, q)[:, -1], fk(robot, q))

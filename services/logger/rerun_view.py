@@ -15,7 +15,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from robot import Robot, ax12a
-from robot.kinematics import leg_points
+from robot.kinematics import leg_points, quat_to_matrix, tilt_pitch_roll_deg
 from schemas import (FootState, GaitEvent, GaitStatus, LevelingRequest, LevelingResult, ServoCommand,
                      ServoState, SimTruth, decode)
 from schemas.messages import Phase
@@ -225,13 +225,12 @@ class RerunView:
         m = decode(SimTruth, payload)
         t = m.stamp_ns * 1e-9
         w, x, y, z = m.q_world_body
-        self.pose = (np.array(m.p_world_body_m), np.array([w, x, y, z]))
+        self.pose = (np.array(m.p_world_body_m), quat_to_matrix(m.q_world_body))
         if self.cols.due("world/robot", t):
             self.cols.pose("world/robot", t, m.p_world_body_m, [x, y, z, w])
-        r20 = 2 * (x * z - w * y)
-        r21, r22 = 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
-        self.cols.scalar("plots/pitch/truth", t, math.degrees(math.asin(max(-1.0, min(1.0, r20)))))  # nose up +
-        self.cols.scalar("plots/roll/truth", t, math.degrees(math.atan2(r21, r22)))
+        _, pitch, roll = tilt_pitch_roll_deg(self.pose[1])
+        self.cols.scalar("plots/pitch/truth", t, pitch)
+        self.cols.scalar("plots/roll/truth", t, roll)
         self.cols.scalar("plots/height/truth", t, m.p_world_body_m[2] - m.terrain_height_m)
 
     def foot_state(self, payload: bytes) -> None:
@@ -262,10 +261,7 @@ class RerunView:
             else rr.TextLogLevel.INFO
         self.rec.log("events", rr.TextLog(f"{m.kind} {m.leg or ''} {m.detail} {vals}".strip(), level=level))
         if m.kind == "touchdown" and m.leg is not None and self.feet is not None and self.pose is not None:
-            p, (w, x, y, z) = self.pose
-            rot = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+            p, rot = self.pose
             self.footholds.append((p + rot @ self.feet[self.legs.index(m.leg)]).tolist())
             self.rec.log("world/footholds", rr.Points3D(self.footholds, radii=0.008, colors=[(230, 60, 160)]))
 
