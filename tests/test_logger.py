@@ -202,6 +202,16 @@ def make_recording(path, gaps_s):
     rec.close()
 
 
+def test_repairing_a_complete_file_keeps_it_as_it_was(tmp_path):
+    """The summary repeats schemas and channels: each is kept once, every message once."""
+    path, fixed = tmp_path / "ok.mcap", tmp_path / "fixed.mcap"
+    make_recording(path, [0.01] * 30)
+    counts = repair(path, fixed)
+    assert counts["messages"] == 31 and counts["channels"] == 1
+    assert [(m.key, m.data, m.log_time_ns) for m in read(fixed)] == [(m.key, m.data, m.log_time_ns) for m in read(path)]
+    assert metadata(fixed) == metadata(path)
+
+
 def test_viewing_a_truncated_recording_says_to_repair_it(tmp_path):
     path = tmp_path / "cut.mcap"
     make_recording(path, [0.01] * 50)

@@ -141,13 +141,14 @@ def metadata(path: str | Path) -> dict[str, str]:
 
 def repair(src: str | Path, dst: str | Path) -> dict[str, int]:
     """Recover every complete record of a truncated MCAP file (a linear scan, chunk by
-    chunk) into a new, valid file. Returns counts of what was kept."""
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
-    messages: list[Message] = []
-    meta: list[Metadata] = []
-    chunks = 0
-    with Path(src).open("rb") as f:
+    chunk) into a new, valid file, written as it is read (a long recording is never held
+    in memory). Returns counts of what was kept."""
+    sid_map: dict[int, int] = {}  # source schema / channel id -> id in the new file
+    cid_map: dict[int, int] = {}
+    chunks = kept = 0
+    with Path(src).open("rb") as f, Path(dst).open("wb") as out:
+        w = Writer(out, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD)
+        w.start(profile="", library="blindhex repair")
         try:
             for rec in StreamReader(f, emit_chunks=True).records:
                 if isinstance(rec, Chunk):
@@ -155,30 +156,19 @@ def repair(src: str | Path, dst: str | Path) -> dict[str, int]:
                     chunks += 1
                 else:
                     inner = [rec]
-                for r in inner:
-                    if isinstance(r, Schema):
-                        schemas[r.id] = r
-                    elif isinstance(r, Channel):
-                        channels[r.id] = r
-                    elif isinstance(r, Message):
-                        messages.append(r)
+                for r in inner:  # schemas and channels come before their messages
+                    if isinstance(r, Schema) and r.id not in sid_map:
+                        sid_map[r.id] = w.register_schema(r.name, r.encoding, r.data)
+                    elif isinstance(r, Channel) and r.id not in cid_map:
+                        cid_map[r.id] = w.register_channel(r.topic, r.message_encoding, sid_map.get(r.schema_id, 0),
+                                                           dict(r.metadata))
+                    elif isinstance(r, Message) and r.channel_id in cid_map:
+                        w.add_message(cid_map[r.channel_id], log_time=r.log_time, data=r.data,
+                                      publish_time=r.publish_time, sequence=r.sequence)
+                        kept += 1
                     elif isinstance(r, Metadata):
-                        meta.append(r)
+                        w.add_metadata(r.name, dict(r.metadata))
         except Exception:  # the truncated tail: whatever the reader makes of it, stop there
             pass
-    with Path(dst).open("wb") as out:
-        w = Writer(out, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD)
-        w.start(profile="", library="blindhex repair")
-        for m in meta:
-            w.add_metadata(m.name, dict(m.metadata))
-        sid_map = {sid: w.register_schema(s.name, s.encoding, s.data) for sid, s in schemas.items()}
-        cid_map = {cid: w.register_channel(c.topic, c.message_encoding, sid_map.get(c.schema_id, 0), dict(c.metadata))
-                   for cid, c in channels.items()}
-        kept = 0
-        for m in messages:
-            if m.channel_id in cid_map:
-                w.add_message(cid_map[m.channel_id], log_time=m.log_time, data=m.data,
-                              publish_time=m.publish_time, sequence=m.sequence)
-                kept += 1
         w.finish()
     return {"messages": kept, "channels": len(cid_map), "chunks": chunks}
