@@ -12,14 +12,16 @@ from services.transport import Received, Transport
 
 
 class Monitor:
+    """Counts every message on zenoh's receive thread (a deque append); the gait status
+    and the truth are kept raw there and decoded only when `line()` or `walked()` asks."""
+
     def __init__(self, transport: Transport, window_s: float = 2.0) -> None:
         self.transport = transport
         self.window_s = window_s
         self._times: dict[str, deque[float]] = defaultdict(deque)
         self.encodings: dict[str, str] = {}
-        self.status: GaitStatus | None = None
-        self.truth: SimTruth | None = None
-        self.x0: float | None = None
+        self._raw: dict[str, bytes] = {}   # the latest payload of the status and truth keys
+        self._first_truth: bytes | None = None
         self._lock = threading.Lock()
         robot = transport.robot
         self._status_key, self._truth_key = GAIT_STATUS.key(robot), SIM_TRUTH.key(robot)
@@ -31,16 +33,39 @@ class Monitor:
             q.append(r.t_wall)
             while q and q[0] < r.t_wall - self.window_s:
                 q.popleft()
-            self.encodings[r.key] = r.encoding
+            if r.key not in self.encodings:
+                self.encodings[r.key] = r.encoding
+            if r.key == self._status_key or r.key == self._truth_key:
+                self._raw[r.key] = r.payload
+                if r.key == self._truth_key and self._first_truth is None:
+                    self._first_truth = r.payload
+
+    def _latest(self, key: str, kind: type):
+        with self._lock:
+            raw = self._raw.get(key)
         try:
-            if r.key == self._status_key:
-                self.status = decode(GaitStatus, r.payload)
-            elif r.key == self._truth_key:
-                self.truth = decode(SimTruth, r.payload)
-                if self.x0 is None:
-                    self.x0 = self.truth.p_world_body_m[0]
+            return None if raw is None else decode(kind, raw)
         except DecodeError:
-            pass  # the services count bad input on their own keys; a monitor just shows
+            return None  # the services count bad input on their own keys; a monitor just shows
+
+    @property
+    def status(self) -> GaitStatus | None:
+        return self._latest(self._status_key, GaitStatus)
+
+    @property
+    def truth(self) -> SimTruth | None:
+        return self._latest(self._truth_key, SimTruth)
+
+    def walked(self) -> tuple[float, float] | None:
+        """(sim time s, metres along +x since the first truth seen), from ground truth."""
+        truth = self.truth
+        try:
+            first = decode(SimTruth, self._first_truth) if self._first_truth is not None else None
+        except DecodeError:
+            first = None
+        if truth is None or first is None:
+            return None
+        return truth.stamp_ns * 1e-9, truth.p_world_body_m[0] - first.p_world_body_m[0]
 
     def rates(self) -> dict[str, float]:
         now = time.monotonic()
@@ -50,10 +75,11 @@ class Monitor:
 
     def line(self) -> str:
         parts = []
-        if self.truth is not None and self.x0 is not None:
-            parts.append(f"t={self.truth.stamp_ns * 1e-9:7.1f}s walked {self.truth.p_world_body_m[0] - self.x0:+.3f} m")
-        if self.status is not None:
-            s = self.status
+        walked = self.walked()
+        if walked is not None:
+            parts.append(f"t={walked[0]:7.1f}s walked {walked[1]:+.3f} m")
+        s = self.status
+        if s is not None:
             parts.append(f"{s.gait} {s.leg}:{s.phase} steps={s.leg_steps} touchdowns={s.touchdowns}")
         rates = self.rates()
         prefix = f"{ROOT}/{self.transport.robot}/"

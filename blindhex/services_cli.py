@@ -75,8 +75,8 @@ def cmd_up(a: argparse.Namespace) -> int:
             print(("\r" + line.ljust(110)) if tty else line, end="" if tty else "\n", flush=True)
             if time.monotonic() >= t_end:
                 break
-            if a.distance and monitor.truth is not None and monitor.x0 is not None \
-                    and monitor.truth.p_world_body_m[0] - monitor.x0 >= a.distance:
+            walked = monitor.walked()
+            if a.distance and walked is not None and walked[1] >= a.distance:
                 print(f"{chr(10) if tty else ''}up: walked {a.distance:g} m", file=sys.stderr)
                 break
     finally:
