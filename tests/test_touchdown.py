@@ -87,7 +87,13 @@ def test_detector_units():
 
 
 def test_config_rejects_nonsense():
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="speed_ratio"):
         TouchdownConfig(speed_ratio=1.5)
+    with pytest.raises(ValueError, match="error_rise_ticks"):
+        TouchdownConfig(error_rise_ticks=float("nan"))
+    with pytest.raises(ValueError, match="slope_ticks"):
+        TouchdownConfig(slope_ticks=float("inf"))
+    with pytest.raises(ValueError, match="min_goal_speed_rad_s"):
+        TouchdownConfig(min_goal_speed_rad_s=-1.0)
     with pytest.raises(ValueError, match="descend_speed_m_s"):
         replace(GaitConfig(), descend_speed_m_s=0.0)

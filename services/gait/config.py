@@ -8,6 +8,14 @@ from dataclasses import dataclass
 from robot import ax12a
 
 
+def _require_positive(cfg: object, *names: str) -> None:
+    """ValueError naming the first field that is not a positive finite number."""
+    for name in names:
+        v = getattr(cfg, name)
+        if not (v > 0 and v < 1e3):  # also false for NaN
+            raise ValueError(f"{type(cfg).__name__}.{name} must be positive and finite, got {v!r}")
+
+
 @dataclass(frozen=True)
 class GaitConfig:
     # 100 Hz: one full AX-12A bus cycle (1 SYNC_WRITE + 18 READs) takes 5.3 ms at return
@@ -35,12 +43,9 @@ class GaitConfig:
     level_speed_m_s: float = 0.15
 
     def __post_init__(self) -> None:
-        for name in ("control_period_s", "step_height_m", "body_height_m", "stand_time_s",
-                     "lift_time_s", "swing_time_s", "descend_speed_m_s", "search_depth_m",
-                     "level_min_time_s", "level_speed_m_s"):
-            v = getattr(self, name)
-            if not (v > 0 and v < 1e3):
-                raise ValueError(f"GaitConfig.{name} must be positive and finite, got {v!r}")
+        _require_positive(self, "control_period_s", "step_height_m", "body_height_m", "stand_time_s",
+                          "lift_time_s", "swing_time_s", "descend_speed_m_s", "search_depth_m",
+                          "level_min_time_s", "level_speed_m_s")
         if not math.isfinite(self.direction_rad):
             raise ValueError(f"GaitConfig.direction_rad must be finite, got {self.direction_rad!r}")
         if not 0 <= self.step_length_m <= 0.15:
@@ -74,7 +79,9 @@ class TouchdownConfig:
     confirm_samples: int = 2
 
     def __post_init__(self) -> None:
-        if self.error_rise_ticks <= 0 or not 0 < self.speed_ratio < 1 or self.slope_ticks <= 0:
-            raise ValueError("TouchdownConfig: thresholds must be positive (speed_ratio in 0..1)")
-        if self.baseline_samples < 1 or self.confirm_samples < 1 or self.baseline_skip_samples < 0:
-            raise ValueError("TouchdownConfig sample counts must be >= 1 (skip >= 0)")
+        _require_positive(self, "slope_ticks", "error_rise_ticks", "min_goal_speed_rad_s", "baseline_samples",
+                          "confirm_samples")
+        if not 0 < self.speed_ratio < 1:
+            raise ValueError(f"TouchdownConfig.speed_ratio must be within 0..1, got {self.speed_ratio!r}")
+        if not 0 <= self.baseline_skip_samples < 1e3:
+            raise ValueError(f"TouchdownConfig.baseline_skip_samples must be >= 0, got {self.baseline_skip_samples!r}")
