@@ -305,10 +305,10 @@ class Transport:
     # ---- request/reply ----
     def serve(self, topic: Topic, reply_kind: type[msgspec.Struct],
               handler: Callable[[msgspec.Struct], msgspec.Struct],
-              after_reply: Callable[[msgspec.Struct], None] | None = None) -> None:
+              after_reply: Callable[[msgspec.Struct, msgspec.Struct], None] | None = None) -> None:
         """A queryable: requests of topic.kind, answers of reply_kind; a bad request gets an
-        error reply naming what is wrong (and is counted). after_reply runs once the
-        answer is sent (for logging copies: never delays the reply)."""
+        error reply naming what is wrong (and is counted). after_reply(request, reply) runs
+        once the answer is sent (for logging copies: never delays the reply)."""
         burst = self._burst(topic.suffix)
         enc = zenoh.Encoding.APPLICATION_JSON.with_schema(schema_name(reply_kind))
 
@@ -316,14 +316,15 @@ class Transport:
             try:
                 if query.payload is None:
                     raise ValueError("query without a payload")
-                reply = handler(_decode_checked(topic, self.robot, query.payload.to_bytes(), None))
+                request = _decode_checked(topic, self.robot, query.payload.to_bytes(), None)
+                reply = handler(request)
             except (DecodeError, ValueError) as e:
                 burst.reject(str(e))
                 query.reply_err(str(e).encode(), encoding=zenoh.Encoding.TEXT_PLAIN)
                 return
             query.reply(query.key_expr, encode(reply), encoding=enc)
             if after_reply is not None:
-                after_reply(reply)
+                after_reply(request, reply)
         self._keep.append(self.session.declare_queryable(topic.key(self.robot), cb))
 
     def query_raw(self, key: str, payload: bytes, schema: str, timeout_s: float) -> bytes:

@@ -28,13 +28,12 @@ class LevelingService:
         transport.announce("leveling")
 
     def _handle(self, req: LevelingRequest) -> LevelingResult:  # type: ignore[override]
-        self._req = req
         self.solved += 1
         return solve(req)
 
-    def _log_copy(self, res: LevelingResult) -> None:  # type: ignore[override]
+    def _log_copy(self, req: LevelingRequest, res: LevelingResult) -> None:  # type: ignore[override]
         """After the reply: copies for the recorder and viewer (queries are invisible)."""
-        self.transport.publish(LEVELING_REQUEST_LOG, self._req)
+        self.transport.publish(LEVELING_REQUEST_LOG, req)
         self.transport.publish(LEVELING_RESULT_LOG, res)
 
 
