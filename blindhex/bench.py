@@ -37,15 +37,9 @@ def bench_walk(terrain: str, sim_s: float) -> dict[str, float]:
     """The lockstep walk, then bare mj_step on the same model from the same state."""
     robot = load_robot()
     # A walk of fixed sim time: the budget ends it; the distance is never reached.
-    from blindhex import experiment
-    saved = experiment.BUDGET_S_PER_M, experiment.BUDGET_EXTRA_S
-    experiment.BUDGET_S_PER_M, experiment.BUDGET_EXTRA_S = 0.0, sim_s
-    try:
-        t0 = time.perf_counter()
-        res, _ = run_walk(terrain, "adaptive", distance_m=100.0, seed=0)
-        wall_walk = time.perf_counter() - t0
-    finally:
-        experiment.BUDGET_S_PER_M, experiment.BUDGET_EXTRA_S = saved
+    t0 = time.perf_counter()
+    res, _ = run_walk(terrain, "adaptive", distance_m=100.0, seed=0, budget_s=sim_s)
+    wall_walk = time.perf_counter() - t0
     world = SimWorld(robot, parse_terrain(terrain))
     m, d = world.model, world.data
     n = int(round(res.sim_time_s / m.opt.timestep))

@@ -78,12 +78,13 @@ class Scorer:
     Feed it every control period's truth; it keeps one trace sample per TRACE_PERIOD_S and
     says when the walk is over (success, fall, stuck or out of time)."""
 
-    def __init__(self, distance_m: float, stand_time_s: float) -> None:
+    def __init__(self, distance_m: float, stand_time_s: float, budget_s: float | None = None) -> None:
+        """budget_s: the sim time allowed (default BUDGET_EXTRA_S + BUDGET_S_PER_M per metre)."""
         if not (distance_m > 0 and math.isfinite(distance_m)):
             raise ValueError(f"distance must be a positive number of metres, got {distance_m!r}")
         self.distance_m = distance_m
         self.stand_time_s = stand_time_s
-        self.budget_s = BUDGET_EXTRA_S + BUDGET_S_PER_M * distance_m
+        self.budget_s = BUDGET_EXTRA_S + BUDGET_S_PER_M * distance_m if budget_s is None else budget_s
         self.trace = Trace()
         self.x0: float | None = None
         self.max_tilt, self.min_support = 0.0, 6
@@ -145,9 +146,10 @@ def run_walk(terrain: str, gait: str, distance_m: float = 1.0, seed: int = 0,
              robot_name: str = "phantomx", cfg: GaitConfig = GaitConfig(),
              friction: float = FRICTION,
              progress: Callable[[float, float], None] | None = None,
-             on_tick: Callable[[object, object], None] | None = None) -> tuple[Result, Trace]:
+             on_tick: Callable[[object, object], None] | None = None,
+             budget_s: float | None = None) -> tuple[Result, Trace]:
     """One walk, in-process and lockstep: read, tick, write, advance, score."""
-    scorer = Scorer(distance_m, cfg.stand_time_s)
+    scorer = Scorer(distance_m, cfg.stand_time_s, budget_s)
     robot = load_robot(robot_name)
     world = SimWorld(robot, parse_terrain(terrain), seed=seed, friction=friction)
     bus = SimServoBus(world)
