@@ -7,7 +7,8 @@ import signal
 import subprocess
 import sys
 import time
-from typing import Callable
+from contextlib import contextmanager
+from typing import Callable, Iterator
 
 from blindhex.launch import free_endpoint
 from services.transport import Transport, ZenohOptions
@@ -18,6 +19,23 @@ def start(*args: str, endpoint: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "blindhex.cli", *args, "--zenoh-listen", endpoint,
                              "--no-scouting"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=dict(os.environ, PYTHONUNBUFFERED="1"))
+
+
+@contextmanager
+def running(service: str, *args: str, alive: str) -> Iterator[tuple[subprocess.Popen, Transport]]:
+    """`service` started on a fresh endpoint, a peer connected to it, once its liveliness
+    token `alive` is up; both torn down however the test ends (setup failures included)."""
+    ep = free_endpoint()
+    proc = start(service, *args, endpoint=ep)
+    t = peer(ep)
+    try:
+        wait_for(lambda: alive in t.alive(0.3), what=f"the {alive} liveliness token")
+        yield proc, t
+    finally:
+        t.close()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
 
 
 def peer(endpoint: str, robot: str = "phantomx") -> Transport:
@@ -39,12 +57,12 @@ def stop(proc: subprocess.Popen, sig: int = signal.SIGTERM) -> tuple[int, float,
     t0 = time.monotonic()
     proc.send_signal(sig)
     try:
-        code = proc.wait(5.0)
+        _, err = proc.communicate(timeout=5.0)  # reads the pipes while waiting: a chatty service cannot block
     except subprocess.TimeoutExpired:
         proc.kill()
-        code = proc.wait()
+        _, err = proc.communicate()
     took = time.monotonic() - t0
-    return code, took, proc.stderr.read() if proc.stderr else ""
+    return proc.returncode, took, err or ""
 
 
-__all__ = ["free_endpoint", "peer", "start", "stop", "wait_for"]
+__all__ = ["free_endpoint", "peer", "running", "start", "stop", "wait_for"]

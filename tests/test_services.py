@@ -16,7 +16,7 @@ from robot.kinematics import ik
 from schemas import LevelingRequest, LevelingResult, ServoCommand, ServoState, encode
 from schemas.topics import (GAIT_EVENTS, GAIT_STATUS, LEVELING, SERVO_COMMAND, SERVO_STATE, SIM_TRUTH)
 from services.leveling import level
-from services_helpers import free_endpoint, peer, start, stop, wait_for
+from services_helpers import running, stop
 
 ROBOT = load_robot()
 STANCE_Q = ik(ROBOT, ROBOT.stance_feet()).reshape(-1)
@@ -41,14 +41,8 @@ def put_raw(t, topic, payload: bytes) -> None:
 # ---------------------------------------------------------------- leveling
 @pytest.fixture
 def leveling():
-    ep = free_endpoint()
-    proc = start("leveling", endpoint=ep)
-    client = peer(ep)
-    wait_for(lambda: "leveling" in client.alive(0.3), what="the leveling service's liveliness token")
-    yield proc, client
-    client.close()
-    if proc.poll() is None:
-        proc.kill()
+    with running("leveling", alive="leveling") as (proc, client):
+        yield proc, client
 
 
 def feet_request(feet, rid=1, robot="phantomx") -> LevelingRequest:
@@ -86,7 +80,7 @@ def test_leveling_bad_requests_get_an_error_and_it_keeps_serving(leveling, paylo
     assert good.request_id == 2 and proc.poll() is None
     code, took, err = stop(proc, signal.SIGINT)
     assert code == 0 and took < 2.0
-    assert "rejected" in err and message.split()[0] in err
+    assert "rejected" in err and message in err
 
 
 # ---------------------------------------------------------------- gait
@@ -111,15 +105,8 @@ class Recorder:
 
 @pytest.fixture
 def gait():
-    ep = free_endpoint()
-    proc = start("gait", "--leveling-timeout", "0.2", endpoint=ep)
-    t = peer(ep)
-    wait_for(lambda: "gait" in t.alive(0.3), what="the gait's liveliness token")
-    rec = Recorder(t, SERVO_COMMAND, GAIT_STATUS, GAIT_EVENTS)
-    yield proc, t, rec
-    t.close()
-    if proc.poll() is None:
-        proc.kill()
+    with running("gait", "--leveling-timeout", "0.2", alive="gait") as (proc, t):
+        yield proc, t, Recorder(t, SERVO_COMMAND, GAIT_STATUS, GAIT_EVENTS)
 
 
 def test_gait_answers_each_state_with_a_command_of_the_same_stamp(gait):
@@ -146,7 +133,7 @@ def test_gait_rejects_bad_servo_state(gait, payload, message):
     rec.wait("servo/command", lambda m: m.stamp_ns == 20_000_000)
     assert all(m.stamp_ns == 20_000_000 for m in rec.msgs["servo/command"])  # nothing from the bad one
     code, took, err = stop(proc)
-    assert code == 0 and took < 2.0 and "rejected" in err and message.split()[0] in err
+    assert code == 0 and took < 2.0 and "rejected" in err and message in err
 
 
 def test_gait_leveling_timeout_is_safe_and_logged(gait):
@@ -228,15 +215,8 @@ def test_gait_stops_on_time_going_backwards(gait):
 # ---------------------------------------------------------------- servo bridge
 @pytest.fixture
 def bridge():
-    ep = free_endpoint()
-    proc = start("servo-bridge", "--backend", "sim", "--terrain", "flat", endpoint=ep)
-    t = peer(ep)
-    rec = Recorder(t, SERVO_STATE, SIM_TRUTH)
-    wait_for(lambda: "servo_bridge" in t.alive(0.3), what="the bridge's liveliness token")
-    yield proc, t, rec
-    t.close()
-    if proc.poll() is None:
-        proc.kill()
+    with running("servo-bridge", "--backend", "sim", "--terrain", "flat", alive="servo_bridge") as (proc, t):
+        yield proc, t, Recorder(t, SERVO_STATE, SIM_TRUTH)
 
 
 def test_bridge_lockstep_advances_one_period_per_command(bridge):
@@ -248,7 +228,7 @@ def test_bridge_lockstep_advances_one_period_per_command(bridge):
         rec.wait("servo/state", lambda m, k=k: m.stamp_ns == (k + 1) * 10_000_000)
     truth = rec.wait("sim/truth", lambda m: m.stamp_ns == 30_000_000)
     assert abs(truth.p_world_body_m[2] - 0.11) < 0.01 and all(truth.foot_contact)
-    # Without a command for 30 ms, time does not move.
+    # Without a command for 0.4 s, time does not move.
     import time
     time.sleep(0.4)
     assert max(m.stamp_ns for m in rec.msgs["servo/state"]) == 30_000_000
@@ -271,7 +251,7 @@ def test_bridge_rejects_bad_commands(bridge, bad, message):
     t.publish(SERVO_COMMAND, command_msg(0, 0))  # a good one goes through
     rec.wait("servo/state", lambda m: m.stamp_ns == 10_000_000)
     code, took, err = stop(proc)
-    assert code == 0 and took < 2.0 and "rejected" in err and message.split()[0] in err
+    assert code == 0 and took < 2.0 and "rejected" in err and message in err
 
 
 def test_bridge_rejects_goals_beyond_joint_limits(bridge):
@@ -290,12 +270,7 @@ def test_bridge_rejects_goals_beyond_joint_limits(bridge):
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 @pytest.mark.parametrize("service", ["servo-bridge", "gait", "leveling"])
 def test_every_service_stops_cleanly_within_2s(service, sig):
-    ep = free_endpoint()
-    proc = start(service, endpoint=ep)
-    t = peer(ep)
-    name = service.replace("-", "_")
-    wait_for(lambda: name in t.alive(0.3), what=f"{service} up")
-    code, took, err = stop(proc, sig)
-    t.close()
+    with running(service, alive=service.replace("-", "_")) as (proc, _):
+        code, took, err = stop(proc, sig)
     assert code == 0, err
     assert took < 2.0

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -13,14 +12,11 @@ import pytest
 
 from blindhex.distributed import run_distributed
 from blindhex.experiment import run_walk
-from services_helpers import free_endpoint, peer, wait_for
+from services_helpers import free_endpoint, peer, start, wait_for
 
 
 def up(*extra: str, endpoint: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "blindhex.cli", "up", "--terrain", "flat", "--gait", "adaptive",
-                             "--lockstep", "--zenoh-listen", endpoint, *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    return start("up", "--terrain", "flat", "--gait", "adaptive", "--lockstep", *extra, endpoint=endpoint)
 
 
 def test_up_publishes_to_any_peer_and_stops_on_sigterm():
