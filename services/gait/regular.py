@@ -11,13 +11,19 @@ from __future__ import annotations
 
 import numpy as np
 
+from robot import Robot
+from services.gait.config import GaitConfig
 from services.gait.planner import GaitBase
 from services.gait.servo_io import Feedback
-from services.gait.trajectory import ease, lerp
+from services.gait.trajectory import ease
 
 
 class RegularGait(GaitBase):
     name = "regular"
+
+    def __init__(self, robot: Robot, cfg: GaitConfig = GaitConfig()) -> None:
+        super().__init__(robot, cfg)
+        self.home_start = self.pattern(0.0)  # stand up into the pattern's first pose
 
     @property
     def lower_time_s(self) -> float:
@@ -53,10 +59,8 @@ class RegularGait(GaitBase):
 
     def plan(self, t_s: float, fb: Feedback) -> None:
         c = self.cfg
-        assert self.start_feet is not None
         if t_s < c.stand_time_s:
-            # Stand up into the pattern's first pose.
-            self.goal = lerp(self.start_feet, self.pattern(0.0), ease(t_s / c.stand_time_s))
+            self.stand(t_s)
             self.phase = "stand"
             return
         tau = t_s - c.stand_time_s
