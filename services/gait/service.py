@@ -13,7 +13,6 @@ import numpy as np
 from robot import Robot, load_robot
 from schemas import LevelingRequest, LevelingResult, ServoState
 from schemas.topics import GAIT_EVENTS, GAIT_FEET, GAIT_STATUS, LEVELING, SERVO_COMMAND, SERVO_STATE
-from services.gait.adaptive import AdaptiveGait
 from services.gait.config import GaitConfig
 from services.gait.planner import GaitBase
 from services.gait import GAIT_NAMES, make_gait
@@ -52,9 +51,11 @@ class GaitService:
     """One worker thread takes servo states from the inbox and does all the work (tick,
     leveling query, publishing); the main thread only waits for the stop signal."""
 
-    def __init__(self, transport: Transport, gait: GaitBase) -> None:
+    def __init__(self, transport: Transport, gait: GaitBase, leveler: RemoteLeveler | None = None) -> None:
+        """leveler: the gait's RemoteLeveler, stamped with each state's time for its requests."""
         self.transport = transport
         self.gait = gait
+        self.leveler = leveler
         self.last_stamp = -1
         self.last_command = None
         self.ticks = 0
@@ -95,8 +96,8 @@ class GaitService:
         if state.stamp_ns < self.last_stamp:
             raise RuntimeError(f"servo state time went backwards ({self.last_stamp} -> {state.stamp_ns} ns): "
                                "the servo bridge restarted; restart the gait so it stands up afresh")
-        if isinstance(self.gait, AdaptiveGait) and isinstance(self.gait.leveler, RemoteLeveler):
-            self.gait.leveler.stamp_ns = state.stamp_ns
+        if self.leveler is not None:
+            self.leveler.stamp_ns = state.stamp_ns
         out = self.gait.tick(state)
         self.last_stamp = state.stamp_ns
         self.ticks += 1
@@ -108,9 +109,10 @@ class GaitService:
         self.transport.publish(GAIT_FEET, out.feet)
 
 
-def build_gait(name: str, robot: Robot, cfg: GaitConfig, transport: Transport, timeout_s: float) -> GaitBase:
+def build_service(name: str, robot: Robot, cfg: GaitConfig, transport: Transport, timeout_s: float) -> GaitService:
     """Over zenoh: the adaptive gait asks the leveling service."""
-    return make_gait(name, robot, cfg, leveler=RemoteLeveler(transport, robot, timeout_s))
+    leveler = RemoteLeveler(transport, robot, timeout_s)
+    return GaitService(transport, make_gait(name, robot, cfg, leveler=leveler), leveler)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -132,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
     stop = stop_on_signals()
     transport = Transport(options_from_args(a), robot.name)
     try:
-        svc = GaitService(transport, build_gait(a.gait, robot, cfg, transport, a.leveling_timeout))
+        svc = build_service(a.gait, robot, cfg, transport, a.leveling_timeout)
         log.info("%s gait on %s", a.gait, SERVO_STATE.key(robot.name))
         svc.run(stop)
         log.info("stopping after %d ticks", svc.ticks)
