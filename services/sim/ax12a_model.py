@@ -51,11 +51,14 @@ def speed_limit_rad_s(moving_speed: np.ndarray) -> np.ndarray:
                     ax12a.NO_LOAD_SPEED_RAD_S)
 
 
+def _toward(setpoint: np.ndarray, goal: np.ndarray, step: np.ndarray) -> np.ndarray:
+    return setpoint + np.minimum(np.maximum(goal - setpoint, -step), step)
+
+
 def advance_setpoint(setpoint: np.ndarray, goal: np.ndarray, moving_speed: np.ndarray,
                      dt_s: float) -> np.ndarray:
     """The firmware's set-point after dt: toward the goal at most at the speed limit."""
-    step = speed_limit_rad_s(moving_speed) * dt_s
-    return setpoint + np.minimum(np.maximum(goal - setpoint, -step), step)
+    return _toward(setpoint, goal, speed_limit_rad_s(moving_speed) * dt_s)
 
 
 # With a Moving Speed set, the firmware regulates speed: drive beyond what the speed
@@ -100,8 +103,7 @@ class ServoLaw:
             self.refresh()
 
     def advance_setpoint(self, setpoint: np.ndarray, goal: np.ndarray, dt_s: float) -> np.ndarray:
-        step = self.w_lim * dt_s
-        return setpoint + np.minimum(np.maximum(goal - setpoint, -step), step)
+        return _toward(setpoint, goal, self.w_lim * dt_s)
 
     def duty(self, setpoint: np.ndarray, q: np.ndarray, qdot: np.ndarray | None = None) -> np.ndarray:
         err = setpoint - q
