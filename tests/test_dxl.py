@@ -450,7 +450,7 @@ def test_calibrate_writes_the_measured_offsets(emu, tmp_path):
     true_off = rng.uniform(-0.1, 0.1, 18)
     for k, sid in enumerate(robot.servo_ids):  # the robot in its joint-zero pose, servos a bit off
         t = int(ax12a.angle_to_ticks(0.0, int(robot.directions[k]), float(true_off[k])))
-        emu.servos[int(sid)].table[36], emu.servos[int(sid)].table[37] = t & 0xFF, t >> 8
+        set_ticks(emu, sid, t)
     out = tmp_path / "calibrated.toml"
     r = subprocess.run([sys.executable, "-m", "blindhex.cli", "calibrate", "--port", emu.path, "--yes",
                         "--out", str(out)], capture_output=True, text=True, timeout=60)
@@ -463,7 +463,7 @@ def test_calibrate_writes_the_measured_offsets(emu, tmp_path):
 
 
 def test_calibrate_refuses_a_leg_out_of_pose(emu, tmp_path):
-    emu.servos[9].table[36], emu.servos[9].table[37] = 0x00, 0x03  # 768 ticks: 75 deg off
+    set_ticks(emu, 9, 768)  # 75 deg off
     r = subprocess.run([sys.executable, "-m", "blindhex.cli", "calibrate", "--port", emu.path, "--yes",
                         "--out", str(tmp_path / "x.toml")], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "left_rear_femur reads 768 ticks" in r.stderr
@@ -471,7 +471,7 @@ def test_calibrate_refuses_a_leg_out_of_pose(emu, tmp_path):
 
 
 def set_ticks(emu, sid, t):
-    emu.servos[int(sid)].table[36], emu.servos[int(sid)].table[37] = int(t) & 0xFF, int(t) >> 8
+    emu.servos[int(sid)].set_word(36, int(t))
 
 
 def test_calibrate_measures_directions_from_a_second_pose(emu, tmp_path, monkeypatch):

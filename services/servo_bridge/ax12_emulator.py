@@ -67,14 +67,19 @@ class EmulatedServo:
         keep_id = self.table[3] or self.servo_id
         self.table[:] = bytes(TABLE_SIZE)
         for addr, v in DEFAULTS.items():
-            self.table[addr] = v & 0xFF
             if v > 0xFF:
-                self.table[addr + 1] = v >> 8
+                self.set_word(addr, v)
+            else:
+                self.table[addr] = v
         self.table[3] = keep_id
         self.position = float(self.word(36))
 
     def word(self, addr: int) -> int:
         return self.table[addr] | (self.table[addr + 1] << 8)
+
+    def set_word(self, addr: int, v: int) -> None:
+        """A two-byte register, little-endian, as the servo itself sets it (no checks)."""
+        self.table[addr], self.table[addr + 1] = v & 0xFF, v >> 8
 
     def write(self, addr: int, data: bytes) -> int:
         """Write data at addr; the error bits of the status packet (0 = fine)."""
@@ -109,8 +114,7 @@ class EmulatedServo:
         step = rad_s * dt_s / ax12a.RAD_PER_TICK
         d = goal - self.position
         self.position += max(-step, min(step, d))
-        p = int(round(self.position))
-        self.table[36], self.table[37] = p & 0xFF, p >> 8
+        self.set_word(36, int(round(self.position)))
         self.table[46] = 1 if abs(goal - self.position) > 0.5 else 0
 
 
@@ -178,9 +182,8 @@ class Ax12Bus:
             s.reset()
             s.table[:EEPROM_END] = eeprom
             s.position = pos
-            p = int(round(pos))
-            s.table[36], s.table[37] = p & 0xFF, p >> 8
-            s.table[30], s.table[31] = p & 0xFF, p >> 8
+            s.set_word(36, int(round(pos)))
+            s.set_word(30, int(round(pos)))
 
     def factory_reset(self, servo_id: int) -> None:
         """The EEPROM back to factory values, id 1 included (a brown-out during an EEPROM
@@ -191,8 +194,7 @@ class Ax12Bus:
             s.reset()
             s.table[3] = 1
             s.position = pos
-            p = int(round(pos))
-            s.table[36], s.table[37] = p & 0xFF, p >> 8
+            s.set_word(36, int(round(pos)))
 
     def set_voltage(self, servo_id: int, volts: float) -> None:
         with self._lock:
@@ -218,9 +220,9 @@ class Ax12Bus:
             w.advance(self.period_s)  # type: ignore[attr-defined]
             st = w.read_state()  # type: ignore[attr-defined]
             for s, p, v, ld in zip(order, st.position_ticks, st.speed_raw, st.load_raw):
-                s.table[36], s.table[37] = p & 0xFF, p >> 8
-                s.table[38], s.table[39] = v & 0xFF, v >> 8
-                s.table[40], s.table[41] = ld & 0xFF, ld >> 8
+                s.set_word(36, p)
+                s.set_word(38, v)
+                s.set_word(40, ld)
             self._next_step += self.period_s
 
     def _run(self) -> None:
