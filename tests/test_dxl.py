@@ -259,18 +259,15 @@ from robot import load_robot
 from robot.kinematics import ik
 from schemas import ServoCommand, ServoState
 from schemas.topics import SERVO_COMMAND, SERVO_STATE
-from services_helpers import free_endpoint, peer, wait_for
+from services_helpers import free_endpoint, peer, start, wait_for
 
 ROBOT = load_robot()
 
 
 def bridge(emu, *extra):
     ep = free_endpoint()
-    proc = subprocess.Popen([sys.executable, "-m", "blindhex.cli", "servo-bridge", "--backend", "dynamixel",
-                             "--port", emu.path, "--rate-hz", "20", "--zenoh-listen", ep, "--no-scouting", *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=dict(os.environ, PYTHONUNBUFFERED="1"))
-    return proc, ep
+    return start("servo-bridge", "--backend", "dynamixel", "--port", emu.path, "--rate-hz", "20", *extra,
+                 endpoint=ep), ep
 
 
 def test_bridge_drives_a_real_bus_and_shuts_down_safely(emu):

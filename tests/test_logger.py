@@ -22,7 +22,7 @@ from mcap.reader import make_reader
 from schemas import encode, schema_name
 from schemas.topics import GAIT_STATUS, SERVO_STATE, TOPICS
 from services.logger.mcap_io import McapRecorder, metadata, read, repair
-from services.logger.recorder import Recorder
+from services.logger.recorder import Recorder, software_revision
 from services.logger.replay import replay
 from services.transport import Transport, ZenohOptions
 from services_helpers import free_endpoint, peer, start, stop, wait_for
@@ -56,7 +56,8 @@ def test_every_message_type_recorded_byte_exact(tmp_path):
     with path.open("rb") as f:  # the mcap package's own reader
         reader = make_reader(f)
         meta = {m.name: m.metadata for m in reader.iter_metadata()}["blindhex"]
-        assert meta["robot"] == "phantomx" and meta["terrain"] == "flat" and meta["software_revision"]
+        assert meta["robot"] == "phantomx" and meta["terrain"] == "flat"
+        assert meta["software_revision"] == software_revision()  # this checkout's, as `git describe` says
         got: dict[str, list[bytes]] = {}
         for schema, channel, m in reader.iter_messages():
             topic = next(t for t in PUBLISHED if t.key("phantomx") == channel.topic)

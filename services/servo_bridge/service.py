@@ -122,6 +122,13 @@ class ServoBridgeService:
                     next_t = time.monotonic()
 
 
+def sim_world(robot: Robot, a: argparse.Namespace):
+    """The MuJoCo world the sim and emulated backends run: --terrain, --seed, --friction."""
+    from services.sim.terrain import FRICTION, parse_terrain
+    from services.sim.world import SimWorld
+    return SimWorld(robot, parse_terrain(a.terrain), seed=a.seed, friction=FRICTION if a.friction is None else a.friction)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="blindhex servo-bridge", description=__doc__)
     add_common_args(p)
@@ -161,10 +168,7 @@ def main(argv: list[str] | None = None) -> int:
         port = a.port
         if a.backend == "emulated":
             from services.servo_bridge.ax12_emulator import Ax12Bus
-            from services.sim.terrain import FRICTION, parse_terrain
-            from services.sim.world import SimWorld
-            world = SimWorld(robot, parse_terrain(a.terrain), seed=a.seed,
-                             friction=FRICTION if a.friction is None else a.friction)
+            world = sim_world(robot, a)
             emulator = Ax12Bus([int(i) for i in robot.servo_ids], world=world, keep_packets=False)
             port = emulator.path
         elif not port:
@@ -186,10 +190,7 @@ def main(argv: list[str] | None = None) -> int:
             if emulator is not None:
                 emulator.close()
         return 0
-    from services.sim.terrain import FRICTION, parse_terrain
-    from services.sim.world import SimWorld
-    world = SimWorld(robot, parse_terrain(a.terrain), seed=a.seed,
-                     friction=FRICTION if a.friction is None else a.friction)
+    world = sim_world(robot, a)
     transport = Transport(options_from_args(a), robot.name)
     svc = ServoBridgeService(transport, robot, SimServoBus(world), 1.0 / a.rate_hz)
     try:
