@@ -165,10 +165,7 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--record", metavar="FILE.mcap", help="record every key into an MCAP file")
     u.add_argument("--view", action="store_true", help="serve a live Rerun web viewer (port 9090)")
     u.add_argument("--log-dir", help="children's logs (default: a new temp folder)")
-    u.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
-                   help="router endpoint(s) (default tcp/127.0.0.1:7447)")
-    u.add_argument("--zenoh-config", metavar="FILE", help="the router's zenoh JSON5 config (e.g. config/robot-router.json5)")
-    u.add_argument("--no-scouting", action="store_true", help="router without multicast scouting")
+    add_zenoh_args(u, router=True)
     u.set_defaults(func=lambda a: __import__("blindhex.services_cli", fromlist=["cmd_up"]).cmd_up(a))
 
     st = sub.add_parser("status", help="live services and every key with its message rate")

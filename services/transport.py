@@ -76,16 +76,23 @@ def key_matches(expr: str, key: str) -> bool:
         raise ValueError(f"bad key expression {expr!r}: {e}") from None
 
 
-def add_zenoh_args(p: argparse.ArgumentParser) -> None:
+def add_zenoh_args(p: argparse.ArgumentParser, router: bool = False) -> None:
+    """The zenoh flags of every service; router=True: those of a router (`up`), which
+    listens and has no mode or endpoints to connect to."""
     g = p.add_argument_group("zenoh")
-    g.add_argument("--zenoh-mode", choices=("peer", "client", "router"), default=None,
-                   help="default: the --zenoh-config file's mode, else peer")
-    g.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT",
-                   help="e.g. tcp/192.168.1.20:7447 (repeatable)")
+    if not router:
+        g.add_argument("--zenoh-mode", choices=("peer", "client", "router"), default=None,
+                       help="default: the --zenoh-config file's mode, else peer")
+        g.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT",
+                       help="e.g. tcp/192.168.1.20:7447 (repeatable)")
     g.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
-                   help="e.g. tcp/0.0.0.0:7447 (repeatable)")
-    g.add_argument("--zenoh-config", metavar="FILE", help="a zenoh JSON5 config file; flags override it")
-    g.add_argument("--no-scouting", action="store_true", help="disable multicast scouting")
+                   help="router endpoint(s) (default tcp/127.0.0.1:7447)" if router else
+                   "e.g. tcp/0.0.0.0:7447 (repeatable)")
+    g.add_argument("--zenoh-config", metavar="FILE",
+                   help="the router's zenoh JSON5 config (e.g. config/robot-router.json5)" if router else
+                   "a zenoh JSON5 config file; flags override it")
+    g.add_argument("--no-scouting", action="store_true",
+                   help="router without multicast scouting" if router else "disable multicast scouting")
 
 
 def options_from_args(a: argparse.Namespace) -> ZenohOptions:
