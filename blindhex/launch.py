@@ -24,10 +24,15 @@ from services.transport import Transport, ZenohOptions
 STOP_GRACE_S = 3.0
 
 
-def free_endpoint(host: str = "127.0.0.1") -> str:
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port nothing listens on now (the OS's pick)."""
     with socket.socket() as s:
         s.bind((host, 0))
-        return f"tcp/{host}:{s.getsockname()[1]}"
+        return s.getsockname()[1]
+
+
+def free_endpoint(host: str = "127.0.0.1") -> str:
+    return f"tcp/{host}:{free_port(host)}"
 
 
 @dataclass

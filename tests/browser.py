@@ -7,13 +7,14 @@ import asyncio
 import base64
 import json
 import shutil
-import socket
 import subprocess
 import tempfile
 import time
 import urllib.request
 
 import websockets
+
+from blindhex.launch import free_port
 
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
          "--disable-background-networking", "--disable-component-update", "--disable-sync",
@@ -22,12 +23,6 @@ FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-
 
 def chromium() -> str | None:
     return shutil.which("chromium") or shutil.which("chromium-browser")
-
-
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 async def _shoot(ws_url: str, url: str, wait_s: float) -> bytes:
@@ -54,7 +49,7 @@ def screenshot(url: str, wait_s: float = 20.0) -> bytes:
     exe = chromium()
     if exe is None:
         raise RuntimeError("chromium is not installed (apt-get install chromium)")
-    port = _port()
+    port = free_port()
     with tempfile.TemporaryDirectory() as profile:
         proc = subprocess.Popen([exe, *FLAGS, f"--remote-debugging-port={port}", f"--user-data-dir={profile}",
                                  "about:blank"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

@@ -21,6 +21,7 @@ from mcap.reader import make_reader
 
 from schemas import encode, schema_name
 from schemas.topics import GAIT_STATUS, SERVO_STATE, TOPICS
+from blindhex.launch import free_port
 from services.logger.mcap_io import McapRecorder, metadata, read, repair
 from services.logger.recorder import Recorder, software_revision
 from services.logger.replay import replay
@@ -333,7 +334,7 @@ def test_bad_payloads_in_a_recording_become_warnings_not_the_end_of_the_view(tmp
 @pytest.mark.skipif(__import__("browser").chromium() is None, reason="needs chromium (apt-get install chromium)")
 def test_web_viewer_renders_in_headless_chromium(walk_recording, tmp_path):
     from browser import screenshot
-    web, grpc = free_endpoint().rsplit(":", 1)[1], free_endpoint().rsplit(":", 1)[1]
+    web, grpc = str(free_port()), str(free_port())
     proc = subprocess.Popen([sys.executable, "-m", "blindhex.cli", "logger", "view", str(walk_recording), "--web",
                              "--web-port", web, "--grpc-port", grpc], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, env=ENV)
