@@ -178,6 +178,37 @@ def test_bus_cycle_sync_writes_speed_only_when_it_changes_and_reads_the_watched_
         hw.close()
 
 
+def test_a_lost_status_packet_keeps_the_last_reading_and_a_servo_gone_quiet_stops(emu):
+    """A status packet lost on the wire is counted, and the servo keeps its last reading
+    (its read time unchanged, so the gait sees the age); MAX_MISSED_READS in a row of one
+    servo stop with its id."""
+    from services.servo_bridge.dynamixel_backend import MAX_MISSED_READS, DynamixelServoBus
+    hw = DynamixelServoBus(ROBOT, emu.path, latency_ms=1, reads_per_cycle=18)
+    k = ROBOT.servo_ids.tolist().index(9)
+    try:
+        hw.start()
+        before = hw.read().read_ns[k]
+        emu.lose_status(9, MAX_MISSED_READS - 1)
+        for _ in range(MAX_MISSED_READS - 1):
+            s = hw.read()
+            assert s.read_ns[k] == before and s.read_ns[k - 1] > before  # 9 kept; the others fresh
+        assert hw.missed_reads == MAX_MISSED_READS - 1
+        assert hw.read().read_ns[k] > before  # answering again: fresh, and the run of misses ends
+        emu.lose_status(9, MAX_MISSED_READS - 1)
+        for _ in range(MAX_MISSED_READS):
+            hw.read()  # one short of the limit again, then answered: no stop
+        emu.silent.add(9)
+        for _ in range(MAX_MISSED_READS - 1):
+            hw.read()
+        with pytest.raises(ConnectionError, match=f"id 9 \\(.*\\) did not answer {MAX_MISSED_READS} READs in a row"):
+            hw.read()
+    finally:
+        emu.silent.discard(9)
+        hw.close()
+    from services_helpers import wait_for
+    wait_for(lambda: all(emu.servos[i].table[24] == 0 for i in IDS), 5, "torque off after the stop")
+
+
 def test_return_delay_is_honoured_with_wire_timing():
     """At the factory Return Delay Time (250: 500 us) 20 READs of Present_Position take at
     least 20 x (500 us + 16 bytes x 10 us); at 0, the delay is gone."""
@@ -374,7 +405,8 @@ def test_bridge_start_up_recognises_a_servo_reset_to_id_1(emu):
     (lambda e: e.set_voltage(5, 9.5), "low voltage: id 5 reads 9.5 V"),
     (lambda e: e.set_overload(7), r"id 7: servo reports error bits 0x20 (overload)"),
     (lambda e: e.brown_out(11), "brown-out: id 11"),
-], ids=["low-voltage", "overload", "brown-out"])
+    (lambda e: e.silent.add(9), "id 9 (left_rear_femur) did not answer 3 READs in a row"),
+], ids=["low-voltage", "overload", "brown-out", "gone-quiet"])
 def test_bridge_stops_safely_on_a_fault(emu, fault, message):
     proc, ep = bridge(emu)
     t = peer(ep)

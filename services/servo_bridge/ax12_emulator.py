@@ -5,7 +5,7 @@ Instructions: PING, READ, WRITE, REG_WRITE, ACTION, RESET, SYNC_WRITE; broadcast
 Control table with EEPROM (0..23) and RAM (24..49), range checks and error bits, Status
 Return Level, Return Delay Time (when wire timing is on, also 10 us per byte at 1 Mbps).
 Servos move toward their goal at the Moving Speed (0: 59 rpm). Fault injection: a silent
-servo, corrupted status packets, the overload bit, a voltage drop, a brown-out reset
+servo, lost or corrupted status packets, the overload bit, a voltage drop, a brown-out reset
 (RAM back to factory values: torque off), an EEPROM reset to the factory id 1. Two
 servos on one id both answer: their status packets collide on the wire (bitwise AND, as
 on a line that any driver can pull low), so a READ comes back garbled.
@@ -150,6 +150,7 @@ class Ax12Bus:
         self._collided: list[tuple[bytes, int]] | None = None  # status packets on a shared id
         self.silent: set[int] = set()      # these ids (present ID register) never answer
         self.corrupt: set[int] = set()     # their status packets carry a wrong checksum
+        self.lose: dict[int, int] = {}     # id -> how many of its next status packets are lost on the wire
         self.packets: list[bytes] = []     # every instruction packet received, raw (keep_packets)
         self.keep_packets = keep_packets
         self.instructions = 0
@@ -195,6 +196,12 @@ class Ax12Bus:
             s.table[3] = 1
             s.position = pos
             s.set_word(36, int(round(pos)))
+
+    def lose_status(self, servo_id: int, n: int = 1) -> None:
+        """The next n status packets of this id never arrive (noise on the wire, a loose
+        connector): the host sees nothing within its timeout."""
+        with self._lock:
+            self.lose[servo_id] = self.lose.get(servo_id, 0) + n
 
     def set_voltage(self, servo_id: int, volts: float) -> None:
         with self._lock:
@@ -296,6 +303,9 @@ class Ax12Bus:
         # register is answered from the old id); otherwise the present ID register.
         sid = s.table[3] if reply_id is None else reply_id
         if sid in self.silent or (level == 0 and instr != PING) or (level == 1 and instr not in (PING, READ)):
+            return
+        if self.lose.get(sid, 0) > 0:  # noise on the wire: this one never arrives
+            self.lose[sid] -= 1
             return
         if s.overload:
             error |= ERR_OVERLOAD

@@ -13,6 +13,10 @@ torque limit, goals := present positions, torque on (no jump; the gait's stand p
 ramps to the stance). Shutdown: lower the body slowly, then torque off. Safety stops:
 low voltage (under 10 V, PhantomX firmware's threshold), over-temperature, and the
 overload / overheating error bits raise RuntimeError after a safe shutdown attempt.
+A status packet lost on the wire (nothing, or a corrupt one, within the timeout) is not a
+stop: the servo keeps its last reading, whose read time tells the gait how old it is,
+and the miss is counted and logged; MAX_MISSED_READS of one servo in a row (a servo gone
+quiet, a loose cable) stop the bridge with its id. Start-up tolerates no miss.
 
 Brown-outs (the battery sagging under load): an AX-12A whose supply dips resets, and
 comes back with its RAM at factory values, torque off, the leg limp; one that was
@@ -32,7 +36,7 @@ import numpy as np
 from robot import Robot, ax12a
 from schemas import ServoCommand, ServoState
 from services.servo_bridge.bus import checked_command
-from services.servo_bridge.dynamixel_port import Bus
+from services.servo_bridge.dynamixel_port import Bus, LostStatus
 
 log = logging.getLogger("blindhex.servo_bridge")
 
@@ -41,6 +45,7 @@ MAX_TEMPERATURE_C = 70      # the AX-12A's own default temperature limit
 READ_ADDR, READ_LEN = ax12a.CONTROL_TABLE["Present_Position"][0], 8  # .. Present Temperature (43)
 HEALTH_ADDR = ax12a.CONTROL_TABLE["Torque_Enable"][0]  # 24..43: 20 bytes, one servo a cycle
 GOAL_ADDR = ax12a.CONTROL_TABLE["Goal_Position"][0]    # 30..33 with Moving Speed
+MAX_MISSED_READS = 3         # one servo's READs unanswered in a row before the bridge stops
 SIT_SPEED = 60               # Moving Speed units (~6.7 rpm) for the sit-down on shutdown
 # 2 watched + 4 in turn: the moving leg fresh every cycle, every other servo every 4th;
 # 206 bytes a cycle with the health READ (2 ms at 1 Mbps): 100 Hz fits with room for USB latency.
@@ -76,6 +81,9 @@ class DynamixelServoBus:
         self._regs = np.zeros((n, 5), dtype=np.int64)  # position, speed, load, voltage, temp
         self._read_ns = np.zeros(n, dtype=np.int64)
         self._health_cycle = [-1] * n  # the cycle of each servo's last health READ
+        self._misses = [0] * n         # each servo's READs unanswered in a row
+        self._warned_ns = [-(10 ** 18)] * n
+        self.missed_reads = 0          # lost status packets in all
         self._next = 0
         self._t0 = time.monotonic_ns()
         self.cycles = 0
@@ -161,12 +169,32 @@ class DynamixelServoBus:
         health = min(picks, key=self._health_cycle.__getitem__)
         self._health_cycle[health] = self.cycles
         for k in picks:
-            self._read_one(k, health=k == health)
+            try:
+                self._read_one(k, health=k == health)
+            except LostStatus as e:
+                self._missed(k, e)
+            else:
+                self._misses[k] = 0
         self.cycles += 1
         r = self._regs
         return ServoState(robot=self.robot.name, stamp_ns=self.now_ns(), ids=self.ids,
                           position_ticks=r[:, 0].tolist(), speed_raw=r[:, 1].tolist(), load_raw=r[:, 2].tolist(),
                           voltage_dv=r[:, 3].tolist(), temperature_c=r[:, 4].tolist(), read_ns=self._read_ns.tolist())
+
+    def _missed(self, k: int, e: LostStatus) -> None:
+        """A status packet lost: keep the servo's last reading; stop once it has missed
+        MAX_MISSED_READS in a row. Logged at most once a second a servo."""
+        self._misses[k] += 1
+        self.missed_reads += 1
+        sid, now = self.ids[k], self.now_ns()
+        if self._misses[k] >= MAX_MISSED_READS:
+            raise ConnectionError(f"id {sid} ({self.robot.joint_names[k]}) did not answer {self._misses[k]} "
+                                  f"READs in a row (last: {e}): a loose cable or connector, or the servo has lost "
+                                  "power; check its wiring, then `blindhex dxl scan`") from None
+        if now - self._warned_ns[k] > 1_000_000_000:
+            self._warned_ns[k] = now
+            log.warning("%s; keeping its reading from %.0f ms ago (%d lost in all)", e,
+                        (now - self._read_ns[k]) / 1e6, self.missed_reads)
 
     def close(self) -> None:
         """Sit down (femurs up slowly, the body settles), then torque off; always closes the port."""

@@ -20,6 +20,12 @@ PROTOCOL = 1.0
 WRITE_TIMEOUT_S = 0.1  # an instruction packet is 100 bytes at most: 1 ms at 1 Mbps
 
 
+class LostStatus(ConnectionError):
+    """An instruction went out and no valid status packet came back within the timeout
+    (nothing, or a corrupt one): a packet lost on the wire, or a servo that is gone.
+    The port itself is fine (a vanished port is a plain ConnectionError)."""
+
+
 class Port(dxl.PortHandler):
     """A PortHandler whose packet timeout follows the adapter's real latency timer (the
     SDK assumes 16 ms: 34 ms per missing servo; an FTDI set to 1 ms needs far less).
@@ -112,6 +118,8 @@ class Bus:
         self.port.closePort()
 
     def _check(self, what: str, result: int, error: int) -> None:
+        if result in (dxl.COMM_RX_TIMEOUT, dxl.COMM_RX_CORRUPT):
+            raise LostStatus(f"{what}: {self.packets.getTxRxResult(result)}")
         if result != dxl.COMM_SUCCESS:
             raise ConnectionError(f"{what}: {self.packets.getTxRxResult(result)}")
         if error:

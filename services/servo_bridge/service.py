@@ -182,8 +182,9 @@ def main(argv: list[str] | None = None) -> int:
             hw.start()
             log_.info("%s backend on %s, %g Hz", a.backend, port, a.rate_hz)
             svc.run_hardware(stop)
-            log_.info("stopping after %d cycles (%d commands applied, %d bad, %d missed cycles)",
-                      svc.cycles, svc.applied, sum(b.count for b in transport.rejected.values()), svc.missed_cycles)
+            log_.info("stopping after %d cycles (%d commands applied, %d bad, %d missed cycles, %d status packets lost)",
+                      svc.cycles, svc.applied, sum(b.count for b in transport.rejected.values()), svc.missed_cycles,
+                      hw.missed_reads)
         finally:
             hw.close()  # sit down, torque off: on Ctrl-C, SIGTERM and errors too
             transport.close()
