@@ -1,14 +1,18 @@
 """Bus benchmark: the servo bridge's AX-12A control cycle (one SYNC_WRITE, then READs of
 36..43 by the read schedule) through the real dynamixel-sdk, against the emulator in its
 own process (`blindhex dxl emulate --wire-timing`, 1 Mbps, return delay 0), beside the
-physical limit computed from Protocol 1.0 for the same schedule; and the bridge's CPU."""
+physical limit computed from Protocol 1.0 for the same schedule; and the bridge's CPU.
+Beside them: the pty's own round trip (the floor under every READ over this link), and
+the paced 100 Hz loop at normal priority against SCHED_FIFO."""
 
 from __future__ import annotations
 
 import gc
+import os
 import subprocess
 import sys
 import time
+import tty
 from contextlib import contextmanager
 
 import psutil
@@ -18,6 +22,18 @@ from services.servo_bridge.dynamixel_backend import (HEALTH_ADDR, READ_ADDR, REA
                                                      DynamixelServoBus)
 
 SPIN_US = 300.0  # the low-latency setting: a READ's status packet is due within 220 us
+# The far end of link_round_trip: poll the pty (as the emulator does), write back what comes.
+ECHO = ("import os, sys\n"
+        "fd = int(sys.argv[1])\n"
+        "os.set_blocking(fd, False)\n"
+        "while True:\n"
+        "    try:\n"
+        "        d = os.read(fd, 256)\n"
+        "    except BlockingIOError:\n"
+        "        continue\n"
+        "    except OSError:\n"
+        "        break\n"
+        "    os.write(fd, d)\n")
 
 
 def cycle_bytes(n_servos: int, reads: int) -> int:
@@ -49,8 +65,7 @@ class Emulator:
 @contextmanager
 def gc_off():
     """As in the servo bridge's paced loop (services.runloop.realtime_process): automatic
-    GC off. (Not its SCHED_FIFO: with it, this loop against the pty on this 2-core VM
-    lost status packets; the cause is not pinned down, so it is left out here.)"""
+    GC off, at normal priority (the AX-12A backends' default; `paced` compares SCHED_FIFO)."""
     gc.disable()
     try:
         yield
@@ -99,6 +114,78 @@ def measure(emu: Emulator, reads_per_cycle: int, cycles: int, spin_us: float = 0
             "cpu_percent": 100 * ((c1.user + c1.system) - (c0.user + c0.system)) / wall}
 
 
+def link_round_trip(n: int) -> dict[str, float]:
+    """The pty's own round trip, with no SDK and no emulator: a READ instruction's 8 bytes
+    to a process polling the other end, which writes them back; the host spins for them.
+    Every READ pays this once above its wire time, whatever the host code does."""
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    proc = subprocess.Popen([sys.executable, "-c", ECHO, str(master)], pass_fds=[master])
+    os.close(master)
+    os.set_blocking(slave, False)
+    packet = bytes([0xFF, 0xFF, 1, 4, 2, 36, 8, 0xCC])  # READ 36..43 of id 1
+    times = []
+    try:
+        for i in range(n + 200):  # the first 200: warm-up
+            t = time.perf_counter()
+            os.write(slave, packet)
+            got = 0
+            while got < len(packet):
+                try:
+                    got += len(os.read(slave, 64))
+                except BlockingIOError:
+                    pass
+            if i >= 200:
+                times.append(time.perf_counter() - t)
+    finally:
+        os.close(slave)  # the echo's read fails: it exits
+        proc.wait(5)
+    times.sort()
+    return {"p50_us": times[len(times) // 2] * 1e6, "mean_us": sum(times) / len(times) * 1e6}
+
+
+def paced(emu: Emulator, fifo: bool, seconds: float, rate_hz: float = 100.0) -> dict[str, float]:
+    """The servo bridge's paced loop (one write and read a period, automatic GC off), at
+    normal priority or SCHED_FIFO 10 as `--sched fifo` asks: the bus cycle's duration,
+    status packets lost, and stops (3 READs of one servo unanswered in a row)."""
+    robot = load_robot()
+    bus = DynamixelServoBus(robot, emu.path, latency_ms=2.0)
+    durations, stops = [], 0
+    try:
+        bus.start()
+        cmds = gait_commands(bus, 400)[200:]
+        lost0 = bus.missed_reads
+        if fifo:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+            except (PermissionError, OSError):
+                return {"fifo": fifo, "refused": 1.0}
+        with gc_off():
+            period, k = 1.0 / rate_hz, 0
+            next_t = time.monotonic()
+            end = next_t + seconds
+            while next_t < end:
+                t = time.perf_counter()
+                try:
+                    bus.write(cmds[k % len(cmds)])
+                    bus.read()
+                except ConnectionError:  # the bridge would have stopped here
+                    stops += 1
+                durations.append(time.perf_counter() - t)
+                k += 1
+                next_t += period
+                time.sleep(max(0.0, next_t - time.monotonic()))
+    finally:
+        if fifo:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        bus.close()
+    durations.sort()
+    n = len(durations)
+    return {"fifo": fifo, "cycles": n, "p50_ms": durations[n // 2] * 1e3, "p99_ms": durations[int(n * 0.99)] * 1e3,
+            "max_ms": durations[-1] * 1e3, "lost": bus.missed_reads - lost0, "stops": stops}
+
+
 def busy_poll_measure(emu: Emulator, reads: int, cycles: int) -> dict[str, float]:
     """The same with the SDK's own readPort (its tight polling loop), for comparison."""
     import dynamixel_sdk as dx
@@ -114,10 +201,14 @@ def busy_poll_measure(emu: Emulator, reads: int, cycles: int) -> dict[str, float
 
 def report(quick: bool = False) -> list[str]:
     cycles = 100 if quick else 500
+    paced_s = 5.0 if quick else 30.0
+    link = link_round_trip(500 if quick else 3000)
+    print(f"bus: pty round trip p50 {link['p50_us']:.0f} us, mean {link['mean_us']:.0f} us", flush=True)
     emu = Emulator()
     try:
         rows = [measure(emu, r, cycles, spin) for r in (READS_PER_CYCLE, 18) for spin in (0.0, SPIN_US)]
         poll = busy_poll_measure(emu, READS_PER_CYCLE, cycles)
+        sched = [paced(emu, fifo, paced_s) for fifo in (False, True)]
     finally:
         emu.close()
     for r in rows:
@@ -129,26 +220,57 @@ def report(quick: bool = False) -> list[str]:
              "Each cycle: one SYNC_WRITE of Goal Position (Moving Speed unchanged) for 18 servos, then the "
              "READs of 36..43 the schedule picks (the moving leg's femur and tibia, then the others in turn; one "
              "of them the health READ of 24..43), "
-             "with the regular gait's commands. The physical limit is the cycle's bytes at 10 us each.", "",
-             "| schedule | status wait | bytes per cycle | physical limit | measured | fraction | bridge CPU |",
-             "|---|---|---|---|---|---|---|"]
-    for r in rows:
-        wait = "select() (default)" if not r["spin_us"] else f"spin {r['spin_us']:.0f} us, then select()"
+             "with the regular gait's commands. The physical limit is the cycle's bytes at 10 us each. "
+             "The wire + pty bound adds the pty's own round trip (measured below) once per READ and half of it "
+             "for the SYNC_WRITE: what a host that took no time at all would reach over this link.", "",
+             "| schedule | status wait | bytes per cycle | physical limit | wire + pty bound | measured | "
+             "fraction of the physical limit | fraction of the wire + pty bound | bridge CPU |",
+             "|---|---|---|---|---|---|---|---|---|"]
+
+    def bound_hz(r: dict) -> float:
+        return 1.0 / (1.0 / r["limit_hz"] + (r["reads"] + 0.5) * link["mean_us"] * 1e-6)
+
+    for r in rows + [poll]:
+        wait = ("the SDK's own busy-polling readPort" if r is poll else
+                "select() (default)" if not r["spin_us"] else f"spin {r['spin_us']:.0f} us, then select()")
         lines.append(f"| SYNC_WRITE + {r['reads']} READs | {wait} | {r['bytes']} | {r['limit_hz']:.0f} Hz | "
-                     f"{r['hz']:.0f} Hz | {r['fraction']:.0%} | {r['cpu_percent']:.0f} % |")
-    lines.append(f"| SYNC_WRITE + {poll['reads']} READs | the SDK's own busy-polling readPort | {poll['bytes']} | "
-                 f"{poll['limit_hz']:.0f} Hz | {poll['hz']:.0f} Hz | {poll['fraction']:.0%} | "
-                 f"{poll['cpu_percent']:.0f} % |")
+                     f"{bound_hz(r):.0f} Hz | {r['hz']:.0f} Hz | {r['fraction']:.0%} | {r['hz'] / bound_hz(r):.0%} | "
+                     f"{r['cpu_percent']:.0f} % |")
     met = all(f >= 0.8 for f in best.values())
-    lines += ["", f"Target >= 80 % of the physical limit: **{'met' if met else 'missed'}** (best per schedule: "
+    ceiling = {rd: bound_hz(next(r for r in rows if r["reads"] == rd)) / next(
+        r["limit_hz"] for r in rows if r["reads"] == rd) for rd in (READS_PER_CYCLE, 18)}
+    lines += ["", f"The pty's own round trip (8 bytes to a process polling the other end and back, no SDK, no "
+              f"emulator; {500 if quick else 3000} times): p50 {link['p50_us']:.0f} us, mean {link['mean_us']:.0f} us. "
+              "It is the kernel's tty layer (each write is handed to the reader by a kernel worker), and every "
+              "READ pays it once above its wire time: over this link even a host that took no time would reach "
+              + ", ".join(f"{c:.0%} of the physical limit with {rd} READs" for rd, c in ceiling.items()) + ".", "",
+              f"Target >= 80 % of the physical limit: **{'met' if met else 'missed'}** (best per schedule: "
               + ", ".join(f"{rd} READs {f:.0%}" for rd, f in best.items()) + "). "
               "The emulator keeps a timeline of the wire and answers when a status packet's last byte would "
-              "have arrived, its own work overlapping the wire time; what remains above the limit is the "
-              "host's turnaround per READ (the SDK's Python, a pty write, a wake-up). dynamixel-sdk "
+              "have arrived, its own work overlapping the wire time; what remains above the wire + pty bound is "
+              "the host's own turnaround (the SDK's Python, building the next packet). dynamixel-sdk "
               "busy-polls while it waits for a status packet; `Port.readPort` contains it with a select() "
               "wait of at most 1 ms when no byte is pending, optionally after a short spin "
               "(`--spin-us`, for links that answer within microseconds) "
-              "(services/servo_bridge/dynamixel_port.py). The CPU column is the bridge's process alone.", ""]
+              "(services/servo_bridge/dynamixel_port.py). The CPU column is the bridge's process alone.", "",
+              f"### The paced loop at 100 Hz: normal priority against SCHED_FIFO ({paced_s:.0f} s each, "
+              f"{READS_PER_CYCLE} READs a cycle, select() wait)", "",
+              "| scheduling | cycles | bus cycle p50 | p99 | max | status packets lost | would have stopped |",
+              "|---|---|---|---|---|---|---|"]
+    for r in sched:
+        name = "SCHED_FIFO 10 (`--sched fifo`)" if r["fifo"] else "normal (the AX-12A default)"
+        if "refused" in r:
+            lines.append(f"| {name} | not permitted here | | | | | |")
+            continue
+        lines.append(f"| {name} | {r['cycles']} | {r['p50_ms']:.2f} ms | {r['p99_ms']:.2f} ms | {r['max_ms']:.1f} ms | "
+                     f"{r['lost']} | {r['stops']} |")
+    if all("refused" not in r for r in sched):
+        normal, fifo = sched
+        lines += ["", f"SCHED_FIFO / normal, bus cycle p50: **{fifo['p50_ms'] / normal['p50_ms']:.2f}x**. The likely "
+                  "cause (not traced): a FIFO loop holds the kernel's tty workers off its own CPU while it runs, "
+                  "and its own bytes wait for them. So the AX-12A backends run at normal priority unless "
+                  "`--sched fifo` is given. "
+                  "Worth measuring again on the robot's computer (more cores, maybe a PREEMPT_RT kernel).", ""]
     return lines
 
 

@@ -20,16 +20,19 @@ def stop_on_signals() -> threading.Event:
     return ev
 
 
-def realtime_process(log: logging.Logger) -> None:
+def realtime_process(log: logging.Logger, fifo: bool = True) -> None:
     """For a paced control loop: ask for SCHED_FIFO (the loop sleeps every period, so it
-    cannot starve the machine), move everything allocated so far out of the garbage
-    collector's way (gc.freeze) and turn automatic collection off (the loop calls
-    collect_young() between cycles instead). Without the privilege the loop runs at
-    normal priority, and says so."""
+    cannot starve the machine) unless `fifo` is False, move everything allocated so far
+    out of the garbage collector's way (gc.freeze) and turn automatic collection off (the
+    loop calls collect_young() between cycles instead). Without the privilege the loop
+    runs at normal priority, and says so."""
     import gc
     import os
     gc.freeze()
     gc.disable()  # the loop's messages are acyclic (freed by refcount); see collect_young()
+    if not fifo:
+        log.info("normal scheduling (SCHED_FIFO not asked for)")
+        return
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
         log.info("real-time scheduling (SCHED_FIFO 10)")

@@ -322,8 +322,11 @@ def test_bridge_drives_a_real_bus_and_shuts_down_safely(emu):
         proc.send_signal(signal.SIGTERM)
         code = proc.wait(15)
         t.close()
-    assert code == 0, proc.stderr.read()
+    err = proc.stderr.read()
+    assert code == 0, err
     assert all(emu.servos[i].table[24] == 0 for i in IDS)  # torque off
+    assert "normal scheduling (SCHED_FIFO not asked for)" in err  # the AX-12A default (--sched)
+    assert "0 status packets lost" in err
 
 
 def test_bridge_start_up_names_a_missing_servo(emu):

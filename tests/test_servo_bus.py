@@ -69,3 +69,21 @@ def test_sim_bus_contract(robot):
     assert s.stamp_ns == 50_000_000 and all(t <= s.stamp_ns for t in s.read_ns)
     assert all(0 <= p <= 1023 for p in s.position_ticks) and all(v == 111 for v in s.voltage_dv)
     bus.close()
+
+
+@pytest.mark.parametrize("fifo", [True, False])
+def test_paced_loop_scheduling_is_asked_for_only_when_wanted(fifo):
+    """realtime_process: automatic GC off either way; SCHED_FIFO only when asked (the
+    AX-12A backends' default is not to), and a refusal is said, not raised."""
+    import subprocess
+    import sys
+    code = ("import gc, logging, os, sys\n"
+            "logging.basicConfig(stream=sys.stdout, level=logging.INFO, format='%(message)s')\n"
+            "from services.runloop import realtime_process\n"
+            f"realtime_process(logging.getLogger('t'), fifo={fifo})\n"
+            "print(os.sched_getscheduler(0) == os.SCHED_FIFO, gc.isenabled())\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    if fifo:
+        assert out.splitlines()[-1] == "True False" or "no SCHED_FIFO" in out
+    else:
+        assert out.splitlines() == ["normal scheduling (SCHED_FIFO not asked for)", "False False"]

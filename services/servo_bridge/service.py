@@ -5,6 +5,10 @@ ground truth on its own key.
 Clocks: --lockstep (default) advances the physics one control period only when the
 command answering the last state has arrived (deterministic, faster than real time);
 --realtime paces the physics to the wall clock and applies the latest command each period.
+Paced loops (--realtime, and the AX-12A backends) run with automatic GC off; --sched
+fifo also asks for SCHED_FIFO. It is the default for the sim only: an AX-12A bus's bytes
+pass through the kernel's tty workers, which a SCHED_FIFO loop holds off its own CPU, and
+measured against the emulator that made the bus cycle ~1.6x slower (docs/bench.md).
 """
 
 from __future__ import annotations
@@ -42,6 +46,7 @@ class ServoBridgeService:
         self.cycles = 0
         self.max_overrun_s = 0.0
         self.truth_source = None  # hardware backends: ground truth only when emulated
+        self.fifo = True          # paced loops: ask for SCHED_FIFO (--sched)
         # Validation runs in the subscriber: a malformed or out-of-limit command is
         # counted and logged there and never reaches the bus.
         transport.subscribe(SERVO_COMMAND, self._on_command, check=lambda c: checked_command(robot, c))
@@ -97,7 +102,7 @@ class ServoBridgeService:
     def _run_paced(self, stop: threading.Event, cycle) -> None:
         """Every period: apply the newest command (once), run `cycle`, wait for the next
         deadline. A cycle a whole period late is counted as missed."""
-        realtime_process(log)
+        realtime_process(log, self.fifo)
         next_t = time.monotonic()
         applied_seq = -1
         while not stop.is_set():
@@ -153,6 +158,9 @@ def main(argv: list[str] | None = None) -> int:
                        help="advance only when the gait has answered (default)")
     clock.add_argument("--realtime", dest="realtime", action="store_true", help="pace to the wall clock")
     p.add_argument("--rate-hz", type=float, default=100.0, help="control rate (default 100)")
+    p.add_argument("--sched", choices=("fifo", "normal"), default=None,
+                   help="paced loops: SCHED_FIFO or normal priority (default: fifo for the sim, normal for "
+                        "the AX-12A backends, whose serial I/O a FIFO loop slows: see docs/bench.md)")
     add_zenoh_args(p)
     a = p.parse_args(argv)
     log_ = setup_logging("servo_bridge", a.verbose)
@@ -176,6 +184,7 @@ def main(argv: list[str] | None = None) -> int:
         hw = DynamixelServoBus(robot, port, a.baud, a.latency_ms, a.reads_per_cycle, a.spin_us)
         transport = Transport(options_from_args(a), robot.name)
         svc = ServoBridgeService(transport, robot, hw, 1.0 / a.rate_hz)  # type: ignore[arg-type]
+        svc.fifo = a.sched == "fifo"
         if world is not None:
             svc.truth_source = lambda: world.truth()  # the emulated robot has ground truth
         try:
@@ -194,6 +203,7 @@ def main(argv: list[str] | None = None) -> int:
     world = sim_world(robot, a)
     transport = Transport(options_from_args(a), robot.name)
     svc = ServoBridgeService(transport, robot, SimServoBus(world), 1.0 / a.rate_hz)
+    svc.fifo = a.sched != "normal"
     try:
         log_.info("sim backend on %s, %s, %s", a.terrain, "real time" if a.realtime else "lockstep",
                   SERVO_STATE.key(robot.name))
