@@ -1,20 +1,43 @@
-"""Run on the 'laptop' side of the two-host test: count servo states per 0.25 s bucket."""
+"""Run on the 'laptop' side of the two-host test: wait for the robot's router and its
+first servo state (up to 60 s: no fixed start-up sleep to outguess), say ready, then
+count servo states per 0.25 s bucket for `duration` seconds."""
 
 import json
 import sys
+import threading
 import time
 
 from services.transport import Transport, ZenohOptions
 
 endpoint, duration = sys.argv[1], float(sys.argv[2])
-t = Transport(ZenohOptions(mode="client", connect=(endpoint,), scouting=False), "phantomx")
-t0 = time.monotonic()
+deadline = time.monotonic() + 60.0
+while True:
+    try:
+        t = Transport(ZenohOptions(mode="client", connect=(endpoint,), scouting=False), "phantomx")
+        break
+    except ConnectionError:  # the robot's router is not listening yet
+        if time.monotonic() > deadline:
+            raise
+        time.sleep(0.2)
 arrivals: list[float] = []
-t.subscribe_raw("hexapod/phantomx/servo/state", lambda r: arrivals.append(r.t_wall - t0))
+flowing = threading.Event()
+
+
+def on_state(r) -> None:
+    arrivals.append(r.t_wall)
+    flowing.set()
+
+
+t.subscribe_raw("hexapod/phantomx/servo/state", on_state)
+if not flowing.wait(max(1.0, deadline - time.monotonic())):
+    print(json.dumps({"ready": False}), flush=True)
+    sys.exit(1)
+t0 = time.monotonic()
 print(json.dumps({"ready": True}), flush=True)
 time.sleep(duration)
 buckets = [0] * int(duration / 0.25 + 1)
 for a in arrivals:
-    buckets[min(int(a / 0.25), len(buckets) - 1)] += 1
+    if a >= t0:
+        buckets[min(int((a - t0) / 0.25), len(buckets) - 1)] += 1
 print(json.dumps({"buckets": buckets}), flush=True)
 t.close()

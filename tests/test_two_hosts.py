@@ -66,10 +66,9 @@ def test_messages_cross_survive_a_cut_link_and_resume(hosts):
                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
     listener = None
     try:
-        time.sleep(2.0)  # services up on the robot side
         listener = subprocess.Popen(["ip", "netns", "exec", laptop, sys.executable, str(HERE / "laptop_listener.py"),
                                      endpoint, "10"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-        assert json.loads(listener.stdout.readline())["ready"]
+        assert json.loads(listener.stdout.readline())["ready"]  # the robot's states reach the laptop
         robot_pids = sorted(c.pid for c in psutil.Process(up.pid).children(recursive=True))
         time.sleep(3.0)
         sh("ip", "-n", laptop, "link", "set", laptop_dev, "down")   # cut at t ~ 3 s
