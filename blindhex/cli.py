@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from services.gait import GAIT_NAMES
+from services.gait.config import GaitConfig, add_step_args, step_config
 
 
 def _progress_printer(label: str):
@@ -25,6 +26,10 @@ def cmd_experiment(a: argparse.Namespace) -> int:
     from blindhex.suite import SUITES, run_suite, verdict, write_outputs
     from services.sim.terrain import FRICTION
     if a.suite:
+        if step_config(a) != GaitConfig():
+            print("blindhex experiment: a suite walks the default steps; drop --step-length/--step-height/--direction",
+                  file=sys.stderr)
+            return 2
         frictions = tuple(a.friction) if a.friction else (FRICTION,)
         runs = run_suite(a.suite, a.distance, a.jobs,
                          progress=lambda s: print(s, file=sys.stderr, flush=True), frictions=frictions)
@@ -41,13 +46,7 @@ def cmd_experiment(a: argparse.Namespace) -> int:
     if a.friction and len(a.friction) > 1:
         print("blindhex experiment: one --friction for a single walk", file=sys.stderr)
         return 2
-    import math
-    from dataclasses import replace
-    from services.gait import GaitConfig
-    cfg = GaitConfig()
-    cfg = replace(cfg, step_length_m=cfg.step_length_m if a.step_length is None else a.step_length,
-                  step_height_m=cfg.step_height_m if a.step_height is None else a.step_height,
-                  direction_rad=math.radians(a.direction))
+    cfg = step_config(a)
     progress = None if a.quiet else _progress_printer(f"{a.terrain} {a.gait}")
     friction = a.friction[0] if a.friction else FRICTION
     if (a.record or a.view) and not a.distributed:
@@ -55,12 +54,8 @@ def cmd_experiment(a: argparse.Namespace) -> int:
               file=sys.stderr)
         return 2
     if a.distributed:
-        if cfg != GaitConfig():
-            print("blindhex experiment: --distributed runs the gait service's defaults; "
-                  "drop --step-length/--step-height/--direction", file=sys.stderr)
-            return 2
         from blindhex.distributed import run_distributed
-        res, _ = run_distributed(a.terrain, a.gait, a.distance, a.seed, robot_name=a.robot,
+        res, _ = run_distributed(a.terrain, a.gait, a.distance, a.seed, robot_name=a.robot, cfg=cfg,
                                  friction=friction, progress=progress, record=a.record, view=a.view)
     else:
         res, _ = run_walk(a.terrain, a.gait, a.distance, a.seed, robot_name=a.robot, cfg=cfg,
@@ -117,11 +112,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--distance", type=float, default=1.0, help="metres forward for success (default 1.0)")
     e.add_argument("--seed", type=int, default=0, help="readout-noise seed (default 0)")
     e.add_argument("--robot", default="phantomx")
-    e.add_argument("--step-length", type=float, help="m, forward swing of a foot (default 0.06)")
-    e.add_argument("--step-height", type=float, help="m, foot lift above its foothold (default 0.05)")
-    e.add_argument("--direction", type=float, default=0.0,
-                   help="walking direction in the body frame, degrees, 0 = forward, 90 = left "
-                        "(distance_m still scores progress along +x)")
+    add_step_args(e)
     e.add_argument("--friction", type=float, action="append",
                    help="contact friction coefficient (default 0.5, plastic on wood); a suite takes several")
     e.add_argument("--json", action="store_true", help="print the result as one JSON line (last line of stdout)")
@@ -154,6 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--terrain", default="flat")
     u.add_argument("--gait", choices=GAIT_NAMES, default="adaptive")
     u.add_argument("--seed", type=int, default=0)
+    add_step_args(u)
     u.add_argument("--backend", choices=("sim", "emulated"), default="sim",
                    help="emulated: the sim behind an emulated AX-12A bus, driven through dynamixel-sdk")
     u.add_argument("--rate-hz", type=float, default=50.0, help="emulated: control rate over the emulated bus")

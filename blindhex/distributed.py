@@ -19,6 +19,7 @@ from robot.kinematics import quat_to_matrix
 from schemas import GaitEvent, GaitStatus, SimTruth
 from schemas.topics import GAIT_EVENTS, GAIT_STATUS, SIM_TRUTH
 from services.gait import GaitConfig
+from services.gait.config import step_argv
 from services.sim.terrain import FRICTION
 
 NO_MESSAGE_S = 30.0  # lockstep never pauses this long unless a service is stuck
@@ -28,14 +29,16 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
                     robot_name: str = "phantomx", friction: float = FRICTION,
                     progress: Callable[[float, float], None] | None = None,
                     record: str | Path | None = None,
-                    view: bool = False) -> tuple[Result, Trace]:
+                    view: bool = False, cfg: GaitConfig | None = None) -> tuple[Result, Trace]:
     """The walk through separate processes. `record`: an MCAP of every key; `view`: a live
-    Rerun web viewer (port 9090) while it runs."""
-    cfg = GaitConfig()
+    Rerun web viewer (port 9090) while it runs; `cfg`: its step settings go to the gait
+    service (the rest of the gait service's config is its own default)."""
+    cfg = cfg or GaitConfig()
     scorer = Scorer(distance_m, cfg.stand_time_s)
     logs = tempfile.TemporaryDirectory(prefix="blindhex-")
     services = ServiceSet(robot=robot_name, terrain=terrain, gait=gait, realtime=False, seed=seed,
-                          friction=friction, endpoints=(free_endpoint(),), log_dir=Path(logs.name))
+                          friction=friction, endpoints=(free_endpoint(),), log_dir=Path(logs.name),
+                          gait_args=tuple(step_argv(cfg)))
     router = services.open_router()
     truths: queue.Queue[SimTruth] = queue.Queue()
     status: dict[int, GaitStatus] = {}

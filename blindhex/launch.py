@@ -71,6 +71,7 @@ class ServiceSet:
     log_dir: Path | None = None
     backend: str = "sim"
     bridge_args: tuple[str, ...] = ()
+    gait_args: tuple[str, ...] = ()  # e.g. step_argv(cfg): the gait service's step flags
     children: list[Child] = field(default_factory=list)
     router: Transport | None = None
 
@@ -92,7 +93,7 @@ class ServiceSet:
         if self.friction is not None:
             bridge += ["--friction", str(self.friction)]
         return [Child("leveling", [*py, "leveling", *common], self.log_dir / "leveling.log"),
-                Child("gait", [*py, "gait", "--gait", self.gait, *common], self.log_dir / "gait.log"),
+                Child("gait", [*py, "gait", "--gait", self.gait, *self.gait_args, *common], self.log_dir / "gait.log"),
                 Child("servo_bridge", bridge, self.log_dir / "servo_bridge.log")]
 
     def open_router(self) -> Transport:

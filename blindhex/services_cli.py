@@ -9,6 +9,7 @@ from pathlib import Path
 
 from blindhex.launch import ServiceSet
 from blindhex.monitor import Monitor
+from services.gait.config import step_argv, step_config
 from services.runloop import stop_on_signals
 from services.transport import DEFAULT_ENDPOINT, Transport, options_from_args
 from schemas.topics import ROOT, TOPICS
@@ -37,6 +38,7 @@ def cmd_up(a: argparse.Namespace) -> int:
     services = ServiceSet(robot=a.robot, terrain=a.terrain, gait=a.gait, realtime=realtime,
                           seed=a.seed, backend=a.backend,
                           bridge_args=("--rate-hz", str(a.rate_hz)) if a.backend != "sim" else (),
+                          gait_args=tuple(step_argv(step_config(a))),
                           endpoints=endpoints, scouting=not a.no_scouting, config_file=a.zenoh_config,
                           log_dir=Path(a.log_dir) if a.log_dir else None)
     router = services.open_router()

@@ -71,9 +71,12 @@ def test_up_stops_everything_when_a_child_dies():
 
 
 def test_distributed_matches_in_process():
-    """Same seed, lockstep: the same walk, through three processes and a router."""
-    a, _ = run_walk("stairs:3", "adaptive", 0.25, seed=4)
-    b, _ = run_distributed("stairs:3", "adaptive", 0.25, seed=4)
+    """Same seed, lockstep, the same step settings (not the defaults: the gait service
+    must get them): the same walk, through three processes and a router."""
+    from services.gait import GaitConfig
+    cfg = GaitConfig(step_length_m=0.05, step_height_m=0.045)
+    a, _ = run_walk("stairs:3", "adaptive", 0.25, seed=4, cfg=cfg)
+    b, _ = run_distributed("stairs:3", "adaptive", 0.25, seed=4, cfg=cfg)
     assert a.success == b.success and a.touchdowns == b.touchdowns
     assert abs(a.distance_m - b.distance_m) < 0.01
     assert (a.sim_time_s, a.max_tilt_deg, a.min_support_legs) == (b.sim_time_s, b.max_tilt_deg, b.min_support_legs)
@@ -117,3 +120,22 @@ def test_port_in_use_is_a_clear_error():
         first.wait(5)
     assert r.returncode == 1
     assert "open zenoh session" in r.stderr and ep in r.stderr and "Traceback" not in r.stderr
+
+
+def test_step_flags_reach_the_gait_service_and_a_suite_refuses_them():
+    import argparse
+    import math
+
+    from services.gait import GaitConfig
+    from services.gait.config import add_step_args, step_argv, step_config
+    p = argparse.ArgumentParser()
+    add_step_args(p)
+    cfg = GaitConfig(step_length_m=0.045, step_height_m=0.03, direction_rad=math.radians(30))
+    back = step_config(p.parse_args(step_argv(cfg)))
+    assert (back.step_length_m, back.step_height_m) == (0.045, 0.03)
+    assert math.isclose(back.direction_rad, cfg.direction_rad)
+    with pytest.raises(ValueError, match="step_length_m must be within"):
+        step_config(p.parse_args(["--step-length", "0.5"]))
+    r = subprocess.run([sys.executable, "-m", "blindhex.cli", "experiment", "--suite", "quick", "--step-length", "0.04"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "a suite walks the default steps" in r.stderr

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import argparse
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from robot import ax12a
 
@@ -50,6 +51,30 @@ class GaitConfig:
             raise ValueError(f"GaitConfig.direction_rad must be finite, got {self.direction_rad!r}")
         if not 0 <= self.step_length_m <= 0.15:
             raise ValueError(f"GaitConfig.step_length_m must be within 0..0.15 m, got {self.step_length_m!r}")
+
+
+def add_step_args(p: argparse.ArgumentParser) -> None:
+    """--step-length, --step-height, --direction: one definition for the gait service and
+    for the commands that start it (experiment, up)."""
+    p.add_argument("--step-length", type=float, default=GaitConfig.step_length_m,
+                   help=f"m, forward swing of a foot (default {GaitConfig.step_length_m:g})")
+    p.add_argument("--step-height", type=float, default=GaitConfig.step_height_m,
+                   help=f"m, foot lift above its foothold (default {GaitConfig.step_height_m:g})")
+    p.add_argument("--direction", type=float, default=0.0,
+                   help="walking direction in the body frame, degrees, 0 = forward, 90 = left "
+                        "(an experiment still scores progress along +x)")
+
+
+def step_config(a: argparse.Namespace, base: GaitConfig | None = None) -> GaitConfig:
+    """The GaitConfig those flags give (ValueError names a bad one)."""
+    return replace(base or GaitConfig(), step_length_m=a.step_length, step_height_m=a.step_height,
+                   direction_rad=math.radians(a.direction))
+
+
+def step_argv(cfg: GaitConfig) -> list[str]:
+    """The gait service's flags for cfg's step settings: what a launcher passes on."""
+    return ["--step-length", repr(cfg.step_length_m), "--step-height", repr(cfg.step_height_m),
+            "--direction", repr(math.degrees(cfg.direction_rad))]
 
 
 @dataclass(frozen=True)

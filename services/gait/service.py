@@ -13,7 +13,7 @@ import numpy as np
 from robot import Robot, load_robot
 from schemas import LevelingRequest, LevelingResult, ServoState
 from schemas.topics import GAIT_EVENTS, GAIT_FEET, GAIT_STATUS, LEVELING, SERVO_COMMAND, SERVO_STATE
-from services.gait.config import GaitConfig
+from services.gait.config import GaitConfig, add_step_args, step_config
 from services.gait.planner import GaitBase
 from services.gait import GAIT_NAMES, make_gait
 from services.leveling.plane import Leveling
@@ -119,9 +119,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="blindhex gait", description=__doc__)
     add_common_args(p)
     p.add_argument("--gait", choices=GAIT_NAMES, default="adaptive")
-    p.add_argument("--step-length", type=float, default=GaitConfig.step_length_m, help="m")
-    p.add_argument("--step-height", type=float, default=GaitConfig.step_height_m, help="m")
-    p.add_argument("--direction", type=float, default=0.0, help="degrees in the body frame, 0 = forward")
+    add_step_args(p)
     p.add_argument("--leveling-timeout", type=float, default=1.0, help="s to wait for the leveling service")
     add_zenoh_args(p)
     a = p.parse_args(argv)
@@ -129,8 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     if not (math.isfinite(a.leveling_timeout) and a.leveling_timeout > 0):
         raise ValueError(f"--leveling-timeout must be a positive number of seconds, got {a.leveling_timeout!r}")
     robot = load_robot(a.robot)
-    cfg = GaitConfig(step_length_m=a.step_length, step_height_m=a.step_height,
-                     direction_rad=math.radians(a.direction))
+    cfg = step_config(a)
     stop = stop_on_signals()
     transport = Transport(options_from_args(a), robot.name)
     try:
