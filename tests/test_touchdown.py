@@ -3,6 +3,7 @@ the quantized, noisy AX-12A readout; ground truth is used only to score the dete
 
 from dataclasses import replace
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -97,3 +98,41 @@ def test_config_rejects_nonsense():
         TouchdownConfig(min_goal_speed_rad_s=-1.0)
     with pytest.raises(ValueError, match="descend_speed_m_s"):
         replace(GaitConfig(), descend_speed_m_s=0.0)
+
+
+def walk_in_free_air(robot, stale_read_time: bool, seconds: float = 4.0) -> tuple[int, int]:
+    """The adaptive gait, body held 0.4 m up (no foot can reach the floor), fast descents
+    (0.3 m/s), on a bus that loses status packets: every 10 cycles the moving leg's femur
+    READ is lost twice in a row, so its values stay as they were. With `stale_read_time`
+    its read time stays too, as the AX-12A bridge reports it; without, the loss is hidden.
+    Returns (touchdowns, stale samples the gait skipped)."""
+    from services.gait import make_gait
+    from services.leveling import level
+    from services.servo_bridge.sim_backend import SimServoBus
+    cfg = GaitConfig(descend_speed_m_s=0.3)
+    bus = SimServoBus(SimWorld(robot, parse_terrain("flat"), seed=2, fixed_base_z_m=0.4))
+    gait = make_gait("adaptive", robot, cfg, leveler=level)
+    ids = robot.servo_ids.tolist()
+    prev, watch, touchdowns = None, [], 0
+    for k in range(int(seconds / cfg.control_period_s)):
+        state = bus.read()
+        if prev is not None and watch and k % 10 in (0, 1):
+            j = ids.index(watch[0])  # the moving leg's femur: its READ lost
+            fields = {f: list(getattr(state, f)) for f in ("position_ticks", "speed_raw", "load_raw", "read_ns")}
+            for f in ("position_ticks", "speed_raw", "load_raw") + (("read_ns",) if stale_read_time else ()):
+                fields[f][j] = getattr(prev, f)[j]
+            state = msgspec.structs.replace(state, **fields)
+        out = gait.tick(state)
+        touchdowns += sum(1 for e in out.events if e.kind == "touchdown")
+        watch = out.command.watch_ids
+        bus.write(out.command)
+        bus.world.advance(cfg.control_period_s)
+        prev = state
+    return touchdowns, gait.stale_samples
+
+
+def test_the_gait_skips_femur_readings_a_lost_status_packet_left_stale(robot):
+    touchdowns, skipped = walk_in_free_air(robot, stale_read_time=True)
+    assert touchdowns == 0 and skipped > 0
+    hidden, _ = walk_in_free_air(robot, stale_read_time=False)
+    assert hidden > 0  # the same stale values with a fresh read time look like touchdowns

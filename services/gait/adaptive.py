@@ -38,6 +38,8 @@ class AdaptiveGait(GaitBase):
         super().__init__(robot, cfg)
         self.leveler = leveler
         self.detector = TouchdownDetector(touchdown)
+        self._femur_read_ns: int | None = None  # the read time of the last femur sample fed to it
+        self.stale_samples = 0                   # femur readings skipped as not newer
         self.phase_t0 = 0.0
         self.p_from = self.goal.copy()
         self.p_to = self.goal.copy()
@@ -101,12 +103,22 @@ class AdaptiveGait(GaitBase):
             self.goal[i] = lerp(self.p_from, self.p_to, ease(u))
             if u >= 1.0:
                 self.detector.reset()
+                self._femur_read_ns = None
                 self._begin("depress", t_s)
             return
         if self.phase == "depress":
             assert self.goal_q is not None and self.prev_goal_q is not None
-            signals = femur_signals(fb.q_rad, fb.speed_rad_s, i, self.goal_q, self.prev_goal_q, self.dt_s)
-            if self.detector.update(*signals):
+            # A femur reading no newer than the last one fed (its status packet lost on the
+            # bus) is not a sample: against a goal that moved on it would look like a lag,
+            # and two in a row like a touchdown. The foot goes on down; the next fresh
+            # reading is checked.
+            fresh = self._femur_read_ns is None or fb.read_ns[i, 1] > self._femur_read_ns
+            if fresh:
+                self._femur_read_ns = int(fb.read_ns[i, 1])
+            else:
+                self.stale_samples += 1
+            if fresh and self.detector.update(*femur_signals(fb.q_rad, fb.speed_rad_s, i, self.goal_q,
+                                                             self.prev_goal_q, self.dt_s)):
                 self.touchdowns += 1
                 self.contact[i] = True
                 rise, ratio = self.detector.last

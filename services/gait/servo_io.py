@@ -20,6 +20,7 @@ class Feedback:
     speed_rad_s: np.ndarray  # (6, 3) Present Speed in the joint convention
     load: np.ndarray         # (6, 3) signed drive fraction in the joint convention
     p_body_foot_m: np.ndarray  # (6, 3) feet from the present angles
+    read_ns: np.ndarray      # (6, 3) when each servo's values were read (a lost READ keeps the old time)
 
 
 class ServoMap:
@@ -43,7 +44,7 @@ class ServoMap:
         load = (ax12a.decode_load(np.asarray(state.load_raw)[idx]) * self.dirs).reshape(-1, 3)
         speed = (ax12a.decode_speed(np.asarray(state.speed_raw)[idx]) * self.dirs).reshape(-1, 3)
         return Feedback(stamp_ns=state.stamp_ns, q_rad=q, speed_rad_s=speed, load=load,
-                        p_body_foot_m=fk(self.robot, q))
+                        p_body_foot_m=fk(self.robot, q), read_ns=np.asarray(state.read_ns)[idx].reshape(-1, 3))
 
     def goal_ticks(self, q_rad: np.ndarray) -> np.ndarray:
         return ax12a.angle_to_ticks(np.asarray(q_rad).reshape(-1), self.dirs, self.offs)
