@@ -38,8 +38,12 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
     logs = tempfile.TemporaryDirectory(prefix="blindhex-")
     services = ServiceSet(robot=robot_name, terrain=terrain, gait=gait, realtime=False, seed=seed,
                           friction=friction, endpoints=(free_endpoint(),), log_dir=Path(logs.name),
-                          gait_args=tuple(step_argv(cfg)))
+                          gait_args=tuple(step_argv(cfg)), record=record, view=view,
+                          record_metadata={"terrain": terrain, "gait": gait, "seed": str(seed),
+                                           "friction": str(friction), "mode": "lockstep"})
     router = services.open_router()
+    if services.live is not None:
+        print(f"rerun web viewer: {services.live.url}", file=sys.stderr, flush=True)
     truths: queue.Queue[SimTruth] = queue.Queue()
     status: dict[int, GaitStatus] = {}
     no_ground: list[int] = []
@@ -54,21 +58,12 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
         if e.kind == "no_ground":
             no_ground.append(e.stamp_ns)
 
-    recorder = live = None
-    if record is not None:
-        from services.logger.recorder import Recorder
-        recorder = Recorder(router, record, metadata={"terrain": terrain, "gait": gait, "seed": str(seed),
-                                                      "friction": str(friction), "mode": "lockstep"})
-    if view:
-        from services.logger.live import LiveView
-        live = LiveView(router, terrain)
-        print(f"rerun web viewer: {live.url}", file=sys.stderr, flush=True)
     router.subscribe(SIM_TRUTH, truths.put)
     router.subscribe(GAIT_STATUS, on_status)
     router.subscribe(GAIT_EVENTS, on_event)
     wall0 = time.perf_counter()
-    services.start()
     try:
+        services.start()
         prev_stamp = None
         while True:
             waited = 0.0
@@ -104,14 +99,11 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
             last = status[prev_stamp]
     finally:
         try:
-            services.stop(close_router=False)
-            if recorder is not None:
-                recorder.close()  # WriterFailed (a RuntimeError) says why the recording failed
+            _, _, record_error = services.finish()
         finally:
-            if live is not None:
-                live.close()
-            router.close()
             logs.cleanup()
+    if record_error is not None:  # the file holds what was written
+        raise RuntimeError(record_error)
     res = scorer.result(terrain, gait, seed, friction, time.perf_counter() - wall0, last.touchdowns,
                         last.leg_steps, sum(1 for s in no_ground if s <= prev_stamp))
     return res, scorer.trace

@@ -72,8 +72,13 @@ class ServiceSet:
     backend: str = "sim"
     bridge_args: tuple[str, ...] = ()
     gait_args: tuple[str, ...] = ()  # e.g. step_argv(cfg): the gait service's step flags
+    record: str | Path | None = None  # an MCAP of every key, recorded at the router
+    record_metadata: dict[str, str] = field(default_factory=dict)
+    view: bool = False                # a live Rerun web viewer on the router
     children: list[Child] = field(default_factory=list)
     router: Transport | None = None
+    recorder: object | None = None    # services.logger.recorder.Recorder, with `record`
+    live: object | None = None        # services.logger.live.LiveView, with `view`
 
     def client_args(self) -> list[str]:
         """Children connect to the router's first endpoint; one listening on every
@@ -97,9 +102,21 @@ class ServiceSet:
                 Child("servo_bridge", bridge, self.log_dir / "servo_bridge.log")]
 
     def open_router(self) -> Transport:
+        """The router, and on it the recorder and viewer asked for (a file that cannot be
+        written fails here, before any service starts)."""
         self.router = Transport(ZenohOptions(mode="router", listen=self.endpoints, scouting=self.scouting,
                                              config_file=self.config_file), self.robot)
         self.router.announce("up")
+        try:
+            if self.record is not None:
+                from services.logger.recorder import Recorder
+                self.recorder = Recorder(self.router, self.record, metadata=self.record_metadata)
+            if self.view:
+                from services.logger.live import LiveView
+                self.live = LiveView(self.router, self.terrain)
+        except BaseException:
+            self.finish()
+            raise
         return self.router
 
     def start(self) -> None:
@@ -136,3 +153,24 @@ class ServiceSet:
             self.router.close()
             self.router = None
         return codes
+
+    def finish(self) -> tuple[dict[str, int | None], int | None, str | None]:
+        """End a run in the one safe order: stop the children; finish the recording (all
+        that arrived is written); close the viewer, then the router. Returns (exit codes,
+        messages recorded or None, why the recording failed or None: the file then holds
+        what was written)."""
+        codes = self.stop(close_router=False)
+        recorded = error = None
+        try:
+            if self.recorder is not None:
+                try:
+                    recorded = self.recorder.close()  # type: ignore[attr-defined]
+                except RuntimeError as e:  # WriterFailed says why
+                    error = str(e)
+        finally:
+            if self.live is not None:
+                self.live.close()  # type: ignore[attr-defined]
+            if self.router is not None:
+                self.router.close()
+                self.router = None
+        return codes, recorded, error

@@ -40,27 +40,23 @@ def cmd_up(a: argparse.Namespace) -> int:
                           bridge_args=("--rate-hz", str(a.rate_hz)) if a.backend != "sim" else (),
                           gait_args=tuple(step_argv(step_config(a))),
                           endpoints=endpoints, scouting=not a.no_scouting, config_file=a.zenoh_config,
-                          log_dir=Path(a.log_dir) if a.log_dir else None)
+                          log_dir=Path(a.log_dir) if a.log_dir else None,
+                          record=a.record, view=a.view,
+                          record_metadata={"terrain": a.terrain, "gait": a.gait, "seed": str(a.seed),
+                                           "backend": a.backend, "mode": "realtime" if realtime else "lockstep"})
     router = services.open_router()
     monitor = Monitor(router)
-    recorder = live = None
-    if a.record:
-        from services.logger.recorder import Recorder
-        recorder = Recorder(router, a.record, metadata={"terrain": a.terrain, "gait": a.gait, "seed": str(a.seed),
-                                                        "backend": a.backend,
-                                                        "mode": "realtime" if realtime else "lockstep"})
-    if a.view:
-        from services.logger.live import LiveView
-        live = LiveView(router, a.terrain)
-        print(f"up: rerun web viewer at {live.url}", file=sys.stderr, flush=True)
-    services.start()
-    print(f"up: router on {', '.join(endpoints)}; servo_bridge ({a.backend}, {a.terrain}, "
-          f"{'real time' if realtime else 'lockstep'}), gait ({a.gait}), leveling; logs in {services.log_dir}",
-          file=sys.stderr, flush=True)
+    recorder = services.recorder
+    if services.live is not None:
+        print(f"up: rerun web viewer at {services.live.url}", file=sys.stderr, flush=True)
     tty = sys.stdout.isatty()
     t_end = time.monotonic() + a.duration if a.duration > 0 else float("inf")
     code = 0
     try:
+        services.start()
+        print(f"up: router on {', '.join(endpoints)}; servo_bridge ({a.backend}, {a.terrain}, "
+              f"{'real time' if realtime else 'lockstep'}), gait ({a.gait}), leveling; logs in {services.log_dir}",
+              file=sys.stderr, flush=True)
         while not stop.wait(0.5 if tty else 1.0):
             dead = services.dead()
             if dead is not None:
@@ -82,17 +78,12 @@ def cmd_up(a: argparse.Namespace) -> int:
                 print(f"{chr(10) if tty else ''}up: walked {a.distance:g} m", file=sys.stderr)
                 break
     finally:
-        codes = services.stop(close_router=False)
-        if recorder is not None:
-            try:
-                n = recorder.close()
-                print(f"up: recorded {n} messages into {a.record}", file=sys.stderr)
-            except RuntimeError as e:  # WriterFailed: said why; the file holds what was written
-                print(f"up: {e}", file=sys.stderr)
-                code = 1
-        if live is not None:
-            live.close()
-        router.close()
+        codes, recorded, record_error = services.finish()
+        if record_error is not None:  # the file holds what was written
+            print(f"up: {record_error}", file=sys.stderr)
+            code = 1
+        elif recorded is not None:
+            print(f"up: recorded {recorded} messages into {a.record}", file=sys.stderr)
         if tty:
             print()
         print(f"up: stopped ({', '.join(f'{k} {v}' for k, v in codes.items())})", file=sys.stderr)
