@@ -147,8 +147,9 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--seed", type=int, default=0)
     add_step_args(u)
     u.add_argument("--backend", choices=("sim", "emulated"), default="sim",
-                   help="emulated: the sim behind an emulated AX-12A bus, driven through dynamixel-sdk")
-    u.add_argument("--rate-hz", type=float, default=50.0, help="emulated: control rate over the emulated bus")
+                   help="emulated: the sim behind an emulated AX-12A bus (`dxl emulate --sim`, its own "
+                        "process), driven by a servo bridge through dynamixel-sdk as real hardware")
+    u.add_argument("--rate-hz", type=float, default=100.0, help="emulated: control rate over the emulated bus")
     clock = u.add_mutually_exclusive_group()
     clock.add_argument("--lockstep", dest="realtime", action="store_false", default=False)
     clock.add_argument("--realtime", dest="realtime", action="store_true")

@@ -125,20 +125,40 @@ def cmd_emulate(a: argparse.Namespace) -> int:
     import signal
 
     from services.servo_bridge.ax12_emulator import Ax12Bus
-    ids = parse_ids(a.ids)
-    emu = Ax12Bus(ids, wire_timing=a.wire_timing, baud=a.baud, hot_poll_s=a.hot_poll_us * 1e-6,
-                  keep_packets=False)
+    world = transport = on_step = None
+    if a.sim:  # the servos are the MuJoCo robot's joints; its ground truth goes out on zenoh
+        from robot import load_robot
+        from schemas.topics import SIM_TRUTH
+        from services.servo_bridge.service import sim_world
+        from services.transport import Transport, options_from_args
+        robot = load_robot(a.robot)
+        ids = [int(i) for i in robot.servo_ids]
+        world = sim_world(robot, a)
+        transport = Transport(options_from_args(a), robot.name)
+        transport.announce("sim")
+        on_step = lambda: transport.publish(SIM_TRUTH, world.truth())  # noqa: E731
+    else:
+        ids = parse_ids(a.ids)
+    try:
+        emu = Ax12Bus(ids, wire_timing=a.wire_timing, baud=a.baud, hot_poll_s=a.hot_poll_us * 1e-6,
+                      keep_packets=False, world=world, on_step=on_step)
+    except BaseException:
+        if transport is not None:
+            transport.close()
+        raise
     try:
         if a.port_file:
             with open(a.port_file, "w") as f:
                 f.write(emu.path + "\n")
         print(f"port: {emu.path}", flush=True)
-        print(f"emulating {len(ids)} AX-12A ({a.ids}) on {emu.path}"
+        print(f"emulating {len(ids)} AX-12A ({'the MuJoCo robot on ' + a.terrain if a.sim else a.ids}) on {emu.path}"
               f"{', wire timing at %d baud' % a.baud if a.wire_timing else ''}; Ctrl-C to stop", file=sys.stderr)
         signal.pthread_sigmask(signal.SIG_BLOCK, [signal.SIGINT, signal.SIGTERM])
         signal.sigwait([signal.SIGINT, signal.SIGTERM])
     finally:
         emu.close()
+        if transport is not None:
+            transport.close()
     print(f"served {emu.instructions} instructions, {emu.wire_bytes} bytes on the wire", file=sys.stderr)
     return 0
 
@@ -189,6 +209,15 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--hot-poll-us", type=float, default=2000.0,
                    help="poll the pty this long after each packet instead of sleeping (0: always sleep)")
     e.add_argument("--port-file", help="also write the port's path into this file")
+    e.add_argument("--sim", action="store_true",
+                   help="the servos are the MuJoCo robot's (ids from --robot), in real time; its ground "
+                        "truth is published on zenoh (what `up --backend emulated` runs)")
+    e.add_argument("--robot", default="phantomx", help="with --sim: the robot file")
+    e.add_argument("--terrain", default="flat", help="with --sim: terrain spec")
+    e.add_argument("--seed", type=int, default=0, help="with --sim: readout-noise seed")
+    e.add_argument("--friction", type=float, default=None, help="with --sim: contact friction (default 0.5)")
+    from services.transport import add_zenoh_args
+    add_zenoh_args(e)
     e.set_defaults(func=cmd_emulate)
     a = p.parse_args(argv)
     return a.func(a)

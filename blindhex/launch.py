@@ -22,6 +22,8 @@ from pathlib import Path
 from services.transport import Transport, ZenohOptions
 
 STOP_GRACE_S = 3.0
+EMULATOR_START_S = 30.0
+EMULATOR_PORT = "<the emulator's pty>"  # in the bridge's argv until the emulator has said it
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -40,6 +42,7 @@ class Child:
     name: str
     argv: list[str]
     log_path: Path
+    stop_last: bool = False  # stopped after the others (the emulator: the bridge sits down through it)
     proc: subprocess.Popen | None = None
     _log: object = None
 
@@ -87,19 +90,46 @@ class ServiceSet:
         return ZenohOptions(mode="client", connect=(ep,), scouting=False).as_args()
 
     def plan(self) -> list[Child]:
+        """The children, in start order. Backend "emulated": the emulator (`dxl emulate
+        --sim`: the MuJoCo robot behind an AX-12A bus on a pty, in real time, publishing
+        its ground truth) in its own process, and a servo bridge that drives that pty as
+        it would a real bus (its port is filled in by start(), once the emulator runs)."""
         if self.log_dir is None:
             self.log_dir = Path(tempfile.mkdtemp(prefix="blindhex-"))
         self.log_dir.mkdir(parents=True, exist_ok=True)
         py = [sys.executable, "-m", "blindhex.cli"]
         common = ["--robot", self.robot, *self.client_args()]
-        bridge = [*py, "servo-bridge", "--backend", self.backend, "--terrain", self.terrain, "--seed", str(self.seed),
-                  *(("--realtime" if self.realtime else "--lockstep",) if self.backend == "sim" else ()),
-                  *self.bridge_args, *common]
-        if self.friction is not None:
-            bridge += ["--friction", str(self.friction)]
-        return [Child("leveling", [*py, "leveling", *common], self.log_dir / "leveling.log"),
-                Child("gait", [*py, "gait", "--gait", self.gait, *self.gait_args, *common], self.log_dir / "gait.log"),
-                Child("servo_bridge", bridge, self.log_dir / "servo_bridge.log")]
+        world = ["--terrain", self.terrain, "--seed", str(self.seed),
+                 *(("--friction", str(self.friction)) if self.friction is not None else ())]
+        children = [Child("leveling", [*py, "leveling", *common], self.log_dir / "leveling.log"),
+                    Child("gait", [*py, "gait", "--gait", self.gait, *self.gait_args, *common],
+                          self.log_dir / "gait.log")]
+        if self.backend == "emulated":
+            children.append(Child("emulator", [*py, "dxl", "emulate", "--sim", "--wire-timing", "--hot-poll-us", "0",
+                                               "--port-file", str(self.log_dir / "emulator.port"), *world, *common],
+                                  self.log_dir / "emulator.log", stop_last=True))
+            bridge = [*py, "servo-bridge", "--backend", "dynamixel", "--port", EMULATOR_PORT, "--latency-ms", "2",
+                      *self.bridge_args, *common]
+        else:
+            bridge = [*py, "servo-bridge", "--backend", self.backend, *world,
+                      *(("--realtime" if self.realtime else "--lockstep",) if self.backend == "sim" else ()),
+                      *self.bridge_args, *common]
+        children.append(Child("servo_bridge", bridge, self.log_dir / "servo_bridge.log"))
+        return children
+
+    def _emulator_port(self, emulator: Child) -> str:
+        """The pty the emulator serves, from its --port-file; RuntimeError with its last
+        lines if it dies or takes longer than EMULATOR_START_S."""
+        path = Path(emulator.argv[emulator.argv.index("--port-file") + 1])
+        deadline = time.monotonic() + EMULATOR_START_S
+        while time.monotonic() < deadline:
+            text = path.read_text() if path.exists() else ""
+            if text.endswith("\n"):
+                return text.strip()
+            if emulator.proc is not None and emulator.proc.poll() is not None:
+                raise RuntimeError(f"emulator exited with code {emulator.proc.returncode}:\n{emulator.tail()}")
+            time.sleep(0.05)
+        raise RuntimeError(f"the emulator gave no port within {EMULATOR_START_S:g} s:\n{emulator.tail()}")
 
     def open_router(self) -> Transport:
         """The router, and on it the recorder and viewer asked for (a file that cannot be
@@ -122,7 +152,13 @@ class ServiceSet:
     def start(self) -> None:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.children = self.plan()
+        emulator = None
         for c in self.children:
+            if c.name == "emulator":
+                Path(c.argv[c.argv.index("--port-file") + 1]).unlink(missing_ok=True)  # a last run's
+                emulator = c
+            if EMULATOR_PORT in c.argv and emulator is not None:
+                c.argv[c.argv.index(EMULATOR_PORT)] = self._emulator_port(emulator)
             c.start(env)
 
     def dead(self) -> Child | None:
@@ -134,21 +170,21 @@ class ServiceSet:
     def stop(self, close_router: bool = True) -> dict[str, int | None]:
         """SIGTERM every child, wait up to STOP_GRACE_S, SIGKILL what is left; then close
         the router (unless the caller still drains something through it)."""
-        for c in self.children:
-            if c.proc is not None and c.proc.poll() is None:
-                c.proc.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + STOP_GRACE_S
         codes: dict[str, int | None] = {}
-        for c in self.children:
-            if c.proc is None:
-                continue
-            try:
-                codes[c.name] = c.proc.wait(max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                c.proc.kill()
-                codes[c.name] = c.proc.wait()
-            if c._log is not None:
-                c._log.close()
+        for last in (False, True):  # the emulator after the bridge that sits down through it
+            group = [c for c in self.children if c.stop_last == last and c.proc is not None]
+            for c in group:
+                if c.proc.poll() is None:  # type: ignore[union-attr]
+                    c.proc.send_signal(signal.SIGTERM)  # type: ignore[union-attr]
+            deadline = time.monotonic() + STOP_GRACE_S
+            for c in group:
+                try:
+                    codes[c.name] = c.proc.wait(max(0.0, deadline - time.monotonic()))  # type: ignore[union-attr]
+                except subprocess.TimeoutExpired:
+                    c.proc.kill()  # type: ignore[union-attr]
+                    codes[c.name] = c.proc.wait()  # type: ignore[union-attr]
+                if c._log is not None:
+                    c._log.close()
         if close_router and self.router is not None:
             self.router.close()
             self.router = None

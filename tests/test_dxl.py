@@ -427,10 +427,12 @@ def test_bridge_stops_safely_on_a_fault(emu, fault, message):
 
 
 def test_a_short_walk_through_the_emulated_bus():
-    """`up --backend emulated`: the MuJoCo robot behind the emulated AX-12A bus, driven
-    through the real dynamixel-sdk at 50 Hz. The gait gets register-level state like the
-    MuJoCo backend's (all 18 servos, ticks, load, voltage, each value's read time) and
-    walks: touchdowns are felt and the body moves forward."""
+    """`up --backend emulated`: the MuJoCo robot behind the emulated AX-12A bus in its own
+    process (`dxl emulate --sim`, which also publishes the ground truth), driven by a
+    servo bridge through the real dynamixel-sdk at 100 Hz as it would drive hardware. The
+    gait gets register-level state like the MuJoCo backend's (all 18 servos, ticks, load,
+    voltage, each value's read time) and walks: touchdowns are felt and the body moves
+    forward. The bridge sits the robot down through the emulator before it stops."""
     from schemas import GaitEvent, SimTruth
     from schemas.topics import GAIT_EVENTS, SIM_TRUTH
     ep = free_endpoint()
@@ -454,6 +456,9 @@ def test_a_short_walk_through_the_emulated_bus():
     err = proc.stderr.read()
     assert code == 0, err
     assert "walked 0.04 m" in err and "servo_bridge (emulated, flat, real time)" in err
+    assert "servo_bridge 0, emulator 0)" in err  # the bridge stopped cleanly, then the emulator
+    hz = (len(states) - 1) / ((states[-1].stamp_ns - states[0].stamp_ns) * 1e-9)
+    assert hz > 80, f"{hz:.0f} Hz"  # 100 Hz asked for
     s = states[-1]
     assert sorted(s.ids) == IDS and all(0 <= p <= 1023 for p in s.position_ticks)
     assert set(s.voltage_dv) == {120} and any(ld > 0 for ld in s.load_raw) and max(s.read_ns) <= s.stamp_ns

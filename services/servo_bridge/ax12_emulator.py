@@ -19,6 +19,7 @@ import threading
 import time
 import tty
 from dataclasses import dataclass, field
+from typing import Callable
 
 from robot import ax12a
 
@@ -123,10 +124,12 @@ class Ax12Bus:
 
     def __init__(self, ids: list[int], wire_timing: bool = False, baud: int = 1_000_000,
                  world: object | None = None, period_s: float = 0.01, hot_poll_s: float = 0.0,
-                 keep_packets: bool = True) -> None:
+                 keep_packets: bool = True, on_step: Callable[[], None] | None = None) -> None:
         """`world`: a services.sim.world.SimWorld whose joints are these servos (ids in
         robot order): the emulator then runs its physics in real time, `period_s` a step,
-        goal registers in, register readings out (instead of the simple servo model).
+        goal registers in, register readings out (instead of the simple servo model);
+        `on_step` is called after each step (with the world consistent: to publish its
+        ground truth).
         `keep_packets`: keep every instruction packet in `packets` (for tests; a
         long-running emulator passes False, the list would grow without end).
 
@@ -141,6 +144,7 @@ class Ax12Bus:
         self.servos = {i: EmulatedServo(i) for i in ids}
         self.world = world
         self.period_s = period_s
+        self.on_step = on_step
         self.wire_timing = wire_timing
         self.byte_s = 10.0 / baud
         self.hot_poll_s = hot_poll_s
@@ -231,6 +235,8 @@ class Ax12Bus:
                 s.set_word(38, v)
                 s.set_word(40, ld)
             self._next_step += self.period_s
+            if self.on_step is not None:
+                self.on_step()
 
     def _run(self) -> None:
         buf = b""
