@@ -9,6 +9,7 @@ from pathlib import Path
 
 from services.gait import GAIT_NAMES
 from services.gait.config import GaitConfig, add_step_args, step_config
+from services.runloop import add_view_port_args
 
 
 def _progress_printer(label: str):
@@ -56,7 +57,8 @@ def cmd_experiment(a: argparse.Namespace) -> int:
     if a.distributed:
         from blindhex.distributed import run_distributed
         res, _ = run_distributed(a.terrain, a.gait, a.distance, a.seed, robot_name=a.robot, cfg=cfg,
-                                 friction=friction, progress=progress, record=a.record, view=a.view)
+                                 friction=friction, progress=progress, record=a.record, view=a.view,
+                                 view_ports=(a.web_port, a.grpc_port))
     else:
         res, _ = run_walk(a.terrain, a.gait, a.distance, a.seed, robot_name=a.robot, cfg=cfg,
                           friction=friction, progress=progress)
@@ -120,7 +122,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--distributed", action="store_true",
                    help="run the walk through separate service processes over zenoh (lockstep)")
     e.add_argument("--record", metavar="FILE.mcap", help="with --distributed: record every key into an MCAP file")
-    e.add_argument("--view", action="store_true", help="with --distributed: a live Rerun web viewer (port 9090)")
+    e.add_argument("--view", action="store_true", help="with --distributed: a live Rerun web viewer")
+    add_view_port_args(e, "--view")
     e.add_argument("--suite", help="run a scenario table instead: paper | quick | friction")
     e.add_argument("--out", default="docs/results", help="suite output folder")
     e.add_argument("--jobs", type=int, default=None, help="suite worker processes (default: cores)")
@@ -156,7 +159,8 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--duration", type=float, default=0.0, help="wall seconds, then stop (0: until Ctrl-C)")
     u.add_argument("--distance", type=float, default=0.0, help="stop once the body has walked this far (m, sim only)")
     u.add_argument("--record", metavar="FILE.mcap", help="record every key into an MCAP file")
-    u.add_argument("--view", action="store_true", help="serve a live Rerun web viewer (port 9090)")
+    u.add_argument("--view", action="store_true", help="serve a live Rerun web viewer")
+    add_view_port_args(u, "--view")
     u.add_argument("--log-dir", help="children's logs (default: a new temp folder)")
     add_zenoh_args(u, router=True)
     u.set_defaults(func=lambda a: __import__("blindhex.services_cli", fromlist=["cmd_up"]).cmd_up(a))

@@ -29,16 +29,17 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
                     robot_name: str = "phantomx", friction: float = FRICTION,
                     progress: Callable[[float, float], None] | None = None,
                     record: str | Path | None = None,
-                    view: bool = False, cfg: GaitConfig | None = None) -> tuple[Result, Trace]:
+                    view: bool = False, cfg: GaitConfig | None = None,
+                    view_ports: tuple[int, int] = (9090, 9876)) -> tuple[Result, Trace]:
     """The walk through separate processes. `record`: an MCAP of every key; `view`: a live
-    Rerun web viewer (port 9090) while it runs; `cfg`: its step settings go to the gait
-    service (the rest of the gait service's config is its own default)."""
+    Rerun web viewer while it runs (web page and data server on `view_ports`); `cfg`: its
+    step settings go to the gait service (the rest of its config is its own default)."""
     cfg = cfg or GaitConfig()
     scorer = Scorer(distance_m, cfg.stand_time_s)
     logs = tempfile.TemporaryDirectory(prefix="blindhex-")
     services = ServiceSet(robot=robot_name, terrain=terrain, gait=gait, realtime=False, seed=seed,
                           friction=friction, endpoints=(free_endpoint(),), log_dir=Path(logs.name),
-                          gait_args=tuple(step_argv(cfg)), record=record, view=view,
+                          gait_args=tuple(step_argv(cfg)), record=record, view=view, view_ports=view_ports,
                           record_metadata={"terrain": terrain, "gait": gait, "seed": str(seed),
                                            "friction": str(friction), "mode": "lockstep"})
     router = services.open_router()

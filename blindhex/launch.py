@@ -78,6 +78,7 @@ class ServiceSet:
     record: str | Path | None = None  # an MCAP of every key, recorded at the router
     record_metadata: dict[str, str] = field(default_factory=dict)
     view: bool = False                # a live Rerun web viewer on the router
+    view_ports: tuple[int, int] = (9090, 9876)  # its web page and data server
     children: list[Child] = field(default_factory=list)
     router: Transport | None = None
     recorder: object | None = None    # services.logger.recorder.Recorder, with `record`
@@ -143,7 +144,8 @@ class ServiceSet:
                 self.recorder = Recorder(self.router, self.record, metadata=self.record_metadata)
             if self.view:
                 from services.logger.live import LiveView
-                self.live = LiveView(self.router, self.terrain)
+                self.live = LiveView(self.router, self.terrain, web_port=self.view_ports[0],
+                                     grpc_port=self.view_ports[1])
         except BaseException:
             self.finish()
             raise

@@ -56,3 +56,11 @@ def setup_logging(service: str, verbose: bool = False) -> logging.Logger:
 def add_common_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", default="phantomx", help="robot name: robot/<name>.toml and the key prefix")
     p.add_argument("-v", "--verbose", action="store_true")
+
+
+def add_view_port_args(p: argparse.ArgumentParser, with_flag: str) -> None:
+    """--web-port and --grpc-port: where the Rerun web viewer is served (`logger view
+    --web`, and `up` / `experiment --distributed` with --view)."""
+    p.add_argument("--web-port", type=int, default=9090, help=f"with {with_flag}: the web viewer's port (default 9090)")
+    p.add_argument("--grpc-port", type=int, default=9876,
+                   help=f"with {with_flag}: its data server's port (default 9876)")

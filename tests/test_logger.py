@@ -376,3 +376,23 @@ def test_live_view_from_zenoh_saves_a_valid_rrd(tmp_path):
     assert r.returncode == 0, r.stderr
     entities = rrd_stats(rrd)
     assert {"/world/robot/legs", "/world/robot", "/plots/pitch/truth", "/world/floor"} <= set(entities)
+
+
+@pytest.mark.parametrize("busy", ["grpc", "web"])
+def test_a_viewer_port_in_use_is_named_before_anything_starts(busy):
+    """Rerun only logs a data-server port it cannot take (the viewer would then show
+    whoever holds it): both ports are checked first, and `up --view` says which flag to
+    change and starts no service."""
+    import socket
+    with socket.socket() as holder:
+        holder.bind(("0.0.0.0", 0))
+        holder.listen()
+        taken = holder.getsockname()[1]
+        web, grpc = (free_port(), taken) if busy == "grpc" else (taken, free_port())
+        r = subprocess.run([sys.executable, "-m", "blindhex.cli", "up", "--view", "--web-port", str(web),
+                            "--grpc-port", str(grpc), "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}",
+                            "--no-scouting", "--duration", "5"],
+                           capture_output=True, text=True, timeout=60, env=dict(os.environ, RERUN_ANALYTICS="false"))
+    assert r.returncode == 1, r.stderr
+    assert f"port {taken} is in use" in r.stderr and f"--{busy}-port" in r.stderr
+    assert "up: router on" not in r.stderr  # no service was started

@@ -8,6 +8,7 @@ plane, leveled, world/footholds; plots/...; events.
 from __future__ import annotations
 
 import math
+import socket
 from pathlib import Path
 
 import numpy as np
@@ -299,8 +300,25 @@ def recording(application: str = "blindhex", save: str | Path | None = None) -> 
     return rec
 
 
+def _listening(port: int) -> bool:
+    """Whether something already listens on this TCP port (a port in TIME_WAIT is free)."""
+    with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(("0.0.0.0", port))
+        except OSError:
+            return True
+    return False
+
+
 def serve_web(rec: rr.RecordingStream, web_port: int = 9090, grpc_port: int = 9876) -> str:
-    """A gRPC server holding the recording, and the web viewer connected to it."""
+    """A gRPC server holding the recording, and the web viewer connected to it. A port in
+    use is a ConnectionError naming the flag to change: Rerun only logs a gRPC port it
+    cannot take, and the viewer would then show whatever recording holds that port."""
+    for what, port, flag in (("data server", grpc_port, "--grpc-port"), ("web viewer", web_port, "--web-port")):
+        if _listening(port):
+            raise ConnectionError(f"the Rerun {what}'s port {port} is in use (another viewer, or another "
+                                  f"run with --view?): choose another with {flag}")
     url = rec.serve_grpc(grpc_port=grpc_port)
     rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=url)
     return f"http://localhost:{web_port}/?url={url}"

@@ -12,7 +12,7 @@ from robot import load_robot
 from services.logger.mcap_io import metadata, read, repair
 from services.logger.recorder import Recorder, WriterFailed
 from services.logger.replay import replay
-from services.runloop import add_common_args, setup_logging, stop_on_signals
+from services.runloop import add_common_args, add_view_port_args, setup_logging, stop_on_signals
 from services.transport import Transport, add_zenoh_args, key_matches, options_from_args
 
 log = logging.getLogger("blindhex.logger")
@@ -137,8 +137,7 @@ def main(argv: list[str] | None = None) -> int:
     v.add_argument("file", nargs="?")
     v.add_argument("--save", metavar="FILE.rrd", help="also write an .rrd file")
     v.add_argument("--web", action="store_true", help="serve the Rerun web viewer (port --web-port)")
-    v.add_argument("--web-port", type=int, default=9090)
-    v.add_argument("--grpc-port", type=int, default=9876, help="with --web: the data server's port")
+    add_view_port_args(v, "--web")
     v.add_argument("--connect", metavar="URL", help="send to a running Rerun viewer (rerun+http://host:9876/proxy)")
     v.add_argument("--terrain", help="terrain spec to draw (offline: taken from the recording)")
     v.add_argument("--keys", help="zenoh key expression: only these keys")
