@@ -14,6 +14,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -47,9 +48,11 @@ class Child:
     _log: object = None
 
     def start(self, env: dict[str, str]) -> None:
+        """In a process group of its own: a Ctrl-C at the terminal reaches the supervisor
+        only, which stops the children in order (the emulator after the bridge)."""
         self._log = self.log_path.open("ab")
         self.proc = subprocess.Popen(self.argv, stdout=self._log, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL, env=env)
+                                     stdin=subprocess.DEVNULL, env=env, process_group=0)
 
     def tail(self, n: int = 15) -> str:
         try:
@@ -118,12 +121,14 @@ class ServiceSet:
         children.append(Child("servo_bridge", bridge, self.log_dir / "servo_bridge.log"))
         return children
 
-    def _emulator_port(self, emulator: Child) -> str:
+    def _emulator_port(self, emulator: Child, stop: threading.Event | None) -> str:
         """The pty the emulator serves, from its --port-file; RuntimeError with its last
-        lines if it dies or takes longer than EMULATOR_START_S."""
+        lines if it dies or takes longer than EMULATOR_START_S, or if `stop` is set."""
         path = Path(emulator.argv[emulator.argv.index("--port-file") + 1])
         deadline = time.monotonic() + EMULATOR_START_S
         while time.monotonic() < deadline:
+            if stop is not None and stop.is_set():
+                raise RuntimeError("stopped while the emulator was starting")
             text = path.read_text() if path.exists() else ""
             if text.endswith("\n"):
                 return text.strip()
@@ -137,8 +142,8 @@ class ServiceSet:
         written fails here, before any service starts)."""
         self.router = Transport(ZenohOptions(mode="router", listen=self.endpoints, scouting=self.scouting,
                                              config_file=self.config_file), self.robot)
-        self.router.announce("up")
         try:
+            self.router.announce("up")
             if self.record is not None:
                 from services.logger.recorder import Recorder
                 self.recorder = Recorder(self.router, self.record, metadata=self.record_metadata)
@@ -151,7 +156,8 @@ class ServiceSet:
             raise
         return self.router
 
-    def start(self) -> None:
+    def start(self, stop: threading.Event | None = None) -> None:
+        """Start the children in order; `stop` (Ctrl-C, SIGTERM) ends a wait for the emulator."""
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.children = self.plan()
         emulator = None
@@ -160,7 +166,7 @@ class ServiceSet:
                 Path(c.argv[c.argv.index("--port-file") + 1]).unlink(missing_ok=True)  # a last run's
                 emulator = c
             if EMULATOR_PORT in c.argv and emulator is not None:
-                c.argv[c.argv.index(EMULATOR_PORT)] = self._emulator_port(emulator)
+                c.argv[c.argv.index(EMULATOR_PORT)] = self._emulator_port(emulator, stop)
             c.start(env)
 
     def dead(self) -> Child | None:
@@ -197,7 +203,13 @@ class ServiceSet:
         that arrived is written); close the viewer, then the router. Returns (exit codes,
         messages recorded or None, why the recording failed or None: the file then holds
         what was written)."""
-        codes = self.stop(close_router=False)
+        try:
+            codes = self.stop(close_router=False)
+        finally:  # even if stopping failed: the recording finished, the router closed
+            recorded, error = self._finish_router_side()
+        return codes, recorded, error
+
+    def _finish_router_side(self) -> tuple[int | None, str | None]:
         recorded = error = None
         try:
             if self.recorder is not None:
@@ -211,4 +223,4 @@ class ServiceSet:
             if self.router is not None:
                 self.router.close()
                 self.router = None
-        return codes, recorded, error
+        return recorded, error

@@ -45,15 +45,15 @@ def cmd_up(a: argparse.Namespace) -> int:
                           record_metadata={"terrain": a.terrain, "gait": a.gait, "seed": str(a.seed),
                                            "backend": a.backend, "mode": "realtime" if realtime else "lockstep"})
     router = services.open_router()
-    monitor = Monitor(router)
     recorder = services.recorder
-    if services.live is not None:
-        print(f"up: rerun web viewer at {services.live.url}", file=sys.stderr, flush=True)
     tty = sys.stdout.isatty()
     t_end = time.monotonic() + a.duration if a.duration > 0 else float("inf")
     code = 0
     try:
-        services.start()
+        monitor = Monitor(router)
+        if services.live is not None:
+            print(f"up: rerun web viewer at {services.live.url}", file=sys.stderr, flush=True)
+        services.start(stop)
         print(f"up: router on {', '.join(endpoints)}; servo_bridge ({a.backend}, {a.terrain}, "
               f"{'real time' if realtime else 'lockstep'}), gait ({a.gait}), leveling; logs in {services.log_dir}",
               file=sys.stderr, flush=True)
@@ -79,6 +79,12 @@ def cmd_up(a: argparse.Namespace) -> int:
                 break
     finally:
         codes, recorded, record_error = services.finish()
+        unclean = {k: v for k, v in codes.items() if v != 0}
+        if unclean and code == 0:  # a bridge killed while stopping may not have sat down
+            print(f"up: not every service stopped cleanly: "
+                  f"{', '.join(f'{k} exited {v}' for k, v in unclean.items())} (their logs: {services.log_dir})",
+                  file=sys.stderr)
+            code = 1
         if record_error is not None:  # the file holds what was written
             print(f"up: {record_error}", file=sys.stderr)
             code = 1

@@ -10,13 +10,14 @@ import threading
 
 
 def stop_on_signals() -> threading.Event:
-    """An event set by SIGINT or SIGTERM: the run loop checks it and reaches its finally."""
+    """An event set by SIGINT, SIGTERM or SIGHUP (the terminal or ssh session closed): the
+    run loop checks it and reaches its finally (the servo bridge sits the robot down)."""
     ev = threading.Event()
 
     def handler(signum, frame):  # noqa: ARG001
         ev.set()
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, handler)
     return ev
 
 
