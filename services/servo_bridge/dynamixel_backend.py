@@ -167,14 +167,15 @@ class DynamixelServoBus:
         picks, self._next = read_schedule(len(self.ids), self.reads_per_cycle, self._watch, self._next)
         # The health READ: of this cycle's servos, the one checked longest ago.
         health = min(picks, key=self._health_cycle.__getitem__)
-        self._health_cycle[health] = self.cycles
         for k in picks:
             try:
                 self._read_one(k, health=k == health)
             except LostStatus as e:
-                self._missed(k, e)
+                self._missed(k, e)  # a lost health READ: that servo stays first in line for one
             else:
                 self._misses[k] = 0
+                if k == health:
+                    self._health_cycle[k] = self.cycles
         self.cycles += 1
         r = self._regs
         return ServoState(robot=self.robot.name, stamp_ns=self.now_ns(), ids=self.ids,

@@ -61,8 +61,10 @@ class Port(dxl.PortHandler):
                 return b""
             data = os.read(fd, length)
         except OSError as e:  # the adapter unplugged, the pty closed
+            self.is_using = False  # the SDK's own flag: else every later call says "Port is in use"
             raise ConnectionError(f"read {self.port_name}: {e.strerror or e}") from None
         if not data:  # readable, yet nothing: what a vanished device looks like
+            self.is_using = False
             raise ConnectionError(f"read {self.port_name}: the device reports data but returns none "
                                   "(disconnected?)")
         return data
@@ -73,6 +75,7 @@ class Port(dxl.PortHandler):
         try:
             self.ser.reset_input_buffer()
         except (termios.error, OSError) as e:
+            self.is_using = False
             raise ConnectionError(f"clear {self.port_name}: {e.args[-1] if e.args else e} (disconnected?)") from None
 
     def writePort(self, packet):  # noqa: N802 (the SDK's name)
@@ -89,6 +92,7 @@ class Port(dxl.PortHandler):
                     break
                 select.select([], [fd], [], 0.01)
             except OSError as e:
+                self.is_using = False
                 raise ConnectionError(f"write {self.port_name}: {e.strerror or e}") from None
         return done
 

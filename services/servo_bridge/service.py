@@ -8,7 +8,7 @@ command answering the last state has arrived (deterministic, faster than real ti
 Paced loops (--realtime, and the AX-12A backends) run with automatic GC off; --sched
 fifo also asks for SCHED_FIFO. It is the default for the sim only: an AX-12A bus's bytes
 pass through the kernel's tty workers, which a SCHED_FIFO loop holds off its own CPU, and
-measured against the emulator that made the bus cycle ~1.6x slower (docs/bench.md).
+measured against the emulator that made the bus cycle 1.5-1.7x slower (docs/bench.md).
 """
 
 from __future__ import annotations
@@ -195,10 +195,12 @@ def main(argv: list[str] | None = None) -> int:
                       svc.cycles, svc.applied, sum(b.count for b in transport.rejected.values()), svc.missed_cycles,
                       hw.missed_reads)
         finally:
-            hw.close()  # sit down, torque off: on Ctrl-C, SIGTERM and errors too
-            transport.close()
-            if emulator is not None:
-                emulator.close()
+            try:
+                hw.close()  # sit down, torque off: on Ctrl-C, SIGTERM and errors too
+            finally:  # even if the sit-down failed (the port gone): or zenoh's threads keep us
+                transport.close()
+                if emulator is not None:
+                    emulator.close()
         return 0
     world = sim_world(robot, a)
     transport = Transport(options_from_args(a), robot.name)
