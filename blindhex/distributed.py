@@ -19,7 +19,7 @@ from robot.kinematics import quat_to_matrix
 from schemas import GaitEvent, GaitStatus, SimTruth
 from schemas.topics import GAIT_EVENTS, GAIT_STATUS, SIM_TRUTH
 from services.gait import GaitConfig
-from services.gait.config import step_argv
+from services.gait.config import step_argv, step_config_only
 from services.sim.terrain import FRICTION
 
 NO_MESSAGE_S = 30.0  # lockstep never pauses this long unless a service is stuck
@@ -35,6 +35,9 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
     Rerun web viewer while it runs (web page and data server on `view_ports`); `cfg`: its
     step settings go to the gait service (the rest of its config is its own default)."""
     cfg = cfg or GaitConfig()
+    if step_config_only(cfg) != cfg:
+        raise ValueError("the distributed walk passes the gait service its step settings only "
+                         "(step_length_m, step_height_m, direction_rad); the rest of this GaitConfig differs")
     scorer = Scorer(distance_m, cfg.stand_time_s)
     logs = tempfile.TemporaryDirectory(prefix="blindhex-")
     services = ServiceSet(robot=robot_name, terrain=terrain, gait=gait, realtime=False, seed=seed,

@@ -153,12 +153,17 @@ def cmd_emulate(a: argparse.Namespace) -> int:
         print(f"port: {emu.path}", flush=True)
         print(f"emulating {len(ids)} AX-12A ({'the MuJoCo robot on ' + a.terrain if a.sim else a.ids}) on {emu.path}"
               f"{', wire timing at %d baud' % a.baud if a.wire_timing else ''}; Ctrl-C to stop", file=sys.stderr)
-        signal.pthread_sigmask(signal.SIG_BLOCK, [signal.SIGINT, signal.SIGTERM])
-        signal.sigwait([signal.SIGINT, signal.SIGTERM])
+        stops = [signal.SIGINT, signal.SIGTERM, signal.SIGHUP]
+        signal.pthread_sigmask(signal.SIG_BLOCK, stops)
+        while emu.error is None and signal.sigtimedwait(stops, 0.5) is None:
+            pass
     finally:
         emu.close()
         if transport is not None:
             transport.close()
+    if emu.error is not None:  # the servos went quiet: say why, do not look like a loose cable
+        print(f"blindhex dxl emulate: the bus stopped: {emu.error!r}", file=sys.stderr)
+        return 1
     print(f"served {emu.instructions} instructions, {emu.wire_bytes} bytes on the wire", file=sys.stderr)
     return 0
 

@@ -278,6 +278,9 @@ def test_a_vanished_port_is_a_clear_connection_error():
         emu.close()  # the adapter unplugged: the pty's other side is gone
         with pytest.raises(ConnectionError, match="read .*id 1|disconnected|Input/output"):
             b.read(1, "ID")
+        with pytest.raises(ConnectionError) as again:  # e.g. the sit-down after it: the cause, again
+            b.read(1, "ID")
+        assert "in use" not in str(again.value), again.value
     finally:
         b.close()
 
@@ -564,3 +567,46 @@ def test_bad_bus_settings_are_named(emu):
     r = subprocess.run([sys.executable, "-m", "blindhex.cli", "servo-bridge", "--backend", "dynamixel", "--port",
                         emu.path, "--spin-us", "-1"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "--spin-us must be within 0..5000" in r.stderr
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")  # the thread's traceback
+def test_an_emulator_whose_bus_thread_fails_says_so():
+    """A failure in the emulator's own thread (here its ground-truth hook) is kept in
+    `error`, which `dxl emulate` checks: it exits 1 saying why, instead of leaving the
+    bridge to report a silent bus as loose cables."""
+    from services.sim.terrain import parse_terrain
+    from services.sim.world import SimWorld
+
+    def boom() -> None:
+        raise RuntimeError("truth publisher gone")
+    emu = Ax12Bus(IDS, world=SimWorld(ROBOT, parse_terrain("flat")), on_step=boom)
+    try:
+        wait_for(lambda: emu.error is not None, 5, "the bus thread's error")
+        assert "truth publisher gone" in str(emu.error)
+    finally:
+        emu.close()
+
+
+def test_ctrl_c_at_the_terminal_sits_the_emulated_robot_down_before_the_emulator_stops():
+    """A Ctrl-C at a terminal signals the whole foreground process group. The children are
+    in groups of their own, so only `up` gets it and stops them in order: the bridge
+    sits down through the emulator, then the emulator stops; everything exits 0."""
+    ep = free_endpoint()
+    proc = subprocess.Popen([sys.executable, "-m", "blindhex.cli", "up", "--backend", "emulated", "--terrain", "flat",
+                             "--zenoh-listen", ep, "--no-scouting", "--duration", "60"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    t = peer(ep)
+    states: list[ServoState] = []
+    t.subscribe(SERVO_STATE, states.append)
+    try:
+        wait_for(lambda: len(states) >= 20, 60, "the bridge's states")
+        os.killpg(proc.pid, signal.SIGINT)  # what the terminal does on Ctrl-C
+        code = proc.wait(30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        t.close()
+    err = proc.stderr.read()
+    assert code == 0, err
+    assert "servo_bridge 0, emulator 0)" in err, err

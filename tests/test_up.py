@@ -136,6 +136,8 @@ def test_step_flags_reach_the_gait_service_and_a_suite_refuses_them():
     assert math.isclose(back.direction_rad, cfg.direction_rad)
     with pytest.raises(ValueError, match="step_length_m must be within"):
         step_config(p.parse_args(["--step-length", "0.5"]))
+    with pytest.raises(ValueError, match="step settings only"):  # before any process starts
+        run_distributed("flat", "adaptive", 0.1, cfg=GaitConfig(descend_speed_m_s=0.2))
     r = subprocess.run([sys.executable, "-m", "blindhex.cli", "experiment", "--suite", "quick", "--step-length", "0.04"],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "a suite walks the default steps" in r.stderr

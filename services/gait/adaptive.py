@@ -38,7 +38,7 @@ class AdaptiveGait(GaitBase):
         super().__init__(robot, cfg)
         self.leveler = leveler
         self.detector = TouchdownDetector(touchdown)
-        self._femur_read_ns: int | None = None  # the read time of the last femur sample fed to it
+        self._femur_read_ns = -1                # the read time of the last femur sample fed to it
         self.stale_samples = 0                   # femur readings skipped as not newer
         self.phase_t0 = 0.0
         self.p_from = self.goal.copy()
@@ -103,7 +103,7 @@ class AdaptiveGait(GaitBase):
             self.goal[i] = lerp(self.p_from, self.p_to, ease(u))
             if u >= 1.0:
                 self.detector.reset()
-                self._femur_read_ns = None
+                self._femur_read_ns = int(fb.read_ns[i, 1])  # the first sample must be newer too
                 self._begin("depress", t_s)
             return
         if self.phase == "depress":
@@ -112,7 +112,7 @@ class AdaptiveGait(GaitBase):
             # bus) is not a sample: against a goal that moved on it would look like a lag,
             # and two in a row like a touchdown. The foot goes on down; the next fresh
             # reading is checked.
-            fresh = self._femur_read_ns is None or fb.read_ns[i, 1] > self._femur_read_ns
+            fresh = fb.read_ns[i, 1] > self._femur_read_ns
             if fresh:
                 self._femur_read_ns = int(fb.read_ns[i, 1])
             else:

@@ -71,6 +71,12 @@ def step_config(a: argparse.Namespace, base: GaitConfig | None = None) -> GaitCo
                    direction_rad=math.radians(a.direction))
 
 
+def step_config_only(cfg: GaitConfig) -> GaitConfig:
+    """The default GaitConfig with cfg's step settings: what step_argv can carry."""
+    return replace(GaitConfig(), step_length_m=cfg.step_length_m, step_height_m=cfg.step_height_m,
+                   direction_rad=cfg.direction_rad)
+
+
 def step_argv(cfg: GaitConfig) -> list[str]:
     """The gait service's flags for cfg's step settings: what a launcher passes on."""
     return ["--step-length", repr(cfg.step_length_m), "--step-height", repr(cfg.step_height_m),

@@ -164,6 +164,7 @@ class Ax12Bus:
         self._slave = slave
         self.path = os.ttyname(slave)
         self._stop = threading.Event()
+        self.error: BaseException | None = None  # what ended the bus thread, if anything did
         self._lock = threading.Lock()
         self._thread = threading.Thread(target=self._run, name="ax12-bus", daemon=True)
         self._thread.start()
@@ -239,6 +240,13 @@ class Ax12Bus:
                 self.on_step()
 
     def _run(self) -> None:
+        try:
+            self._serve()
+        except BaseException as e:  # the thread's traceback is printed; the owner sees `error`
+            self.error = e
+            raise
+
+    def _serve(self) -> None:
         buf = b""
         last = time.monotonic()
         self._next_step = last
