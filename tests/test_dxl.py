@@ -209,6 +209,22 @@ def test_a_lost_status_packet_keeps_the_last_reading_and_a_servo_gone_quiet_stop
     wait_for(lambda: all(emu.servos[i].table[24] == 0 for i in IDS), 5, "torque off after the stop")
 
 
+def test_a_lost_health_read_is_done_again_next_cycle(emu):
+    from services.servo_bridge.dynamixel_backend import DynamixelServoBus
+    hw = DynamixelServoBus(ROBOT, emu.path, latency_ms=1, reads_per_cycle=18)
+    first = int(ROBOT.servo_ids[0])  # all equally unchecked: the first in the schedule gets it
+    try:
+        hw.start()
+        emu.lose_status(first, 1)
+        hw.read()  # its health READ (24..43) lost
+        n0 = len(emu.packets)
+        hw.read()
+        health = [p[2] for p in emu.packets[n0:] if p[4] == 0x02 and p[5] == 24]
+        assert health == [first]  # checked again, not counted as done
+    finally:
+        hw.close()
+
+
 def test_return_delay_is_honoured_with_wire_timing():
     """At the factory Return Delay Time (250: 500 us) 20 READs of Present_Position take at
     least 20 x (500 us + 16 bytes x 10 us); at 0, the delay is gone."""
