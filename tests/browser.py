@@ -6,7 +6,9 @@ from __future__ import annotations
 import asyncio
 import base64
 import json
+import os
 import shutil
+import signal
 import subprocess
 import tempfile
 import time
@@ -45,14 +47,35 @@ async def _shoot(ws_url: str, url: str, wait_s: float) -> bytes:
         return base64.b64decode(shot["data"])
 
 
+def _stop_group(proc: subprocess.Popen) -> None:
+    """SIGTERM to the browser's process group; once the browser is gone (or after 10 s),
+    SIGKILL to whatever of the group is left."""
+    try:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(10)
+    except ProcessLookupError:
+        return
+    except subprocess.TimeoutExpired:
+        pass
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    proc.wait()
+
+
 def screenshot(url: str, wait_s: float = 20.0) -> bytes:
     exe = chromium()
     if exe is None:
         raise RuntimeError("chromium is not installed (apt-get install chromium)")
     port = free_port()
-    with tempfile.TemporaryDirectory() as profile:
+    # Chromium's helper processes (renderer, GPU, crashpad) can still be writing into the
+    # profile as the browser exits: stop its whole process group, and do not fail on a
+    # file they left behind while the folder is removed.
+    with tempfile.TemporaryDirectory(ignore_cleanup_errors=True) as profile:
         proc = subprocess.Popen([exe, *FLAGS, f"--remote-debugging-port={port}", f"--user-data-dir={profile}",
-                                 "about:blank"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                                 "about:blank"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                start_new_session=True)
         try:
             for _ in range(100):
                 try:
@@ -65,5 +88,4 @@ def screenshot(url: str, wait_s: float = 20.0) -> bytes:
                 raise RuntimeError("chromium's DevTools endpoint did not come up")
             return asyncio.run(_shoot(ws, url, wait_s))
         finally:
-            proc.terminate()
-            proc.wait(10)
+            _stop_group(proc)
