@@ -304,6 +304,7 @@ def test_a_vanished_port_is_a_clear_connection_error():
 # ---------------------------------------------------------------- the servo bridge on a real bus
 import os
 import signal
+from contextlib import contextmanager
 
 from robot import load_robot
 from robot.kinematics import ik
@@ -320,12 +321,25 @@ def bridge(emu, *extra):
                  endpoint=ep), ep
 
 
-def test_bridge_drives_a_real_bus_and_shuts_down_safely(emu):
+@contextmanager
+def bridge_states(emu):
+    """The bridge on emu's pty and a peer collecting its servo states; the peer closed and
+    a bridge still running killed, however the test ends."""
     proc, ep = bridge(emu)
     t = peer(ep)
     states: list[ServoState] = []
     t.subscribe(SERVO_STATE, states.append)
     try:
+        yield proc, t, states
+    finally:
+        t.close()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def test_bridge_drives_a_real_bus_and_shuts_down_safely(emu):
+    with bridge_states(emu) as (proc, t, states):
         wait_for(lambda: len(states) >= 3, 20, "servo states from the bus")
         s = states[-1]
         assert sorted(s.ids) == IDS and set(s.voltage_dv) == {120} and len(set(s.read_ns)) > 1
@@ -337,10 +351,8 @@ def test_bridge_drives_a_real_bus_and_shuts_down_safely(emu):
         t.publish(SERVO_COMMAND, ServoCommand(robot="phantomx", stamp_ns=1, seq=1, ids=ROBOT.servo_ids.tolist(),
                                               goal_ticks=goal, moving_speed=[0] * 18))
         wait_for(lambda: [emu.servos[int(i)].word(30) for i in ROBOT.servo_ids] == goal, 10, "goals on the bus")
-    finally:
         proc.send_signal(signal.SIGTERM)
         code = proc.wait(15)
-        t.close()
     err = proc.stderr.read()
     assert code == 0, err
     assert all(emu.servos[i].table[24] == 0 for i in IDS)  # torque off
@@ -430,16 +442,10 @@ def test_bridge_start_up_recognises_a_servo_reset_to_id_1(emu):
     (lambda e: e.silent.add(9), "id 9 (left_rear_femur) did not answer 3 READs in a row"),
 ], ids=["low-voltage", "overload", "brown-out", "gone-quiet"])
 def test_bridge_stops_safely_on_a_fault(emu, fault, message):
-    proc, ep = bridge(emu)
-    t = peer(ep)
-    states: list[ServoState] = []
-    t.subscribe(SERVO_STATE, states.append)
-    try:
+    with bridge_states(emu) as (proc, _, states):
         wait_for(lambda: len(states) >= 2, 20, "running")
         fault(emu)
         code = proc.wait(15)
-    finally:
-        t.close()
     err = proc.stderr.read()
     assert code == 1 and message in err, err
     assert sum(emu.servos[i].table[24] for i in IDS) <= 1  # torque off (an overloaded one may refuse)
