@@ -73,27 +73,28 @@ def gc_off():
         gc.enable()
 
 
-def gait_commands(bus: DynamixelServoBus, n: int) -> list:
-    """A real command stream (the regular gait walking, its watch_ids included), made
-    on the bus before the timed part so that the gait's own compute is not timed."""
+@contextmanager
+def walking_bus(emu: Emulator, **bus_args):
+    """A started bus on the emulator (return delay 0 on every servo, latency 2 ms) and a
+    real command stream for it: the regular gait walking past its stand phase (legs
+    moving, watch_ids set), made before any timed part so that the gait's own compute is
+    not timed. The bus is closed afterwards."""
     from services.gait import GaitConfig, make_gait
-    gait = make_gait("regular", bus.robot, GaitConfig())
-    cmds = []
-    for _ in range(n):
-        cmds.append(gait.tick(bus.read()).command)
-        bus.write(cmds[-1])
-    return cmds
-
-
-def measure(emu: Emulator, reads_per_cycle: int, cycles: int, spin_us: float = 0.0,
-            latency_ms: float = 2.0) -> dict[str, float]:
-    robot = load_robot()
-    bus = DynamixelServoBus(robot, emu.path, latency_ms=latency_ms, reads_per_cycle=reads_per_cycle,
-                            spin_us=spin_us)
+    bus = DynamixelServoBus(load_robot(), emu.path, latency_ms=2.0, **bus_args)
     try:
-        bus.start()  # return delay 0 on every servo
-        cmds = gait_commands(bus, 400)  # past the stand phase: legs moving, watch_ids set
-        cmds = cmds[200:]
+        bus.start()
+        gait = make_gait("regular", bus.robot, GaitConfig())
+        cmds = []
+        for _ in range(400):
+            cmds.append(gait.tick(bus.read()).command)
+            bus.write(cmds[-1])
+        yield bus, cmds[200:]
+    finally:
+        bus.close()
+
+
+def measure(emu: Emulator, reads_per_cycle: int, cycles: int, spin_us: float = 0.0) -> dict[str, float]:
+    with walking_bus(emu, reads_per_cycle=reads_per_cycle, spin_us=spin_us) as (bus, cmds):
         proc = psutil.Process()
         with gc_off():
             c0 = proc.cpu_times()
@@ -103,8 +104,7 @@ def measure(emu: Emulator, reads_per_cycle: int, cycles: int, spin_us: float = 0
                 bus.read()
             wall = time.perf_counter() - t0
             c1 = proc.cpu_times()
-    finally:
-        bus.close()
+        robot = bus.robot
     n = len(robot.servo_ids)
     nbytes = cycle_bytes(n, reads_per_cycle)
     limit_s = nbytes * ax12a.BYTE_TIME_S
@@ -149,37 +149,33 @@ def paced(emu: Emulator, fifo: bool, seconds: float, rate_hz: float = 100.0) -> 
     """The servo bridge's paced loop (one write and read a period, automatic GC off), at
     normal priority or SCHED_FIFO 10 as `--sched fifo` asks: the bus cycle's duration,
     status packets lost, and stops (3 READs of one servo unanswered in a row)."""
-    robot = load_robot()
-    bus = DynamixelServoBus(robot, emu.path, latency_ms=2.0)
     durations, stops = [], 0
-    try:
-        bus.start()
-        cmds = gait_commands(bus, 400)[200:]
+    with walking_bus(emu) as (bus, cmds):
         lost0 = bus.missed_reads
         if fifo:
             try:
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
             except (PermissionError, OSError):
                 return {"fifo": fifo, "refused": 1.0}
-        with gc_off():
-            period, k = 1.0 / rate_hz, 0
-            next_t = time.monotonic()
-            end = next_t + seconds
-            while next_t < end:
-                t = time.perf_counter()
-                try:
-                    bus.write(cmds[k % len(cmds)])
-                    bus.read()
-                except ConnectionError:  # the bridge would have stopped here
-                    stops += 1
-                durations.append(time.perf_counter() - t)
-                k += 1
-                next_t += period
-                time.sleep(max(0.0, next_t - time.monotonic()))
-    finally:
-        if fifo:
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        bus.close()
+        try:
+            with gc_off():
+                period, k = 1.0 / rate_hz, 0
+                next_t = time.monotonic()
+                end = next_t + seconds
+                while next_t < end:
+                    t = time.perf_counter()
+                    try:
+                        bus.write(cmds[k % len(cmds)])
+                        bus.read()
+                    except ConnectionError:  # the bridge would have stopped here
+                        stops += 1
+                    durations.append(time.perf_counter() - t)
+                    k += 1
+                    next_t += period
+                    time.sleep(max(0.0, next_t - time.monotonic()))
+        finally:
+            if fifo:
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     durations.sort()
     n = len(durations)
     return {"fifo": fifo, "cycles": n, "p50_ms": durations[n // 2] * 1e3, "p99_ms": durations[int(n * 0.99)] * 1e3,
