@@ -359,23 +359,33 @@ def test_web_viewer_renders_in_headless_chromium(walk_recording, tmp_path):
 
 
 def test_live_view_from_zenoh_saves_a_valid_rrd(tmp_path):
+    """A live view of running services, into an .rrd: entities that only messages make
+    (servo states' femur loads, ground truth's height) are there; with --keys naming the
+    truth alone, the servo states' are not."""
     ep = free_endpoint()
     up = subprocess.Popen([sys.executable, "-m", "blindhex.cli", "up", "--terrain", "flat", "--zenoh-listen", ep,
                            "--no-scouting"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV)
-    rrd = tmp_path / "live.rrd"
+    views = {"all": (), "truth": ("--keys", "hexapod/phantomx/sim/truth")}
+    runs = {}
     try:
         t = peer(ep)
         wait_for(lambda: "servo_bridge" in t.alive(0.3), 20, "services up")
         t.close()
-        r = subprocess.run([sys.executable, "-m", "blindhex.cli", "logger", "view", "--save", str(rrd), "--terrain",
-                            "flat", "--zenoh-mode", "client", "--zenoh-connect", ep, "--no-scouting", "--duration", "3"],
-                           capture_output=True, text=True, timeout=60, env=ENV)
+        for name, extra in views.items():
+            runs[name] = subprocess.run([sys.executable, "-m", "blindhex.cli", "logger", "view", "--save",
+                                         str(tmp_path / f"{name}.rrd"), "--terrain", "flat", "--zenoh-mode", "client",
+                                         "--zenoh-connect", ep, "--no-scouting", "--duration", "3", *extra],
+                                        capture_output=True, text=True, timeout=60, env=ENV)
     finally:
         up.send_signal(signal.SIGTERM)
         up.wait(15)
-    assert r.returncode == 0, r.stderr
-    entities = rrd_stats(rrd)
-    assert {"/world/robot/legs", "/world/robot", "/plots/pitch/truth", "/world/floor"} <= set(entities)
+    for r in runs.values():
+        assert r.returncode == 0, r.stderr
+    entities = set(rrd_stats(tmp_path / "all.rrd"))
+    assert {"/world/robot/legs", "/world/robot", "/plots/pitch/truth", "/world/floor",
+            "/plots/femur_load/left_front", "/plots/height/truth"} <= entities
+    truth_only = set(rrd_stats(tmp_path / "truth.rrd"))
+    assert "/plots/height/truth" in truth_only and "/plots/femur_load/left_front" not in truth_only
 
 
 @pytest.mark.parametrize("busy", ["grpc", "web"])

@@ -14,16 +14,16 @@ from services.transport import Received, Transport
 
 class LiveView:
     def __init__(self, transport: Transport, terrain: str | None = None, web_port: int | None = 9090,
-                 recording_stream=None, grpc_port: int = 9876) -> None:
+                 recording_stream=None, grpc_port: int = 9876, keys: str | None = None) -> None:
         """`recording_stream`: an already set-up Rerun recording (sinks chosen by the
         caller); otherwise one is made here, served on the web at web_port (its data
-        server on grpc_port)."""
+        server on grpc_port). `keys`: a zenoh key expression, default every key of the robot."""
         self.rec = recording_stream if recording_stream is not None else recording()
         self.url = serve_web(self.rec, web_port, grpc_port) if web_port else None
         self.view = RerunView(load_robot(transport.robot), self.rec, terrain)
         self._q: queue.SimpleQueue[Received] = queue.SimpleQueue()
         self._stop = threading.Event()
-        transport.subscribe_raw(f"{ROOT}/{transport.robot}/**", self._q.put)
+        transport.subscribe_raw(keys or f"{ROOT}/{transport.robot}/**", self._q.put)
         self._thread = threading.Thread(target=self._run, name="rerun-live", daemon=True)
         self._thread.start()
 

@@ -103,7 +103,7 @@ def cmd_view(a: argparse.Namespace) -> int:
     stop = stop_on_signals()
     transport = Transport(options_from_args(a), robot.name)
     transport.announce("viewer")
-    live = LiveView(transport, a.terrain, web_port=None, recording_stream=rec)
+    live = LiveView(transport, a.terrain, web_port=None, recording_stream=rec, keys=a.keys)
     try:
         t_end = time.monotonic() + a.duration if a.duration > 0 else float("inf")
         while not stop.wait(0.2) and time.monotonic() < t_end:
