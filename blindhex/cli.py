@@ -7,10 +7,6 @@ import json
 import sys
 from pathlib import Path
 
-from services.gait import GAIT_NAMES
-from services.gait.config import GaitConfig, add_step_args, step_config
-from services.runloop import add_view_port_args
-
 
 def _progress_printer(label: str):
     state = {"next": 0.0}
@@ -23,6 +19,7 @@ def _progress_printer(label: str):
 
 
 def cmd_experiment(a: argparse.Namespace) -> int:
+    from services.gait.config import GaitConfig, step_config
     from blindhex.experiment import run_walk
     from blindhex.suite import SUITES, run_suite, verdict, write_outputs
     from services.sim.terrain import FRICTION
@@ -105,6 +102,11 @@ Files:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    # Here, not at the top: `blindhex <service>` (every child of `up`) is dispatched before
+    # this, and should not pay for importing the gait package.
+    from services.gait import GAIT_NAMES
+    from services.gait.config import add_step_args
+    from services.runloop import add_view_port_args
     p = argparse.ArgumentParser(prog="blindhex", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
 

@@ -15,8 +15,7 @@ import numpy as np
 
 from robot import load_robot
 from robot.kinematics import tilt_pitch_roll_deg
-from services.gait import GaitBase, GaitConfig
-from services.gait import make_gait as gait_by_name
+from services.gait import GaitConfig, make_gait
 from services.leveling import level
 from services.servo_bridge.sim_backend import SimServoBus
 from services.sim.terrain import FRICTION, parse_terrain
@@ -66,11 +65,6 @@ class Result:
 
     def to_json(self) -> dict:
         return asdict(self)
-
-
-def make_gait(name: str, robot, cfg: GaitConfig) -> GaitBase:
-    """In-process: the adaptive gait calls the solver directly."""
-    return gait_by_name(name, robot, cfg, leveler=level)
 
 
 class Scorer:
@@ -153,7 +147,7 @@ def run_walk(terrain: str, gait: str, distance_m: float = 1.0, seed: int = 0,
     robot = load_robot(robot_name)
     world = SimWorld(robot, parse_terrain(terrain), seed=seed, friction=friction)
     bus = SimServoBus(world)
-    planner = make_gait(gait, robot, cfg)
+    planner = make_gait(gait, robot, cfg, leveler=level)  # in-process: the solver called directly
     scorer.start(float(world.body_pose()[0][0]))
     no_ground = 0
     wall0 = time.perf_counter()
