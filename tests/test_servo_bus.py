@@ -83,6 +83,7 @@ def test_paced_loop_scheduling_is_asked_for_only_when_wanted(fifo):
             f"realtime_process(logging.getLogger('t'), fifo={fifo})\n"
             "print(os.sched_getscheduler(0) == os.SCHED_FIFO, gc.isenabled())\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.splitlines()[-1].endswith(" False")  # automatic GC off either way
     if fifo:
         assert out.splitlines()[-1] == "True False" or "no SCHED_FIFO" in out
     else:

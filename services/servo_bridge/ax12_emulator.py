@@ -221,6 +221,8 @@ class Ax12Bus:
     # ---- the wire ----
     def _physics(self, now: float) -> None:
         """Sim-driven: advance the MuJoCo world to wall-clock time, 10 ms at a time."""
+        if now < self._next_step:  # most packets: no step due
+            return
         import numpy as np
         w = self.world
         order = list(self.servos.values())
@@ -354,7 +356,7 @@ class Ax12Bus:
 
     def _handle(self, pkt: bytes) -> None:
         sid, length, instr, params = pkt[2], pkt[3], pkt[4], pkt[5:-1]
-        self._seen_s = self._wire(len(pkt))  # the servos act once its last byte is in
+        self._wire(len(pkt))  # the servos act once its last byte is in: their answers start after it
         with self._lock:
             self.instructions += 1
             # Addressed by the ID register (set-id changes it), not by how it was created.

@@ -125,12 +125,12 @@ class DynamixelServoBus:
                 "(power, wiring, baud rate, ids: try `blindhex dxl scan`)")
         try:
             self.bus.read_block(1, READ_ADDR, READ_LEN)
-        except ConnectionError as e:
-            if "corrupt" in str(e).lower() or "incorrect" in str(e).lower():
+        except LostStatus as e:
+            if e.corrupt:
                 text += (f". Id 1 answers garbled: two servos answer at id 1. A servo that browned out while "
                          f"writing its EEPROM comes back with the factory id 1; connect servo "
                          f"{missing[0]} alone and run `blindhex dxl set-id 1 {missing[0]}`")
-        except RuntimeError:
+        except (ConnectionError, RuntimeError):
             pass
         return text
 

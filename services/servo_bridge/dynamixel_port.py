@@ -22,8 +22,12 @@ WRITE_TIMEOUT_S = 0.1  # an instruction packet is 100 bytes at most: 1 ms at 1 M
 
 class LostStatus(ConnectionError):
     """An instruction went out and no valid status packet came back within the timeout
-    (nothing, or a corrupt one): a packet lost on the wire, or a servo that is gone.
-    The port itself is fine (a vanished port is a plain ConnectionError)."""
+    (nothing, or a corrupt one: `corrupt`): a packet lost on the wire, or a servo that is
+    gone. The port itself is fine (a vanished port is a plain ConnectionError)."""
+
+    def __init__(self, text: str, corrupt: bool) -> None:
+        super().__init__(text)
+        self.corrupt = corrupt
 
 
 class Port(dxl.PortHandler):
@@ -123,7 +127,7 @@ class Bus:
 
     def _check(self, what: str, result: int, error: int) -> None:
         if result in (dxl.COMM_RX_TIMEOUT, dxl.COMM_RX_CORRUPT):
-            raise LostStatus(f"{what}: {self.packets.getTxRxResult(result)}")
+            raise LostStatus(f"{what}: {self.packets.getTxRxResult(result)}", corrupt=result == dxl.COMM_RX_CORRUPT)
         if result != dxl.COMM_SUCCESS:
             raise ConnectionError(f"{what}: {self.packets.getTxRxResult(result)}")
         if error:
