@@ -110,7 +110,7 @@ class ServiceSet:
                           self.log_dir / "gait.log")]
         if self.backend == "emulated":
             children.append(Child("emulator", [*py, "dxl", "emulate", "--sim", "--wire-timing", "--hot-poll-us", "0",
-                                               "--port-file", str(self.log_dir / "emulator.port"), *world, *common],
+                                               "--port-file", str(self.port_file), *world, *common],
                                   self.log_dir / "emulator.log", stop_last=True))
             bridge = [*py, "servo-bridge", "--backend", "dynamixel", "--port", EMULATOR_PORT, "--latency-ms", "2",
                       *self.bridge_args, *common]
@@ -121,10 +121,16 @@ class ServiceSet:
         children.append(Child("servo_bridge", bridge, self.log_dir / "servo_bridge.log"))
         return children
 
+    @property
+    def port_file(self) -> Path:
+        """Where the emulator writes the pty it serves (backend "emulated")."""
+        assert self.log_dir is not None, "plan() first"
+        return self.log_dir / "emulator.port"
+
     def _emulator_port(self, emulator: Child, stop: threading.Event | None) -> str:
         """The pty the emulator serves, from its --port-file; RuntimeError with its last
         lines if it dies or takes longer than EMULATOR_START_S, or if `stop` is set."""
-        path = Path(emulator.argv[emulator.argv.index("--port-file") + 1])
+        path = self.port_file
         deadline = time.monotonic() + EMULATOR_START_S
         while time.monotonic() < deadline:
             if stop is not None and stop.is_set():
@@ -163,7 +169,7 @@ class ServiceSet:
         emulator = None
         for c in self.children:
             if c.name == "emulator":
-                Path(c.argv[c.argv.index("--port-file") + 1]).unlink(missing_ok=True)  # a last run's
+                self.port_file.unlink(missing_ok=True)  # a last run's
                 emulator = c
             if EMULATOR_PORT in c.argv and emulator is not None:
                 c.argv[c.argv.index(EMULATOR_PORT)] = self._emulator_port(emulator, stop)
