@@ -8,7 +8,7 @@ command answering the last state has arrived (deterministic, faster than real ti
 Paced loops (--realtime, and the AX-12A backends) run with automatic GC off; --sched
 fifo also asks for SCHED_FIFO. It is the default for the sim only: an AX-12A bus's bytes
 pass through the kernel's tty workers, which a SCHED_FIFO loop holds off its own CPU, and
-measured against the emulator that made the bus cycle 1.5-1.7x slower (docs/bench.md).
+measured against the emulator that made the bus cycle 1.58x slower (docs/bench.md).
 """
 
 from __future__ import annotations
