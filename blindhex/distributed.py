@@ -20,6 +20,7 @@ from schemas import GaitEvent, GaitStatus, SimTruth
 from schemas.topics import GAIT_EVENTS, GAIT_STATUS, SIM_TRUTH
 from services.gait import GaitConfig
 from services.gait.config import step_argv, step_config_only
+from services.runloop import GRPC_PORT, WEB_PORT
 from services.sim.terrain import FRICTION
 
 NO_MESSAGE_S = 30.0  # lockstep never pauses this long unless a service is stuck
@@ -30,7 +31,7 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
                     progress: Callable[[float, float], None] | None = None,
                     record: str | Path | None = None,
                     view: bool = False, cfg: GaitConfig | None = None,
-                    view_ports: tuple[int, int] = (9090, 9876)) -> tuple[Result, Trace]:
+                    view_ports: tuple[int, int] = (WEB_PORT, GRPC_PORT)) -> tuple[Result, Trace]:
     """The walk through separate processes. `record`: an MCAP of every key; `view`: a live
     Rerun web viewer while it runs (web page and data server on `view_ports`); `cfg`: its
     step settings go to the gait service (the rest of its config is its own default)."""

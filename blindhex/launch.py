@@ -20,6 +20,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from services.runloop import GRPC_PORT, WEB_PORT
 from services.transport import Transport, ZenohOptions
 
 STOP_GRACE_S = 3.0
@@ -81,7 +82,7 @@ class ServiceSet:
     record: str | Path | None = None  # an MCAP of every key, recorded at the router
     record_metadata: dict[str, str] = field(default_factory=dict)
     view: bool = False                # a live Rerun web viewer on the router
-    view_ports: tuple[int, int] = (9090, 9876)  # its web page and data server
+    view_ports: tuple[int, int] = (WEB_PORT, GRPC_PORT)  # its web page and data server
     children: list[Child] = field(default_factory=list)
     router: Transport | None = None
     recorder: object | None = None    # services.logger.recorder.Recorder, with `record`

@@ -59,9 +59,13 @@ def add_common_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("-v", "--verbose", action="store_true")
 
 
+WEB_PORT, GRPC_PORT = 9090, 9876  # the Rerun web viewer's page and its data server, by default
+
+
 def add_view_port_args(p: argparse.ArgumentParser, with_flag: str) -> None:
     """--web-port and --grpc-port: where the Rerun web viewer is served (`logger view
     --web`, and `up` / `experiment --distributed` with --view)."""
-    p.add_argument("--web-port", type=int, default=9090, help=f"with {with_flag}: the web viewer's port (default 9090)")
-    p.add_argument("--grpc-port", type=int, default=9876,
-                   help=f"with {with_flag}: its data server's port (default 9876)")
+    p.add_argument("--web-port", type=int, default=WEB_PORT,
+                   help=f"with {with_flag}: the web viewer's port (default {WEB_PORT})")
+    p.add_argument("--grpc-port", type=int, default=GRPC_PORT,
+                   help=f"with {with_flag}: its data server's port (default {GRPC_PORT})")

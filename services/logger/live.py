@@ -9,12 +9,13 @@ import time
 from robot import load_robot
 from schemas.topics import ROOT
 from services.logger.rerun_view import RerunView, recording, serve_web
+from services.runloop import GRPC_PORT, WEB_PORT
 from services.transport import Received, Transport
 
 
 class LiveView:
-    def __init__(self, transport: Transport, terrain: str | None = None, web_port: int | None = 9090,
-                 recording_stream=None, grpc_port: int = 9876, keys: str | None = None) -> None:
+    def __init__(self, transport: Transport, terrain: str | None = None, web_port: int | None = WEB_PORT,
+                 recording_stream=None, grpc_port: int = GRPC_PORT, keys: str | None = None) -> None:
         """`recording_stream`: an already set-up Rerun recording (sinks chosen by the
         caller); otherwise one is made here, served on the web at web_port (its data
         server on grpc_port). `keys`: a zenoh key expression, default every key of the robot."""

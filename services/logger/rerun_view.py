@@ -23,6 +23,7 @@ from schemas.messages import Phase
 from schemas.topics import (GAIT_EVENTS, GAIT_FEET, GAIT_STATUS, LEVELING_REQUEST_LOG, LEVELING_RESULT_LOG,
                             ROOT, SERVO_COMMAND, SERVO_STATE, SIM_TRUTH)
 from services.gait.config import TouchdownConfig
+from services.runloop import GRPC_PORT, WEB_PORT
 
 PHASES: tuple[str, ...] = Phase.__args__  # type: ignore[attr-defined]
 # The 3D scene is drawn at this rate (plots keep every sample): plenty to watch, and it
@@ -311,7 +312,7 @@ def _listening(port: int) -> bool:
     return False
 
 
-def serve_web(rec: rr.RecordingStream, web_port: int = 9090, grpc_port: int = 9876) -> str:
+def serve_web(rec: rr.RecordingStream, web_port: int = WEB_PORT, grpc_port: int = GRPC_PORT) -> str:
     """A gRPC server holding the recording, and the web viewer connected to it. A port in
     use is a ConnectionError naming the flag to change: Rerun only logs a gRPC port it
     cannot take, and the viewer would then show whatever recording holds that port."""
