@@ -43,9 +43,7 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
     logs = tempfile.TemporaryDirectory(prefix="blindhex-")
     services = ServiceSet(robot=robot_name, terrain=terrain, gait=gait, realtime=False, seed=seed,
                           friction=friction, endpoints=(free_endpoint(),), log_dir=Path(logs.name),
-                          gait_args=tuple(step_argv(cfg)), record=record, view=view, view_ports=view_ports,
-                          record_metadata={"terrain": terrain, "gait": gait, "seed": str(seed),
-                                           "friction": str(friction), "mode": "lockstep"})
+                          gait_args=tuple(step_argv(cfg)), record=record, view=view, view_ports=view_ports)
     router = services.open_router()
     if services.live is not None:
         print(f"rerun web viewer: {services.live.url}", file=sys.stderr, flush=True)

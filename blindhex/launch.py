@@ -80,7 +80,6 @@ class ServiceSet:
     bridge_args: tuple[str, ...] = ()
     gait_args: tuple[str, ...] = ()  # e.g. step_argv(cfg): the gait service's step flags
     record: str | Path | None = None  # an MCAP of every key, recorded at the router
-    record_metadata: dict[str, str] = field(default_factory=dict)
     view: bool = False                # a live Rerun web viewer on the router
     view_ports: tuple[int, int] = (WEB_PORT, GRPC_PORT)  # its web page and data server
     children: list[Child] = field(default_factory=list)
@@ -122,6 +121,15 @@ class ServiceSet:
         children.append(Child("servo_bridge", bridge, self.log_dir / "servo_bridge.log"))
         return children
 
+    def run_metadata(self) -> dict[str, str]:
+        """What a recording of this run says about it (the recorder adds robot, keys and
+        the software revision)."""
+        meta = {"terrain": self.terrain, "gait": self.gait, "seed": str(self.seed), "backend": self.backend,
+                "mode": "realtime" if self.realtime else "lockstep"}
+        if self.friction is not None:
+            meta["friction"] = str(self.friction)
+        return meta
+
     @property
     def port_file(self) -> Path:
         """Where the emulator writes the pty it serves (backend "emulated")."""
@@ -153,7 +161,7 @@ class ServiceSet:
             self.router.announce("up")
             if self.record is not None:
                 from services.logger.recorder import Recorder
-                self.recorder = Recorder(self.router, self.record, metadata=self.record_metadata)
+                self.recorder = Recorder(self.router, self.record, metadata=self.run_metadata())
             if self.view:
                 from services.logger.live import LiveView
                 self.live = LiveView(self.router, self.terrain, web_port=self.view_ports[0],

@@ -41,9 +41,7 @@ def cmd_up(a: argparse.Namespace) -> int:
                           gait_args=tuple(step_argv(step_config(a))),
                           endpoints=endpoints, scouting=not a.no_scouting, config_file=a.zenoh_config,
                           log_dir=Path(a.log_dir) if a.log_dir else None,
-                          record=a.record, view=a.view, view_ports=(a.web_port, a.grpc_port),
-                          record_metadata={"terrain": a.terrain, "gait": a.gait, "seed": str(a.seed),
-                                           "backend": a.backend, "mode": "realtime" if realtime else "lockstep"})
+                          record=a.record, view=a.view, view_ports=(a.web_port, a.grpc_port))
     router = services.open_router()
     recorder = services.recorder
     tty = sys.stdout.isatty()
