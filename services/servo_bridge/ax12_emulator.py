@@ -184,23 +184,26 @@ class Ax12Bus:
         EEPROM kept; the shaft stays where it is."""
         with self._lock:
             s = self.servos[servo_id]
-            eeprom, pos = bytes(s.table[:EEPROM_END]), s.position
-            s.reset()
+            eeprom = bytes(s.table[:EEPROM_END])
+            self._reset_in_place(s)
             s.table[:EEPROM_END] = eeprom
-            s.position = pos
-            s.set_word(36, int(round(pos)))
-            s.set_word(30, int(round(pos)))
+            s.set_word(30, int(round(s.position)))
 
     def factory_reset(self, servo_id: int) -> None:
         """The EEPROM back to factory values, id 1 included (a brown-out during an EEPROM
         write can do this)."""
         with self._lock:
             s = self.servos[servo_id]
-            pos = s.position
-            s.reset()
+            self._reset_in_place(s)
             s.table[3] = 1
-            s.position = pos
-            s.set_word(36, int(round(pos)))
+
+    @staticmethod
+    def _reset_in_place(s: EmulatedServo) -> None:
+        """Factory values (its id kept), the shaft where it was: a reset does not move it."""
+        pos = s.position
+        s.reset()
+        s.position = pos
+        s.set_word(36, int(round(pos)))
 
     def lose_status(self, servo_id: int, n: int = 1) -> None:
         """The next n status packets of this id never arrive (noise on the wire, a loose
