@@ -29,6 +29,7 @@ health READ finds a servo whose torque went off without being told to.
 from __future__ import annotations
 
 import logging
+import struct
 import time
 
 import numpy as np
@@ -140,10 +141,14 @@ class DynamixelServoBus:
         if v == self._speed_sent:  # Moving Speed as last sent: Goal Position alone
             self.bus.sync_write("Goal_Position", dict(zip(self.ids, g)))
         else:
-            self.bus.sync_write_block(GOAL_ADDR, 4, {sid: bytes([a & 0xFF, a >> 8, b & 0xFF, b >> 8])
-                                              for sid, a, b in zip(self.ids, g, v)})
+            self._sync_goal_speed(g, v)
             self._speed_sent = v
         self._watch = [self._index[i] for i in cmd.watch_ids]
+
+    def _sync_goal_speed(self, goals: list[int], speeds: list[int]) -> None:
+        """One SYNC_WRITE of Goal Position and Moving Speed (30..33) for every servo."""
+        self.bus.sync_write_block(GOAL_ADDR, 4, {sid: struct.pack("<HH", g, v)
+                                                 for sid, g, v in zip(self.ids, goals, speeds)})
 
     def _read_one(self, k: int, health: bool = False) -> None:
         sid = self.ids[k]
@@ -205,8 +210,7 @@ class DynamixelServoBus:
                 q_sit[:, 1] = 0.6   # femurs up: the body comes down onto its belly
                 q_sit[:, 2] = -0.3
                 ticks = ax12a.angle_to_ticks(q_sit.reshape(-1), self.robot.directions, self.robot.zero_offsets_rad)
-                self.bus.sync_write_block(GOAL_ADDR, 4, {sid: bytes([t & 0xFF, t >> 8, SIT_SPEED, 0])
-                                                  for sid, t in zip(self.ids, ticks.tolist())})
+                self._sync_goal_speed(ticks.tolist(), [SIT_SPEED] * len(self.ids))
                 time.sleep(1.5)
                 self.bus.sync_write("Torque_Enable", {i: 0 for i in self.ids})
                 log.info("sat down, torque off")
