@@ -23,7 +23,7 @@ from pathlib import Path
 
 from schemas.topics import ROOT
 from services.logger.mcap_io import FLUSH_PERIOD_S, stamp_of
-from services.logger.writer import ENTRY, FLUSH, KEY, KEY_ID, MESSAGES, frame
+from services.logger.writer import ENTRY, FLUSH, HEADER, KEY, KEY_ID, MESSAGES, frame
 from services.transport import Closed, Transport
 
 PIPE_BYTES = 1 << 20  # the pipe's buffer: a few batches, so the writer never waits on us
@@ -94,14 +94,15 @@ class Recorder:
                 view = view[os.write(self._fd, view):]
 
     def _forward(self) -> None:
-        ids, pack = self._key_ids, ENTRY.pack
+        ids, pack, entry = self._key_ids, ENTRY.pack, ENTRY.size
         try:
             while True:
                 try:
                     batch = self._inbox.recv_batch()
                 except Closed:
                     return
-                parts: list[bytes] = []
+                parts: list[bytes] = [b""]  # the frame's header, once its size is known
+                size = 0
                 for key, payload, t_ns in batch:
                     kid = ids.get(key)
                     if kid is None:
@@ -109,8 +110,9 @@ class Recorder:
                         self._send(frame(KEY, KEY_ID.pack(kid) + key.encode()))
                     parts.append(pack(kid, len(payload), t_ns, stamp_of(payload)))
                     parts.append(payload)
-                body = b"".join(parts)
-                self._send(frame(MESSAGES, body))
+                    size += entry + len(payload)
+                parts[0] = HEADER.pack(MESSAGES, size)
+                self._send(b"".join(parts))  # one copy of the batch, not two (join, then frame)
                 self.received += len(batch)
         except OSError as e:  # EPIPE: the writer is gone
             self._error = f"the MCAP writer process for {self.path} is gone ({e.strerror or e}); recording ended"
