@@ -125,7 +125,6 @@ class RerunView:
     def __init__(self, robot: Robot, rec: rr.RecordingStream, terrain: str | None = None) -> None:
         self.robot, self.rec = robot, rec
         self.legs = [leg.name for leg in robot.legs]
-        self.ids = robot.servo_ids
         self.present_ticks: np.ndarray | None = None
         self.pose: tuple[np.ndarray, np.ndarray] | None = None  # true body pose (sim)
         self.feet: np.ndarray | None = None
