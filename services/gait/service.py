@@ -111,7 +111,7 @@ class GaitService:
 
 def build_service(name: str, robot: Robot, cfg: GaitConfig, transport: Transport, timeout_s: float) -> GaitService:
     """Over zenoh: the adaptive gait asks the leveling service."""
-    leveler = RemoteLeveler(transport, robot, timeout_s)
+    leveler = RemoteLeveler(transport, robot, timeout_s) if name == "adaptive" else None  # the regular gait has none
     return GaitService(transport, make_gait(name, robot, cfg, leveler=leveler), leveler)
 
 
