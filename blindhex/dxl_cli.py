@@ -218,9 +218,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="the servos are the MuJoCo robot's (ids from --robot), in real time; its ground "
                         "truth is published on zenoh (what `up --backend emulated` runs)")
     e.add_argument("--robot", default="phantomx", help="with --sim: the robot file")
-    e.add_argument("--terrain", default="flat", help="with --sim: terrain spec")
-    e.add_argument("--seed", type=int, default=0, help="with --sim: readout-noise seed")
-    e.add_argument("--friction", type=float, default=None, help="with --sim: contact friction (default 0.5)")
+    from services.sim.terrain import add_world_args
+    add_world_args(e, "with --sim")
     from services.transport import add_zenoh_args
     add_zenoh_args(e)
     e.set_defaults(func=cmd_emulate)

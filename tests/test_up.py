@@ -122,7 +122,7 @@ def test_port_in_use_is_a_clear_error():
     assert "open zenoh session" in r.stderr and ep in r.stderr and "Traceback" not in r.stderr
 
 
-def test_step_flags_reach_the_gait_service_and_a_suite_refuses_them():
+def test_step_flags_round_trip_and_a_suite_refuses_them():
     import argparse
     import math
 

@@ -24,6 +24,7 @@ from schemas.topics import SERVO_COMMAND, SERVO_STATE, SIM_TRUTH
 from services.runloop import add_common_args, collect_young, realtime_process, setup_logging, stop_on_signals
 from services.servo_bridge.bus import checked_command
 from services.servo_bridge.sim_backend import SimServoBus
+from services.sim.terrain import add_world_args
 from services.transport import Transport, add_zenoh_args, options_from_args
 
 log = logging.getLogger("blindhex.servo_bridge")
@@ -150,9 +151,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--reads-per-cycle", type=int, default=None,
                    help="dynamixel: servos read per cycle: the moving leg's femur and tibia, then the "
                         "others in turn (default 6; 18 reads every servo every cycle)")
-    p.add_argument("--terrain", default="flat", help="sim: terrain spec (flat, slope:DEG, stairs:RISE_CM, blocks:MAX_CM)")
-    p.add_argument("--seed", type=int, default=0, help="sim: readout-noise seed")
-    p.add_argument("--friction", type=float, default=None, help="sim: contact friction (default 0.5)")
+    add_world_args(p, "sim")
     clock = p.add_mutually_exclusive_group()
     clock.add_argument("--lockstep", dest="realtime", action="store_false", default=False,
                        help="advance only when the gait has answered (default)")

@@ -214,3 +214,13 @@ def _blocks(spec: str, top: float, seed: int) -> Terrain:
         inside = (j >= 0) & (j < hgt.shape[1]) & (i >= 0) & (i < hgt.shape[0])
         return np.where(inside, hgt[np.clip(i, 0, hgt.shape[0] - 1), np.clip(j, 0, hgt.shape[1] - 1)], 0.0)
     return Terrain(spec, "blocks", boxes, 0.0, 0.0, h)
+
+
+def add_world_args(p, with_what: str) -> None:
+    """--terrain, --seed, --friction: the simulated world's flags (the servo bridge's sim
+    and emulated backends, `dxl emulate --sim`); services.servo_bridge.service.sim_world
+    builds the world from them."""
+    p.add_argument("--terrain", default="flat",
+                   help=f"{with_what}: terrain spec (flat, slope:DEG, stairs:RISE_CM, blocks:MAX_CM)")
+    p.add_argument("--seed", type=int, default=0, help=f"{with_what}: readout-noise seed")
+    p.add_argument("--friction", type=float, default=None, help=f"{with_what}: contact friction (default {FRICTION:g})")
