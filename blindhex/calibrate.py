@@ -23,8 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
+from blindhex.dxl_cli import add_port_args
 from robot import ax12a, load_robot
-from robot.description import ROBOT_DIR, parse_robot
+from robot.description import parse_robot, robot_file
 from services.servo_bridge.dynamixel_port import Bus
 
 MAX_OFFSET_RAD = 0.5  # more is a leg out of pose or a horn on the wrong spline, not an offset
@@ -65,9 +66,7 @@ def write_leg_field(text: str, leg_names: list[str], field: str, values: np.ndar
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="blindhex calibrate", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--port", required=True)
-    p.add_argument("--baud", type=int, default=1_000_000)
-    p.add_argument("--latency-ms", type=float, default=16.0)
+    add_port_args(p)
     p.add_argument("--robot", default="phantomx")
     p.add_argument("--out", help="robot file to write (default: the robot's own file, robot/<name>.toml)")
     p.add_argument("--yes", action="store_true", help="do not wait for Enter (the robot is in pose already)")
@@ -75,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="also measure each servo's direction, from a second pose (see above)")
     a = p.parse_args(argv)
     robot = load_robot(a.robot)
-    src = ROBOT_DIR / f"{a.robot}.toml" if not a.robot.endswith(".toml") else Path(a.robot)
+    src = robot_file(a.robot)
     bus = Bus(a.port, a.baud, a.latency_ms)
     try:
         ids = [int(i) for i in robot.servo_ids]

@@ -168,40 +168,42 @@ def cmd_emulate(a: argparse.Namespace) -> int:
     return 0
 
 
+def add_port_args(p: argparse.ArgumentParser) -> None:
+    """--port, --baud, --latency-ms: the serial bus of every dxl command and of calibrate."""
+    p.add_argument("--port", required=True, help="serial port, e.g. /dev/ttyUSB0")
+    p.add_argument("--baud", type=int, default=1_000_000)
+    p.add_argument("--latency-ms", type=float, default=16.0,
+                   help="the USB adapter's latency timer (FTDI default 16; set it to 1 for speed)")
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="blindhex dxl", description=__doc__)
     sub = p.add_subparsers(dest="what", required=True)
 
-    def common(sp: argparse.ArgumentParser) -> None:
-        sp.add_argument("--port", required=True, help="serial port, e.g. /dev/ttyUSB0")
-        sp.add_argument("--baud", type=int, default=1_000_000)
-        sp.add_argument("--latency-ms", type=float, default=16.0,
-                        help="the USB adapter's latency timer (FTDI default 16; set it to 1 for speed)")
-
     s = sub.add_parser("scan", help="ping every id, list what answers")
-    common(s)
+    add_port_args(s)
     s.add_argument("--json", action="store_true", help='last line: {"servos": [{"id": ..., "model": ...}]}')
     s.add_argument("--first", type=int, default=0)
     s.add_argument("--last", type=int, default=252)
     s.set_defaults(func=cmd_scan)
     r = sub.add_parser("read", help="read a register by control-table name")
-    common(r)
+    add_port_args(r)
     r.add_argument("id", type=int)
     r.add_argument("register")
     r.set_defaults(func=cmd_read)
     w = sub.add_parser("write", help="write a register by control-table name")
-    common(w)
+    add_port_args(w)
     w.add_argument("id", type=int)
     w.add_argument("register")
     w.add_argument("value", type=int)
     w.set_defaults(func=cmd_write)
     i = sub.add_parser("set-id", help="give a servo a new id (EEPROM)")
-    common(i)
+    add_port_args(i)
     i.add_argument("old", type=int)
     i.add_argument("new", type=int)
     i.set_defaults(func=cmd_set_id)
     m = sub.add_parser("monitor", help="a live table: position, load, voltage, temperature of every servo")
-    common(m)
+    add_port_args(m)
     m.add_argument("--robot", default="phantomx", help="robot file: which ids, and their joint names")
     m.add_argument("--period", type=float, default=0.5, help="seconds between refreshes")
     m.add_argument("--count", type=int, default=0, help="refreshes, then stop (0: until Ctrl-C)")

@@ -195,11 +195,15 @@ def parse_robot(doc: dict[str, Any]) -> Robot:
     )
 
 
+def robot_file(name_or_path: str = "phantomx") -> Path:
+    """robot/<name>.toml, or the .toml path given."""
+    p = Path(name_or_path)
+    return p if p.suffix == ".toml" else ROBOT_DIR / f"{name_or_path}.toml"
+
+
 def load_robot(name_or_path: str = "phantomx") -> Robot:
     """Load robot/<name>.toml (or a path to a .toml file)."""
-    p = Path(name_or_path)
-    if p.suffix != ".toml":
-        p = ROBOT_DIR / f"{name_or_path}.toml"
+    p = robot_file(name_or_path)
     if not p.is_file():
         known = sorted(x.stem for x in ROBOT_DIR.glob("*.toml"))
         raise ValueError(f"unknown robot {name_or_path!r}: no file {p} (known: {', '.join(known)})")
