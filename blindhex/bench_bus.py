@@ -18,6 +18,7 @@ from contextlib import contextmanager
 import psutil
 
 from robot import ax12a, load_robot
+from services.servo_bridge import ax12_emulator
 from services.servo_bridge.dynamixel_backend import (HEALTH_ADDR, READ_ADDR, READ_LEN, READS_PER_CYCLE,
                                                      DynamixelServoBus)
 
@@ -124,7 +125,7 @@ def link_round_trip(n: int) -> dict[str, float]:
     proc = subprocess.Popen([sys.executable, "-c", ECHO, str(master)], pass_fds=[master])
     os.close(master)
     os.set_blocking(slave, False)
-    packet = bytes([0xFF, 0xFF, 1, 4, 2, 36, 8, 0xCC])  # READ 36..43 of id 1
+    packet = ax12_emulator.packet(1, ax12_emulator.READ, bytes([READ_ADDR, READ_LEN]))  # READ 36..43 of id 1
     times = []
     try:
         for i in range(n + 200):  # the first 200: warm-up

@@ -106,6 +106,7 @@ class ServoBridgeService:
         realtime_process(log, self.fifo)
         next_t = time.monotonic()
         applied_seq = -1
+        gc_every = int(max(1, round(1.0 / self.period_s)))  # cycles: about once a second
         while not stop.is_set():
             with self._cv:
                 cmd = self._cmd
@@ -115,7 +116,7 @@ class ServoBridgeService:
                 self.applied += 1
             cycle()
             self.cycles += 1
-            if self.cycles % int(max(1, round(1.0 / self.period_s))) == 0:
+            if self.cycles % gc_every == 0:
                 collect_young()
             next_t += self.period_s
             delay = next_t - time.monotonic()
