@@ -19,13 +19,13 @@ def _progress_printer(label: str):
 
 
 def cmd_experiment(a: argparse.Namespace) -> int:
-    from services.gait.config import GaitConfig, step_config
+    from services.gait.config import step_config, step_flags_given
     from blindhex.experiment import run_walk
     from blindhex.suite import SUITES, run_suite, verdict, write_outputs
     from services.sim.terrain import FRICTION
     if a.suite:
-        if step_config(a) != GaitConfig():
-            print("blindhex experiment: a suite walks the default steps; drop --step-length/--step-height/--direction",
+        if step_flags_given(a):
+            print(f"blindhex experiment: a suite walks each gait's defaults; drop {' '.join(step_flags_given(a))}",
                   file=sys.stderr)
             return 2
         frictions = tuple(a.friction) if a.friction else (FRICTION,)
@@ -65,8 +65,14 @@ def cmd_experiment(a: argparse.Namespace) -> int:
         print(f"{res.terrain} / {res.gait}: {verdict(res)}: {res.distance_m:.3f} m in {res.sim_time_s:.1f} s sim "
               f"({res.wall_time_s:.1f} s wall, {res.real_time_factor:.0f}x real time); "
               f"{res.touchdowns} touchdowns, max tilt {res.max_tilt_deg} deg, "
-              f"min support {res.min_support_legs} legs")
+              f"min support {res.min_support_legs} legs, min stability margin "
+              f"{_cm(res.min_stability_margin_m)}, max foot slip {_cm(res.max_foot_slip_m)}"
+              + ("" if res.attitude_error_deg is None else f", attitude estimate off by {res.attitude_error_deg} deg"))
     return 0
+
+
+def _cm(m: float | None) -> str:
+    return "-" if m is None else f"{m * 100:.1f} cm"
 
 
 def cmd_bench(a: argparse.Namespace) -> int:

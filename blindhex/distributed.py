@@ -16,10 +16,10 @@ import numpy as np
 from blindhex.experiment import Result, Scorer, Trace
 from blindhex.launch import ServiceSet, free_endpoint
 from robot.kinematics import quat_to_matrix
-from schemas import GaitEvent, GaitStatus, SimTruth
-from schemas.topics import GAIT_EVENTS, GAIT_STATUS, SIM_TRUTH
+from schemas import AttitudeEstimate, GaitEvent, GaitStatus, SimTruth
+from schemas.topics import GAIT_ATTITUDE, GAIT_EVENTS, GAIT_STATUS, SIM_TRUTH
 from services.gait import GaitConfig
-from services.gait.config import step_argv, step_config_only
+from services.gait.config import default_config, step_argv, step_config_only
 from services.runloop import GRPC_PORT, WEB_PORT
 from services.sim.terrain import FRICTION
 
@@ -35,10 +35,11 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
     """The walk through separate processes. `record`: an MCAP of every key; `view`: a live
     Rerun web viewer while it runs (web page and data server on `view_ports`); `cfg`: its
     step settings go to the gait service (the rest of its config is its own default)."""
-    cfg = cfg or GaitConfig()
-    if step_config_only(cfg) != cfg:
+    cfg = cfg or default_config(gait)
+    if step_config_only(cfg, gait) != cfg:
         raise ValueError("the distributed walk passes the gait service its step settings only "
-                         "(step_length_m, step_height_m, direction_rad); the rest of this GaitConfig differs")
+                         "(step_length_m, step_height_m, direction_rad, body offset); the rest of this "
+                         "GaitConfig differs")
     scorer = Scorer(distance_m, cfg.stand_time_s)
     logs = tempfile.TemporaryDirectory(prefix="blindhex-")
     services = ServiceSet(robot=robot_name, terrain=terrain, gait=gait, realtime=False, seed=seed,
@@ -61,9 +62,16 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
         if e.kind == "no_ground":
             no_ground.append(e.stamp_ns)
 
+    attitudes: list[AttitudeEstimate] = []
+
+    def on_attitude(a: AttitudeEstimate) -> None:
+        attitudes.append(a)
+        scorer.estimate = a  # for the trace; the result takes the one of the last tick
+
     router.subscribe(SIM_TRUTH, truths.put)
     router.subscribe(GAIT_STATUS, on_status)
     router.subscribe(GAIT_EVENTS, on_event)
+    router.subscribe(GAIT_ATTITUDE, on_attitude)
     wall0 = time.perf_counter()
     try:
         services.start()
@@ -89,7 +97,8 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
                 continue
             n_trace = len(scorer.trace.t_s)
             done = scorer.observe(t, p, quat_to_matrix(truth.q_world_body), int(sum(truth.foot_contact)),
-                                  truth.terrain_height_m)
+                                  truth.terrain_height_m, cog=truth.p_world_cog_m,
+                                  feet=np.array(truth.p_world_foot_m), contact=np.array(truth.foot_contact))
             if progress is not None and len(scorer.trace.t_s) > n_trace:
                 progress(scorer.t_s, scorer.x_m)
             if done:
@@ -107,6 +116,7 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
             logs.cleanup()
     if record_error is not None:  # the file holds what was written
         raise RuntimeError(record_error)
+    scorer.estimate = next((a for a in reversed(attitudes) if a.stamp_ns <= prev_stamp), None)
     res = scorer.result(terrain, gait, seed, friction, time.perf_counter() - wall0, last.touchdowns,
-                        last.leg_steps, sum(1 for s in no_ground if s <= prev_stamp))
+                        last.leg_steps, sum(1 for s in no_ground if s <= prev_stamp), cfg)
     return res, scorer.trace

@@ -13,9 +13,13 @@ from typing import Callable
 
 import numpy as np
 
+from blindhex.stability import SlipMeter, stability_margin_m
 from robot import load_robot
 from robot.kinematics import tilt_pitch_roll_deg
+from schemas import AttitudeEstimate
 from services.gait import GaitConfig, make_gait
+from services.gait.attitude import up_from_pitch_roll
+from services.gait.config import body_offset_label, default_config
 from services.leveling import level
 from services.servo_bridge.sim_backend import SimServoBus
 from services.sim.terrain import FRICTION, parse_terrain
@@ -30,6 +34,11 @@ STUCK_WINDOW_S = 60.0
 STUCK_PROGRESS_M = 0.02
 FALL_TILT_DEG = 60.0  # the body tipped past this from upright: fallen or flipped
 TRACE_PERIOD_S = 0.1
+LOW_MARGIN_M = 0.01  # the fraction of time with the stability margin below this is reported
+# A foot that touched the ground within this time still counts in the support polygon: a
+# loaded foot on a compliant leg bounces off for a physics step or two at times, which
+# would otherwise read as a polygon of one or two feet for that instant.
+SUPPORT_HOLD_S = 0.05
 
 
 @dataclass
@@ -40,6 +49,8 @@ class Trace:
     pitch_deg: list[float] = field(default_factory=list)
     roll_deg: list[float] = field(default_factory=list)
     support: list[int] = field(default_factory=list)
+    margin_m: list[float] = field(default_factory=list)  # static stability margin (nan: not given)
+    est_pitch_deg: list[float] = field(default_factory=list)  # the gait's own estimate (nan: none yet)
 
 
 @dataclass
@@ -62,6 +73,12 @@ class Result:
     budget_s: float
     speed_m_s: float
     real_time_factor: float
+    step_height_m: float
+    body_offset: str                 # off | auto | metres (the regular gait: off, it never levels)
+    min_stability_margin_m: float | None  # after the stand; None when the truth had no COG
+    low_margin_fraction: float | None     # of the time after the stand, margin below LOW_MARGIN_M
+    max_foot_slip_m: float
+    attitude_error_deg: float | None      # the estimate against the truth at the end; None: no estimate
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -87,16 +104,38 @@ class Scorer:
         self.next_trace = 0.0
         self.t_s = 0.0
         self.x_m = 0.0
+        self.slip = SlipMeter()
+        self.min_margin = math.inf
+        self.margin_samples = self.low_margin_samples = 0
+        self.margin = math.nan
+        self.rot = np.eye(3)
+        self.last_contact_s = np.full(6, -math.inf)
+        self.estimate: AttitudeEstimate | None = None  # the gait's last attitude estimate
 
     def start(self, x0: float) -> None:
         self.x0 = self.best_x = x0
 
     def observe(self, t: float, p_body: np.ndarray, rot: np.ndarray, support: int,
-                terrain_height: float) -> bool:
-        """One truth sample after a control period; True when the walk is over."""
+                terrain_height: float, cog: np.ndarray | None = None, feet: np.ndarray | None = None,
+                contact: np.ndarray | None = None) -> bool:
+        """One truth sample after a control period; True when the walk is over. cog (3,),
+        feet (6, 3) and contact (6,) in the world: for stability margin and foot slip."""
         assert self.x0 is not None, "start() first"
         self.t_s = t
         self.x_m = float(p_body[0]) - self.x0
+        self.rot = rot
+        if feet is not None and contact is not None:
+            on = np.asarray(contact, dtype=bool)
+            if t > self.stand_time_s + 0.5:  # standing up moves the feet on the ground on purpose
+                self.slip.observe(feet, on)
+            self.last_contact_s[on] = t
+            if cog is not None:
+                held = self.last_contact_s >= t - SUPPORT_HOLD_S - 1e-9
+                self.margin = stability_margin_m(np.asarray(cog)[:2], np.asarray(feet)[held, :2])
+                if t > self.stand_time_s + 0.5:
+                    self.min_margin = min(self.min_margin, self.margin)
+                    self.margin_samples += 1
+                    self.low_margin_samples += self.margin < LOW_MARGIN_M
         if t + 1e-9 >= self.next_trace:
             self.next_trace += TRACE_PERIOD_S
             tilt, pitch, roll = tilt_pitch_roll_deg(rot)
@@ -108,6 +147,8 @@ class Scorer:
             tr.pitch_deg.append(pitch)
             tr.roll_deg.append(roll)
             tr.support.append(support)
+            tr.margin_m.append(self.margin)
+            tr.est_pitch_deg.append(self.estimate.pitch_deg if self.estimate is not None else math.nan)
             self.max_tilt = max(self.max_tilt, tilt)
             if t > self.stand_time_s + 0.5:
                 self.min_support = min(self.min_support, support)
@@ -124,25 +165,43 @@ class Scorer:
                 return True
         return t >= self.budget_s
 
+    def attitude_error_deg(self) -> float | None:
+        """The angle between the estimated and the true vertical, in the body frame, now."""
+        if self.estimate is None:
+            return None
+        est = up_from_pitch_roll(self.estimate.pitch_deg, self.estimate.roll_deg)
+        return math.degrees(math.acos(max(-1.0, min(1.0, float(est @ self.rot[2])))))
+
     def result(self, terrain: str, gait: str, seed: int, friction: float, wall_s: float,
-               touchdowns: int, leg_steps: int, no_ground: int) -> Result:
+               touchdowns: int, leg_steps: int, no_ground: int, cfg: GaitConfig) -> Result:
         dist, sim_t = self.x_m, self.t_s
+        att = self.attitude_error_deg()
+        margin = self.min_margin if self.margin_samples else None
         return Result(terrain=terrain, gait=gait, seed=seed, friction=friction, success=self.success,
                       distance_m=round(dist, 4), sim_time_s=round(sim_t, 2), wall_time_s=round(wall_s, 2),
                       max_tilt_deg=round(self.max_tilt, 1), min_support_legs=self.min_support,
                       touchdowns=touchdowns, fell=self.fell, stuck=self.stuck and not self.success,
                       leg_steps=leg_steps, no_ground=no_ground, budget_s=self.budget_s,
                       speed_m_s=round(dist / max(sim_t - self.stand_time_s, 1e-9), 4),
-                      real_time_factor=round(sim_t / max(wall_s, 1e-9), 1))
+                      real_time_factor=round(sim_t / max(wall_s, 1e-9), 1),
+                      step_height_m=cfg.step_height_m,
+                      body_offset=body_offset_label(cfg) if gait == "adaptive" else "off",
+                      min_stability_margin_m=None if margin is None else round(max(margin, -1.0), 4),
+                      low_margin_fraction=(round(self.low_margin_samples / self.margin_samples, 3)
+                                           if self.margin_samples else None),
+                      max_foot_slip_m=round(self.slip.max_m, 4),
+                      attitude_error_deg=None if att is None else round(att, 2))
 
 
 def run_walk(terrain: str, gait: str, distance_m: float = 1.0, seed: int = 0,
-             robot_name: str = "phantomx", cfg: GaitConfig = GaitConfig(),
+             robot_name: str = "phantomx", cfg: GaitConfig | None = None,
              friction: float = FRICTION,
              progress: Callable[[float, float], None] | None = None,
              on_tick: Callable[[object, object], None] | None = None,
              budget_s: float | None = None) -> tuple[Result, Trace]:
-    """One walk, in-process and lockstep: read, tick, write, advance, score."""
+    """One walk, in-process and lockstep: read, tick, write, advance, score. cfg: the
+    gait's own defaults (default_config) when not given."""
+    cfg = cfg or default_config(gait)
     scorer = Scorer(distance_m, cfg.stand_time_s, budget_s)
     robot = load_robot(robot_name)
     world = SimWorld(robot, parse_terrain(terrain), seed=seed, friction=friction)
@@ -155,17 +214,21 @@ def run_walk(terrain: str, gait: str, distance_m: float = 1.0, seed: int = 0,
         out = planner.tick(bus.read())
         bus.write(out.command)
         no_ground += sum(1 for e in out.events if e.kind == "no_ground")
+        if out.attitude is not None:
+            scorer.estimate = out.attitude
         if on_tick is not None:
             on_tick(world, out)
         world.advance(cfg.control_period_s)
         p, _ = world.body_pose()
         n_trace = len(scorer.trace.t_s)
-        done = scorer.observe(world.time_s, p, world.body_rotation(), int(world.foot_contacts().sum()),
-                              float(world.terrain.height_m(p[0], p[1])))
+        contact = world.foot_contacts()
+        done = scorer.observe(world.time_s, p, world.body_rotation(), int(contact.sum()),
+                              float(world.terrain.height_m(p[0], p[1])), cog=world.cog(),
+                              feet=world.feet_world(), contact=contact)
         if progress is not None and len(scorer.trace.t_s) > n_trace:
             progress(scorer.t_s, scorer.x_m)
         if done:
             break
     res = scorer.result(terrain, gait, seed, friction, time.perf_counter() - wall0,
-                        planner.touchdowns, planner.leg_steps, no_ground)
+                        planner.touchdowns, planner.leg_steps, no_ground, cfg)
     return res, scorer.trace

@@ -5,13 +5,25 @@ from __future__ import annotations
 import json
 import os
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Callable
 
 from blindhex.experiment import Result, Trace, run_walk
-from services.gait import GAIT_NAMES
+from services.gait.config import GaitConfig, REGULAR_STEP_HEIGHT_M, default_config
 from services.sim.terrain import FRICTION
+
+# The gaits a suite walks: the adaptive gait at its defaults (auto offset) and with the
+# paper's eq. 7 alone (offset off); the paper's baseline (minimal lift) and the same
+# baseline with the adaptive gait's 5 cm lift.
+VARIANTS: dict[str, tuple[str, GaitConfig]] = {
+    "adaptive": ("adaptive", default_config("adaptive")),
+    "adaptive offset off": ("adaptive", replace(default_config("adaptive"), body_offset_mode="off")),
+    "regular": ("regular", default_config("regular")),
+    "regular 5 cm lift": ("regular", replace(default_config("regular"), step_height_m=0.05)),
+}
+COLOURS = {"adaptive": "tab:blue", "adaptive offset off": "tab:cyan", "regular": "tab:red",
+           "regular 5 cm lift": "tab:orange"}
 
 BLOCK_SEEDS = (1, 2, 3, 4, 5)
 PAPER = ["flat", "slope:10", "slope:20", "stairs:3"] + [f"blocks:4:{s}" for s in BLOCK_SEEDS]
@@ -24,7 +36,7 @@ SUITES = {"paper": PAPER + STRETCH, "quick": ["flat", "slope:20", "stairs:3", "b
 @dataclass(frozen=True)
 class Job:
     terrain: str
-    gait: str
+    variant: str  # a key of VARIANTS
     seed: int
     distance_m: float
     friction: float
@@ -37,7 +49,15 @@ def seed_of(terrain: str) -> int:
 
 
 def _run(job: Job) -> tuple[Result, Trace]:
-    return run_walk(job.terrain, job.gait, job.distance_m, job.seed, friction=job.friction)
+    gait, cfg = VARIANTS[job.variant]
+    return run_walk(job.terrain, gait, job.distance_m, job.seed, cfg=cfg, friction=job.friction)
+
+
+def variant_of(r: Result) -> str:
+    """The name a result's gait and settings go by in the tables."""
+    if r.gait == "adaptive":
+        return "adaptive" if r.body_offset == "auto" else f"adaptive offset {r.body_offset}"
+    return "regular" if r.step_height_m == REGULAR_STEP_HEIGHT_M else f"regular {r.step_height_m * 100:g} cm lift"
 
 
 def run_suite(name: str, distance_m: float = 1.0, jobs: int | None = None,
@@ -45,7 +65,7 @@ def run_suite(name: str, distance_m: float = 1.0, jobs: int | None = None,
               frictions: tuple[float, ...] = (FRICTION,)) -> list[tuple[Result, Trace]]:
     if name not in SUITES:
         raise ValueError(f"unknown suite {name!r} (known: {', '.join(SUITES)})")
-    todo = [Job(t, g, seed_of(t), distance_m, mu) for mu in frictions for t in SUITES[name] for g in GAIT_NAMES]
+    todo = [Job(t, v, seed_of(t), distance_m, mu) for mu in frictions for t in SUITES[name] for v in VARIANTS]
     workers = jobs or max(1, min(len(todo), os.cpu_count() or 1))
     out: dict[Job, tuple[Result, Trace]] = {}
     with ProcessPoolExecutor(max_workers=workers) as pool:
@@ -56,7 +76,7 @@ def run_suite(name: str, distance_m: float = 1.0, jobs: int | None = None,
             res, tr = fut.result()
             out[j] = (res, tr)
             mu = f" mu={j.friction:g}" if len(frictions) > 1 or j.friction != FRICTION else ""
-            progress(f"[{n:2d}/{len(todo)}] {j.terrain:12s} {j.gait:8s}{mu} {verdict(res):7s} "
+            progress(f"[{n:2d}/{len(todo)}] {j.terrain:12s} {j.variant:20s}{mu} {verdict(res):7s} "
                      f"{res.distance_m:+.2f} m in {res.sim_time_s:5.1f} s sim ({res.wall_time_s:.1f} s wall)")
     return [out[j] for j in todo]
 
@@ -71,10 +91,13 @@ def label(r: Result) -> str:
 
 
 def markdown_table(results: list[Result]) -> str:
-    by = {(label(r), r.gait): r for r in results}
+    by = {(label(r), variant_of(r)): r for r in results}
     terrains = list(dict.fromkeys(label(r) for r in results))
-    lines = ["| terrain | adaptive | regular | adaptive max tilt | regular max tilt | adaptive min support |",
-             "|---|---|---|---|---|---|"]
+    names = list(dict.fromkeys([v for v in VARIANTS if any(variant_of(r) == v for r in results)]
+                               + [variant_of(r) for r in results]))
+    lines = ["| terrain | " + " | ".join(names) + " | adaptive max tilt | adaptive min support | "
+             "adaptive min stability margin | adaptive max foot slip | attitude estimate error |",
+             "|---" * (len(names) + 6) + "|"]
 
     def cell(r: Result | None) -> str:
         if r is None:
@@ -82,10 +105,16 @@ def markdown_table(results: list[Result]) -> str:
         v = verdict(r)
         return f"{'**success**' if r.success else v}, {r.distance_m:.2f} m / {r.sim_time_s:.0f} s"
 
+    def cm(m: float | None) -> str:
+        return "-" if m is None else f"{m * 100:.1f} cm"
+
     for t in terrains:
-        a, g = by.get((t, "adaptive")), by.get((t, "regular"))
-        lines.append(f"| `{t}` | {cell(a)} | {cell(g)} | {f'{a.max_tilt_deg} deg' if a else '-'} | "
-                     f"{f'{g.max_tilt_deg} deg' if g else '-'} | {a.min_support_legs if a else '-'} |")
+        a = by.get((t, "adaptive"))
+        lines.append(f"| `{t}` | " + " | ".join(cell(by.get((t, n))) for n in names) + " | "
+                     + (f"{a.max_tilt_deg} deg | {a.min_support_legs} | {cm(a.min_stability_margin_m)} | "
+                        f"{cm(a.max_foot_slip_m)} | "
+                        + ("-" if a.attitude_error_deg is None else f"{a.attitude_error_deg} deg") + " |"
+                        if a else "- | - | - | - | - |"))
     flat_a, flat_r = by.get(("flat", "adaptive")), by.get(("flat", "regular"))
     if flat_a and flat_r and flat_r.speed_m_s > 0:
         lines.append("")
@@ -104,15 +133,17 @@ def figure(runs: list[tuple[Result, Trace]], path: Path) -> None:
     terrains = list(dict.fromkeys(label(r) for r, _ in runs))
     fig, axes = plt.subplots(len(terrains), 3, figsize=(13, 2.1 * len(terrains) + 0.6),
                              squeeze=False, sharex="row")
-    colours = {"adaptive": "tab:blue", "regular": "tab:red"}
     for row, t in enumerate(terrains):
         for res, tr in runs:
             if label(res) != t:
                 continue
-            c = colours[res.gait]
-            axes[row, 0].plot(tr.t_s, tr.x_m, c, label=f"{res.gait} ({verdict(res)})")
+            c = COLOURS.get(variant_of(res), "tab:gray")
+            axes[row, 0].plot(tr.t_s, tr.x_m, c, label=f"{variant_of(res)} ({verdict(res)})")
             axes[row, 1].plot(tr.t_s, [h * 100 for h in tr.height_m], c)
             axes[row, 2].plot(tr.t_s, tr.pitch_deg, c)
+            if variant_of(res) == "adaptive":  # the legs' own estimate against the truth
+                axes[row, 2].plot(tr.t_s, tr.est_pitch_deg, c, ls="--", lw=0.9, label="adaptive: own estimate")
+                axes[row, 2].legend(fontsize=7, loc="upper left")
         axes[row, 0].set_ylabel(t, fontsize=10, fontweight="bold")
         axes[row, 0].legend(fontsize=7, loc="upper left")
         for ax in axes[row]:
@@ -128,12 +159,14 @@ def figure(runs: list[tuple[Result, Trace]], path: Path) -> None:
     plt.close(fig)
 
 
-TRACE_DIGITS = {"t_s": 2, "x_m": 4, "height_m": 4, "pitch_deg": 2, "roll_deg": 2, "support": 0}
+TRACE_DIGITS = {"t_s": 2, "x_m": 4, "height_m": 4, "pitch_deg": 2, "roll_deg": 2, "support": 0,
+                "margin_m": 4, "est_pitch_deg": 2}
 
 
 def rounded_trace(trace: dict[str, list]) -> dict[str, list]:
-    """Traces at the resolution that matters (0.1 mm, 0.01 deg): a third of the bytes."""
-    return {k: [round(v, TRACE_DIGITS[k]) if TRACE_DIGITS[k] else v for v in vals]
+    """Traces at the resolution that matters (0.1 mm, 0.01 deg): a third of the bytes.
+    A sample that was not given (NaN) is null, so the file stays strict JSON."""
+    return {k: [None if v != v else round(v, TRACE_DIGITS[k]) if TRACE_DIGITS[k] else v for v in vals]
             for k, vals in trace.items()}
 
 
@@ -143,7 +176,7 @@ def write_outputs(runs: list[tuple[Result, Trace]], out_dir: Path, command: str)
     table = markdown_table([r for r, _ in runs])
     (out_dir / "results.json").write_text(json.dumps(
         {"command": command, "results": [r.to_json() for r, _ in runs],
-         "traces": {f"{label(r)}/{r.gait}": rounded_trace(asdict(t)) for r, t in runs}},
+         "traces": {f"{label(r)}/{variant_of(r)}": rounded_trace(asdict(t)) for r, t in runs}},
         separators=(",", ":")))
     (out_dir / "table.md").write_text(f"Made by `{command}`\n\n{table}\n")
     figure(runs, out_dir / "figure.png")

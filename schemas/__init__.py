@@ -2,9 +2,9 @@
 
 from schemas.codec import (DecodeError, decode, encode, json_schema, json_schema_bytes, schema_name,
                            type_by_name)
-from schemas.messages import (MESSAGE_TYPES, FootState, GaitEvent, GaitStatus, LevelingRequest,
+from schemas.messages import (MESSAGE_TYPES, AttitudeEstimate, FootState, GaitEvent, GaitStatus, LevelingRequest,
                               LevelingResult, ServoCommand, ServoState, SimTruth)
 
 __all__ = ["DecodeError", "decode", "encode", "json_schema", "json_schema_bytes", "schema_name", "type_by_name",
-           "MESSAGE_TYPES", "FootState", "GaitEvent", "GaitStatus", "LevelingRequest",
+           "MESSAGE_TYPES", "AttitudeEstimate", "FootState", "GaitEvent", "GaitStatus", "LevelingRequest",
            "LevelingResult", "ServoCommand", "ServoState", "SimTruth"]

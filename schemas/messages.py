@@ -96,6 +96,8 @@ class LevelingRequest(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     request_id: Annotated[int, Meta(ge=0)]
     p_body_foot_m: Feet
     height_m: Annotated[float, Meta(gt=0.0, le=1.0)] = 0.1
+    # The feet on the ground: a foot that found no ground is left out of the fit.
+    support: Six = msgspec.field(default_factory=lambda: [True] * 6)
 
 
 class LevelingResult(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
@@ -128,10 +130,24 @@ class GaitEvent(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     robot: RobotName
     stamp_ns: Stamp
     kind: Literal["touchdown", "no_ground", "leveled", "leveling_failed", "unreachable",
-                  "bad_input"]
+                  "bad_input", "search_again"]
     leg: LegName | None = None
     detail: str = ""
     values: dict[str, float] = {}
+
+
+class AttitudeEstimate(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+    """The robot's own estimate of its attitude, from its legs (no IMU), and the body offset
+    the gait set from it. Published when it changes: after each touchdown and leveling."""
+
+    robot: RobotName
+    stamp_ns: Stamp
+    roll_deg: Annotated[float, Meta(ge=-180.0, le=180.0)]   # left side up +
+    pitch_deg: Annotated[float, Meta(ge=-90.0, le=90.0)]    # nose up +
+    sigma_deg: Annotated[float, Meta(ge=0.0, le=1e3)]       # one standard deviation of the tilt
+    feet_used: Annotated[int, Meta(ge=0, le=6)]             # stance feet the last update rested on
+    offset_body_m: Annotated[list[Metres], Meta(min_length=2, max_length=2)] = msgspec.field(
+        default_factory=lambda: [0.0, 0.0])  # x, y
 
 
 class SimTruth(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
@@ -144,9 +160,10 @@ class SimTruth(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     p_world_foot_m: Feet
     foot_contact: Six
     terrain_height_m: Metres  # terrain under the body centre
+    p_world_cog_m: Vec3 | None = None  # the whole robot's centre of gravity
 
 
 MESSAGE_TYPES: dict[str, type[msgspec.Struct]] = {
     t.__name__: t for t in (ServoState, ServoCommand, FootState, LevelingRequest,
-                            LevelingResult, GaitStatus, GaitEvent, SimTruth)
+                            LevelingResult, GaitStatus, GaitEvent, AttitudeEstimate, SimTruth)
 }

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import msgspec
 
-from schemas.messages import (FootState, GaitEvent, GaitStatus, LevelingRequest, LevelingResult,
+from schemas.messages import (AttitudeEstimate, FootState, GaitEvent, GaitStatus, LevelingRequest, LevelingResult,
                               ServoCommand, ServoState, SimTruth)
 
 ROOT = "hexapod"
@@ -30,13 +30,15 @@ SIM_TRUTH = Topic("sim/truth", SimTruth, 100.0, "simulator ground truth (sim bac
 GAIT_STATUS = Topic("gait/status", GaitStatus, 100.0, "leg, phase, step and touchdown counts")
 GAIT_FEET = Topic("gait/feet", FootState, 100.0, "the gait's feet: measured, goal, contact")
 GAIT_EVENTS = Topic("gait/events", GaitEvent, 0.0, "touchdown, no_ground, leveled, leveling_failed, ...")
+GAIT_ATTITUDE = Topic("gait/attitude", AttitudeEstimate, 0.0,
+                      "the gait's own roll and pitch from its legs, and the body offset set from it")
 LEVELING = Topic("leveling", LevelingRequest, 0.0, "queryable: LevelingRequest -> LevelingResult, once per step")
 # Queries are invisible to subscribers: the leveling service publishes a copy of each
 # request it answered and of its reply, for the recorder and the viewer.
 LEVELING_REQUEST_LOG = Topic("leveling/request", LevelingRequest, 0.0, "copy of each leveling request answered")
 LEVELING_RESULT_LOG = Topic("leveling/result", LevelingResult, 0.0, "copy of each leveling reply")
 
-TOPICS = (SERVO_STATE, SERVO_COMMAND, SIM_TRUTH, GAIT_STATUS, GAIT_FEET, GAIT_EVENTS, LEVELING,
+TOPICS = (SERVO_STATE, SERVO_COMMAND, SIM_TRUTH, GAIT_STATUS, GAIT_FEET, GAIT_EVENTS, GAIT_ATTITUDE, LEVELING,
           LEVELING_REQUEST_LOG, LEVELING_RESULT_LOG)
 
 

@@ -83,3 +83,31 @@ def test_degenerate_input_says_what_is_wrong(feet, message):
 def test_bad_height(h):
     with pytest.raises(ValueError, match="height"):
         level(load_robot().stance_feet(), height=h)
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_a_foot_without_ground_is_left_out_of_the_fit(seed):
+    """The plane through the five feet on the ground, as though the sixth were not there;
+    the sixth moves with the body."""
+    rng = np.random.default_rng(seed)
+    feet = random_feet(rng, 0.0)
+    hanging = feet.copy()
+    leg = int(rng.integers(6))
+    hanging[leg, 2] -= 0.05  # searched 5 cm into a hole and found nothing
+    on = np.ones(6, dtype=bool)
+    on[leg] = False
+    L = level(hanging, 0.1, support=on)
+    assert np.allclose(L.plane, fit_plane(feet[on]), atol=1e-12)
+    assert L.feet[on, 2].mean() == pytest.approx(-0.1, abs=1e-12)
+    assert abs(L.feet[on, 0].sum()) < 1e-12 and abs(L.feet[on, 1].sum()) < 1e-12
+    assert np.allclose(L.feet, hanging @ L.rotation - L.translation)  # all six moved rigidly
+    # The negative control: fitted with the hanging foot, the plane tilts.
+    assert not np.allclose(level(hanging, 0.1).plane, L.plane, atol=1e-3)
+
+
+def test_fewer_than_three_feet_on_the_ground_is_an_error():
+    feet = load_robot().stance_feet()
+    with pytest.raises(ValueError, match="only 2 feet on the ground"):
+        level(feet, 0.1, support=[True, True, False, False, False, False])
+    with pytest.raises(ValueError, match="6 booleans"):
+        level(feet, 0.1, support=[True] * 5)

@@ -5,7 +5,7 @@ import json
 import msgspec
 import pytest
 
-from schemas import (MESSAGE_TYPES, DecodeError, FootState, GaitEvent, GaitStatus, LevelingRequest,
+from schemas import (MESSAGE_TYPES, AttitudeEstimate, DecodeError, FootState, GaitEvent, GaitStatus, LevelingRequest,
                      LevelingResult, ServoCommand, ServoState, SimTruth, decode, encode, json_schema,
                      schema_name, type_by_name)
 
@@ -28,7 +28,9 @@ SAMPLES = {
                            values={"z_m": -0.1}),
     "SimTruth": SimTruth(robot="phantomx", stamp_ns=1, p_world_body_m=[0.0, 0.0, 0.11],
                          q_world_body=[1.0, 0.0, 0.0, 0.0], p_world_foot_m=FEET, foot_contact=[True] * 6,
-                         terrain_height_m=0.0),
+                         terrain_height_m=0.0, p_world_cog_m=[0.001, 0.0, 0.1]),
+    "AttitudeEstimate": AttitudeEstimate(robot="phantomx", stamp_ns=1, roll_deg=-0.5, pitch_deg=19.8,
+                                         sigma_deg=0.7, feet_used=5, offset_body_m=[0.036, 0.0]),
 }
 
 

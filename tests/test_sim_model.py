@@ -10,7 +10,7 @@ from services.sim.mjcf import ARMATURE_KG_M2
 from services.sim.terrain import FRICTION, block_heights, parse_terrain
 from services.sim.world import SimWorld
 
-SPECS = ["flat", "slope:10", "slope:20", "slope:30", "slope:-20", "stairs:3", "stairs:5",
+SPECS = ["flat", "gap:20", "gap:4:30", "slope:10", "slope:20", "slope:30", "slope:-20", "stairs:3", "stairs:5",
          "stairs:-3", "stairs:3:30", "blocks:4", "blocks:4:3", "blocks:6:1"]
 
 
@@ -67,7 +67,8 @@ def test_standing_robot_rests_at_the_stance_height(robot):
     ("", "empty"), ("hills", "unknown kind"), ("slope", "slope:DEG"), ("slope:abc", "DEG must be a number"),
     ("slope:60", "within -45..45"), ("slope:0", "non-zero"), ("stairs:0", "RISE_CM"),
     ("stairs:3:2", "TREAD_CM"), ("blocks:-1", "MAX_CM"), ("blocks:4:x", "SEED"), ("flat:1", "no arguments"),
-    ("slope:nan", "finite"),
+    ("slope:nan", "finite"), ("gap", "gap:WIDTH_CM"), ("gap:0.5", "WIDTH_CM must be within"),
+    ("gap:20:80", "DEPTH_CM must be within"),
 ])
 def test_bad_terrain_spec(spec, message):
     with pytest.raises(ValueError, match=message):
@@ -77,6 +78,7 @@ def test_bad_terrain_spec(spec, message):
 @pytest.mark.parametrize("spec, x, z", [
     ("flat", 1.0, 0.0), ("slope:20", 1.3, np.tan(np.radians(20))), ("slope:-20", 1.3, 2.5 * np.sin(np.radians(20)) - np.tan(np.radians(20))),
     ("stairs:3", 0.31, 0.03), ("stairs:3", 0.51, 0.06), ("stairs:-3", 0.31, 0.33),
+    ("gap:20", 0.29, 0.0), ("gap:20", 0.31, -0.10), ("gap:20:30", 0.49, -0.30), ("gap:20", 0.51, 0.0),
 ])
 def test_terrain_height_matches_the_geometry(robot, spec, x, z):
     """Ground truth height agrees with where MuJoCo finds the surface (a ray cast)."""

@@ -130,14 +130,20 @@ def test_step_flags_round_trip_and_a_suite_refuses_them():
     from services.gait.config import add_step_args, step_argv, step_config
     p = argparse.ArgumentParser()
     add_step_args(p)
-    cfg = GaitConfig(step_length_m=0.045, step_height_m=0.03, direction_rad=math.radians(30))
-    back = step_config(p.parse_args(step_argv(cfg)))
-    assert (back.step_length_m, back.step_height_m) == (0.045, 0.03)
-    assert math.isclose(back.direction_rad, cfg.direction_rad)
+    for cfg in (GaitConfig(step_length_m=0.045, step_height_m=0.03, direction_rad=math.radians(30)),
+                GaitConfig(body_offset_mode="manual", body_offset_m=0.015),
+                GaitConfig(body_offset_mode="off")):
+        back = step_config(p.parse_args(step_argv(cfg)))
+        assert (back.step_length_m, back.step_height_m) == (cfg.step_length_m, cfg.step_height_m)
+        assert (back.body_offset_mode, back.body_offset_m) == (cfg.body_offset_mode, cfg.body_offset_m)
+        assert math.isclose(back.direction_rad, cfg.direction_rad)
+    # Left out, each flag takes the gait's own default: the regular baseline's minimal lift.
+    assert step_config(p.parse_args([]), "regular").step_height_m == 0.02
+    assert step_config(p.parse_args([]), "adaptive") == GaitConfig()
     with pytest.raises(ValueError, match="step_length_m must be within"):
         step_config(p.parse_args(["--step-length", "0.5"]))
     with pytest.raises(ValueError, match="step settings only"):  # before any process starts
         run_distributed("flat", "adaptive", 0.1, cfg=GaitConfig(descend_speed_m_s=0.2))
     r = subprocess.run([sys.executable, "-m", "blindhex.cli", "experiment", "--suite", "quick", "--step-length", "0.04"],
                        capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2 and "a suite walks the default steps" in r.stderr
+    assert r.returncode == 2 and "a suite walks each gait's defaults; drop --step-length" in r.stderr

@@ -10,7 +10,8 @@ import pytest
 from blindhex.experiment import run_walk
 
 KEYS = {"terrain", "gait", "seed", "success", "distance_m", "sim_time_s", "wall_time_s",
-        "max_tilt_deg", "min_support_legs", "touchdowns", "fell"}
+        "max_tilt_deg", "min_support_legs", "touchdowns", "fell", "min_stability_margin_m",
+        "low_margin_fraction", "max_foot_slip_m", "body_offset", "attitude_error_deg", "step_height_m"}
 
 
 @pytest.mark.parametrize("terrain, gait", [("flat", "adaptive"), ("flat", "regular"),
@@ -48,6 +49,9 @@ def test_cli_json_contract():
     assert out["terrain"] == "flat" and out["gait"] == "adaptive" and out["seed"] == 2
     assert out["success"] is True and out["fell"] is False
     assert "progress" in r.stderr  # progress goes to stderr, JSON stays last on stdout
+    assert out["body_offset"] == "auto" and out["step_height_m"] == 0.05  # the adaptive gait's defaults
+    assert out["min_stability_margin_m"] > 0.05 and 0 <= out["max_foot_slip_m"] < 0.02
+    assert 0 <= out["attitude_error_deg"] < 2.0
 
 
 @pytest.mark.parametrize("args, message", [
@@ -62,6 +66,29 @@ def test_cli_bad_input_is_a_clear_error(args, message):
     assert message in r.stderr and "Traceback" not in r.stderr
 
 
+def test_the_papers_baseline_is_stuck_on_stairs_and_walks_flat():
+    """--gait regular with no other flags: the minimal lift (2 cm) strikes a 3 cm riser, as
+    the paper's default gait did; the same gait walks flat ground."""
+    stairs, _ = run_walk("stairs:3", "regular", 1.0, 0)
+    assert stairs.step_height_m == 0.02 and stairs.body_offset == "off"
+    assert stairs.stuck and not stairs.success and stairs.distance_m < 0.15
+    flat, _ = run_walk("flat", "regular", 0.2, 0)
+    assert flat.success and not flat.fell
+
+
+def test_no_ground_is_searched_again_then_left_out():
+    """A trench deeper than the search: the foot over it searches again nearer its last
+    foothold, and a foot that finds nothing is reported as no ground."""
+    kinds: dict[str, int] = {}
+
+    def count(world, out):
+        for e in out.events:
+            kinds[e.kind] = kinds.get(e.kind, 0) + 1
+    res, _ = run_walk("gap:20:40", "adaptive", 1.0, 0, on_tick=count, budget_s=40.0)
+    assert kinds.get("search_again", 0) >= 1
+    assert res.no_ground == kinds.get("no_ground", 0) >= 1
+
+
 def test_suite_outputs_table_figure_and_results(tmp_path):
     """The suite's writer on two short real walks: table, figure and raw results."""
     from blindhex.suite import write_outputs
@@ -70,8 +97,10 @@ def test_suite_outputs_table_figure_and_results(tmp_path):
     runs.append(run_walk("flat", "regular", distance_m=0.02, seed=0, friction=0.3))
     table = write_outputs(runs, tmp_path, "test")
     assert "| `flat` | **success**" in table and "`flat mu=0.3`" in table and "ratio" in table
+    assert "adaptive min stability margin" in table.splitlines()[0]
     data = json.loads((tmp_path / "results.json").read_text())
     assert len(data["results"]) == 3 and "flat mu=0.3/regular" in data["traces"]
+    assert "est_pitch_deg" in data["traces"]["flat/adaptive"]
     png = (tmp_path / "figure.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
 

@@ -1,9 +1,12 @@
 """The paper's adaptive gait: pentapod ripple, tactile touchdown, body leveling per step.
 
 Per leg, in the order LF, RR, LM, RF, LR, RM: lift, swing forward, depress in 1 mm
-increments until the touchdown detector fires (or the search depth is reached: no
-ground), then level: fit the plane of the six measured feet, and move all six feet by
-the inverse body motion (eq. 2), interpolated.
+increments until the touchdown detector fires, then level: fit the plane of the feet on
+the ground, and move all six feet by the inverse body motion (eq. 2), interpolated, with
+the body shifted by its offset (paper section 4; auto: uphill from the legs' attitude
+estimate). No touchdown down to the search depth (a hole, an edge): the foot searches
+again nearer the foothold it left, which was ground; if that fails too it is left out of
+the plane fit.
 """
 
 from __future__ import annotations
@@ -14,6 +17,8 @@ import numpy as np
 
 from robot import Robot
 from robot.kinematics import reachability
+from schemas import AttitudeEstimate
+from services.gait.attitude import LegOdometry, uphill_offset_m
 from services.gait.config import GaitConfig, TouchdownConfig
 from services.gait.planner import GaitBase
 from services.gait.servo_io import Feedback
@@ -21,13 +26,18 @@ from services.gait.touchdown import TouchdownDetector, femur_signals
 from services.gait.trajectory import ease, lerp
 from services.leveling import Leveling
 
-# feet (6, 3), height -> Leveling; raises ValueError or TimeoutError on failure.
-Leveler = Callable[[np.ndarray, float], Leveling]
+# feet (6, 3), height, support (6,) bool -> Leveling; raises ValueError or TimeoutError.
+Leveler = Callable[[np.ndarray, float, np.ndarray], Leveling]
 
 # Steady-state swing target, as a fraction of the step length ahead of the stance point:
 # each leveling moves every foot back by about step/6, so a foot placed 7/12 of a step
 # ahead spends its stance cycle centred on its stance point.
 SWING_TARGET_FRACTION = 7.0 / 12.0
+# No ground: search again at these fractions of the way from the foothold the foot left
+# (ground a moment ago) to its first target: half a step, then the foothold itself.
+SEARCH_AGAIN_FRACTIONS = (0.5, 0.0)
+# An offset that leaves a foot unreachable is shrunk by these factors until none is.
+OFFSET_SHRINK = (1.0, 0.75, 0.5, 0.25, 0.0)
 
 
 class AdaptiveGait(GaitBase):
@@ -47,6 +57,11 @@ class AdaptiveGait(GaitBase):
         self.feet_to = self.goal.copy()
         self.level_time_s = cfg.level_min_time_s
         self.floor_z = -cfg.body_height_m - cfg.search_depth_m
+        self.odometry = LegOdometry()
+        self.offset_xy = np.zeros(2)   # the body's offset from the feet's centre, body frame
+        self.searches = 0              # searches again of the moving leg (no ground)
+        self.foothold = self.goal[0].copy()  # where the moving leg lifted from
+        self.first_target = self.goal[0].copy()  # its first swing target
         # Stand up into the ripple's steady state: leg k last swung 6 - k levelings ago,
         # so it starts (6 - k) * step/6 behind its swing target. Starting from the plain
         # stance instead leaves every later swing short: the stagger is a neutral mode.
@@ -72,11 +87,18 @@ class AdaptiveGait(GaitBase):
         return p + np.array([0.0, 0.0, 0.01])
 
     def _swing_target(self, leg: int, lifted: np.ndarray) -> np.ndarray:
-        """Where the swing goes: 7/12 of a step ahead of the stance point at the lifted
-        height; shortened, then lowered, if the leg cannot reach it."""
+        """Where the swing goes: 7/12 of a step ahead of the stance point (shifted with the
+        body's offset) at the lifted height; shortened, then lowered, if the leg cannot
+        reach it. A search again goes part of the way from the foothold instead."""
+        if self.searches:
+            frac = SEARCH_AGAIN_FRACTIONS[self.searches - 1]
+            tgt = self.foothold + (self.first_target - self.foothold) * frac
+            tgt = np.array([tgt[0], tgt[1], lifted[2]])
+            return tgt if self._reachable(leg, tgt) else lifted.copy()
+        stance = self.home[leg] - np.array([self.offset_xy[0], self.offset_xy[1], 0.0])
         for dz in (0.0, -0.01, -0.02):
             for frac in (1.0, 0.75, 0.5, 0.25, 0.0):
-                tgt = self.home[leg] + self.heading * self.cfg.step_length_m * SWING_TARGET_FRACTION * frac
+                tgt = stance + self.heading * self.cfg.step_length_m * SWING_TARGET_FRACTION * frac
                 tgt = np.array([tgt[0], tgt[1], lifted[2] + dz])
                 if self._reachable(leg, tgt):
                     return tgt
@@ -88,6 +110,9 @@ class AdaptiveGait(GaitBase):
         u_t = t_s - self.phase_t0
         if self.phase == "stand":
             if self.stand(t_s):
+                # Standing on the level start: the world frame of the attitude estimate.
+                self.odometry.start(fb.p_body_foot_m)
+                self._say_attitude(fb.stamp_ns)
                 self._start_lift(t_s)
             return
         if self.phase == "lift":
@@ -96,6 +121,8 @@ class AdaptiveGait(GaitBase):
             if u >= 1.0:
                 self.p_from = self.goal[i].copy()
                 self.p_to = self._swing_target(i, self.p_from)
+                if not self.searches:
+                    self.first_target = self.p_to.copy()
                 self._begin("swing", t_s)
             return
         if self.phase == "swing":
@@ -121,6 +148,8 @@ class AdaptiveGait(GaitBase):
                                                              self.prev_goal_q, self.dt_s)):
                 self.touchdowns += 1
                 self.contact[i] = True
+                self.odometry.update(fb.p_body_foot_m, self.contact)  # anchors the new foothold
+                self._say_attitude(fb.stamp_ns)
                 rise, ratio = self.detector.last
                 self.event(fb.stamp_ns, "touchdown", i, self.detector.reason,
                            z_m=float(fb.p_body_foot_m[i, 2]), residual_rise_ticks=rise,
@@ -134,8 +163,19 @@ class AdaptiveGait(GaitBase):
             test[i] = nxt
             why = reachability(self.robot, test)[i]
             if nxt[2] < self.floor_z or why is not None:
-                self.event(fb.stamp_ns, "no_ground", i,
-                           why or f"no touchdown down to the search depth z={self.floor_z:.3f} m",
+                found = why or f"no touchdown down to the search depth z={self.floor_z:.3f} m"
+                if self.searches < len(SEARCH_AGAIN_FRACTIONS):
+                    self.searches += 1
+                    frac = SEARCH_AGAIN_FRACTIONS[self.searches - 1]
+                    self.event(fb.stamp_ns, "search_again", i,
+                               f"{found}; searching again {frac:.0%} of the way from the foothold it left",
+                               z_m=float(self.goal[i, 2]), fraction=frac)
+                    # Straight up out of the hole to the lift height, then the swing back.
+                    self.p_from = self.goal[i].copy()
+                    self.p_to = np.array([*self.goal[i, :2], self._lift_target(i, self.foothold)[2]])
+                    self._begin("lift", t_s)
+                    return
+                self.event(fb.stamp_ns, "no_ground", i, f"{found}; left out of the plane fit",
                            z_m=float(self.goal[i, 2]))
                 self._start_level(t_s, fb)
                 return
@@ -146,6 +186,8 @@ class AdaptiveGait(GaitBase):
             self.goal = lerp(self.feet_from, self.feet_to, ease(u))
             if u >= 1.0:
                 self.goal = self.feet_to.copy()
+                self.odometry.update(fb.p_body_foot_m, self.contact)  # the motion as carried out
+                self._say_attitude(fb.stamp_ns)
                 self.leg_steps += 1
                 self.leg = (self.leg + 1) % 6
                 self._start_lift(t_s)
@@ -155,27 +197,60 @@ class AdaptiveGait(GaitBase):
     def _start_lift(self, t_s: float) -> None:
         i = self.leg
         self.contact[i] = False
+        self.odometry.release(i)
+        self.searches = 0
+        self.foothold = self.goal[i].copy()
         self.p_from = self.goal[i].copy()
         self.p_to = self._lift_target(i, self.p_from)
         self._begin("lift", t_s)
 
+    def body_offset(self, rotation: np.ndarray) -> np.ndarray:
+        """The body's offset (x, y, body frame, metres) after a leveling that rotates the
+        body by `rotation`: off 0, manual along the walking direction, auto uphill from
+        the attitude estimate composed with that rotation."""
+        c = self.cfg
+        if c.body_offset_mode == "off":
+            return np.zeros(2)
+        if c.body_offset_mode == "manual":
+            return self.heading[:2] * c.body_offset_m
+        up_after = self.odometry.R[2] @ rotation  # the vertical in the body frame after the move
+        return uphill_offset_m(up_after, c.body_height_m, c.body_offset_max_m)
+
+    def _say_attitude(self, stamp_ns: int) -> None:
+        att = self.odometry.attitude()
+        self._attitude = AttitudeEstimate(robot=self.robot.name, stamp_ns=stamp_ns,  # type: ignore[arg-type]
+                                          roll_deg=att.roll_deg, pitch_deg=att.pitch_deg,
+                                          sigma_deg=min(att.sigma_deg, 1e3), feet_used=self.odometry.feet_used,
+                                          offset_body_m=self.offset_xy.tolist())
+
     def _start_level(self, t_s: float, fb: Feedback) -> None:
         self.feet_from = self.goal.copy()
         try:
-            lev = self.leveler(fb.p_body_foot_m, self.cfg.body_height_m)
+            lev = self.leveler(fb.p_body_foot_m, self.cfg.body_height_m, self.contact.copy())
         except (ValueError, TimeoutError) as e:
             # Safe fallback: keep every foot where it is; the next step tries again.
             self.event(fb.stamp_ns, "leveling_failed", self.leg, str(e))
             self.feet_to = self.goal.copy()
         else:
             # Apply the rigid body motion to the goals (eq. 2): goals keep each servo's
-            # compliance offset, the measured feet defined the motion.
-            self.feet_to = self.goal @ lev.rotation - lev.translation
+            # compliance offset, the measured feet defined the motion. The offset moves the
+            # body within the new plane (the feet the other way): orientation and height
+            # stay eq. 7's. Shrunk while it would leave a foot out of reach.
+            moved = self.goal @ lev.rotation - lev.translation
+            want = self.body_offset(lev.rotation)
+            for k in OFFSET_SHRINK:
+                d = want * k
+                self.feet_to = moved - np.array([d[0], d[1], 0.0])
+                if k == 0.0 or all(r is None for r in reachability(self.robot, self.feet_to)):
+                    break
+            self.offset_xy = d
             a, b, _ = lev.plane
             self.event(fb.stamp_ns, "leveled", self.leg, "",
                        pitch_deg=float(np.degrees(np.arctan(a))),
                        roll_deg=float(np.degrees(np.arctan(b))),
-                       shift_x_m=float(lev.translation[0]), shift_z_m=float(lev.translation[2]))
+                       shift_x_m=float(lev.translation[0]), shift_z_m=float(lev.translation[2]),
+                       offset_x_m=float(d[0]), offset_y_m=float(d[1]),
+                       support_legs=float(self.contact.sum()))
         move = float(np.max(np.linalg.norm(self.feet_to - self.feet_from, axis=1)))
         self.level_time_s = max(self.cfg.level_min_time_s, move / self.cfg.level_speed_m_s)
         self._begin("level", t_s)

@@ -25,7 +25,9 @@ class GaitConfig:
     # Forward swing of a foot in the body frame. The corner legs reach +-60 mm along x
     # around their stance point before the coxa limit (1 rad) bites; 60 mm keeps margin.
     step_length_m: float = 0.06
-    # Foot lift above its foothold: clears a 4 cm stair or block with 1 cm to spare.
+    # Foot lift above its foothold, the adaptive gait's: clears a 4 cm stair or block with
+    # 1 cm to spare. The regular baseline lifts REGULAR_STEP_HEIGHT_M (the paper's "minimal
+    # height"); default_config() gives each gait its own.
     step_height_m: float = 0.05
     direction_rad: float = 0.0  # walking direction in the body frame, 0 = +x
     body_height_m: float = 0.10  # the paper's 0.1 m above the feet's plane
@@ -42,6 +44,16 @@ class GaitConfig:
     # foot displacement at level_speed on average (smoothstep: 1.5x that at the peak).
     level_min_time_s: float = 0.10
     level_speed_m_s: float = 0.15
+    # The body's offset on each leveling (paper section 4), see parse_body_offset():
+    # "off" is the paper's eq. 7 exactly, "manual" shifts the body body_offset_m along the
+    # walking direction (the paper's "slightly forward"), "auto" shifts it uphill by
+    # h * tan(tilt) from the legs' own attitude estimate (services/gait/attitude.py).
+    body_offset_mode: str = "auto"
+    body_offset_m: float = 0.0
+    # The automatic offset's clamp: h * tan(22 deg) = 4 cm. Larger shifts leave the rear
+    # corner legs' stance points near their coxa limit (the adaptive gait also shrinks the
+    # offset until every shifted stance point is reachable).
+    body_offset_max_m: float = 0.04
 
     def __post_init__(self) -> None:
         _require_positive(self, "control_period_s", "step_height_m", "body_height_m", "stand_time_s",
@@ -49,38 +61,108 @@ class GaitConfig:
                           "level_min_time_s", "level_speed_m_s")
         if not math.isfinite(self.direction_rad):
             raise ValueError(f"GaitConfig.direction_rad must be finite, got {self.direction_rad!r}")
+        if self.body_offset_mode not in BODY_OFFSET_MODES:
+            raise ValueError(f"GaitConfig.body_offset_mode must be one of {', '.join(BODY_OFFSET_MODES)}, "
+                             f"got {self.body_offset_mode!r}")
+        if not -0.05 <= self.body_offset_m <= 0.05:  # also false for NaN
+            raise ValueError(f"GaitConfig.body_offset_m must be within -0.05..0.05 m, got {self.body_offset_m!r}")
+        if not 0 <= self.body_offset_max_m <= 0.08:
+            raise ValueError(f"GaitConfig.body_offset_max_m must be within 0..0.08 m, got {self.body_offset_max_m!r}")
         if not 0 <= self.step_length_m <= 0.15:
             raise ValueError(f"GaitConfig.step_length_m must be within 0..0.15 m, got {self.step_length_m!r}")
 
 
+BODY_OFFSET_MODES = ("off", "manual", "auto")
+
+# The paper's baseline lifts each leg "at the minimal height" flat ground needs (section 1).
+# The simulated flat floor needs less than any real one: the regular gait walks it on a
+# 5 mm lift (measured with this model: 0.3 m at 5, 10, 15 and 20 mm). 2 cm is a minimal
+# lift for a real floor (tiles, boards and carpet seams of a few mm, and the swing leg's
+# femur lagging its goal by its 32-tick compliance slope early in the lift); the value is
+# ours, so the sweep reports the baseline at 2 cm and at the adaptive gait's 5 cm.
+REGULAR_STEP_HEIGHT_M = 0.02
+
+
+def default_config(gait: str) -> GaitConfig:
+    """Each gait's own defaults: the adaptive gait's best configuration (auto offset), the
+    regular baseline as the paper describes it (minimal lift; it never levels)."""
+    if gait == "regular":
+        return GaitConfig(step_height_m=REGULAR_STEP_HEIGHT_M, body_offset_mode="off")
+    return GaitConfig()
+
+
+def parse_body_offset(text: str) -> tuple[str, float]:
+    """--body-offset off | auto | METRES -> (mode, metres); ValueError names a bad value."""
+    t = text.strip().lower()
+    if t in ("off", "auto"):
+        return t, 0.0
+    try:
+        m = float(t)
+    except ValueError:
+        raise ValueError(f"--body-offset must be off, auto or metres (e.g. 0.02), got {text!r}") from None
+    if not -0.05 <= m <= 0.05:
+        raise ValueError(f"--body-offset must be within -0.05..0.05 m, got {text!r}")
+    return "manual", m
+
+
+def body_offset_label(cfg: GaitConfig) -> str:
+    """The offset as --body-offset takes it: off, auto or the metres."""
+    return repr(cfg.body_offset_m) if cfg.body_offset_mode == "manual" else cfg.body_offset_mode
+
+
 def add_step_args(p: argparse.ArgumentParser) -> None:
-    """--step-length, --step-height, --direction: one definition for the gait service and
-    for the commands that start it (experiment, up)."""
-    p.add_argument("--step-length", type=float, default=GaitConfig.step_length_m,
-                   help=f"m, forward swing of a foot (default {GaitConfig.step_length_m:g})")
-    p.add_argument("--step-height", type=float, default=GaitConfig.step_height_m,
-                   help=f"m, foot lift above its foothold (default {GaitConfig.step_height_m:g})")
-    p.add_argument("--direction", type=float, default=0.0,
+    """--step-length, --step-height, --direction, --body-offset: one definition for the gait
+    service and for the commands that start it (experiment, up). Left out, each takes the
+    chosen gait's default (default_config)."""
+    d = GaitConfig()
+    p.add_argument("--step-length", type=float, default=None,
+                   help=f"m, forward swing of a foot (default {d.step_length_m:g})")
+    p.add_argument("--step-height", type=float, default=None,
+                   help=f"m, foot lift above its foothold (default: adaptive {d.step_height_m:g}, "
+                        f"regular {REGULAR_STEP_HEIGHT_M:g}, the paper's minimal lift)")
+    p.add_argument("--direction", type=float, default=None,
                    help="walking direction in the body frame, degrees, 0 = forward, 90 = left "
                         "(an experiment still scores progress along +x)")
+    p.add_argument("--body-offset", default=None, metavar="off|auto|METRES",
+                   help="the body's shift on each leveling (adaptive gait): off = the paper's eq. 7, "
+                        "METRES forward (the paper's manual offset), auto = uphill by h*tan(tilt) "
+                        "from the legs' attitude estimate (default auto)")
 
 
-def step_config(a: argparse.Namespace, base: GaitConfig | None = None) -> GaitConfig:
-    """The GaitConfig those flags give (ValueError names a bad one)."""
-    return replace(base or GaitConfig(), step_length_m=a.step_length, step_height_m=a.step_height,
-                   direction_rad=math.radians(a.direction))
+STEP_FLAGS = ("step_length", "step_height", "direction", "body_offset")
 
 
-def step_config_only(cfg: GaitConfig) -> GaitConfig:
-    """The default GaitConfig with cfg's step settings: what step_argv can carry."""
-    return replace(GaitConfig(), step_length_m=cfg.step_length_m, step_height_m=cfg.step_height_m,
-                   direction_rad=cfg.direction_rad)
+def step_flags_given(a: argparse.Namespace) -> list[str]:
+    """Which of the step flags were given (a suite walks each gait's defaults)."""
+    return ["--" + f.replace("_", "-") for f in STEP_FLAGS if getattr(a, f, None) is not None]
+
+
+def step_config(a: argparse.Namespace, gait: str | None = None) -> GaitConfig:
+    """The GaitConfig those flags give on the gait's defaults (ValueError names a bad one)."""
+    cfg = default_config(gait or getattr(a, "gait", "adaptive"))
+    changes: dict[str, object] = {}
+    if a.step_length is not None:
+        changes["step_length_m"] = a.step_length
+    if a.step_height is not None:
+        changes["step_height_m"] = a.step_height
+    if a.direction is not None:
+        changes["direction_rad"] = math.radians(a.direction)
+    if a.body_offset is not None:
+        changes["body_offset_mode"], changes["body_offset_m"] = parse_body_offset(a.body_offset)
+    return replace(cfg, **changes)
+
+
+def step_config_only(cfg: GaitConfig, gait: str) -> GaitConfig:
+    """The gait's default GaitConfig with cfg's step settings: what step_argv can carry."""
+    return replace(default_config(gait), step_length_m=cfg.step_length_m, step_height_m=cfg.step_height_m,
+                   direction_rad=cfg.direction_rad, body_offset_mode=cfg.body_offset_mode,
+                   body_offset_m=cfg.body_offset_m)
 
 
 def step_argv(cfg: GaitConfig) -> list[str]:
     """The gait service's flags for cfg's step settings: what a launcher passes on."""
     return ["--step-length", repr(cfg.step_length_m), "--step-height", repr(cfg.step_height_m),
-            "--direction", repr(math.degrees(cfg.direction_rad))]
+            "--direction", repr(math.degrees(cfg.direction_rad)), "--body-offset", body_offset_label(cfg)]
 
 
 @dataclass(frozen=True)

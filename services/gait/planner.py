@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from robot import Robot
-from schemas import FootState, GaitEvent, GaitStatus, ServoCommand, ServoState
+from schemas import AttitudeEstimate, FootState, GaitEvent, GaitStatus, ServoCommand, ServoState
 from services.gait.config import GaitConfig
 from services.gait.servo_io import Feedback, ServoMap
 from services.gait.trajectory import ease, lerp
@@ -24,6 +24,7 @@ class GaitOutput:
     status: GaitStatus
     feet: FootState
     events: list[GaitEvent] = field(default_factory=list)
+    attitude: AttitudeEstimate | None = None  # when the gait's estimate changed this tick
 
 
 class GaitBase:
@@ -52,6 +53,7 @@ class GaitBase:
         self.leg_steps = 0
         self.touchdowns = 0
         self._events: list[GaitEvent] = []
+        self._attitude: AttitudeEstimate | None = None  # set by a gait that estimates it
         self._unreachable_said: set[int] = set()
 
     # ---- to be provided by a gait ----
@@ -95,6 +97,7 @@ class GaitBase:
         cmd = self.map.command(fb.stamp_ns, self.seq, q, watch_leg=moving)
         self.seq += 1
         events, self._events = self._events, []
+        attitude, self._attitude = self._attitude, None
         return GaitOutput(
             command=cmd,
             status=GaitStatus(robot=self.robot.name, stamp_ns=fb.stamp_ns, gait=self.name,  # type: ignore[arg-type]
@@ -104,7 +107,7 @@ class GaitBase:
             feet=FootState(robot=self.robot.name, stamp_ns=fb.stamp_ns,
                            p_body_foot_m=fb.p_body_foot_m.tolist(),
                            goal_body_foot_m=self.goal.tolist(), contact=self.contact.tolist()),
-            events=events)
+            events=events, attitude=attitude)
 
     def stand(self, t_s: float) -> bool:
         """Move from the start pose to the stance; True once there."""

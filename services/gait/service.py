@@ -12,7 +12,7 @@ import numpy as np
 
 from robot import Robot, load_robot
 from schemas import LevelingRequest, LevelingResult, ServoState
-from schemas.topics import GAIT_EVENTS, GAIT_FEET, GAIT_STATUS, LEVELING, SERVO_COMMAND, SERVO_STATE
+from schemas.topics import GAIT_ATTITUDE, GAIT_EVENTS, GAIT_FEET, GAIT_STATUS, LEVELING, SERVO_COMMAND, SERVO_STATE
 from services.gait.config import GaitConfig, add_step_args, step_config
 from services.gait.planner import GaitBase
 from services.gait import GAIT_NAMES, make_gait
@@ -32,10 +32,11 @@ class RemoteLeveler:
         self.stamp_ns = 0
         self.request_id = 0
 
-    def __call__(self, feet: np.ndarray, height: float) -> Leveling:
+    def __call__(self, feet: np.ndarray, height: float, support: np.ndarray | None = None) -> Leveling:
         self.request_id += 1
+        on = [True] * 6 if support is None else [bool(v) for v in support]
         req = LevelingRequest(robot=self.robot.name, stamp_ns=self.stamp_ns, request_id=self.request_id,
-                              p_body_foot_m=np.asarray(feet).tolist(), height_m=height)
+                              p_body_foot_m=np.asarray(feet).tolist(), height_m=height, support=on)
         try:
             res = self.transport.query(LEVELING, req, LevelingResult, self.timeout_s)
         except (TimeoutError, ValueError) as e:
@@ -105,6 +106,8 @@ class GaitService:
         self.last_command = out.command
         for e in out.events:
             self.transport.publish(GAIT_EVENTS, e)
+        if out.attitude is not None:
+            self.transport.publish(GAIT_ATTITUDE, out.attitude)
         self.transport.publish(GAIT_STATUS, out.status)
         self.transport.publish(GAIT_FEET, out.feet)
 

@@ -68,11 +68,22 @@ def fit_plane(feet: np.ndarray) -> np.ndarray:
     return np.array([a, b, mz - a * mx - b * my])
 
 
-def level(feet: object, height: float = 0.1) -> Leveling:
-    """Re-pose the body parallel to the feet's plane, centred on them, `height` above it."""
+def level(feet: object, height: float = 0.1, support: object = None) -> Leveling:
+    """Re-pose the body parallel to the feet's plane, centred on them, `height` above it.
+
+    support: (6,) bool, the feet on the ground (default all six). A foot that found no
+    ground is left out of the fit and of the centring, and moves with the body; at least
+    three must remain."""
     if not (isinstance(height, (int, float)) and np.isfinite(height) and height > 0):
         raise ValueError(f"height must be a positive finite number of metres, got {height!r}")
-    p = _check(feet)
+    every = _check(feet)
+    on = np.ones(6, dtype=bool) if support is None else np.asarray(support, dtype=bool)
+    if on.shape != (6,):
+        raise ValueError(f"support must be 6 booleans, one per leg, got shape {on.shape}")
+    if on.sum() < 3:
+        raise ValueError(f"only {int(on.sum())} feet on the ground (legs {np.nonzero(on)[0].tolist()}): "
+                         "a plane needs three")
+    p = every[on]
     a, b, c = fit_plane(p)
     bx = np.array([1.0, 0.0, a])
     by = np.array([-a * b, a * a + 1.0, b])
@@ -87,4 +98,4 @@ def level(feet: object, height: float = 0.1) -> Leveling:
                   (-a * b * sx + (a * a + 1.0) * sy + b * sz) / (n * ny),
                   c / nz + height])
     return Leveling(plane=np.array([a, b, c]), rotation=rot, translation=t,
-                    feet=p @ rot - t)  # rows: (R^T p_i)^T = p_i^T R
+                    feet=every @ rot - t)  # rows: (R^T p_i)^T = p_i^T R

@@ -14,7 +14,7 @@ from services.transport import Transport, add_zenoh_args, options_from_args
 
 def solve(req: LevelingRequest) -> LevelingResult:
     """One request -> one result; ValueError (degenerate feet) names what is wrong."""
-    lev = level(req.p_body_foot_m, req.height_m)
+    lev = level(req.p_body_foot_m, req.height_m, req.support)
     return LevelingResult(robot=req.robot, stamp_ns=req.stamp_ns, request_id=req.request_id,
                           plane=lev.plane.tolist(), rotation=lev.rotation.reshape(-1).tolist(),
                           translation_m=lev.translation.tolist(), p_body_foot_m=lev.feet.tolist())

@@ -17,10 +17,10 @@ import rerun.blueprint as rrb
 
 from robot import Robot, ax12a
 from robot.kinematics import leg_points, quat_to_matrix, tilt_pitch_roll_deg
-from schemas import (FootState, GaitEvent, GaitStatus, LevelingRequest, LevelingResult, ServoCommand,
+from schemas import (AttitudeEstimate, FootState, GaitEvent, GaitStatus, LevelingRequest, LevelingResult, ServoCommand,
                      ServoState, SimTruth, decode)
 from schemas.messages import Phase
-from schemas.topics import (GAIT_EVENTS, GAIT_FEET, GAIT_STATUS, LEVELING_REQUEST_LOG, LEVELING_RESULT_LOG,
+from schemas.topics import (GAIT_ATTITUDE, GAIT_EVENTS, GAIT_FEET, GAIT_STATUS, LEVELING_REQUEST_LOG, LEVELING_RESULT_LOG,
                             ROOT, SERVO_COMMAND, SERVO_STATE, SIM_TRUTH)
 from services.gait.config import TouchdownConfig
 from services.runloop import GRPC_PORT, WEB_PORT
@@ -45,6 +45,7 @@ def blueprint(robot: Robot) -> rrb.Blueprint:
                 rrb.TimeSeriesView(name="pitch (deg)", origin="plots/pitch"),
                 rrb.TimeSeriesView(name="roll (deg)", origin="plots/roll"),
                 rrb.TimeSeriesView(name="height above plane (m)", origin="plots/height"),
+                rrb.TimeSeriesView(name="body offset (cm)", origin="plots/body_offset"),
                 rrb.TimeSeriesView(name="femur error (ticks)", origin="plots/femur_error",
                                    contents=[f"plots/femur_error/{n}" for n in legs] + ["plots/femur_error/threshold"]),
                 rrb.TimeSeriesView(name="femur load", origin="plots/femur_load"),
@@ -147,16 +148,16 @@ class RerunView:
             rec.log(f"plots/{what}/truth", rr.SeriesLines(colors=[(30, 30, 30)], names=["truth (sim)"]), static=True)
             rec.log(f"plots/{what}/estimate", rr.SeriesLines(colors=[(30, 120, 230)], names=["robot's estimate"]),
                     static=True)
-        # The robot's own estimate of its attitude: the sum of its leveling rotations since
-        # the start (it stood level), i.e. dead reckoning from the feet it felt.
-        self.pitch_est = self.roll_est = 0.0
+        # The robot's own attitude comes on gait/attitude (leg odometry, services/gait/attitude.py).
+        rec.log("plots/body_offset/x", rr.SeriesLines(colors=[(30, 120, 230)], names=["offset x (cm)"]), static=True)
+        rec.log("plots/body_offset/y", rr.SeriesLines(colors=[(230, 120, 30)], names=["offset y (cm)"]), static=True)
         if terrain:
             self.log_terrain(terrain)
         p = f"{ROOT}/{robot.name}/"
         self._handlers = {p + SERVO_STATE.suffix: self.servo_state, p + SERVO_COMMAND.suffix: self.servo_command,
                           p + SIM_TRUTH.suffix: self.truth, p + GAIT_FEET.suffix: self.foot_state,
                           p + GAIT_STATUS.suffix: self.status, p + GAIT_EVENTS.suffix: self.event,
-                          p + LEVELING_RESULT_LOG.suffix: self.leveling,
+                          p + LEVELING_RESULT_LOG.suffix: self.leveling, p + GAIT_ATTITUDE.suffix: self.attitude,
                           p + LEVELING_REQUEST_LOG.suffix: self.leveling_request}
 
     def log_terrain(self, spec: str) -> None:
@@ -284,12 +285,18 @@ class RerunView:
         # eq. 1: the new body origin in the old body frame is R t, its axes R.
         self.rec.log("world/robot/leveled", rr.Transform3D(translation=rot @ np.array(m.translation_m), mat3x3=rot))
         self.rec.log("world/robot/leveled", rr.TransformAxes3D(axis_length=0.08))
-        self.pitch_est += math.degrees(math.atan(a))
-        self.roll_est += math.degrees(math.atan(b))
-        self.rec.log("plots/pitch/estimate", rr.Scalars(self.pitch_est))
-        self.rec.log("plots/roll/estimate", rr.Scalars(self.roll_est))
         # the body's height above its feet's plane, before this step's leveling
         self.rec.log("plots/height/estimate", rr.Scalars(-c / math.sqrt(a * a + b * b + 1)))
+
+
+    def attitude(self, payload: bytes) -> None:
+        """The legs' own roll and pitch (drawn against the truth), and the body offset."""
+        m = decode(AttitudeEstimate, payload)
+        self._time(m.stamp_ns)
+        self.rec.log("plots/pitch/estimate", rr.Scalars(m.pitch_deg))
+        self.rec.log("plots/roll/estimate", rr.Scalars(m.roll_deg))
+        self.rec.log("plots/body_offset/x", rr.Scalars(m.offset_body_m[0] * 100))
+        self.rec.log("plots/body_offset/y", rr.Scalars(m.offset_body_m[1] * 100))
 
 
 def recording(application: str = "blindhex", save: str | Path | None = None) -> rr.RecordingStream:

@@ -1,4 +1,5 @@
-"""Terrains from a spec string: flat, slope:DEG, stairs:RISE_CM[:TREAD_CM], blocks:MAX_CM[:SEED].
+"""Terrains from a spec string: flat, slope:DEG, stairs:RISE_CM[:TREAD_CM], blocks:MAX_CM[:SEED],
+gap:WIDTH_CM[:DEPTH_CM].
 
 Every terrain is static boxes and planes, with a flat run-up: the feature starts at
 x = RUNUP_M, ahead of the robot's front feet (x ~ 0.21 m) at the start pose.
@@ -32,6 +33,9 @@ BLOCK_QUANTUM_M = 0.005    # heights in 5 mm steps, like stacked boards
 # with 1 cm to spare; the paper notes the tallest blocks cannot sit next to the lowest.
 BLOCK_MAX_NEIGHBOUR_STEP_M = 0.04
 WOOD_RGBA = "0.72 0.55 0.36 1"
+# A gap deeper than the adaptive gait's search (6 cm below the stance plane) is no ground.
+DEFAULT_GAP_DEPTH_CM = 10.0
+KINDS = "flat, slope:DEG, stairs:RISE_CM[:TREAD_CM], blocks:MAX_CM[:SEED], gap:WIDTH_CM[:DEPTH_CM]"
 
 
 @dataclass(frozen=True)
@@ -117,8 +121,17 @@ def parse_terrain(spec: str) -> Terrain:
             if seed < 0:
                 raise ValueError(f"terrain spec {spec!r}: SEED must be >= 0, got {seed}")
         return _blocks(spec, top / 100.0, seed)
-    raise ValueError(f"terrain spec {spec!r}: unknown kind {kind!r} "
-                     "(known: flat, slope:DEG, stairs:RISE_CM[:TREAD_CM], blocks:MAX_CM[:SEED])")
+    if kind == "gap":
+        if len(args) not in (1, 2):
+            raise ValueError(f"terrain spec {spec!r}: expected gap:WIDTH_CM[:DEPTH_CM], e.g. gap:20")
+        width = _number(args[0], "WIDTH_CM", spec)
+        depth = _number(args[1], "DEPTH_CM", spec) if len(args) == 2 else DEFAULT_GAP_DEPTH_CM
+        if not 1.0 <= width <= 200.0:
+            raise ValueError(f"terrain spec {spec!r}: WIDTH_CM must be within 1..200, got {width:g}")
+        if not 1.0 <= depth <= 50.0:
+            raise ValueError(f"terrain spec {spec!r}: DEPTH_CM must be within 1..50, got {depth:g}")
+        return _gap(spec, width / 100.0, depth / 100.0)
+    raise ValueError(f"terrain spec {spec!r}: unknown kind {kind!r} (known: {KINDS})")
 
 
 def _flat(spec: str) -> Terrain:
@@ -216,11 +229,23 @@ def _blocks(spec: str, top: float, seed: int) -> Terrain:
     return Terrain(spec, "blocks", boxes, 0.0, 0.0, h)
 
 
+def _gap(spec: str, width: float, depth: float) -> Terrain:
+    """A trench across the whole path: the run-up ends at RUNUP_M, the far side begins
+    `width` later; the floor of the trench is `depth` down. Wider than a step: an edge."""
+    far = RUNUP_M + width
+    boxes = [Box((RUNUP_M - 1.5, 0.0, -depth / 2), (1.5, 1.0, depth / 2)),
+             Box((far + 2.0, 0.0, -depth / 2), (2.0, 1.0, depth / 2))]
+
+    def h(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return np.where((x >= RUNUP_M) & (x < far), -depth, 0.0) + 0 * y
+    return Terrain(spec, "gap", boxes, -depth, 0.0, h)
+
+
 def add_world_args(p, with_what: str) -> None:
     """--terrain, --seed, --friction: the simulated world's flags (the servo bridge's sim
     and emulated backends, `dxl emulate --sim`); services.servo_bridge.service.sim_world
     builds the world from them."""
     p.add_argument("--terrain", default="flat",
-                   help=f"{with_what}: terrain spec (flat, slope:DEG, stairs:RISE_CM, blocks:MAX_CM)")
+                   help=f"{with_what}: terrain spec ({KINDS})")
     p.add_argument("--seed", type=int, default=0, help=f"{with_what}: readout-noise seed")
     p.add_argument("--friction", type=float, default=None, help=f"{with_what}: contact friction (default {FRICTION:g})")

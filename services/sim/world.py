@@ -104,6 +104,10 @@ class SimWorld:
     def body_rotation(self) -> np.ndarray:
         return self.data.xmat[self._body].reshape(3, 3).copy()
 
+    def cog(self) -> np.ndarray:
+        """The whole robot's centre of gravity in the world (3,)."""
+        return self.data.subtree_com[self._body].copy()
+
     def feet_world(self) -> np.ndarray:
         return self.data.site_xpos[self._foot_sites].copy()
 
@@ -125,4 +129,5 @@ class SimWorld:
                         p_world_body_m=p.tolist(), q_world_body=np.clip(q, -1, 1).tolist(),
                         p_world_foot_m=self.feet_world().tolist(),
                         foot_contact=self.foot_contacts().tolist(),
-                        terrain_height_m=float(self.terrain.height_m(p[0], p[1])))
+                        terrain_height_m=float(self.terrain.height_m(p[0], p[1])),
+                        p_world_cog_m=self.cog().tolist())

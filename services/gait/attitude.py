@@ -1,0 +1,142 @@
+"""The body's attitude from the legs alone, with no IMU: leg odometry over the stance feet.
+
+The robot starts standing on level ground, so at the start the world frame is the body
+frame. A foot on the ground does not move in the world; each update finds the rigid
+motion that best maps the measured stance feet (body frame, from the servos' positions)
+onto their world positions (a least-squares fit, Kabsch), and a foot that has just
+touched down takes its world position from that motion. This composes the fitted
+support planes with the body motions the gait commanded, as they were carried out (a
+commanded rotation the compliant legs did not follow is not counted, which is why the
+sum of the leveling rotations drifts).
+
+What it cannot see: a foot that slides, and the quantum of the servos' readout. The
+uncertainty grows with each update by the fit's own residual over the feet's spread.
+
+Servo loads as a gravity reference were measured and left out: on the simulated robot
+the direction of the sum of the stance feet's forces from Present Load (through each
+leg's Jacobian) was off by 10-35 deg (standard deviation over a walk up slope:20), as
+the stance legs' internal forces and the gears' friction hide the weight (docs/attitude.md).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+# A fit through fewer feet cannot fix a rotation; three not on one line can.
+MIN_FEET = 3
+
+
+@dataclass(frozen=True)
+class Attitude:
+    roll_deg: float    # left side up +
+    pitch_deg: float   # nose up +
+    sigma_deg: float   # one standard deviation of the tilt, accumulated over the updates
+    R_world_body: np.ndarray  # (3, 3)
+
+    @property
+    def up_body(self) -> np.ndarray:
+        """The world's vertical in the body frame (3,)."""
+        return self.R_world_body[2].copy()
+
+
+def rigid_fit(p_body: np.ndarray, p_world: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """(R, t, rms) with R p_body + t ~ p_world in least squares (Kabsch); (n, 3) each, n >= 3.
+    ValueError when the points are too few or on one line."""
+    p, w = np.asarray(p_body, dtype=float), np.asarray(p_world, dtype=float)
+    if p.shape != w.shape or p.ndim != 2 or p.shape[1] != 3 or len(p) < MIN_FEET:
+        raise ValueError(f"rigid fit needs two (n >= {MIN_FEET}, 3) arrays, got {p.shape} and {w.shape}")
+    pc, wc = p.mean(axis=0), w.mean(axis=0)
+    h = (p - pc).T @ (w - wc)
+    u, s, vt = np.linalg.svd(h)
+    if s[1] < 1e-6 * max(s[0], 1e-12):
+        raise ValueError("rigid fit: the feet are on one line, the rotation about it is undefined")
+    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
+    r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    t = wc - r @ pc
+    rms = float(np.sqrt(np.mean(np.sum((p @ r.T + t - w) ** 2, axis=1))))
+    return r, t, rms
+
+
+def pitch_roll_deg(r_world_body: np.ndarray) -> tuple[float, float]:
+    """Pitch (nose up +) and roll (left up +) of a body rotation, the convention of
+    robot.kinematics.tilt_pitch_roll_deg (the scorer's)."""
+    r = r_world_body
+    pitch = math.degrees(math.asin(max(-1.0, min(1.0, float(r[2, 0])))))
+    roll = math.degrees(math.atan2(float(r[2, 1]), float(r[2, 2])))
+    return pitch, roll
+
+
+def up_from_pitch_roll(pitch_deg: float, roll_deg: float) -> np.ndarray:
+    """The world's vertical in the body frame (3,) for a pitch and roll (pitch_roll_deg's)."""
+    p, r = math.radians(pitch_deg), math.radians(roll_deg)
+    return np.array([math.sin(p), math.cos(p) * math.sin(r), math.cos(p) * math.cos(r)])
+
+
+class LegOdometry:
+    """Pose of the body in a world frame fixed at the start pose, from the stance feet."""
+
+    def __init__(self) -> None:
+        self.R = np.eye(3)
+        self.t = np.zeros(3)
+        self.world_feet = np.zeros((6, 3))
+        self.anchored = np.zeros(6, dtype=bool)  # feet whose world position is known and held
+        self.var_rad2 = 0.0
+        self.updates = 0
+        self.feet_used = 0  # anchored feet the last update rested on
+        self.started = False
+
+    def start(self, p_body_feet: np.ndarray) -> None:
+        """All six feet on level ground: the world frame is the body frame now."""
+        self.R, self.t = np.eye(3), np.zeros(3)
+        self.world_feet = np.asarray(p_body_feet, dtype=float).copy()
+        self.anchored[:] = True
+        self.var_rad2, self.updates, self.started = 0.0, 0, True
+
+    def release(self, leg: int) -> None:
+        """A foot leaves its foothold: its world position is no longer known."""
+        self.anchored[leg] = False
+
+    def update(self, p_body_feet: np.ndarray, down: np.ndarray) -> Attitude:
+        """The pose from the anchored feet that are still down (down: (6,) bool, the feet
+        the gait believes on the ground); feet down but not anchored (just touched down)
+        are anchored at the pose found. With fewer than three anchored feet the pose is
+        kept. Returns the attitude."""
+        p = np.asarray(p_body_feet, dtype=float)
+        down = np.asarray(down, dtype=bool)
+        use = self.anchored & down
+        self.feet_used = int(use.sum())
+        if self.feet_used >= MIN_FEET:
+            try:
+                r, t, rms = rigid_fit(p[use], self.world_feet[use])
+            except ValueError:
+                pass
+            else:
+                self.R, self.t = r, t
+                spread = float(np.sqrt(np.mean(np.sum((p[use] - p[use].mean(axis=0)) ** 2, axis=1))))
+                self.var_rad2 += (rms / max(spread, 1e-3)) ** 2
+                self.updates += 1
+        new = down & ~self.anchored
+        self.world_feet[new] = p[new] @ self.R.T + self.t
+        self.anchored = down.copy()
+        return self.attitude()
+
+    def attitude(self) -> Attitude:
+        pitch, roll = pitch_roll_deg(self.R)
+        return Attitude(roll_deg=roll, pitch_deg=pitch, sigma_deg=math.degrees(math.sqrt(self.var_rad2)),
+                        R_world_body=self.R.copy())
+
+
+def uphill_offset_m(up_body: np.ndarray, height_m: float, max_m: float) -> np.ndarray:
+    """The body's shift (x, y in the body frame, metres) that puts the centre of gravity's
+    vertical projection back over the centre of the feet, for a body `height_m` above the
+    plane of its feet and parallel to it: h * tan(tilt), uphill (the form OpenSHC uses
+    with an IMU's tilt), clamped to max_m in length."""
+    u = np.asarray(up_body, dtype=float)
+    if u[2] <= 0.1:  # tilted past 84 deg: no meaningful uphill shift
+        return np.zeros(2)
+    d = height_m * u[:2] / u[2]
+    n = float(np.hypot(*d))
+    return d * (max_m / n) if n > max_m else d
