@@ -14,8 +14,9 @@ uncertainty grows with each update by the fit's own residual over the feet's spr
 
 Servo loads as a gravity reference were measured and left out: on the simulated robot
 the direction of the sum of the stance feet's forces from Present Load (through each
-leg's Jacobian) was off by 10-35 deg (standard deviation over a walk up slope:20), as
-the stance legs' internal forces and the gears' friction hide the weight (docs/attitude.md).
+leg's Jacobian) was off by 10-35 deg (standard deviation over a walk up slope:20, at
+touchdowns and after levelings), as the stance legs' internal forces and the gears'
+friction hide the weight.
 """
 
 from __future__ import annotations
