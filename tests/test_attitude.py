@@ -124,8 +124,9 @@ def test_uphill_offset_recentres_the_centre_of_gravity(slope_deg, roll_deg):
     hit = cog - up * cog[2] / up[2]
     assert np.allclose(hit[:2], 0.0, atol=1e-12)
     if slope_deg > 0:
-        assert d[0] == pytest.approx(0.1 * math.tan(math.radians(slope_deg)), rel=1e-6) or roll_deg
         assert d[0] > 0  # uphill is forward when the nose is up
+    if roll_deg == 0:
+        assert d[0] == pytest.approx(0.1 * math.tan(math.radians(slope_deg)), rel=1e-6)
 
 
 def test_uphill_offset_is_clamped():

@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from robot.kinematics import tilt_pitch_roll_deg
+
 # A fit through fewer feet cannot fix a rotation; three not on one line can.
 MIN_FEET = 3
 
@@ -62,11 +64,8 @@ def rigid_fit(p_body: np.ndarray, p_world: np.ndarray) -> tuple[np.ndarray, np.n
 
 
 def pitch_roll_deg(r_world_body: np.ndarray) -> tuple[float, float]:
-    """Pitch (nose up +) and roll (left up +) of a body rotation, the convention of
-    robot.kinematics.tilt_pitch_roll_deg (the scorer's)."""
-    r = r_world_body
-    pitch = math.degrees(math.asin(max(-1.0, min(1.0, float(r[2, 0])))))
-    roll = math.degrees(math.atan2(float(r[2, 1]), float(r[2, 2])))
+    """Pitch (nose up +) and roll (left up +): robot.kinematics.tilt_pitch_roll_deg's, the scorer's."""
+    _, pitch, roll = tilt_pitch_roll_deg(r_world_body)
     return pitch, roll
 
 
