@@ -28,18 +28,40 @@ def cmd_experiment(a: argparse.Namespace) -> int:
             print(f"blindhex experiment: a suite walks each gait's defaults; drop {' '.join(step_flags_given(a))}",
                   file=sys.stderr)
             return 2
-        frictions = tuple(a.friction) if a.friction else (FRICTION,)
-        runs = run_suite(a.suite, a.distance, a.jobs,
-                         progress=lambda s: print(s, file=sys.stderr, flush=True), frictions=frictions)
+        from blindhex import sweep
+        if a.suite not in SUITES and a.suite not in sweep.PARTS:
+            print(f"blindhex experiment: unknown suite {a.suite!r} (known: {'|'.join([*SUITES, *sweep.PARTS])})",
+                  file=sys.stderr)
+            return 2
+        if a.suite in sweep.PARTS and a.friction:
+            print(f"blindhex experiment: the {a.suite} suite walks its own frictions "
+                  f"({', '.join(f'{mu:g}' for mu in sweep.FRICTIONS)}); drop --friction", file=sys.stderr)
+            return 2
+        out = a.out or ("docs/results" if a.suite == "paper" else f"docs/results/{a.suite}")
         cmd = (f"blindhex experiment --suite {a.suite}" + (f" --distance {a.distance:g}" if a.distance != 1.0 else "")
-               + "".join(f" --friction {mu:g}" for mu in (a.friction or [])) + f" --out {a.out}")
-        table = write_outputs(runs, Path(a.out), cmd)
+               + "".join(f" --friction {mu:g}" for mu in (a.friction or [])) + f" --out {out}")
+        progress = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
+        try:
+            if a.suite in sweep.PARTS:
+                results, wall_s, workers = sweep.run_sweep(a.suite, a.distance, a.jobs, progress, a.cluster)
+                table = sweep.write_outputs(results, Path(out), cmd, wall_s, workers, a.cluster)
+            else:
+                frictions = tuple(a.friction) if a.friction else (FRICTION,)
+                runs = run_suite(a.suite, a.distance, a.jobs, progress=progress, frictions=frictions,
+                                 cluster=a.cluster)
+                table = write_outputs(runs, Path(out), cmd)
+        except ValueError as e:
+            print(f"blindhex experiment: {e}", file=sys.stderr)
+            return 2
         print(table)
-        print(f"\nwrote {a.out}/table.md, {a.out}/figure.png, {a.out}/results.json", file=sys.stderr)
+        print(f"\nwrote {out}/table.md, {out}/figure.png, {out}/results.json", file=sys.stderr)
         return 0
+    if a.cluster:
+        print("blindhex experiment: --cluster runs a suite's walks; give --suite too", file=sys.stderr)
+        return 2
     if not a.terrain:
         print("blindhex experiment: give --terrain SPEC (or --suite "
-              f"{'|'.join(SUITES)})", file=sys.stderr)
+              f"{'|'.join(SUITES)}|slopes|sweep)", file=sys.stderr)
         return 2
     if a.friction and len(a.friction) > 1:
         print("blindhex experiment: one --friction for a single walk", file=sys.stderr)
@@ -113,11 +135,12 @@ def build_parser() -> argparse.ArgumentParser:
     from services.gait import GAIT_NAMES
     from services.gait.config import add_step_args
     from services.runloop import add_view_port_args
+    from services.sim.terrain import KINDS
     p = argparse.ArgumentParser(prog="blindhex", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
 
     e = sub.add_parser("experiment", help="one walk in simulation (in-process, lockstep), scored by ground truth")
-    e.add_argument("--terrain", help="flat | slope:DEG | stairs:RISE_CM[:TREAD_CM] | blocks:MAX_CM[:SEED]")
+    e.add_argument("--terrain", help=KINDS)
     e.add_argument("--gait", choices=GAIT_NAMES, default="adaptive")
     e.add_argument("--distance", type=float, default=1.0, help="metres forward for success (default 1.0)")
     e.add_argument("--seed", type=int, default=0, help="readout-noise seed (default 0)")
@@ -132,9 +155,13 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--record", metavar="FILE.mcap", help="with --distributed: record every key into an MCAP file")
     e.add_argument("--view", action="store_true", help="with --distributed: a live Rerun web viewer")
     add_view_port_args(e, "--view")
-    e.add_argument("--suite", help="run a scenario table instead: paper | quick | friction")
-    e.add_argument("--out", default="docs/results", help="suite output folder")
+    e.add_argument("--suite", help="run a scenario table instead: paper | quick | friction, or the limits "
+                   "as curves: slopes (slopes x friction) | sweep (slopes x friction, stairs, blocks)")
+    e.add_argument("--out", default=None, help="suite output folder (default docs/results, or docs/results/SUITE)")
     e.add_argument("--jobs", type=int, default=None, help="suite worker processes (default: cores)")
+    e.add_argument("--cluster", metavar="ADDRESS", default=None,
+                   help="run a suite's walks on a Dask cluster, its scheduler's address (tcp://HOST:8786); "
+                        "needs the cluster extra")
     e.set_defaults(func=cmd_experiment)
 
     b = sub.add_parser("bench", help="real-time factor, cost beside bare mj_step, leveling beside lstsq")

@@ -39,6 +39,11 @@ LOW_MARGIN_M = 0.01  # the fraction of time with the stability margin below this
 # loaded foot on a compliant leg bounces off for a physics step or two at times, which
 # would otherwise read as a polygon of one or two feet for that instant.
 SUPPORT_HOLD_S = 0.05
+# Slid, not walked: the body got more than twice as far as its steps carry it (each leg's
+# step moves the body a sixth of a step length in a ripple) plus this much. Down a steep
+# slope on low friction the robot can toboggan to the finish: that is no success.
+SLID_FACTOR = 2.0
+SLID_MARGIN_M = 0.05
 
 
 @dataclass
@@ -68,6 +73,7 @@ class Result:
     touchdowns: int
     fell: bool
     stuck: bool
+    slid: bool                       # got there by sliding, not stepping (SLID_FACTOR): no success
     leg_steps: int
     no_ground: int
     budget_s: float
@@ -177,10 +183,12 @@ class Scorer:
         dist, sim_t = self.x_m, self.t_s
         att = self.attitude_error_deg()
         margin = self.min_margin if self.margin_samples else None
-        return Result(terrain=terrain, gait=gait, seed=seed, friction=friction, success=self.success,
+        stepped_m = leg_steps * cfg.step_length_m / 6
+        slid = self.success and dist > SLID_FACTOR * stepped_m + SLID_MARGIN_M
+        return Result(terrain=terrain, gait=gait, seed=seed, friction=friction, success=self.success and not slid,
                       distance_m=round(dist, 4), sim_time_s=round(sim_t, 2), wall_time_s=round(wall_s, 2),
                       max_tilt_deg=round(self.max_tilt, 1), min_support_legs=self.min_support,
-                      touchdowns=touchdowns, fell=self.fell, stuck=self.stuck and not self.success,
+                      touchdowns=touchdowns, fell=self.fell, stuck=self.stuck and not self.success, slid=slid,
                       leg_steps=leg_steps, no_ground=no_ground, budget_s=self.budget_s,
                       speed_m_s=round(dist / max(sim_t - self.stand_time_s, 1e-9), 4),
                       real_time_factor=round(sim_t / max(wall_s, 1e-9), 1),

@@ -62,11 +62,21 @@ def stability_margin_m(cog_xy: np.ndarray, feet_xy: np.ndarray) -> float:
 
 
 class SlipMeter:
-    """The largest horizontal motion of a foot while it stays in contact (ground truth)."""
+    """Foot slip from ground truth: the largest horizontal motion of a foot while it stays
+    in contact (max_m), and the horizontal distance the feet travelled while in contact,
+    summed over the walk and averaged over the feet (travel_m: how far the robot slid
+    rather than stepped; the foot sphere's rolling adds about a centimetre per step)."""
 
     def __init__(self, n: int = 6) -> None:
         self.anchor = np.full((n, 2), np.nan)  # where each foot in contact touched down
+        self.last = np.full((n, 2), np.nan)    # each foot in contact at the last sample
         self.max_m = 0.0
+        self.travel_sum_m = 0.0
+        self.n = n
+
+    @property
+    def travel_m(self) -> float:
+        return self.travel_sum_m / self.n
 
     def observe(self, feet_xy: np.ndarray, contact: np.ndarray) -> None:
         xy = np.asarray(feet_xy, dtype=float)[:, :2]
@@ -74,5 +84,10 @@ class SlipMeter:
         new = on & np.isnan(self.anchor[:, 0])
         self.anchor[new] = xy[new]
         self.anchor[~on] = np.nan
+        held = on & ~np.isnan(self.last[:, 0])
+        if held.any():
+            self.travel_sum_m += float(np.sum(np.hypot(*(xy[held] - self.last[held]).T)))
+        self.last[:] = np.nan
+        self.last[on] = xy[on]
         if on.any():
             self.max_m = max(self.max_m, float(np.max(np.hypot(*(xy[on] - self.anchor[on]).T))))

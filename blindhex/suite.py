@@ -2,28 +2,37 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 from blindhex.experiment import Result, Trace, run_walk
 from services.gait.config import GaitConfig, REGULAR_STEP_HEIGHT_M, default_config
 from services.sim.terrain import FRICTION
 
-# The gaits a suite walks: the adaptive gait at its defaults (auto offset) and with the
-# paper's eq. 7 alone (offset off); the paper's baseline (minimal lift) and the same
-# baseline with the adaptive gait's 5 cm lift.
+# The paper's forward body offset "slightly forward" (section 4) gives no figure; 2 cm is
+# ours: a fifth of the body height, half the automatic offset's clamp.
+MANUAL_OFFSET_M = 0.02
+# The gaits a suite walks: the adaptive gait at its defaults (auto offset), with the
+# paper's eq. 7 alone (offset off) and with the paper's fixed forward offset; the paper's
+# baseline (minimal lift) and the same baseline with the adaptive gait's 5 cm lift.
 VARIANTS: dict[str, tuple[str, GaitConfig]] = {
     "adaptive": ("adaptive", default_config("adaptive")),
     "adaptive offset off": ("adaptive", replace(default_config("adaptive"), body_offset_mode="off")),
+    f"adaptive offset {MANUAL_OFFSET_M:g}": ("adaptive", replace(default_config("adaptive"), body_offset_mode="manual",
+                                                                body_offset_m=MANUAL_OFFSET_M)),
     "regular": ("regular", default_config("regular")),
     "regular 5 cm lift": ("regular", replace(default_config("regular"), step_height_m=0.05)),
 }
-COLOURS = {"adaptive": "tab:blue", "adaptive offset off": "tab:cyan", "regular": "tab:red",
-           "regular 5 cm lift": "tab:orange"}
+COLOURS = {"adaptive": "tab:blue", "adaptive offset off": "tab:cyan", f"adaptive offset {MANUAL_OFFSET_M:g}": "tab:purple",
+           "regular": "tab:red", "regular 5 cm lift": "tab:orange"}
+# The paper table walks four of them; the sweeps walk all five.
+PAPER_VARIANTS = ("adaptive", "adaptive offset off", "regular", "regular 5 cm lift")
+CLUSTER_CONNECT_TIMEOUT_S = 10.0
 
 BLOCK_SEEDS = (1, 2, 3, 4, 5)
 PAPER = ["flat", "slope:10", "slope:20", "stairs:3"] + [f"blocks:4:{s}" for s in BLOCK_SEEDS]
@@ -62,27 +71,54 @@ def variant_of(r: Result) -> str:
 
 def run_suite(name: str, distance_m: float = 1.0, jobs: int | None = None,
               progress: Callable[[str], None] = print,
-              frictions: tuple[float, ...] = (FRICTION,)) -> list[tuple[Result, Trace]]:
+              frictions: tuple[float, ...] = (FRICTION,), cluster: str | None = None) -> list[tuple[Result, Trace]]:
     if name not in SUITES:
         raise ValueError(f"unknown suite {name!r} (known: {', '.join(SUITES)})")
-    todo = [Job(t, v, seed_of(t), distance_m, mu) for mu in frictions for t in SUITES[name] for v in VARIANTS]
-    workers = jobs or max(1, min(len(todo), os.cpu_count() or 1))
-    out: dict[Job, tuple[Result, Trace]] = {}
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = {pool.submit(_run, j): j for j in todo}
-        from concurrent.futures import as_completed
+    todo = [Job(t, v, seed_of(t), distance_m, mu) for mu in frictions for t in SUITES[name] for v in PAPER_VARIANTS]
+    return run_jobs(todo, jobs, progress, cluster)
+
+
+@contextlib.contextmanager
+def executor(jobs: int | None, n_todo: int, cluster: str | None) -> Iterator[Executor]:
+    """Worker processes on this machine (one per core by default), or a Dask cluster's
+    workers when `cluster` is its scheduler's address (the optional `cluster` extra)."""
+    if cluster is None:
+        with ProcessPoolExecutor(max_workers=jobs or max(1, min(n_todo, os.cpu_count() or 1))) as pool:
+            yield pool
+        return
+    try:
+        from distributed import Client
+    except ImportError:
+        raise ValueError("--cluster needs Dask's distributed scheduler: pip install 'blindhex[cluster]'") from None
+    try:
+        client = Client(cluster, timeout=CLUSTER_CONNECT_TIMEOUT_S)
+    except (OSError, TimeoutError) as e:
+        raise ValueError(f"could not reach the Dask scheduler at {cluster!r} ({e}); "
+                         "start one with `dask scheduler` and workers with `dask worker ADDRESS --nthreads 1`") from None
+    with client, client.get_executor(pure=False) as pool:
+        yield pool
+
+
+def run_jobs(todo: list[Job], jobs: int | None = None, progress: Callable[[str], None] = print,
+             cluster: str | None = None) -> list[tuple[Result, Trace]]:
+    """Every walk, in parallel; results in the order of `todo`, one progress line per walk
+    as it ends."""
+    out: dict[int, tuple[Result, Trace]] = {}
+    with executor(jobs, len(todo), cluster) as pool:
+        futures = {pool.submit(_run, j): k for k, j in enumerate(todo)}
         for n, fut in enumerate(as_completed(futures), 1):
-            j = futures[fut]
-            res, tr = fut.result()
-            out[j] = (res, tr)
-            mu = f" mu={j.friction:g}" if len(frictions) > 1 or j.friction != FRICTION else ""
-            progress(f"[{n:2d}/{len(todo)}] {j.terrain:12s} {j.variant:20s}{mu} {verdict(res):7s} "
+            k = futures[fut]
+            j = todo[k]
+            res, tr = out[k] = fut.result()
+            mu = f" mu={j.friction:g}" if j.friction != FRICTION else ""
+            progress(f"[{n:3d}/{len(todo)}] {j.terrain:12s} {j.variant:20s}{mu} {verdict(res):11s} "
                      f"{res.distance_m:+.2f} m in {res.sim_time_s:5.1f} s sim ({res.wall_time_s:.1f} s wall)")
-    return [out[j] for j in todo]
+    return [out[k] for k in range(len(todo))]
 
 
 def verdict(r: Result) -> str:
-    return "success" if r.success else "fell" if r.fell else "stuck" if r.stuck else "out of time"
+    return ("success" if r.success else "slid" if r.slid else "fell" if r.fell else "stuck" if r.stuck
+            else "out of time")
 
 
 def label(r: Result) -> str:

@@ -16,9 +16,10 @@ from services.leveling import fit_plane, level
 ROBOT = load_robot()
 
 
-def leveled_gait(mode: str, metres: float = 0.0, slope_deg: float = 0.0):
+def leveled_gait(mode: str, metres: float = 0.0, slope_deg: float = 0.0, steps_m=None):
     """A gait at the moment of leveling, its feet on a plane tilted slope_deg nose-up in the
-    body frame, its attitude estimate already that tilted (as after walking onto a slope)."""
+    body frame, its attitude estimate already that tilted (as after walking onto a slope).
+    steps_m (6,): each foot that much higher besides (stairs, blocks)."""
     cfg = replace(GaitConfig(), body_offset_mode=mode, body_offset_m=metres)
     calls = []
 
@@ -29,6 +30,8 @@ def leveled_gait(mode: str, metres: float = 0.0, slope_deg: float = 0.0):
     g = AdaptiveGait(ROBOT, leveler, cfg)
     feet = ROBOT.stance_feet()
     feet[:, 2] += feet[:, 0] * math.tan(math.radians(slope_deg))  # the plane in the body frame
+    if steps_m is not None:
+        feet[:, 2] += steps_m
     g.goal = feet.copy()
     g.odometry.start(feet)
     fb = Feedback(stamp_ns=1, q_rad=np.zeros((6, 3)), speed_rad_s=np.zeros((6, 3)), load=np.zeros((6, 3)),
@@ -66,6 +69,37 @@ def test_auto_offset_is_uphill_by_h_tan_tilt():
     assert g.offset_xy[0] == pytest.approx(-0.1 * math.tan(math.radians(12.0)), rel=1e-6)
     g, _, _ = leveled_gait("auto", slope_deg=35.0)  # clamped
     assert g.offset_xy[0] == pytest.approx(GaitConfig().body_offset_max_m)
+
+
+@pytest.mark.parametrize("rms_mm, weight", [(0.0, 1.0), (3.0, 1.0), (5.5, 0.5), (8.0, 0.0), (20.0, 0.0)])
+def test_auto_offset_fades_off_a_plane(rms_mm, weight):
+    """The feet of the last cycle off one plane (stairs, blocks): the automatic offset fades
+    from full at 3 mm RMS to none at 8 mm; a manual offset does not."""
+    step = off_plane(rms_mm / 1000)
+    g, feet, _ = leveled_gait("auto", slope_deg=12.0, steps_m=step)
+    assert g.plane_rms_m[-1] == pytest.approx(rms_mm / 1000, abs=1e-4)
+    assert g.planar_weight() == pytest.approx(weight, abs=0.02)
+    assert g.offset_xy[0] == pytest.approx(weight * 0.1 * math.tan(math.radians(12.0)), abs=1e-3)
+    g, _, _ = leveled_gait("manual", 0.02, slope_deg=12.0, steps_m=step)
+    assert g.offset_xy == pytest.approx([0.02, 0.0])
+
+
+def off_plane(rms_m: float) -> np.ndarray:
+    """(6,) heights that put the stance feet rms_m RMS off their best-fit plane."""
+    feet = ROBOT.stance_feet()
+    a = np.column_stack([feet[:, 0], feet[:, 1], np.ones(6)])
+    p = np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
+    p -= a @ np.linalg.lstsq(a, p, rcond=None)[0]
+    return p * rms_m / np.sqrt(np.mean(p ** 2))
+
+
+def test_a_stair_edge_in_the_last_cycle_keeps_the_offset_faded():
+    g, _, _ = leveled_gait("auto", slope_deg=12.0, steps_m=off_plane(0.01))
+    planar = ROBOT.stance_feet()
+    for k in range(6):  # five planar levelings after it: the rough one is still in the cycle
+        g._start_level(0.0, Feedback(stamp_ns=3 + k, q_rad=np.zeros((6, 3)), speed_rad_s=np.zeros((6, 3)),
+                                     load=np.zeros((6, 3)), p_body_foot_m=planar, read_ns=np.zeros((6, 3), dtype=int)))
+        assert (g.planar_weight() == 0.0) == (k < 5)
 
 
 def test_the_leveler_gets_the_feet_on_the_ground():

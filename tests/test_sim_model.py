@@ -102,6 +102,33 @@ def test_block_neighbours_within_rule(top, seed):
     assert np.array_equal(h, block_heights(top, seed))  # deterministic
 
 
+def test_block_neighbour_rule_follows_from_the_legs_reach(robot):
+    """The rule comes from the robot, not from a gait's lift: over the whole step (home
+    +- half a step length, body at its 0.1 m height) every PhantomX foot can rise at least
+    the adaptive gait's lift, and a neighbour up to the rule's height is cleared by it with
+    BLOCK_CLEARANCE_M to spare. The baseline's 2 cm lift does not enter."""
+    from robot.kinematics import reachability
+    from services.gait.config import default_config
+    from services.sim.terrain import BLOCK_CLEARANCE_M, BLOCK_MAX_NEIGHBOUR_STEP_M
+
+    cfg = default_config("adaptive")
+    home = robot.stance_feet(cfg.body_height_m)
+    reach = []
+    for leg in range(6):
+        for dx in np.linspace(-cfg.step_length_m / 2, cfg.step_length_m / 2, 5):
+            z = 0.0
+            while True:
+                test = home.copy()
+                test[leg] += [dx, 0.0, z + 0.001]
+                if reachability(robot, test)[leg] is not None:
+                    break
+                z += 0.001
+            reach.append(z)
+    assert min(reach) >= cfg.step_height_m, min(reach)
+    assert BLOCK_MAX_NEIGHBOUR_STEP_M == pytest.approx(cfg.step_height_m - BLOCK_CLEARANCE_M)
+    assert default_config("regular").step_height_m < BLOCK_MAX_NEIGHBOUR_STEP_M
+
+
 def test_friction_is_plastic_on_wood(robot):
     m = SimWorld(robot, parse_terrain("slope:10")).model
     assert m.geom("left_front_foot").friction[0] == FRICTION == 0.5

@@ -11,6 +11,7 @@ the plane fit.
 
 from __future__ import annotations
 
+from collections import deque
 from typing import Callable
 
 import numpy as np
@@ -38,6 +39,15 @@ SWING_TARGET_FRACTION = 7.0 / 12.0
 SEARCH_AGAIN_FRACTIONS = (0.5, 0.0)
 # An offset that leaves a foot unreachable is shrunk by these factors until none is.
 OFFSET_SHRINK = (1.0, 0.75, 0.5, 0.25, 0.0)
+# The automatic offset, h * tan(tilt), is the shift that puts the centre of gravity over
+# the feet on a plane. It is faded out while the feet are not on one: the largest RMS
+# distance of the stance feet from their fitted plane over the last cycle (one leveling
+# per leg) above PLANAR_RMS_M[0] scales it down, to 0 at PLANAR_RMS_M[1]. Off a plane
+# (stairs, blocks) the legs' attitude estimate drifts (feet slide off edges: 45 deg off the
+# truth on stairs:5, against 0.5-1.5 deg on slopes), and "uphill" is not defined anyway.
+# Measured at the levelings of one walk each: the median RMS is 0.3-0.5 mm on slopes, 9
+# mm on blocks:4, 13 mm on stairs:5 (2.4 mm on stairs:3).
+PLANAR_RMS_M = (0.003, 0.008)
 
 
 class AdaptiveGait(GaitBase):
@@ -59,6 +69,7 @@ class AdaptiveGait(GaitBase):
         self.floor_z = -cfg.body_height_m - cfg.search_depth_m
         self.odometry = LegOdometry()
         self.offset_xy = np.zeros(2)   # the body's offset from the feet's centre, body frame
+        self.plane_rms_m: deque[float] = deque(maxlen=len(robot.legs))  # feet off their plane, last cycle
         self.searches = 0              # searches again of the moving leg (no ground)
         self.foothold = self.goal[0].copy()  # where the moving leg lifted from
         self.first_target = self.goal[0].copy()  # its first swing target
@@ -214,7 +225,13 @@ class AdaptiveGait(GaitBase):
         if c.body_offset_mode == "manual":
             return self.heading[:2] * c.body_offset_m
         up_after = self.odometry.R[2] @ rotation  # the vertical in the body frame after the move
-        return uphill_offset_m(up_after, c.body_height_m, c.body_offset_max_m)
+        return uphill_offset_m(up_after, c.body_height_m, c.body_offset_max_m) * self.planar_weight()
+
+    def planar_weight(self) -> float:
+        """1 while the feet of the last cycle were on one plane, fading to 0 off it (PLANAR_RMS_M)."""
+        worst = max(self.plane_rms_m, default=0.0)
+        lo, hi = PLANAR_RMS_M
+        return float(np.clip((hi - worst) / (hi - lo), 0.0, 1.0))
 
     def _say_attitude(self, stamp_ns: int) -> None:
         att = self.odometry.attitude()
@@ -237,6 +254,7 @@ class AdaptiveGait(GaitBase):
             # body within the new plane (the feet the other way): orientation and height
             # stay eq. 7's. Shrunk while it would leave a foot out of reach.
             moved = self.goal @ lev.rotation - lev.translation
+            self.plane_rms_m.append(plane_rms_m(fb.p_body_foot_m, lev.plane, self.contact))
             want = self.body_offset(lev.rotation)
             for k in OFFSET_SHRINK:
                 d = want * k
@@ -254,3 +272,10 @@ class AdaptiveGait(GaitBase):
         move = float(np.max(np.linalg.norm(self.feet_to - self.feet_from, axis=1)))
         self.level_time_s = max(self.cfg.level_min_time_s, move / self.cfg.level_speed_m_s)
         self._begin("level", t_s)
+
+
+def plane_rms_m(feet: np.ndarray, plane: np.ndarray, support: np.ndarray) -> float:
+    """RMS vertical distance of the supporting feet (body frame) from z = a x + b y + c."""
+    f = np.asarray(feet, dtype=float)[np.asarray(support, dtype=bool)]
+    a, b, c = plane
+    return float(np.sqrt(np.mean((f[:, 2] - (a * f[:, 0] + b * f[:, 1] + c)) ** 2))) if len(f) else 0.0

@@ -28,9 +28,15 @@ BLOCK_CELL_M = 0.10
 BLOCK_ROWS = 10            # y from -0.5 to 0.5 m: the robot with legs spread is ~0.45 m wide
 BLOCK_COLUMNS = 24         # x from RUNUP_M to RUNUP_M + 2.4 m
 BLOCK_QUANTUM_M = 0.005    # heights in 5 mm steps, like stacked boards
-# Neighbour rule: 4-neighbours differ by at most this. The swing lifts a foot 5 cm above
-# its foothold (GaitConfig.step_height_m), so a neighbour at most 4 cm higher is cleared
-# with 1 cm to spare; the paper notes the tallest blocks cannot sit next to the lowest.
+# Neighbour rule: 4-neighbours differ by at most this, from what the robot's legs reach.
+# With the body 0.1 m above its feet, a PhantomX foot rises 6.0 cm above the stance plane
+# at the worst point of a 6 cm step (a front foot at its rearmost, a rear foot at its
+# foremost) and 7.8 cm at home; the adaptive gait lifts 5 cm, within that everywhere. A neighbour
+# up to 4 cm higher is cleared with BLOCK_CLEARANCE_M to spare, wherever in the step the
+# foot meets it (tests/test_sim_model.py checks this against the kinematics). The
+# baseline's 2 cm lift plays no part. The paper notes the tallest blocks cannot sit next
+# to the lowest.
+BLOCK_CLEARANCE_M = 0.01
 BLOCK_MAX_NEIGHBOUR_STEP_M = 0.04
 WOOD_RGBA = "0.72 0.55 0.36 1"
 # A gap deeper than the adaptive gait's search (6 cm below the stance plane) is no ground.

@@ -1,0 +1,197 @@
+"""Limits as curves: every gait over slopes x friction, stairs and block fields, in parallel.
+
+`blindhex experiment --suite sweep` walks all of it, `--suite slopes` the slopes alone.
+Each scenario is one walk per gait variant (blindhex.suite.VARIANTS); the outputs are a
+table, the raw results and two figures: each gait's success boundary on slopes against
+the limit of a static foot (atan mu), and how far each gait got against a stair's rise
+and a block field's height. The dimensions swept are ours, not the paper's: it names
+none but a 10 deg incline that stopped its regular gait and one "greater than 20 deg"
+that its adaptive gait climbed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+from blindhex.experiment import Result
+from blindhex.suite import COLOURS, VARIANTS, Job, run_jobs, variant_of, verdict
+from services.sim.terrain import FRICTION
+
+SLOPES_DEG = tuple(range(-30, 45, 5))        # 0 is `flat`
+FRICTIONS = (0.3, 0.5, 0.7, 0.9)
+STAIR_RISES_CM = tuple(range(1, 8))
+BLOCK_HEIGHTS_CM = tuple(range(2, 9))
+BLOCK_SEED = 1                               # one field per height: the paper suite walks five seeds at 4 cm
+PARTS = {"slopes": ("slopes",), "sweep": ("slopes", "stairs", "blocks")}
+
+
+def slope_spec(deg: int) -> str:
+    return "flat" if deg == 0 else f"slope:{deg}"
+
+
+@dataclass(frozen=True)
+class Scenario:
+    terrain: str
+    friction: float
+    seed: int = 0
+
+
+def scenarios(name: str) -> list[Scenario]:
+    if name not in PARTS:
+        raise ValueError(f"unknown sweep {name!r} (known: {', '.join(PARTS)})")
+    out: list[Scenario] = []
+    for part in PARTS[name]:
+        if part == "slopes":
+            out += [Scenario(slope_spec(d), mu) for mu in FRICTIONS for d in SLOPES_DEG]
+        elif part == "stairs":
+            out += [Scenario(f"stairs:{r}", FRICTION) for r in STAIR_RISES_CM]
+        else:
+            out += [Scenario(f"blocks:{h}:{BLOCK_SEED}", FRICTION, BLOCK_SEED) for h in BLOCK_HEIGHTS_CM]
+    return out
+
+
+def sweep_jobs(name: str, distance_m: float = 1.0) -> list[Job]:
+    return [Job(s.terrain, v, s.seed, distance_m, s.friction) for s in scenarios(name) for v in VARIANTS]
+
+
+def run_sweep(name: str, distance_m: float = 1.0, jobs: int | None = None,
+              progress: Callable[[str], None] = print, cluster: str | None = None) -> tuple[list[Result], float, int]:
+    """(results in job order, wall time in s, workers used)."""
+    todo = sweep_jobs(name, distance_m)
+    workers = jobs or max(1, min(len(todo), os.cpu_count() or 1))
+    progress(f"sweep {name}: {len(todo)} walks on "
+             + (f"the Dask cluster at {cluster}" if cluster else f"{workers} worker processes"))
+    t0 = time.perf_counter()
+    runs = run_jobs(todo, workers, progress, cluster)
+    return [r for r, _ in runs], time.perf_counter() - t0, workers
+
+
+def slope_deg(r: Result) -> int | None:
+    if r.terrain == "flat":
+        return 0
+    kind, _, arg = r.terrain.partition(":")
+    return int(float(arg)) if kind == "slope" else None
+
+
+def boundary(results: list[Result], variant: str, friction: float) -> tuple[int | None, int | None]:
+    """(steepest uphill, steepest downhill) slope the variant walked at this friction, with
+    every gentler slope on that side walked too: the edge of the region it succeeds in.
+    None on a side where it failed already at the gentlest slope (or flat)."""
+    ok = {slope_deg(r): r.success for r in results
+          if variant_of(r) == variant and r.friction == friction and slope_deg(r) is not None}
+    edges: list[int | None] = []
+    for side in (1, -1):
+        last = None
+        for d in sorted((d for d in ok if d * side >= 0), key=abs):
+            if not ok[d]:
+                break
+            last = d
+        edges.append(last)
+    return edges[0], edges[1]
+
+
+def static_foot_limit_deg(mu: float) -> float:
+    """The slope a static foot holds on by Coulomb friction alone: atan mu."""
+    return math.degrees(math.atan(mu))
+
+
+def markdown(results: list[Result], command: str, wall_s: float, workers: int, where: str) -> str:
+    names = [v for v in VARIANTS if any(variant_of(r) == v for r in results)]
+    frictions = sorted({r.friction for r in results if slope_deg(r) is not None})
+    lines = [f"Made by `{command}`: {len(results)} walks in {wall_s / 60:.1f} min wall on {where}.", ""]
+    if frictions:
+        lines += ["Success boundary on slopes: the steepest slope walked with every gentler one on that "
+                  "side walked too (uphill / downhill, deg), beside the limit of a static foot, atan mu.", "",
+                  "| friction mu | atan mu | " + " | ".join(names) + " |", "|---" * (len(names) + 2) + "|"]
+        for mu in frictions:
+            cells = []
+            for v in names:
+                up, down = boundary(results, v, mu)
+                cells.append(f"{'-' if up is None else up} / {'-' if down is None else down}")
+            lines.append(f"| {mu:g} | {static_foot_limit_deg(mu):.1f} | " + " | ".join(cells) + " |")
+        lines.append("")
+    lines += ["Every walk: **ok** (reached the distance), or the verdict and the distance reached.", "",
+              "| terrain | mu | " + " | ".join(names) + " |", "|---" * (len(names) + 2) + "|"]
+    by = {(r.terrain, r.friction, variant_of(r)): r for r in results}
+    for terrain, mu in dict.fromkeys((r.terrain, r.friction) for r in results):
+        cells = []
+        for v in names:
+            r = by.get((terrain, mu, v))
+            cells.append("-" if r is None else "**ok**" if r.success else f"{verdict(r)} {r.distance_m:.2f} m")
+        lines.append(f"| `{terrain}` | {mu:g} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def figure(results: list[Result], path: Path) -> None:
+    """Left: each gait's slope boundary against friction, with atan mu. Right: distance
+    reached against a stair's rise and a block field's height."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [v for v in VARIANTS if any(variant_of(r) == v for r in results)]
+    frictions = sorted({r.friction for r in results if slope_deg(r) is not None})
+    fig, axes = plt.subplots(1, 3, figsize=(16, 5))
+    ax = axes[0]
+    if frictions:
+        import numpy as np
+        mus = np.linspace(min(frictions) - 0.05, max(frictions) + 0.05, 50)
+        lim = np.degrees(np.arctan(mus))
+        ax.fill_between(mus, -lim, lim, color="0.92", label="a static foot holds (|slope| < atan mu)")
+        ax.plot(mus, lim, "k:", lw=1)
+        ax.plot(mus, -lim, "k:", lw=1)
+        for k, v in enumerate(names):
+            ups, downs = zip(*(boundary(results, v, mu) for mu in frictions))
+            dx = (k - len(names) / 2) * 0.006  # a little apart, so equal lines stay visible
+            x = [mu + dx for mu in frictions]
+            ax.plot(x, [math.nan if u is None else u for u in ups], "o-", color=COLOURS.get(v), label=v)
+            ax.plot(x, [math.nan if d is None else d for d in downs], "o--", color=COLOURS.get(v))
+        ax.axhline(0, color="0.5", lw=0.6)
+        ax.set_xlabel("contact friction mu")
+        ax.set_ylabel("slope walked (deg): uphill solid, downhill dashed")
+        ax.set_title("success boundary on slopes")
+        ax.legend(fontsize=7, loc="lower left")
+        ax.grid(alpha=0.3)
+    for ax, kind, unit in ((axes[1], "stairs", "stair rise (cm), tread 20 cm"),
+                           (axes[2], "blocks", f"block field max height (cm), seed {BLOCK_SEED}")):
+        for k, v in enumerate(names):
+            pts = sorted((float(r.terrain.split(":")[1]), r.distance_m, r.success) for r in results
+                         if variant_of(r) == v and r.terrain.startswith(kind + ":"))
+            if not pts:
+                continue
+            x = [p[0] + (k - len(names) / 2) * 0.06 for p in pts]
+            ax.plot(x, [p[1] for p in pts], "-", color=COLOURS.get(v), lw=1, label=v)
+            ax.scatter(x, [p[1] for p in pts], color=COLOURS.get(v),
+                       marker="o", s=[30 if p[2] else 14 for p in pts],
+                       facecolors=[COLOURS.get(v) if p[2] else "none" for p in pts])
+        ax.set_xlabel(unit)
+        ax.set_ylabel("distance reached (m); filled: success")
+        ax.set_title(kind)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def write_outputs(results: list[Result], out_dir: Path, command: str, wall_s: float, workers: int,
+                  cluster: str | None = None) -> str:
+    """results.json and table.md first, then the figure: a plotting failure loses no run."""
+    where = (f"the Dask cluster at {cluster}" if cluster else
+             f"{workers} worker processes, {platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "results.json").write_text(json.dumps(
+        {"command": command, "wall_time_s": round(wall_s, 1), "workers": workers, "where": where,
+         "results": [r.to_json() for r in results]}, indent=0))
+    table = markdown(results, command, wall_s, workers, where)
+    (out_dir / "table.md").write_text(table + "\n")
+    figure(results, out_dir / "figure.png")
+    return table

@@ -1,0 +1,116 @@
+"""The limits sweep: its scenarios, the success boundary, its outputs, the slid verdict,
+and the same walks on a real local Dask cluster as in local worker processes."""
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+
+import pytest
+
+from blindhex import suite, sweep
+from blindhex.experiment import Result, Scorer, run_walk
+from services.gait.config import default_config
+
+BASE = Result(terrain="flat", gait="adaptive", seed=0, friction=0.5, success=True, distance_m=1.0,
+              sim_time_s=100.0, wall_time_s=5.0, max_tilt_deg=1.0, min_support_legs=4, touchdowns=96,
+              fell=False, stuck=False, slid=False, leg_steps=96, no_ground=0, budget_s=280.0, speed_m_s=0.01,
+              real_time_factor=20.0, step_height_m=0.05, body_offset="auto", min_stability_margin_m=0.1,
+              low_margin_fraction=0.0, max_foot_slip_m=0.007, attitude_error_deg=1.0)
+
+
+def walk(deg: int, ok: bool, mu: float = 0.5, **kw) -> Result:
+    return replace(BASE, terrain=sweep.slope_spec(deg), friction=mu, success=ok, stuck=not ok, **kw)
+
+
+def test_scenarios_cover_the_issue_grid():
+    s = sweep.scenarios("sweep")
+    slopes = [x for x in s if x.terrain == "flat" or x.terrain.startswith("slope:")]
+    assert len(slopes) == 15 * 4 and {x.friction for x in slopes} == {0.3, 0.5, 0.7, 0.9}
+    assert {x.terrain for x in slopes} >= {"slope:-30", "flat", "slope:40"}
+    assert [x.terrain for x in s if x.terrain.startswith("stairs:")] == [f"stairs:{r}" for r in range(1, 8)]
+    assert [x.terrain for x in s if x.terrain.startswith("blocks:")] == [f"blocks:{h}:1" for h in range(2, 9)]
+    jobs = sweep.sweep_jobs("sweep")
+    assert len(jobs) == len(s) * 5 and {j.variant for j in jobs} == set(suite.VARIANTS)
+    assert sweep.scenarios("slopes") == slopes
+    with pytest.raises(ValueError, match="unknown sweep 'x'"):
+        sweep.scenarios("x")
+
+
+def test_boundary_is_the_edge_of_the_region_walked():
+    rs = [walk(d, ok) for d, ok in [(-20, False), (-15, True), (-10, True), (0, True), (10, True),
+                                   (20, False), (30, True)]]  # 30 ok but 20 not: the edge is 10
+    rs.append(walk(30, True, mu=0.9))
+    assert sweep.boundary(rs, "adaptive", 0.5) == (10, -15)
+    assert sweep.boundary([walk(0, False), walk(10, True)], "adaptive", 0.5) == (None, None)
+    assert sweep.boundary(rs, "regular", 0.5) == (None, None)
+    assert sweep.static_foot_limit_deg(0.5) == pytest.approx(26.565, abs=1e-3)
+
+
+def test_outputs_table_figure_and_results(tmp_path):
+    rs = [walk(d, d < 25, mu) for mu in (0.3, 0.9) for d in (-10, 0, 10, 20, 30)]
+    rs += [replace(BASE, terrain="stairs:3", success=False, stuck=True, distance_m=0.06, gait="regular",
+                   step_height_m=0.02, body_offset="off"),
+           replace(BASE, terrain="blocks:4:1")]
+    table = sweep.write_outputs(rs, tmp_path, "test", 12.0, 2)
+    assert "| 0.3 | 16.7 | 20 / -10 | - / - |" in table and "| `stairs:3` | 0.5 | - | stuck 0.06 m |" in table
+    data = json.loads((tmp_path / "results.json").read_text())
+    assert data["wall_time_s"] == 12.0 and len(data["results"]) == len(rs)
+    png = (tmp_path / "figure.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
+
+
+def test_getting_there_by_sliding_is_no_success():
+    """The scorer calls a walk that reached the distance with too few steps for it slid."""
+    import numpy as np
+
+    def score(leg_steps: int) -> Result:
+        s = Scorer(1.0, stand_time_s=1.0)
+        s.start(0.0)
+        t = 0.0
+        while not s.observe(t, np.array([t / 20, 0.0, 0.1]), np.eye(3), 6, 0.0):
+            t += 0.01
+        return s.result("slope:-30", "adaptive", 0, 0.3, 1.0, 0, leg_steps, 0, default_config("adaptive"))
+    tobogganed, walked = score(20), score(96)
+    assert tobogganed.slid and not tobogganed.success and suite.verdict(tobogganed) == "slid"
+    assert walked.success and not walked.slid
+
+
+def test_a_dask_cluster_walks_what_local_workers_walk():
+    """Two short walks on a real local Dask cluster (two worker processes) and on this
+    machine's process pool: the same results, deterministic for a seed."""
+    distributed = pytest.importorskip("distributed")
+    todo = [suite.Job("flat", "adaptive", 0, 0.03, 0.5), suite.Job("stairs:3", "regular", 0, 0.03, 0.5)]
+    lines: list[str] = []
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        on_cluster = suite.run_jobs(todo, cluster=cluster.scheduler_address, progress=lines.append)
+    local = suite.run_jobs(todo, jobs=2, progress=lambda _: None)
+    strip = lambda r: {k: v for k, v in r.to_json().items() if k not in ("wall_time_s", "real_time_factor")}  # noqa: E731
+    assert [strip(r) for r, _ in on_cluster] == [strip(r) for r, _ in local]
+    assert len(lines) == 2 and all(line.startswith("[  ") for line in lines)
+
+
+def test_a_cluster_that_is_not_there_is_a_clear_error(monkeypatch):
+    pytest.importorskip("distributed")
+    monkeypatch.setattr(suite, "CLUSTER_CONNECT_TIMEOUT_S", 2.0)
+    with pytest.raises(ValueError, match="could not reach the Dask scheduler at 'tcp://127.0.0.1:9'"):
+        suite.run_jobs([suite.Job("flat", "adaptive", 0, 0.03, 0.5)], cluster="tcp://127.0.0.1:9")
+
+
+def blindhex(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "blindhex.cli", *args], capture_output=True, text=True, timeout=120)
+
+
+def test_sweep_cli_refuses_its_own_parameters():
+    r = blindhex("experiment", "--suite", "slopes", "--friction", "0.4")
+    assert r.returncode == 2 and "walks its own frictions (0.3, 0.5, 0.7, 0.9); drop --friction" in r.stderr
+    r = blindhex("experiment", "--suite", "nope")
+    assert r.returncode == 2 and "unknown suite 'nope'" in r.stderr and "sweep" in r.stderr
+    r = blindhex("experiment", "--terrain", "flat", "--cluster", "tcp://127.0.0.1:9")
+    assert r.returncode == 2 and "--cluster runs a suite's walks" in r.stderr
+
+
+def test_a_real_walk_is_not_slid():
+    res, _ = run_walk("flat", "regular", distance_m=0.05, seed=0)
+    assert res.success and not res.slid
