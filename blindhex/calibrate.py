@@ -63,7 +63,7 @@ def write_leg_field(text: str, leg_names: list[str], field: str, values: np.ndar
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="blindhex calibrate", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     add_port_args(p)
@@ -72,6 +72,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--yes", action="store_true", help="do not wait for Enter (the robot is in pose already)")
     p.add_argument("--directions", action="store_true",
                    help="also measure each servo's direction, from a second pose (see above)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = build_parser()
     a = p.parse_args(argv)
     robot = load_robot(a.robot)
     src = robot_file(a.robot)

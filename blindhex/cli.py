@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
+
+from services.errors import Unreachable
 
 
 def _progress_printer(label: str):
@@ -99,6 +102,9 @@ def _cm(m: float | None) -> str:
 
 def cmd_bench(a: argparse.Namespace) -> int:
     from blindhex.bench import main as bench_main
+    if a.out:  # minutes of benchmarks must not end on a file that cannot be written
+        from services.logger.mcap_io import check_output
+        check_output(a.out, "--out")
     return bench_main(a.out, a.quick)
 
 
@@ -108,6 +114,10 @@ def cmd_demo(a: argparse.Namespace) -> int:
     from blindhex.distributed import run_distributed
     from blindhex.suite import write_outputs
     from services.logger.service import main as logger_main
+    from services.sim.terrain import parse_terrain
+    parse_terrain(a.terrain)  # before any service starts
+    if not a.distance > 0:
+        raise ValueError(f"--distance must be a positive number of metres, got {a.distance!r}")
     out = Path(a.out)
     mcap, rrd = out / "run.mcap", out / "run.rrd"
     terrain = a.terrain
@@ -224,26 +234,65 @@ SERVICES = {
 }
 
 
-def _guarded(name: str, run) -> int:
-    """Bad input: exit 2 with the message; the wire or the device failing: exit 1."""
+def _guarded(name: str, run, verbose: bool = False) -> int:
+    """The error contract of every command: bad input or a missing resource (a file, a
+    serial port, a zenoh endpoint) is one line naming it, exit 2; the wire or the device
+    failing mid-run is one line, exit 1; anything else is a bug: one line, exit 1, and
+    the traceback with BLINDHEX_TRACEBACK=1 or --verbose."""
     try:
         return run()
     except ValueError as e:
         print(f"blindhex {name}: error: {e}", file=sys.stderr)
         return 2
+    except (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError) as e:
+        what = e.filename if e.filename is not None else ""
+        print(f"blindhex {name}: error: {what}{': ' if what else ''}{e.strerror or e}", file=sys.stderr)
+        return 2
+    except Unreachable as e:
+        print(f"blindhex {name}: error: {e}", file=sys.stderr)
+        return 2
     except (ConnectionError, RuntimeError) as e:
         print(f"blindhex {name}: {e}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        return 130
+    except Exception as e:
+        if verbose or os.environ.get("BLINDHEX_TRACEBACK"):
+            raise
+        print(f"blindhex {name}: internal error (a bug, please report it): {type(e).__name__}: {e} "
+              "(BLINDHEX_TRACEBACK=1 shows the traceback)", file=sys.stderr)
+        return 1
+
+
+def command_paths() -> list[tuple[str, ...]]:
+    """Every runnable command, as the words that name it (("dxl", "scan"), ("up",), ...),
+    from the parsers themselves: the top level's and each service module's."""
+    import importlib
+
+    def walk(p: argparse.ArgumentParser, prefix: tuple[str, ...]) -> list[tuple[str, ...]]:
+        subs = [a for a in p._actions if isinstance(a, argparse._SubParsersAction)]
+        if not subs:
+            return [prefix]
+        return [path for name, sp in subs[0].choices.items() for path in walk(sp, prefix + (name,))]
+
+    out = []
+    for path in walk(build_parser(), ()):
+        if path[0] in SERVICES:
+            out += walk(importlib.import_module(SERVICES[path[0]][0]).build_parser(), path)
+        else:
+            out.append(path)
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    verbose = "--verbose" in argv
     if argv and argv[0] in SERVICES:
         import importlib
         module = importlib.import_module(SERVICES[argv[0]][0])
-        return _guarded(argv[0], lambda: module.main(argv[1:]))
+        return _guarded(argv[0], lambda: module.main(argv[1:]), verbose)
     a = build_parser().parse_args(argv)
-    return _guarded(a.command, lambda: a.func(a))
+    return _guarded(a.command, lambda: a.func(a), verbose)
 
 
 if __name__ == "__main__":

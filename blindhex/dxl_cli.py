@@ -17,6 +17,11 @@ def _bus(a: argparse.Namespace) -> Bus:
 
 
 def cmd_scan(a: argparse.Namespace) -> int:
+    for flag, v in (("--first", a.first), ("--last", a.last)):
+        if not 0 <= v <= 252:
+            raise ValueError(f"{flag} must be a servo id within 0..252, got {v}")
+    if a.first > a.last:
+        raise ValueError(f"--first {a.first} is after --last {a.last}")
     bus = _bus(a)
     found = []
     try:
@@ -46,7 +51,9 @@ def cmd_read(a: argparse.Namespace) -> int:
 
 
 def cmd_write(a: argparse.Namespace) -> int:
-    register_of(a.register)
+    _, size = register_of(a.register)
+    if not 0 <= a.value < (1 << (8 * size)):
+        raise ValueError(f"{a.register} takes {size} byte(s): {a.value} does not fit (0..{(1 << (8 * size)) - 1})")
     bus = _bus(a)
     try:
         bus.write(a.id, a.register, a.value)
@@ -176,7 +183,7 @@ def add_port_args(p: argparse.ArgumentParser) -> None:
                    help="the USB adapter's latency timer (FTDI default 16; set it to 1 for speed)")
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="blindhex dxl", description=__doc__)
     sub = p.add_subparsers(dest="what", required=True)
 
@@ -225,6 +232,11 @@ def main(argv: list[str] | None = None) -> int:
     from services.transport import add_zenoh_args
     add_zenoh_args(e)
     e.set_defaults(func=cmd_emulate)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = build_parser()
     a = p.parse_args(argv)
     return a.func(a)
 

@@ -27,7 +27,33 @@ def config_listen(path: str) -> tuple[str, ...]:
     return tuple(eps)
 
 
+def check_up_args(a: argparse.Namespace) -> None:
+    """Everything `up` hands its children, checked before any of them starts: ValueError
+    (or FileNotFoundError) naming what is wrong, as the child would have said it later."""
+    import math
+
+    from robot import load_robot
+    from services.sim.terrain import parse_terrain
+    load_robot(a.robot)
+    parse_terrain(a.terrain)
+    step_config(a)
+    for flag, v in (("--duration", a.duration), ("--distance", a.distance)):
+        if not (math.isfinite(v) and v >= 0):
+            raise ValueError(f"{flag} must be a number >= 0, got {v!r}")
+    if not 1.0 <= a.rate_hz <= 500.0:  # the servo bridge's own range
+        raise ValueError(f"--rate-hz must be within 1..500, got {a.rate_hz:g}")
+    if a.record:
+        rec = Path(a.record)
+        if rec.is_dir():
+            raise ValueError(f"--record {a.record}: is a folder; give a file name, e.g. {rec / 'run.mcap'}")
+        if not rec.parent.is_dir():
+            raise ValueError(f"--record {a.record}: the folder {rec.parent} does not exist")
+    if a.log_dir and Path(a.log_dir).exists() and not Path(a.log_dir).is_dir():
+        raise ValueError(f"--log-dir {a.log_dir}: is a file, not a folder")
+
+
 def cmd_up(a: argparse.Namespace) -> int:
+    check_up_args(a)
     stop = stop_on_signals()
     endpoints = tuple(a.zenoh_listen) or (config_listen(a.zenoh_config) if a.zenoh_config else ()) \
         or (DEFAULT_ENDPOINT,)
@@ -98,6 +124,7 @@ def cmd_status(a: argparse.Namespace) -> int:
     opts = options_from_args(a)
     transport = Transport(opts, a.robot)
     try:
+        transport.require_connected()
         monitor = Monitor(transport, window_s=a.duration)
         alive = transport.alive(timeout_s=1.0)
         time.sleep(a.duration)

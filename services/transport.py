@@ -20,6 +20,7 @@ import zenoh
 
 from schemas import DecodeError, decode, encode, schema_name
 from schemas.topics import Topic, alive_key
+from services.errors import Unreachable
 
 log = logging.getLogger("blindhex.transport")
 
@@ -230,12 +231,17 @@ class Transport:
 
     def __init__(self, options: ZenohOptions, robot: str) -> None:
         self.robot = robot
+        self.options = options
         try:
             self.session = zenoh.open(options.config())
         except zenoh.ZError as e:
             where = ", ".join([*(f"listen {x}" for x in options.listen), *(f"connect {x}" for x in options.connect)])
-            raise ConnectionError(f"open zenoh session (mode {options.mode or 'from config/peer'}"
-                                  f"{'; ' + where if where else ''}): {e}") from None
+            why = str(e).split(" at /")[0].rstrip(".! ")  # zenoh appends its Rust source location
+            hint = ("nothing listening there? Start `blindhex up` (or a zenoh router) first, or fix --zenoh-connect"
+                    if options.connect else "is the port in use by another process?" if options.listen else
+                    "check --zenoh-config")
+            raise Unreachable(f"cannot open a zenoh session (mode {options.mode or 'from config/peer'}"
+                              f"{'; ' + where if where else ''}): {why}; {hint}") from None
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._keep: list[object] = []  # declared entities live as long as the session
         self.rejected: dict[str, BurstLog] = {}
@@ -364,6 +370,20 @@ class Transport:
             if r.ok is not None:
                 out.append(str(r.ok.key_expr).removeprefix(prefix))
         return sorted(out)
+
+    def require_connected(self, timeout_s: float = 2.0) -> None:
+        """For a client pointed at endpoints (--zenoh-connect): Unreachable unless a router
+        or peer is connected within timeout_s. A peer-mode session opens even when nothing
+        listens at its endpoints, and would then hear nothing, as from a quiet network."""
+        if not self.options.connect:
+            return
+        t_end = time.monotonic() + timeout_s
+        while time.monotonic() < t_end:
+            if list(self.session.info.routers_zid()) or list(self.session.info.peers_zid()):
+                return
+            time.sleep(0.05)
+        raise Unreachable(f"could not reach zenoh at {', '.join(self.options.connect)} in {timeout_s:g} s "
+                          "(nothing listening there? Start `blindhex up` or a zenoh router, or fix --zenoh-connect)")
 
     def close(self) -> None:
         for b in self.rejected.values():

@@ -118,8 +118,9 @@ def test_port_in_use_is_a_clear_error():
         t.close()
         first.send_signal(signal.SIGTERM)
         first.wait(5)
-    assert r.returncode == 1
-    assert "open zenoh session" in r.stderr and ep in r.stderr and "Traceback" not in r.stderr
+    assert r.returncode == 2  # a resource that is not there: the error contract (tests/test_cli_errors.py)
+    assert "cannot open a zenoh session" in r.stderr and ep in r.stderr and "port in use" in r.stderr
+    assert "Traceback" not in r.stderr
 
 
 def test_step_flags_round_trip_and_a_suite_refuses_them():

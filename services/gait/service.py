@@ -118,13 +118,18 @@ def build_service(name: str, robot: Robot, cfg: GaitConfig, transport: Transport
     return GaitService(transport, make_gait(name, robot, cfg, leveler=leveler), leveler)
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="blindhex gait", description=__doc__)
     add_common_args(p)
     p.add_argument("--gait", choices=GAIT_NAMES, default="adaptive")
     add_step_args(p)
     p.add_argument("--leveling-timeout", type=float, default=1.0, help="s to wait for the leveling service")
     add_zenoh_args(p)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = build_parser()
     a = p.parse_args(argv)
     setup_logging("gait", a.verbose)
     if not (math.isfinite(a.leveling_timeout) and a.leveling_timeout > 0):

@@ -37,10 +37,15 @@ class LevelingService:
         self.transport.publish(LEVELING_RESULT_LOG, res)
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="blindhex leveling", description=__doc__)
     add_common_args(p)
     add_zenoh_args(p)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = build_parser()
     a = p.parse_args(argv)
     log = setup_logging("leveling", a.verbose)
     robot = load_robot(a.robot)

@@ -110,6 +110,28 @@ class Recorded:
     data: bytes
 
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def check_mcap(path: str | Path) -> None:
+    """FileNotFoundError (or another OSError) when path cannot be read, ValueError when it
+    is not an MCAP file at all: before a command starts work on it."""
+    with Path(path).open("rb") as f:
+        head = f.read(len(MCAP_MAGIC))
+    if head != MCAP_MAGIC:
+        raise ValueError(f"{path}: not an MCAP file (it does not begin with MCAP's magic bytes"
+                         + (", it is empty" if not head else "") + ")")
+
+
+def check_output(path: str | Path, what: str = "output") -> None:
+    """ValueError unless a file can be created at path: its folder exists, it is no folder."""
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{what} {path}: is a folder; give a file name")
+    if not p.parent.is_dir():
+        raise ValueError(f"{what} {path}: the folder {p.parent} does not exist")
+
+
 @contextmanager
 def _reader(path: str | Path) -> Iterator[McapReader]:
     """The mcap reader on path; a truncated file (a recorder that was killed) raises

@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 from robot import load_robot
-from services.logger.mcap_io import metadata, read, repair
+from services.logger.mcap_io import check_mcap, check_output, metadata, read, repair
 from services.logger.recorder import Recorder, WriterFailed
 from services.logger.replay import replay
 from services.runloop import add_common_args, add_view_port_args, setup_logging, stop_on_signals
@@ -19,6 +19,7 @@ log = logging.getLogger("blindhex.logger")
 
 
 def cmd_record(a: argparse.Namespace) -> int:
+    check_output(a.file, "recording")
     stop = stop_on_signals()
     transport = Transport(options_from_args(a), a.robot)
     meta = {k: v for k, v in (("terrain", a.terrain), ("gait", a.gait)) if v}
@@ -46,6 +47,9 @@ def cmd_record(a: argparse.Namespace) -> int:
 
 
 def cmd_replay(a: argparse.Namespace) -> int:
+    if not a.speed >= 0:  # NaN too
+        raise ValueError(f"--speed must be >= 0 (0: as fast as possible), got {a.speed:g}")
+    check_mcap(a.file)
     stop = stop_on_signals()
     transport = Transport(options_from_args(a), a.robot)
     try:
@@ -60,7 +64,9 @@ def cmd_replay(a: argparse.Namespace) -> int:
 
 
 def cmd_repair(a: argparse.Namespace) -> int:
+    check_mcap(a.file)
     out = a.output or str(Path(a.file).with_suffix(".repaired.mcap"))
+    check_output(out)
     counts = repair(a.file, out)
     print(f"{a.file}: recovered {counts['messages']} messages on {counts['channels']} channels "
           f"from {counts['chunks']} complete chunks into {out}")
@@ -69,6 +75,13 @@ def cmd_repair(a: argparse.Namespace) -> int:
 
 def cmd_view(a: argparse.Namespace) -> int:
     from services.logger.rerun_view import RerunView, recording, serve_web
+    if a.file:
+        check_mcap(a.file)
+    if a.save:
+        check_output(a.save, "--save")
+    if a.terrain:
+        from services.sim.terrain import parse_terrain
+        parse_terrain(a.terrain)
     robot = load_robot(a.robot)
     rec = recording(save=a.save)
     if a.connect:
@@ -114,7 +127,7 @@ def cmd_view(a: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="blindhex logger", description=__doc__)
     sub = p.add_subparsers(dest="what", required=True)
 
@@ -153,6 +166,11 @@ def main(argv: list[str] | None = None) -> int:
         add_common_args(sp)
         add_zenoh_args(sp)
     rep.add_argument("-v", "--verbose", action="store_true")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = build_parser()
     a = p.parse_args(argv)
     setup_logging("logger", a.verbose)
     return a.func(a)

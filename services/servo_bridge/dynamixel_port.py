@@ -15,6 +15,7 @@ import time
 import dynamixel_sdk as dxl
 
 from robot import ax12a
+from services.errors import Unreachable
 
 PROTOCOL = 1.0
 WRITE_TIMEOUT_S = 0.1  # an instruction packet is 100 bytes at most: 1 ms at 1 Mbps
@@ -111,13 +112,27 @@ def _error_text(err: int) -> str:
     return ", ".join(name for bit, name in ax12a.ERROR_BITS.items() if err & (1 << bit)) or "none"
 
 
+def port_trouble(port: str, why: str) -> str:
+    """What to say about a serial port that would not open: the likely causes, and the
+    serial ports that do exist."""
+    from serial.tools import list_ports
+    ports = sorted(p.device for p in list_ports.comports())
+    return (f"serial port {port}: {why}. Is the adapter plugged in (and is this its name)? Is your user in "
+            f"the dialout group (sudo usermod -aG dialout $USER, then log in again)? Is another program "
+            f"using it? Serial ports here: {', '.join(ports) if ports else 'none'}")
+
+
 class Bus:
     def __init__(self, port: str, baud: int = 1_000_000, latency_ms: float = 16.0, spin_us: float = 0.0) -> None:
         self.name = port
         self.port = Port(port, latency_ms, spin_us)
         self.packets = dxl.PacketHandler(PROTOCOL)
-        if not self.port.openPort():
-            raise ConnectionError(f"open {port}: cannot open the serial port")
+        try:
+            opened = self.port.openPort()
+        except OSError as e:  # pyserial's SerialException is one
+            raise Unreachable(port_trouble(port, getattr(e, "strerror", None) or str(e))) from None
+        if not opened:
+            raise Unreachable(port_trouble(port, "cannot open it"))
         if not self.port.setBaudRate(baud):
             self.port.closePort()
             raise ConnectionError(f"open {port}: cannot set {baud} baud")

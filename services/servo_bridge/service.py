@@ -136,7 +136,7 @@ def sim_world(robot: Robot, a: argparse.Namespace):
     return SimWorld(robot, parse_terrain(a.terrain), seed=a.seed, friction=FRICTION if a.friction is None else a.friction)
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="blindhex servo-bridge", description=__doc__)
     add_common_args(p)
     p.add_argument("--backend", choices=("sim", "dynamixel", "emulated"), default="sim",
@@ -162,6 +162,11 @@ def main(argv: list[str] | None = None) -> int:
                    help="paced loops: SCHED_FIFO or normal priority (default: fifo for the sim, normal for "
                         "the AX-12A backends, whose serial I/O a FIFO loop slows: see docs/bench.md)")
     add_zenoh_args(p)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = build_parser()
     a = p.parse_args(argv)
     log_ = setup_logging("servo_bridge", a.verbose)
     if not 1.0 <= a.rate_hz <= 500.0:

@@ -1,0 +1,79 @@
+"""The CLI's error contract, held for every command: bad input or a missing resource gives
+exit code 2, one message that names what was wrong, and never a traceback.
+
+The commands are listed from the parsers themselves (blindhex.cli.command_paths), so a
+command added without cases here fails test_every_command_has_cases."""
+
+import subprocess
+import sys
+
+import pytest
+
+from blindhex.cli import command_paths
+
+DEAD = "tcp/127.0.0.1:9"          # the discard port: nothing listens there
+NO_PORT = "/dev/ttyUSB9"           # an adapter that is not plugged in
+CLIENT_DEAD = ("--zenoh-mode", "client", "--zenoh-connect", DEAD)
+
+# command path -> [(arguments, text the message must contain)]; {missing}, {corrupt} and
+# {nodir} are a file that does not exist, a file that is not an MCAP file, and a path in a
+# folder that does not exist.
+CASES: dict[tuple[str, ...], list[tuple[tuple[str, ...], str]]] = {
+    ("experiment",): [(("--terrain", "stairs:x"), "RISE_CM must be a number, got 'x'"),
+                      (("--terrain", "flat", "--friction", "abc"), "invalid float value: 'abc'"),
+                      (("--terrain", "flat", "--distance", "-1"), "positive number of metres, got -1"),
+                      (("--suite", "nope"), "unknown suite 'nope'"),
+                      (("--terrain", "flat", "--gait", "crawl"), "invalid choice: 'crawl'")],
+    ("bench",): [(("--out", "{nodir}"), "does not exist"), (("--bogus",), "unrecognized arguments: --bogus")],
+    ("up",): [(("--terrain", "nope"), "unknown kind 'nope'"), (("--record", "{nodir}"), "does not exist"),
+              (("--robot", "nope"), "nope"), (("--step-length", "1"), "step_length_m must be within"),
+              (("--rate-hz", "0"), "--rate-hz must be within 1..500, got 0")],
+    ("status",): [(("--zenoh-connect", DEAD), f"could not reach zenoh at {DEAD}"),
+                  (CLIENT_DEAD, f"connect {DEAD}"), (("--duration", "abc"), "invalid float value: 'abc'")],
+    ("demo",): [(("--terrain", "nope"), "unknown kind 'nope'"), (("--distance", "0"), "positive number of metres")],
+    ("servo-bridge",): [(("--backend", "dynamixel"), "--backend dynamixel needs --port"),
+                        (("--backend", "dynamixel", "--port", NO_PORT), f"serial port {NO_PORT}"),
+                        (("--terrain", "nope"), "unknown kind 'nope'"), (CLIENT_DEAD, f"connect {DEAD}"),
+                        (("--rate-hz", "0"), "--rate-hz must be within 1..500")],
+    ("gait",): [(("--leveling-timeout", "-1"), "--leveling-timeout must be a positive number"),
+                (("--body-offset", "forward"), "must be off, auto or metres"), (CLIENT_DEAD, f"connect {DEAD}")],
+    ("leveling",): [(CLIENT_DEAD, f"connect {DEAD}"), (("--robot", "nope"), "nope")],
+    ("logger", "record"): [(("{nodir}",), "does not exist"), (("x.mcap", *CLIENT_DEAD), f"connect {DEAD}")],
+    ("logger", "replay"): [(("{missing}",), "No such file"), (("{corrupt}",), "not an MCAP file"),
+                           (("{corrupt}", "--speed", "-1"), "--speed")],
+    ("logger", "view"): [(("{missing}", "--save", "x.rrd"), "No such file"), (("{corrupt}",), "not an MCAP file"),
+                         (("--terrain", "nope", "--duration", "1"), "unknown kind 'nope'")],
+    ("logger", "repair"): [(("{missing}",), "No such file"), (("{corrupt}",), "not an MCAP file")],
+    ("dxl", "scan"): [(("--port", NO_PORT, "--json"), f"serial port {NO_PORT}"),
+                      (("--port", NO_PORT, "--first", "300"), "--first")],
+    ("dxl", "read"): [(("--port", NO_PORT, "1", "Present_Position"), f"serial port {NO_PORT}"),
+                      (("--port", NO_PORT, "1", "Presnt_Position"), "Presnt_Position")],
+    ("dxl", "write"): [(("--port", NO_PORT, "1", "Goal_Position", "70000"), "70000 does not fit"),
+                       (("--port", NO_PORT, "1", "Goal_Position", "abc"), "invalid int value: 'abc'")],
+    ("dxl", "set-id"): [(("--port", NO_PORT, "1", "300"), "300"), (("--port", NO_PORT, "1", "2"), f"serial port {NO_PORT}")],
+    ("dxl", "monitor"): [(("--port", NO_PORT), f"serial port {NO_PORT}"), (("--port", NO_PORT, "--robot", "nope"), "nope")],
+    ("dxl", "emulate"): [(("--ids", "abc"), "abc"), (("--sim", "--terrain", "nope"), "unknown kind 'nope'")],
+    ("calibrate",): [(("--port", NO_PORT, "--yes"), f"serial port {NO_PORT}"), (("--port", NO_PORT, "--robot", "nope"), "nope")],
+}
+
+
+def test_every_command_has_cases():
+    paths = set(command_paths())
+    assert paths == set(CASES), (f"commands without cases: {sorted(paths - set(CASES))}; "
+                                 f"cases for no command: {sorted(set(CASES) - paths)}")
+
+
+@pytest.mark.parametrize("path, args, says", [(p, a, s) for p, cases in CASES.items() for a, s in cases],
+                         ids=lambda v: " ".join(v) if isinstance(v, tuple) else None)
+def test_bad_input_is_one_clear_line_and_exit_2(tmp_path, path, args, says):
+    corrupt = tmp_path / "corrupt.mcap"
+    corrupt.write_bytes(b"this is not an mcap file\n" * 10)
+    subst = {"{missing}": str(tmp_path / "missing.mcap"), "{corrupt}": str(corrupt),
+             "{nodir}": str(tmp_path / "no" / "such" / "folder" / "x.mcap")}
+    argv = [next((a.replace(k, v) for k, v in subst.items() if k in a), a) for a in args]
+    r = subprocess.run([sys.executable, "-m", "blindhex.cli", *path, *argv], capture_output=True, text=True,
+                       timeout=60, cwd=tmp_path)
+    out = r.stdout + r.stderr
+    assert "Traceback" not in out, out
+    assert r.returncode == 2, f"exit {r.returncode}: {out}"
+    assert says in r.stderr, r.stderr
