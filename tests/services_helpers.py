@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -27,6 +28,9 @@ def running(service: str, *args: str, alive: str) -> Iterator[tuple[subprocess.P
     token `alive` is up; both torn down however the test ends (setup failures included)."""
     ep = free_endpoint()
     proc = start(service, *args, endpoint=ep)
+    # Connect once the service listens: a peer that dialled too early waits out zenoh's
+    # reconnect back-off, which can exceed the liveliness wait below.
+    wait_for(lambda: proc.poll() is not None or accepts(ep), what=f"{service} listening on {ep}")
     t = peer(ep)
     try:
         wait_for(lambda: alive in t.alive(0.3), what=f"the {alive} liveliness token")
@@ -36,6 +40,16 @@ def running(service: str, *args: str, alive: str) -> Iterator[tuple[subprocess.P
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def accepts(endpoint: str) -> bool:
+    """Does something accept TCP connections at a tcp/HOST:PORT endpoint?"""
+    host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
+    try:
+        socket.create_connection((host, int(port)), timeout=0.2).close()
+        return True
+    except OSError:
+        return False
 
 
 def peer(endpoint: str, robot: str = "phantomx") -> Transport:
