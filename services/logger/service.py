@@ -18,10 +18,22 @@ from services.transport import Transport, add_zenoh_args, key_matches, options_f
 log = logging.getLogger("blindhex.logger")
 
 
+def connected(a: argparse.Namespace, robot: str) -> Transport:
+    """The session of a client: pointed at endpoints, it says so when none answers
+    rather than recording or showing a quiet network."""
+    transport = Transport(options_from_args(a), robot)
+    try:
+        transport.require_connected()
+    except BaseException:
+        transport.close()
+        raise
+    return transport
+
+
 def cmd_record(a: argparse.Namespace) -> int:
     check_output(a.file, "recording")
     stop = stop_on_signals()
-    transport = Transport(options_from_args(a), a.robot)
+    transport = connected(a, a.robot)
     meta = {k: v for k, v in (("terrain", a.terrain), ("gait", a.gait)) if v}
     try:
         rec = Recorder(transport, a.file, a.keys, meta)
@@ -51,7 +63,7 @@ def cmd_replay(a: argparse.Namespace) -> int:
         raise ValueError(f"--speed must be >= 0 (0: as fast as possible), got {a.speed:g}")
     check_mcap(a.file)
     stop = stop_on_signals()
-    transport = Transport(options_from_args(a), a.robot)
+    transport = connected(a, a.robot)
     try:
         rep = replay(transport, a.file, a.speed, a.keys, stop, a.loop)
         print(f"replayed {rep.published} messages, {rep.queries} leveling queries "
@@ -114,7 +126,7 @@ def cmd_view(a: argparse.Namespace) -> int:
     from services.logger.live import LiveView
     rec.flush()
     stop = stop_on_signals()
-    transport = Transport(options_from_args(a), robot.name)
+    transport = connected(a, robot.name)
     transport.announce("viewer")
     live = LiveView(transport, a.terrain, web_port=None, recording_stream=rec, keys=a.keys)
     try:
