@@ -150,12 +150,29 @@ class Closed(Exception):
     """The inbox was closed (the service is stopping)."""
 
 
+# An inbox's close() wakes its waiting thread with an empty sample that never leaves the
+# session, on the inbox's own key (the only key sure to match it), marked by an attachment
+# that starts with WAKE and ends with that inbox's own number. Every other subscriber of
+# the session on that key sees it too and skips it: it is no message.
+WAKE = b"blindhex:wake:"
+_wake_ids = iter(range(1, 1 << 62))
+
+
+def _wake_token() -> bytes:
+    return WAKE + str(next(_wake_ids)).encode()
+
+
+def is_wake(sample: zenoh.Sample) -> bool:
+    return sample.attachment is not None and sample.attachment.to_bytes().startswith(WAKE)
+
+
 class Inbox:
     def __init__(self, session: zenoh.Session, sub: zenoh.Subscriber, topic: Topic, robot: str,
                  burst: BurstLog, check: Callable[[msgspec.Struct], None] | None) -> None:
         self._session, self._sub = session, sub
         self.topic, self.robot, self.burst, self.check = topic, robot, burst, check
         self.closed = False
+        self._token = _wake_token()
 
     def recv(self) -> msgspec.Struct:
         """The next valid message (bad ones are counted, logged and skipped)."""
@@ -163,29 +180,28 @@ class Inbox:
             sample = self._sub.recv()
             if self.closed:
                 raise Closed(self.topic.suffix)
+            if is_wake(sample):  # another inbox of this session on this key closing
+                continue
             try:
                 return _decode_checked(self.topic, self.robot, sample.payload.to_bytes(), self.check)
             except (DecodeError, ValueError) as e:
                 self.burst.reject(str(e))
 
     def close(self) -> None:
-        """Wake a waiting recv() (an empty sample that never leaves this session; the
-        subscriber cannot be undeclared while recv() holds it) and make it raise Closed."""
+        """Wake a waiting recv() (a WAKE sample; the subscriber cannot be undeclared while
+        recv() holds it) and make it raise Closed."""
         if not self.closed:
             self.closed = True
-            self._session.put(self.topic.key(self.robot), b"",
+            self._session.put(self.topic.key(self.robot), b"", attachment=self._token,
                               allowed_destination=zenoh.Locality.SESSION_LOCAL)
 
 
 class RawInbox:
-    # Marks the wake-up sample close() puts on the subscription's own key expression
-    # (the only key sure to match it, whatever the expression).
-    WAKE = b"blindhex:wake"
-
     def __init__(self, session: zenoh.Session, sub: zenoh.Subscriber, key_expr: str) -> None:
         self._session, self._sub, self._key_expr = session, sub, key_expr
         self.closed = False
         self._drained = False
+        self._token = _wake_token()
 
     def recv_batch(self, max_n: int = 1024) -> list[tuple[str, bytes, int]]:
         """Wait for one sample, then take whatever else is queued (up to max_n), as
@@ -198,11 +214,14 @@ class RawInbox:
         try_recv, now = self._sub.try_recv, time.time_ns
         s = self._sub.recv()
         while s is not None:
-            if self.closed and s.attachment is not None and s.attachment.to_bytes() == self.WAKE:
-                self._drained = True
-                if out:
-                    return out
-                raise Closed(self._key_expr)
+            if is_wake(s):
+                if s.attachment.to_bytes() == self._token:
+                    self._drained = True
+                    if out:
+                        return out
+                    raise Closed(self._key_expr)
+                s = try_recv()  # another inbox's: no message
+                continue
             out.append((str(s.key_expr), s.payload.to_bytes(), now()))
             if len(out) >= max_n:
                 break
@@ -214,7 +233,7 @@ class RawInbox:
         behind everything that has arrived) and end it once it has taken those."""
         if not self.closed:
             self.closed = True
-            self._session.put(self._key_expr, b"", attachment=self.WAKE,
+            self._session.put(self._key_expr, b"", attachment=self._token,
                               allowed_destination=zenoh.Locality.SESSION_LOCAL)
 
 
@@ -280,6 +299,8 @@ class Transport:
         burst = self._burst(topic.suffix)
 
         def cb(sample: zenoh.Sample) -> None:
+            if is_wake(sample):
+                return
             try:
                 msg = _decode_checked(topic, self.robot, sample.payload.to_bytes(), check)
             except (DecodeError, ValueError) as e:
@@ -312,6 +333,8 @@ class Transport:
     def subscribe_raw(self, key_expr: str, on_sample: Callable[[Received], None]) -> None:
         """Every sample under key_expr, undecoded (for status, the logger)."""
         def cb(sample: zenoh.Sample) -> None:
+            if is_wake(sample):
+                return
             on_sample(Received(str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding)))
         self._keep.append(self.session.declare_subscriber(key_expr, cb))
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import signal
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -274,3 +275,45 @@ def test_every_service_stops_cleanly_within_2s(service, sig):
         code, took, err = stop(proc, sig)
     assert code == 0, err
     assert took < 2.0
+
+
+def test_closing_an_inbox_wakes_it_alone():
+    """Closing an inbox wakes its own recv() with a session-local sample on its key. The
+    session's other subscribers of that key (a callback, a second inbox, a raw inbox)
+    skip it: nothing is rejected as malformed, nothing empty is recorded, and the second
+    inbox still gets the next real message (`make demo` printed `rejected: malformed JSON`
+    at every shutdown before)."""
+    from schemas import GaitEvent
+    from services.transport import Closed, Transport, ZenohOptions
+    from blindhex.launch import free_endpoint
+
+    t = Transport(ZenohOptions(mode="peer", listen=(free_endpoint(),), scouting=False), "phantomx")
+    try:
+        seen: list[object] = []
+        t.subscribe(GAIT_EVENTS, seen.append)
+        first, second = t.inbox(GAIT_EVENTS), t.inbox(GAIT_EVENTS)
+        raw = t.raw_inbox(GAIT_EVENTS.key("phantomx"))
+        woke: list[str] = []
+
+        def wait_first() -> None:
+            try:
+                first.recv()
+            except Closed:
+                woke.append("closed")
+        th = threading.Thread(target=wait_first)
+        th.start()
+        first.close()
+        th.join(5)
+        assert woke == ["closed"]
+        event = GaitEvent(robot="phantomx", stamp_ns=7, kind="touchdown")
+        t.publish(GAIT_EVENTS, event)
+        assert second.recv() == event
+        batch = raw.recv_batch()
+        assert [p for _, p, _ in batch] == [encode(event)]
+        t_end = time.monotonic() + 5
+        while not seen and time.monotonic() < t_end:  # the callback runs on zenoh's thread
+            time.sleep(0.01)
+        assert seen == [event]
+        assert t.rejected[GAIT_EVENTS.suffix].count == 0
+    finally:
+        t.close()
