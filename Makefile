@@ -15,7 +15,10 @@ $(STAMP): requirements.lock pyproject.toml
 demo: $(STAMP)
 	$(BIN)/blindhex demo --out out/demo
 
+LINTED := blindhex services robot schemas tests
+
 test: $(STAMP)
+	$(BIN)/ruff check $(LINTED)
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)

@@ -89,7 +89,7 @@ def throughput(n: int = 200_000, rounds: int = 5) -> dict[str, float]:
             recs.append(recorder_rate(n, Path(d) / f"rec{k}.mcap"))
     raw, rate = statistics.median(raws), statistics.median(r["rate"] for r in recs)
     return {"n": n, "rounds": rounds, "raw_msgs_s": raw, "recorder_msgs_s": rate, "ratio": rate / raw,
-            "ratios": [r["rate"] / w for r, w in zip(recs, raws)], "lost": sum(r["lost"] for r in recs),
+            "ratios": [r["rate"] / w for r, w in zip(recs, raws, strict=True)], "lost": sum(r["lost"] for r in recs),
             "in_order": all(r["in_order"] for r in recs),
             "publisher_msgs_s": statistics.median(r["publisher"] for r in recs)}
 
@@ -99,7 +99,7 @@ def realtime_recording(seconds: float = 20.0) -> dict[str, float]:
     process, for its CPU); then that recording to .rrd, timed."""
     with tempfile.TemporaryDirectory() as d:
         services = ServiceSet(terrain="blocks:4:1", gait="adaptive", realtime=True, endpoints=(free_endpoint(),))
-        router = services.open_router()
+        _router = services.open_router()  # held: the router lives while this name does
         services.start()
         mcap, rrd = Path(d) / "rt.mcap", Path(d) / "rt.rrd"
         rec = subprocess.Popen([sys.executable, "-m", "blindhex.cli", "logger", "record", str(mcap),
@@ -115,7 +115,7 @@ def realtime_recording(seconds: float = 20.0) -> dict[str, float]:
             rec.terminate()
             rec.wait(10)
             services.stop()
-        cpu = 100 * sum((b.user + b.system) - (a.user + a.system) for a, b in zip(c0, c1)) / (t1 - t0)
+        cpu = 100 * sum((b.user + b.system) - (a.user + a.system) for a, b in zip(c0, c1, strict=True)) / (t1 - t0)
         msgs = list(read(mcap))
         span = (msgs[-1].log_time_ns - msgs[0].log_time_ns) * 1e-9
         t0 = time.perf_counter()

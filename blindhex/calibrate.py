@@ -110,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
     parse_robot(tomllib.loads(text))  # the file stays valid
     out = Path(a.out) if a.out else src
     out.write_text(text)
-    for leg, off, dirs in zip(robot.legs, offsets, np.asarray(directions).reshape(6, 3)):
+    for leg, off, dirs in zip(robot.legs, offsets, np.asarray(directions).reshape(6, 3), strict=True):
         print(f"{leg.name:13s} zero offsets (rad): " + " ".join(f"{v:+.4f}" for v in off)
               + (f"   directions: {' '.join(f'{int(d):+d}' for d in dirs)}" if a.directions else ""))
     print(f"wrote {out}")

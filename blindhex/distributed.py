@@ -86,9 +86,9 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
                     waited += 1.0
                     dead = services.dead()
                     if dead is not None:
-                        raise RuntimeError(f"{dead.name} exited with code {dead.proc.returncode}:\n{dead.tail()}")
+                        raise RuntimeError(f"{dead.name} exited with code {dead.proc.returncode}:\n{dead.tail()}") from None
                     if waited >= NO_MESSAGE_S:
-                        raise RuntimeError(f"no ground truth for {NO_MESSAGE_S:g} s (logs in {services.log_dir})")
+                        raise RuntimeError(f"no ground truth for {NO_MESSAGE_S:g} s (logs in {services.log_dir})") from None
             t = truth.stamp_ns * 1e-9
             p = np.array(truth.p_world_body_m)
             if scorer.x0 is None:

@@ -88,7 +88,7 @@ def cmd_monitor(a: argparse.Namespace) -> int:
     from robot import ax12a, load_robot
     from services.servo_bridge.dynamixel_backend import READ_ADDR, READ_LEN
     robot = load_robot(a.robot)
-    names = dict(zip(robot.servo_ids.tolist(), robot.joint_names))
+    names = dict(zip(robot.servo_ids.tolist(), robot.joint_names, strict=True))
     bus = _bus(a)
     tty = sys.stdout.isatty()
     n = 0

@@ -55,7 +55,7 @@ def stability_margin_m(cog_xy: np.ndarray, feet_xy: np.ndarray) -> float:
         return -float(np.hypot(*(p - hull[0])))
     if len(hull) == 2:
         return -_segment_distance(p, hull[0], hull[1])
-    edges = list(zip(hull, np.roll(hull, -1, axis=0)))
+    edges = list(zip(hull, np.roll(hull, -1, axis=0), strict=True))
     dist = min(_segment_distance(p, a, b) for a, b in edges)
     inside = all((b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]) >= 0.0 for a, b in edges)
     return dist if inside else -dist

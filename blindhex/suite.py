@@ -185,7 +185,7 @@ def figure(runs: list[tuple[Result, Trace]], path: Path) -> None:
         for ax in axes[row]:
             ax.grid(alpha=0.3)
             ax.tick_params(labelsize=7)
-    for ax, title in zip(axes[0], ("forward progress (m)", "body above terrain (cm)", "body pitch (deg, nose up +)")):
+    for ax, title in zip(axes[0], ("forward progress (m)", "body above terrain (cm)", "body pitch (deg, nose up +)"), strict=True):
         ax.set_title(title, fontsize=10)
     for ax in axes[-1]:
         ax.set_xlabel("sim time (s)", fontsize=8)

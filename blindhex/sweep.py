@@ -148,7 +148,7 @@ def figure(results: list[Result], path: Path) -> None:
         ax.plot(mus, lim, "k:", lw=1)
         ax.plot(mus, -lim, "k:", lw=1)
         for k, v in enumerate(names):
-            ups, downs = zip(*(boundary(results, v, mu) for mu in frictions))
+            ups, downs = zip(*(boundary(results, v, mu) for mu in frictions), strict=True)
             dx = (k - len(names) / 2) * 0.006  # a little apart, so equal lines stay visible
             x = [mu + dx for mu in frictions]
             ax.plot(x, [math.nan if u is None else u for u in ups], "o-", color=COLOURS.get(v), label=v)

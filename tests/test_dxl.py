@@ -5,16 +5,23 @@ REG_WRITE/ACTION, RESET, status return level, and injected faults."""
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 
 import numpy as np
 import pytest
 
+from robot import load_robot
+from robot.kinematics import ik
+from schemas import ServoCommand, ServoState
+from schemas.topics import SERVO_COMMAND, SERVO_STATE
 from services.servo_bridge.ax12_emulator import Ax12Bus, checksum
 from services.servo_bridge.dynamixel_port import Bus
+from services_helpers import free_endpoint, peer, start, wait_for
 
 IDS = list(range(1, 19))
 
@@ -302,15 +309,6 @@ def test_a_vanished_port_is_a_clear_connection_error():
 
 
 # ---------------------------------------------------------------- the servo bridge on a real bus
-import os
-import signal
-from contextlib import contextmanager
-
-from robot import load_robot
-from robot.kinematics import ik
-from schemas import ServoCommand, ServoState
-from schemas.topics import SERVO_COMMAND, SERVO_STATE
-from services_helpers import free_endpoint, peer, start, wait_for
 
 ROBOT = load_robot()
 

@@ -174,7 +174,7 @@ def test_recorder_stops_with_a_clear_error_when_its_writer_dies(tmp_path):
     writer = psutil.Process(proc.pid).children()[0]
     assert "services.logger.writer" in " ".join(writer.cmdline())
     writer.kill()
-    for k in range(20):
+    for _ in range(20):
         pub.publish(GAIT_STATUS, SAMPLES["GaitStatus"])
         time.sleep(0.05)
     _, err = proc.communicate(timeout=10)

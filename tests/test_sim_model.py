@@ -20,7 +20,7 @@ def test_scene_compiles_and_steps_without_warnings(robot, spec):
     rng = np.random.default_rng(0)
     q0 = world.goal_rad.copy()
     lim = robot.joint_limits_rad
-    for k in range(100):  # 1 s of random goals around the stance
+    for _ in range(100):  # 1 s of random goals around the stance
         g = np.clip(q0 + rng.normal(0, 0.3, 18), lim[:, 0], lim[:, 1])
         world.goal_rad = g
         world.advance(0.01)

@@ -236,7 +236,7 @@ class Ax12Bus:
             w.set_goals(np.where(torque > 0, goal, [s.word(36) for s in order]), speed)  # type: ignore[attr-defined]
             w.advance(self.period_s)  # type: ignore[attr-defined]
             st = w.read_state()  # type: ignore[attr-defined]
-            for s, p, v, ld in zip(order, st.position_ticks, st.speed_raw, st.load_raw):
+            for s, p, v, ld in zip(order, st.position_ticks, st.speed_raw, st.load_raw, strict=True):
                 s.set_word(36, p)
                 s.set_word(38, v)
                 s.set_word(40, ld)
@@ -358,7 +358,7 @@ class Ax12Bus:
         self._send(bytes(mixed), min(d for _, d in outs))
 
     def _handle(self, pkt: bytes) -> None:
-        sid, length, instr, params = pkt[2], pkt[3], pkt[4], pkt[5:-1]
+        sid, instr, params = pkt[2], pkt[4], pkt[5:-1]
         self._wire(len(pkt))  # the servos act once its last byte is in: their answers start after it
         with self._lock:
             self.instructions += 1

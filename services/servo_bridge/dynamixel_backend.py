@@ -114,7 +114,7 @@ class DynamixelServoBus:
                            ("CCW_Compliance_Slope", ax12a.DEFAULT_COMPLIANCE_SLOPE_TICKS),
                            ("Torque_Limit", ax12a.DEFAULT_TORQUE_LIMIT)):
                 self.bus.write(i, reg, v)
-        present = dict(zip(self.ids, self._regs[:, 0].tolist()))
+        present = dict(zip(self.ids, self._regs[:, 0].tolist(), strict=True))
         self.bus.sync_write("Goal_Position", present)  # hold where it is: no jump at torque on
         self.bus.sync_write("Torque_Enable", {i: 1 for i in self.ids})
         self.started = True  # from here on, close() sits down and turns torque off
@@ -139,7 +139,7 @@ class DynamixelServoBus:
         goal, speed = checked_command(self.robot, cmd)
         g, v = goal.tolist(), speed.tolist()
         if v == self._speed_sent:  # Moving Speed as last sent: Goal Position alone
-            self.bus.sync_write("Goal_Position", dict(zip(self.ids, g)))
+            self.bus.sync_write("Goal_Position", dict(zip(self.ids, g, strict=True)))
         else:
             self._sync_goal_speed(g, v)
             self._speed_sent = v
@@ -148,7 +148,7 @@ class DynamixelServoBus:
     def _sync_goal_speed(self, goals: list[int], speeds: list[int]) -> None:
         """One SYNC_WRITE of Goal Position and Moving Speed (30..33) for every servo."""
         self.bus.sync_write_block(GOAL_ADDR, 4, {sid: struct.pack("<HH", g, v)
-                                                 for sid, g, v in zip(self.ids, goals, speeds)})
+                                                 for sid, g, v in zip(self.ids, goals, speeds, strict=True)})
 
     def _read_one(self, k: int, health: bool = False) -> None:
         sid = self.ids[k]
