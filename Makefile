@@ -19,6 +19,7 @@ LINTED := blindhex services robot schemas tests
 
 test: $(STAMP)
 	$(BIN)/ruff check $(LINTED)
+	$(BIN)/mypy
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)

@@ -52,7 +52,8 @@ class Emulator:
     def __init__(self) -> None:
         self.proc = subprocess.Popen([sys.executable, "-m", "blindhex.cli", "dxl", "emulate", "--wire-timing"],
                                      stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-        line = self.proc.stdout.readline()  # type: ignore[union-attr]
+        assert self.proc.stdout is not None  # stdout=PIPE
+        line = self.proc.stdout.readline()
         if not line.startswith("port: "):
             self.proc.kill()
             raise RuntimeError(f"the emulator did not start: {line!r}")
@@ -189,11 +190,11 @@ def busy_poll_measure(emu: Emulator, reads: int, cycles: int) -> dict[str, float
 
     from services.servo_bridge import dynamixel_port
     contained = dynamixel_port.Port.readPort
-    dynamixel_port.Port.readPort = dx.PortHandler.readPort
+    setattr(dynamixel_port.Port, "readPort", dx.PortHandler.readPort)  # noqa: B010 (a method, swapped for the bench)
     try:
         return measure(emu, reads, cycles)
     finally:
-        dynamixel_port.Port.readPort = contained
+        setattr(dynamixel_port.Port, "readPort", contained)  # noqa: B010
 
 
 def report(quick: bool = False) -> list[str]:

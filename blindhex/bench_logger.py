@@ -11,6 +11,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import psutil
 
@@ -78,7 +79,7 @@ def recorder_rate(n: int, path: Path) -> dict[str, float]:
     return {"rate": rate, "lost": n - len(set(seqs)), "in_order": seqs == sorted(seqs), "publisher": send_rate}
 
 
-def throughput(n: int = 200_000, rounds: int = 5) -> dict[str, float]:
+def throughput(n: int = 200_000, rounds: int = 5) -> dict[str, Any]:
     """Rounds of (raw writer, recorder) back to back on the same payloads; the ratio of
     the two medians (this 2-core VM's speed drifts by tens of % between seconds)."""
     data = payloads(n)

@@ -11,6 +11,7 @@ import subprocess
 import sys
 import threading
 import time
+from typing import Any
 
 import numpy as np
 import psutil
@@ -136,7 +137,7 @@ def latency(n: int = 2000) -> dict[str, float]:
             "target_ms": (1.5 * p50_rtt + compute) * 1e3, "n": n}
 
 
-def realtime(seconds: float = 60.0) -> dict[str, object]:
+def realtime(seconds: float = 60.0) -> dict[str, Any]:
     services = ServiceSet(terrain="flat", gait="adaptive", realtime=True, endpoints=(free_endpoint(),))
     router = services.open_router()
     states: list[int] = []
@@ -144,7 +145,7 @@ def realtime(seconds: float = 60.0) -> dict[str, object]:
     router.subscribe_raw(SERVO_STATE.key("phantomx"), lambda r: states.append(1))
     router.subscribe_raw(SERVO_COMMAND.key("phantomx"), lambda r: commands.append(1))
     services.start()
-    procs = {c.name: psutil.Process(c.proc.pid) for c in services.children}
+    procs = {c.name: psutil.Process(c.proc.pid) for c in services.children if c.proc is not None}
     try:
         deadline = time.monotonic() + 20
         while not {"servo_bridge", "gait", "leveling"} <= set(router.alive(0.3)):
@@ -158,6 +159,7 @@ def realtime(seconds: float = 60.0) -> dict[str, object]:
         n_s1, n_c1, t1 = len(states), len(commands), time.monotonic()
     finally:
         services.stop()
+    assert services.log_dir is not None  # made by start()
     log = (services.log_dir / "servo_bridge.log").read_text()
     m = re.search(r"(\d+) missed cycles, max overrun ([\d.]+) ms", log)
     wall = t1 - t0

@@ -43,14 +43,15 @@ def cmd_experiment(a: argparse.Namespace) -> int:
         out = a.out or ("docs/results" if a.suite == "paper" else f"docs/results/{a.suite}")
         cmd = (f"blindhex experiment --suite {a.suite}" + (f" --distance {a.distance:g}" if a.distance != 1.0 else "")
                + "".join(f" --friction {mu:g}" for mu in (a.friction or [])) + f" --out {out}")
-        progress = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
+        def say(line: str) -> None:
+            print(line, file=sys.stderr, flush=True)
         try:
             if a.suite in sweep.PARTS:
-                results, wall_s, workers = sweep.run_sweep(a.suite, a.distance, a.jobs, progress, a.cluster)
+                results, wall_s, workers = sweep.run_sweep(a.suite, a.distance, a.jobs, say, a.cluster)
                 table = sweep.write_outputs(results, Path(out), cmd, wall_s, workers, a.cluster)
             else:
                 frictions = tuple(a.friction) if a.friction else (FRICTION,)
-                runs = run_suite(a.suite, a.distance, a.jobs, progress=progress, frictions=frictions,
+                runs = run_suite(a.suite, a.distance, a.jobs, progress=say, frictions=frictions,
                                  cluster=a.cluster)
                 table = write_outputs(runs, Path(out), cmd)
         except ValueError as e:

@@ -75,7 +75,7 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
     wall0 = time.perf_counter()
     try:
         services.start()
-        prev_stamp = None
+        prev_stamp: int | None = None
         while True:
             waited = 0.0
             while True:
@@ -86,7 +86,7 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
                     waited += 1.0
                     dead = services.dead()
                     if dead is not None:
-                        raise RuntimeError(f"{dead.name} exited with code {dead.proc.returncode}:\n{dead.tail()}") from None
+                        raise RuntimeError(f"{dead.name} exited with code {dead.returncode}:\n{dead.tail()}") from None
                     if waited >= NO_MESSAGE_S:
                         raise RuntimeError(f"no ground truth for {NO_MESSAGE_S:g} s (logs in {services.log_dir})") from None
             t = truth.stamp_ns * 1e-9
@@ -97,7 +97,8 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
                 continue
             n_trace = len(scorer.trace.t_s)
             done = scorer.observe(t, p, quat_to_matrix(truth.q_world_body), int(sum(truth.foot_contact)),
-                                  truth.terrain_height_m, cog=truth.p_world_cog_m,
+                                  truth.terrain_height_m,
+                                  cog=None if truth.p_world_cog_m is None else np.array(truth.p_world_cog_m),
                                   feet=np.array(truth.p_world_foot_m), contact=np.array(truth.foot_contact))
             if progress is not None and len(scorer.trace.t_s) > n_trace:
                 progress(scorer.t_s, scorer.x_m)
@@ -105,6 +106,7 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
                 break
             prev_stamp = truth.stamp_ns
         # The gait's counts after the tick that produced this state (stamped prev_stamp).
+        assert prev_stamp is not None, "the walk ended before its first state"
         with cv:
             if not cv.wait_for(lambda: prev_stamp in status, timeout=5.0):
                 raise RuntimeError(f"no gait status for stamp {prev_stamp}")

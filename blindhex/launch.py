@@ -19,9 +19,14 @@ import time
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import IO, TYPE_CHECKING
 
 from services.runloop import GRPC_PORT, WEB_PORT
 from services.transport import Transport, ZenohOptions
+
+if TYPE_CHECKING:  # imported when asked for (--record, --view): rerun and mcap load only then
+    from services.logger.live import LiveView
+    from services.logger.recorder import Recorder
 
 STOP_GRACE_S = 3.0
 EMULATOR_START_S = 30.0
@@ -46,7 +51,12 @@ class Child:
     log_path: Path
     stop_last: bool = False  # stopped after the others (the emulator: the bridge sits down through it)
     proc: subprocess.Popen | None = None
-    _log: object = None
+    _log: IO[bytes] | None = None
+
+    @property
+    def returncode(self) -> int | None:
+        """The exit code once it has exited (None: running, or never started)."""
+        return None if self.proc is None else self.proc.poll()
 
     def start(self, env: dict[str, str]) -> None:
         """In a process group of its own: a Ctrl-C at the terminal reaches the supervisor
@@ -84,8 +94,8 @@ class ServiceSet:
     view_ports: tuple[int, int] = (WEB_PORT, GRPC_PORT)  # its web page and data server
     children: list[Child] = field(default_factory=list)
     router: Transport | None = None
-    recorder: object | None = None    # services.logger.recorder.Recorder, with `record`
-    live: object | None = None        # services.logger.live.LiveView, with `view`
+    recorder: Recorder | None = None  # with `record`
+    live: LiveView | None = None      # with `view`
 
     def client_args(self) -> list[str]:
         """Children connect to the router's first endpoint; one listening on every
@@ -195,17 +205,17 @@ class ServiceSet:
         the router (unless the caller still drains something through it)."""
         codes: dict[str, int | None] = {}
         for last in (False, True):  # the emulator after the bridge that sits down through it
-            group = [c for c in self.children if c.stop_last == last and c.proc is not None]
-            for c in group:
-                if c.proc.poll() is None:  # type: ignore[union-attr]
-                    c.proc.send_signal(signal.SIGTERM)  # type: ignore[union-attr]
+            group = [(c, c.proc) for c in self.children if c.stop_last == last and c.proc is not None]
+            for _, p in group:
+                if p.poll() is None:
+                    p.send_signal(signal.SIGTERM)
             deadline = time.monotonic() + STOP_GRACE_S
-            for c in group:
+            for c, p in group:
                 try:
-                    codes[c.name] = c.proc.wait(max(0.0, deadline - time.monotonic()))  # type: ignore[union-attr]
+                    codes[c.name] = p.wait(max(0.0, deadline - time.monotonic()))
                 except subprocess.TimeoutExpired:
-                    c.proc.kill()  # type: ignore[union-attr]
-                    codes[c.name] = c.proc.wait()  # type: ignore[union-attr]
+                    p.kill()
+                    codes[c.name] = p.wait()
                 if c._log is not None:
                     c._log.close()
         if close_router and self.router is not None:
@@ -229,12 +239,12 @@ class ServiceSet:
         try:
             if self.recorder is not None:
                 try:
-                    recorded = self.recorder.close()  # type: ignore[attr-defined]
+                    recorded = self.recorder.close()
                 except RuntimeError as e:  # WriterFailed says why
                     error = str(e)
         finally:
             if self.live is not None:
-                self.live.close()  # type: ignore[attr-defined]
+                self.live.close()
             if self.router is not None:
                 self.router.close()
                 self.router = None

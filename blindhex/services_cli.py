@@ -84,7 +84,7 @@ def cmd_up(a: argparse.Namespace) -> int:
         while not stop.wait(0.5 if tty else 1.0):
             dead = services.dead()
             if dead is not None:
-                print(f"\nup: {dead.name} exited with code {dead.proc.returncode}; stopping everything "
+                print(f"\nup: {dead.name} exited with code {dead.returncode}; stopping everything "
                       f"(no restart: see `blindhex up --help`). Its last lines:\n{dead.tail()}",
                       file=sys.stderr, flush=True)
                 code = 1

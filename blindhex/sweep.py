@@ -84,8 +84,8 @@ def boundary(results: list[Result], variant: str, friction: float) -> tuple[int 
     """(steepest uphill, steepest downhill) slope the variant walked at this friction, with
     every gentler slope on that side walked too: the edge of the region it succeeds in.
     None on a side where it failed already at the gentlest slope (or flat)."""
-    ok = {slope_deg(r): r.success for r in results
-          if variant_of(r) == variant and r.friction == friction and slope_deg(r) is not None}
+    ok = {deg: r.success for r in results
+          if variant_of(r) == variant and r.friction == friction and (deg := slope_deg(r)) is not None}
     edges: list[int | None] = []
     for side in (1, -1):
         last = None

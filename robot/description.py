@@ -36,7 +36,8 @@ class Leg:
     zero_offsets_rad: tuple[float, float, float]
 
     def joint_names(self) -> tuple[str, str, str]:
-        return tuple(f"{self.name}_{j}" for j in JOINTS)  # type: ignore[return-value]
+        coxa, femur, tibia = (f"{self.name}_{j}" for j in JOINTS)
+        return coxa, femur, tibia
 
 
 @dataclass(frozen=True, eq=False)  # identity: hashable for caches despite array fields
@@ -174,8 +175,8 @@ def parse_robot(doc: dict[str, Any]) -> Robot:
         name = _get(ld, "name", w)
         legs.append(Leg(name=str(name), mount_xy_m=(float(xy[0]), float(xy[1])),
                         mount_yaw_rad=math.radians(float(_get(ld, "mount_yaw_deg", w))),
-                        ids=tuple(ids), directions=tuple(dirs),  # type: ignore[arg-type]
-                        zero_offsets_rad=tuple(float(x) for x in offs)))  # type: ignore[arg-type]
+                        ids=tuple(ids), directions=tuple(dirs),
+                        zero_offsets_rad=(float(offs[0]), float(offs[1]), float(offs[2]))))
     limits = np.array([_interval(lim, f"{j}_rad", "limits.") for j in JOINTS])
     return Robot(
         name=str(_get(doc, "name", "")),

@@ -57,7 +57,7 @@ def ik_unchecked(robot: Robot, p_body_foot: np.ndarray) -> tuple[np.ndarray, lis
     in_limits = ((q >= lim[:, 0]) & (q <= lim[:, 1])).all(axis=1)
     reasons: list[str | None] = [None] * len(robot.legs)
     for i in np.nonzero(~(finite & in_reach & in_limits))[0]:
-        reasons[i] = _why(robot, i, p[i], dist[i], q[i])
+        reasons[i] = _why(robot, int(i), p[i], float(dist[i]), q[i])
     return q, reasons
 
 

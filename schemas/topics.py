@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Generic, TypeVar
 
 import msgspec
 
@@ -12,10 +13,13 @@ from schemas.messages import (AttitudeEstimate, FootState, GaitEvent, GaitStatus
 ROOT = "hexapod"
 
 
+M = TypeVar("M", bound=msgspec.Struct)
+
+
 @dataclass(frozen=True)
-class Topic:
+class Topic(Generic[M]):
     suffix: str
-    kind: type[msgspec.Struct]
+    kind: type[M]
     rate_hz: float  # nominal, at the 100 Hz control rate (0: on event)
     what: str
     control_loop: bool = False  # on the servo state -> command path: latency matters

@@ -13,7 +13,7 @@ import logging
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Generic, TypeVar
 
 import msgspec
 import zenoh
@@ -135,12 +135,17 @@ class BurstLog:
                 self._pending = 0
 
 
-def _decode_checked(topic: Topic, robot: str, payload: bytes,
-                    check: Callable[[msgspec.Struct], None] | None) -> msgspec.Struct:
+M = TypeVar("M", bound=msgspec.Struct)  # a topic's message type
+R = TypeVar("R", bound=msgspec.Struct)  # a queryable's reply type
+Check = Callable[[M], object]           # raises ValueError for a message it refuses
+
+
+def _decode_checked(topic: Topic[M], robot: str, payload: bytes, check: Check[M] | None) -> M:
     """Validated decode, right robot, then the caller's own check; ValueError says why."""
     msg = decode(topic.kind, payload)
-    if getattr(msg, "robot", robot) != robot:
-        raise ValueError(f"message for robot {msg.robot!r}, this is {robot!r}")  # type: ignore[attr-defined]
+    sender = getattr(msg, "robot", robot)
+    if sender != robot:
+        raise ValueError(f"message for robot {sender!r}, this is {robot!r}")
     if check is not None:
         check(msg)
     return msg
@@ -166,15 +171,15 @@ def is_wake(sample: zenoh.Sample) -> bool:
     return sample.attachment is not None and sample.attachment.to_bytes().startswith(WAKE)
 
 
-class Inbox:
-    def __init__(self, session: zenoh.Session, sub: zenoh.Subscriber, topic: Topic, robot: str,
-                 burst: BurstLog, check: Callable[[msgspec.Struct], None] | None) -> None:
+class Inbox(Generic[M]):
+    def __init__(self, session: zenoh.Session, sub: zenoh.Subscriber, topic: Topic[M], robot: str,
+                 burst: BurstLog, check: Check[M] | None) -> None:
         self._session, self._sub = session, sub
         self.topic, self.robot, self.burst, self.check = topic, robot, burst, check
         self.closed = False
         self._token = _wake_token()
 
-    def recv(self) -> msgspec.Struct:
+    def recv(self) -> M:
         """The next valid message (bad ones are counted, logged and skipped)."""
         while True:
             sample = self._sub.recv()
@@ -212,9 +217,9 @@ class RawInbox:
             raise Closed(self._key_expr)
         out: list[tuple[str, bytes, int]] = []
         try_recv, now = self._sub.try_recv, time.time_ns
-        s = self._sub.recv()
+        s: zenoh.Sample | None = self._sub.recv()
         while s is not None:
-            if is_wake(s):
+            if s.attachment is not None and s.attachment.to_bytes().startswith(WAKE):
                 if s.attachment.to_bytes() == self._token:
                     self._drained = True
                     if out:
@@ -266,7 +271,7 @@ class Transport:
         self.rejected: dict[str, BurstLog] = {}
 
     # ---- publish ----
-    def publish(self, topic: Topic, msg: msgspec.Struct) -> None:
+    def publish(self, topic: Topic[M], msg: M) -> None:
         if not isinstance(msg, topic.kind):
             raise TypeError(f"{topic.suffix} carries {topic.kind.__name__}, not {type(msg).__name__}")
         pub = self._pubs.get(topic.suffix)
@@ -292,8 +297,7 @@ class Transport:
             b = self.rejected[what] = BurstLog(f"{self.robot}/{what}")
         return b
 
-    def subscribe(self, topic: Topic, on_msg: Callable[[msgspec.Struct], None],
-                  check: Callable[[msgspec.Struct], None] | None = None) -> None:
+    def subscribe(self, topic: Topic[M], on_msg: Callable[[M], None], check: Check[M] | None = None) -> None:
         """Deliver valid messages of the topic's type to on_msg (on zenoh's thread: store,
         don't work). `check` may raise ValueError for semantic problems (wrong robot...)."""
         burst = self._burst(topic.suffix)
@@ -309,8 +313,7 @@ class Transport:
             on_msg(msg)
         self._keep.append(self.session.declare_subscriber(topic.key(self.robot), cb))
 
-    def inbox(self, topic: Topic, check: Callable[[msgspec.Struct], None] | None = None,
-              capacity: int = 2) -> "Inbox":
+    def inbox(self, topic: Topic[M], check: Check[M] | None = None, capacity: int = 2) -> Inbox[M]:
         """Pull-style subscription for one worker thread's `recv()`, which waits inside
         zenoh (the lowest-latency path). A ring: when the worker falls behind, the oldest
         message is dropped, never zenoh's receive path blocked (the latest state is what
@@ -339,9 +342,8 @@ class Transport:
         self._keep.append(self.session.declare_subscriber(key_expr, cb))
 
     # ---- request/reply ----
-    def serve(self, topic: Topic, reply_kind: type[msgspec.Struct],
-              handler: Callable[[msgspec.Struct], msgspec.Struct],
-              after_reply: Callable[[msgspec.Struct, msgspec.Struct], None] | None = None) -> None:
+    def serve(self, topic: Topic[M], reply_kind: type[R], handler: Callable[[M], R],
+              after_reply: Callable[[M, R], None] | None = None) -> None:
         """A queryable: requests of topic.kind, answers of reply_kind; a bad request gets an
         error reply naming what is wrong (and is counted). after_reply(request, reply) runs
         once the answer is sent (for logging copies: never delays the reply)."""
@@ -369,14 +371,13 @@ class Transport:
         for r in self.session.get(key, payload=payload, timeout=timeout_s, encoding=enc):
             if r.ok is not None:
                 return r.ok.payload.to_bytes()
-            err = r.err.payload.to_bytes().decode(errors="replace")
+            err = r.err.payload.to_bytes().decode(errors="replace") if r.err is not None else "no reply"
             if err == "Timeout":  # zenoh's own error reply when the queryable is too slow
                 raise TimeoutError(f"{key}: no reply within {timeout_s:g} s")
             raise ValueError(f"{key}: {err}")
         raise TimeoutError(f"{key}: no service answers (no queryable on this key)")
 
-    def query(self, topic: Topic, request: msgspec.Struct, reply_kind: type[msgspec.Struct],
-              timeout_s: float) -> msgspec.Struct:
+    def query(self, topic: Topic[M], request: M, reply_kind: type[R], timeout_s: float) -> R:
         """Ask the topic's queryable. TimeoutError when nobody answers in time; ValueError
         when the answer is an error or not a valid reply."""
         data = self.query_raw(topic.key(self.robot), encode(request), schema_name(topic.kind), timeout_s)

@@ -235,7 +235,7 @@ class AdaptiveGait(GaitBase):
 
     def _say_attitude(self, stamp_ns: int) -> None:
         att = self.odometry.attitude()
-        self._attitude = AttitudeEstimate(robot=self.robot.name, stamp_ns=stamp_ns,  # type: ignore[arg-type]
+        self._attitude = AttitudeEstimate(robot=self.robot.name, stamp_ns=stamp_ns,
                                           roll_deg=att.roll_deg, pitch_deg=att.pitch_deg,
                                           sigma_deg=min(att.sigma_deg, 1e3), feet_used=self.odometry.feet_used,
                                           offset_body_m=self.offset_xy.tolist())

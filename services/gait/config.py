@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 from dataclasses import dataclass, replace
+from typing import Any
 
 from robot import ax12a
 
@@ -139,8 +140,8 @@ def step_flags_given(a: argparse.Namespace) -> list[str]:
 
 def step_config(a: argparse.Namespace, gait: str | None = None) -> GaitConfig:
     """The GaitConfig those flags give on the gait's defaults (ValueError names a bad one)."""
-    cfg = default_config(gait or getattr(a, "gait", "adaptive"))
-    changes: dict[str, object] = {}
+    cfg = default_config(gait or getattr(a, "gait", None) or "adaptive")
+    changes: dict[str, Any] = {}
     if a.step_length is not None:
         changes["step_length_m"] = a.step_length
     if a.step_height is not None:

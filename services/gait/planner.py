@@ -63,8 +63,8 @@ class GaitBase:
     # ---- shared ----
     def event(self, t_ns: int, kind: str, leg: int | None = None, detail: str = "",
               **values: float) -> None:
-        self._events.append(GaitEvent(robot=self.robot.name, stamp_ns=t_ns, kind=kind,  # type: ignore[arg-type]
-                                      leg=self.robot.legs[leg].name if leg is not None else None,  # type: ignore[arg-type]
+        self._events.append(GaitEvent(robot=self.robot.name, stamp_ns=t_ns, kind=kind,  # type: ignore[arg-type]  # kind: a bare str here, a Literal in schemas (issue 11: event kinds defined once)
+                                      leg=self.robot.legs[leg].name if leg is not None else None,  # type: ignore[arg-type]  # leg names: str in the robot file, the LegName Literal in schemas (issue 11)
                                       detail=detail, values={k: float(v) for k, v in values.items()}))
 
     def tick(self, state: ServoState) -> GaitOutput:
@@ -100,8 +100,8 @@ class GaitBase:
         attitude, self._attitude = self._attitude, None
         return GaitOutput(
             command=cmd,
-            status=GaitStatus(robot=self.robot.name, stamp_ns=fb.stamp_ns, gait=self.name,  # type: ignore[arg-type]
-                              leg=self.robot.legs[self.leg].name, phase=self.phase,  # type: ignore[arg-type]
+            status=GaitStatus(robot=self.robot.name, stamp_ns=fb.stamp_ns, gait=self.name,  # type: ignore[arg-type]  # gait name: str here, a Literal in GaitStatus (issue 11)
+                              leg=self.robot.legs[self.leg].name, phase=self.phase,  # type: ignore[arg-type]  # leg name and phase: str here, Literals in schemas (issue 11)
                               leg_steps=self.leg_steps, touchdowns=self.touchdowns,
                               support_legs=int(self.contact.sum())),
             feet=FootState(robot=self.robot.name, stamp_ns=fb.stamp_ns,

@@ -11,7 +11,7 @@ import threading
 import numpy as np
 
 from robot import Robot, load_robot
-from schemas import LevelingRequest, LevelingResult, ServoState
+from schemas import LevelingRequest, LevelingResult, ServoCommand, ServoState
 from schemas.topics import GAIT_ATTITUDE, GAIT_EVENTS, GAIT_FEET, GAIT_STATUS, LEVELING, SERVO_COMMAND, SERVO_STATE
 from services.gait.config import GaitConfig, add_step_args, step_config
 from services.gait.planner import GaitBase
@@ -58,7 +58,7 @@ class GaitService:
         self.gait = gait
         self.leveler = leveler
         self.last_stamp = -1
-        self.last_command = None
+        self.last_command: ServoCommand | None = None
         self.ticks = 0
         self.error: BaseException | None = None
         # A state that names the wrong servos is bad input, rejected like a malformed one.

@@ -27,11 +27,11 @@ class LevelingService:
         transport.serve(LEVELING, LevelingResult, self._handle, after_reply=self._log_copy)
         transport.announce("leveling")
 
-    def _handle(self, req: LevelingRequest) -> LevelingResult:  # type: ignore[override]
+    def _handle(self, req: LevelingRequest) -> LevelingResult:
         self.solved += 1
         return solve(req)
 
-    def _log_copy(self, req: LevelingRequest, res: LevelingResult) -> None:  # type: ignore[override]
+    def _log_copy(self, req: LevelingRequest, res: LevelingResult) -> None:
         """After the reply: copies for the recorder and viewer (queries are invisible)."""
         self.transport.publish(LEVELING_REQUEST_LOG, req)
         self.transport.publish(LEVELING_RESULT_LOG, res)

@@ -55,6 +55,7 @@ class Recorder:
                                        "--metadata", json.dumps(meta)],
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE)
         self._await_ready()
+        assert self._proc.stdin is not None  # stdin=PIPE
         self._fd = self._proc.stdin.fileno()
         try:
             fcntl.fcntl(self._fd, fcntl.F_SETPIPE_SZ, PIPE_BYTES)
@@ -77,6 +78,7 @@ class Recorder:
         timer = threading.Timer(WRITER_START_S, self._proc.kill)
         timer.start()
         try:
+            assert self._proc.stdout is not None  # stdout=PIPE
             line = self._proc.stdout.readline()
         finally:
             timer.cancel()

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import socket
+import typing
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +26,7 @@ from schemas.topics import (GAIT_ATTITUDE, GAIT_EVENTS, GAIT_FEET, GAIT_STATUS, 
 from services.gait.config import TouchdownConfig
 from services.runloop import GRPC_PORT, WEB_PORT
 
-PHASES: tuple[str, ...] = Phase.__args__  # type: ignore[attr-defined]
+PHASES: tuple[str, ...] = typing.get_args(Phase)
 # The 3D scene is drawn at this rate (plots keep every sample): plenty to watch, and it
 # keeps an offline conversion far faster than real time.
 SCENE_HZ = 30.0

@@ -113,7 +113,7 @@ def cmd_view(a: argparse.Namespace) -> int:
         view.flush()
         rec.flush()
         wall = time.perf_counter() - t0
-        span = (last - first) * 1e-9 if first is not None else 0.0
+        span = (last - first) * 1e-9 if first is not None and last is not None else 0.0
         print(f"viewed {view.count} messages ({span:.1f} s of recording) in {wall:.1f} s"
               + (f"; {view.bad} bad payloads, shown as warnings in the event log" if view.bad else "")
               + (f"; saved {a.save}" if a.save else ""), file=sys.stderr)

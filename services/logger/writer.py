@@ -27,7 +27,7 @@ import struct
 import sys
 from typing import BinaryIO
 
-from schemas.topics import topic_for_key
+from schemas.topics import Topic, topic_for_key
 from services.logger.mcap_io import McapRecorder
 
 HEADER = struct.Struct("<BI")
@@ -46,7 +46,7 @@ class FrameError(ValueError):
 
 def run(src: BinaryIO, rec: McapRecorder, robot: str) -> int:
     """Write every frame from src until its end; the number of messages written."""
-    keys: dict[int, tuple[str, object]] = {}  # id -> (key, its Topic or None)
+    keys: dict[int, tuple[str, Topic | None]] = {}  # id -> (key, its Topic or None)
     read, write, entry = src.read, rec.write, ENTRY.unpack_from
     while True:
         head = read(HEADER.size)

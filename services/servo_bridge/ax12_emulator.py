@@ -13,6 +13,11 @@ on a line that any driver can pull low), so a READ comes back garbled.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # the emulator runs without a world too; sim is imported only with one
+    from services.sim.world import SimWorld
+
 import os
 import select
 import threading
@@ -123,7 +128,7 @@ class Ax12Bus:
     """The emulated bus: `path` is the tty to open with dynamixel-sdk (any baud works)."""
 
     def __init__(self, ids: list[int], wire_timing: bool = False, baud: int = 1_000_000,
-                 world: object | None = None, period_s: float = 0.01, hot_poll_s: float = 0.0,
+                 world: SimWorld | None = None, period_s: float = 0.01, hot_poll_s: float = 0.0,
                  keep_packets: bool = True, on_step: Callable[[], None] | None = None) -> None:
         """`world`: a services.sim.world.SimWorld whose joints are these servos (ids in
         robot order): the emulator then runs its physics in real time, `period_s` a step,
@@ -228,14 +233,15 @@ class Ax12Bus:
             return
         import numpy as np
         w = self.world
+        assert w is not None, "stepped only with a world"
         order = list(self.servos.values())
         while now >= self._next_step:
             goal = np.array([s.word(30) for s in order])
             speed = np.array([s.word(32) & 0x3FF for s in order])
             torque = np.array([s.table[24] for s in order])
-            w.set_goals(np.where(torque > 0, goal, [s.word(36) for s in order]), speed)  # type: ignore[attr-defined]
-            w.advance(self.period_s)  # type: ignore[attr-defined]
-            st = w.read_state()  # type: ignore[attr-defined]
+            w.set_goals(np.where(torque > 0, goal, [s.word(36) for s in order]), speed)
+            w.advance(self.period_s)
+            st = w.read_state()
             for s, p, v, ld in zip(order, st.position_ticks, st.speed_raw, st.load_raw, strict=True):
                 s.set_word(36, p)
                 s.set_word(38, v)
@@ -374,9 +380,9 @@ class Ax12Bus:
                 addr, n = params[0], params[1]
                 by_id = {s.table[3]: s for s in self.servos.values()}
                 for k in range(2, len(params), n + 1):
-                    s = by_id.get(params[k])
-                    if s is not None:
-                        s.write(addr, params[k + 1:k + 1 + n])
+                    target = by_id.get(params[k])
+                    if target is not None:
+                        target.write(addr, params[k + 1:k + 1 + n])
                 return
             if sid != BROADCAST and len(targets) > 1:
                 self._collided = []

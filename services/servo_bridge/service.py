@@ -17,9 +17,10 @@ import argparse
 import logging
 import threading
 import time
+from typing import Callable
 
 from robot import Robot, load_robot
-from schemas import ServoCommand
+from schemas import ServoCommand, SimTruth
 from schemas.topics import SERVO_COMMAND, SERVO_STATE, SIM_TRUTH
 from services.runloop import add_common_args, collect_young, realtime_process, setup_logging, stop_on_signals
 from services.servo_bridge.bus import checked_command
@@ -46,14 +47,14 @@ class ServoBridgeService:
         self.missed_cycles = 0
         self.cycles = 0
         self.max_overrun_s = 0.0
-        self.truth_source = None  # hardware backends: ground truth only when emulated
+        self.truth_source: Callable[[], SimTruth] | None = None  # hardware backends: truth only when emulated
         self.fifo = True          # paced loops: ask for SCHED_FIFO (--sched)
         # Validation runs in the subscriber: a malformed or out-of-limit command is
         # counted and logged there and never reaches the bus.
         transport.subscribe(SERVO_COMMAND, self._on_command, check=lambda c: checked_command(robot, c))
         transport.announce("servo_bridge")
 
-    def _on_command(self, cmd: ServoCommand) -> None:  # type: ignore[override]
+    def _on_command(self, cmd: ServoCommand) -> None:
         with self._cv:
             self._cmd = cmd
             self._cv.notify()
@@ -188,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError("--backend dynamixel needs --port (e.g. /dev/ttyUSB0)")
         hw = DynamixelServoBus(robot, port, a.baud, a.latency_ms, a.reads_per_cycle, a.spin_us)
         transport = Transport(options_from_args(a), robot.name)
-        svc = ServoBridgeService(transport, robot, hw, 1.0 / a.rate_hz)  # type: ignore[arg-type]
+        svc = ServoBridgeService(transport, robot, hw, 1.0 / a.rate_hz)  # type: ignore[arg-type]  # typed to SimServoBus until the service takes the ServoBus Protocol (issue 11)
         svc.fifo = a.sched == "fifo"
         if world is not None:
             svc.truth_source = lambda: world.truth()  # the emulated robot has ground truth

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -58,10 +59,11 @@ class Terrain:
     boxes: list[Box] = field(default_factory=list)
     floor_z_m: float = 0.0
     start_height_m: float = 0.0
-    _height: object = None  # callable (x, y) -> z, vectorized
+    _height: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None  # (x, y) -> z, vectorized
 
     def height_m(self, x: float | np.ndarray, y: float | np.ndarray) -> np.ndarray:
-        return self._height(np.asarray(x, dtype=float), np.asarray(y, dtype=float))  # type: ignore[misc]
+        assert self._height is not None, "a Terrain is made by parse_terrain()"
+        return self._height(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
 
     def geoms_xml(self) -> str:
         out = [f'<geom name="floor" type="plane" size="0 0 0.05" pos="0 0 {self.floor_z_m:.4f}" '
