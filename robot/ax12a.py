@@ -3,45 +3,76 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
-# Control table, Protocol 1.0: name -> (address, size in bytes). AX-12A e-Manual §2.
-CONTROL_TABLE: dict[str, tuple[int, int]] = {
-    "Model_Number": (0, 2),
-    "Firmware_Version": (2, 1),
-    "ID": (3, 1),
-    "Baud_Rate": (4, 1),
-    "Return_Delay_Time": (5, 1),
-    "CW_Angle_Limit": (6, 2),
-    "CCW_Angle_Limit": (8, 2),
-    "Temperature_Limit": (11, 1),
-    "Min_Voltage_Limit": (12, 1),
-    "Max_Voltage_Limit": (13, 1),
-    "Max_Torque": (14, 2),
-    "Status_Return_Level": (16, 1),
-    "Alarm_LED": (17, 1),
-    "Shutdown": (18, 1),
-    "Torque_Enable": (24, 1),
-    "LED": (25, 1),
-    "CW_Compliance_Margin": (26, 1),
-    "CCW_Compliance_Margin": (27, 1),
-    "CW_Compliance_Slope": (28, 1),
-    "CCW_Compliance_Slope": (29, 1),
-    "Goal_Position": (30, 2),
-    "Moving_Speed": (32, 2),
-    "Torque_Limit": (34, 2),
-    "Present_Position": (36, 2),
-    "Present_Speed": (38, 2),
-    "Present_Load": (40, 2),
-    "Present_Voltage": (42, 1),
-    "Present_Temperature": (43, 1),
-    "Registered": (44, 1),
-    "Moving": (46, 1),
-    "Lock": (47, 1),
-    "Punch": (48, 2),
-}
 MODEL_NUMBER = 12
+EEPROM_END = 24   # addresses below are EEPROM
+TABLE_SIZE = 50   # addresses 0..49
+
+
+@dataclass(frozen=True)
+class Register:
+    """One entry of the control table: where it is, its factory default, and the values a
+    WRITE may give it (lo, hi); read-only registers have none."""
+
+    name: str
+    addr: int
+    size: int              # bytes, little-endian
+    default: int
+    lo: int | None = None  # writable range; None: read-only
+    hi: int | None = None
+
+    @property
+    def writable(self) -> bool:
+        return self.lo is not None
+
+    @property
+    def eeprom(self) -> bool:
+        return self.addr < EEPROM_END
+
+
+# The AX-12A control table, Protocol 1.0 (ROBOTIS AX-12A e-Manual, "Control Table"): the
+# one place its addresses, sizes, defaults and ranges are written. The dynamixel backend,
+# the emulator, `blindhex dxl` and the sim's readout all read it.
+REGISTERS: tuple[Register, ...] = (
+    Register("Model_Number", 0, 2, MODEL_NUMBER),
+    Register("Firmware_Version", 2, 1, 24),
+    Register("ID", 3, 1, 1, 0, 253),
+    Register("Baud_Rate", 4, 1, 1, 0, 254),
+    Register("Return_Delay_Time", 5, 1, 250, 0, 254),
+    Register("CW_Angle_Limit", 6, 2, 0, 0, 1023),
+    Register("CCW_Angle_Limit", 8, 2, 1023, 0, 1023),
+    Register("Temperature_Limit", 11, 1, 70, 0, 150),
+    Register("Min_Voltage_Limit", 12, 1, 60, 50, 250),
+    Register("Max_Voltage_Limit", 13, 1, 140, 50, 250),
+    Register("Max_Torque", 14, 2, 1023, 0, 1023),
+    Register("Status_Return_Level", 16, 1, 2, 0, 2),
+    Register("Alarm_LED", 17, 1, 36, 0, 127),
+    Register("Shutdown", 18, 1, 36, 0, 127),
+    Register("Torque_Enable", 24, 1, 0, 0, 1),
+    Register("LED", 25, 1, 0, 0, 1),
+    Register("CW_Compliance_Margin", 26, 1, 1, 0, 254),
+    Register("CCW_Compliance_Margin", 27, 1, 1, 0, 254),
+    Register("CW_Compliance_Slope", 28, 1, 32, 1, 254),
+    Register("CCW_Compliance_Slope", 29, 1, 32, 1, 254),
+    Register("Goal_Position", 30, 2, 512, 0, 1023),
+    Register("Moving_Speed", 32, 2, 0, 0, 1023),
+    Register("Torque_Limit", 34, 2, 1023, 0, 1023),
+    Register("Present_Position", 36, 2, 512),
+    Register("Present_Speed", 38, 2, 0),
+    Register("Present_Load", 40, 2, 0),
+    Register("Present_Voltage", 42, 1, 120),
+    Register("Present_Temperature", 43, 1, 35),
+    Register("Registered", 44, 1, 0, 0, 1),
+    Register("Moving", 46, 1, 0),
+    Register("Lock", 47, 1, 0, 0, 1),
+    Register("Punch", 48, 2, 32, 0, 1023),
+)
+REG: dict[str, Register] = {r.name: r for r in REGISTERS}
+# name -> (address, size in bytes), for the SDK's read/write by name.
+CONTROL_TABLE: dict[str, tuple[int, int]] = {r.name: (r.addr, r.size) for r in REGISTERS}
 
 # Status packet error bits (e-Manual "Status Packet").
 ERROR_BITS: dict[int, str] = {
@@ -65,11 +96,11 @@ SPEED_UNIT_RAD_S = 0.111 * 2.0 * math.pi / 60.0  # Moving Speed unit: 0.111 rpm
 LOAD_DIRECTION_BIT = 1 << 10  # Present Load bit 10: set = CW load
 LOAD_MAGNITUDE_MASK = 0x3FF  # bits 0..9: ~0.1 % of max torque each
 
-# Factory defaults (e-Manual control table).
-DEFAULT_COMPLIANCE_MARGIN_TICKS = 1
-DEFAULT_COMPLIANCE_SLOPE_TICKS = 32
-DEFAULT_TORQUE_LIMIT = 1023
-DEFAULT_PUNCH = 32
+# Factory defaults the servo model starts from (the table's).
+DEFAULT_COMPLIANCE_MARGIN_TICKS = REG["CW_Compliance_Margin"].default
+DEFAULT_COMPLIANCE_SLOPE_TICKS = REG["CW_Compliance_Slope"].default
+DEFAULT_TORQUE_LIMIT = REG["Torque_Limit"].default
+DEFAULT_PUNCH = REG["Punch"].default
 
 # Bus timing at 1 Mbps: 10 us per byte (8N1). DESIGN.md §3.
 BYTE_TIME_S = 10e-6

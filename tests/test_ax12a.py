@@ -42,3 +42,33 @@ def test_control_table_addresses_are_the_manuals():
     assert ct["Goal_Position"] == (30, 2) and ct["Present_Position"] == (36, 2)
     assert ct["Present_Load"] == (40, 2) and ct["Present_Temperature"] == (43, 1)
     assert ct["Return_Delay_Time"] == (5, 1) and ct["Torque_Limit"] == (34, 2)
+
+
+def test_one_control_table_and_no_bare_register_numbers():
+    """robot/ax12a.py's REGISTERS is the only place AX-12A addresses are written: the
+    backends, the emulator, `dxl` and the sim read it. A bare address in a register access
+    (table[24], word(30), read_block(id, 36, ...), an {(address, size): ...} literal)
+    anywhere else fails this."""
+    import re
+    from pathlib import Path
+
+    from robot import ax12a
+
+    regs = ax12a.REGISTERS
+    assert [r.addr for r in regs] == sorted(r.addr for r in regs)
+    for a, b in zip(regs, regs[1:], strict=False):
+        assert a.addr + a.size <= b.addr, f"{a.name} overlaps {b.name}"
+    assert regs[-1].addr + regs[-1].size <= ax12a.TABLE_SIZE
+    for r in regs:
+        assert (r.lo is None) == (r.hi is None) and 0 <= r.default < 1 << (8 * r.size), r
+        if r.writable:
+            assert r.lo <= r.default <= r.hi or r.name == "ID", r
+    assert ax12a.CONTROL_TABLE["Goal_Position"] == (ax12a.REG["Goal_Position"].addr, 2)
+
+    bare = re.compile(r"table\[\d|word\(\d|read_block\(\s*\w+,\s*\d|sync_write_block\(\s*\d|\(\d+, [12]\): \(")
+    root = Path(__file__).resolve().parent.parent
+    hits = [f"{p.relative_to(root)}:{n}: {line.strip()}"
+            for folder in ("blindhex", "services", "robot", "schemas")
+            for p in sorted((root / folder).rglob("*.py")) if p != root / "robot" / "ax12a.py"
+            for n, line in enumerate(p.read_text().splitlines(), 1) if bare.search(line.split("#")[0])]
+    assert not hits, "bare AX-12A register numbers outside robot/ax12a.py:\n" + "\n".join(hits)

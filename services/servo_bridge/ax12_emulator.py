@@ -32,19 +32,18 @@ BROADCAST = 254
 PING, READ, WRITE, REG_WRITE, ACTION, RESET, SYNC_WRITE = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 0x83
 ERR_VOLTAGE, ERR_ANGLE, ERR_OVERHEAT, ERR_RANGE, ERR_CHECKSUM, ERR_OVERLOAD, ERR_INSTRUCTION = (
     1 << b for b in range(7))
-EEPROM_END = 24  # addresses below are EEPROM (kept across RESET only as factory values here)
-TABLE_SIZE = 50
-
-# Factory defaults (AX-12A e-Manual, control table), address -> value.
-DEFAULTS = {0: ax12a.MODEL_NUMBER, 2: 24, 3: 1, 4: 1, 5: 250, 6: 0, 8: 1023, 11: 70, 12: 60, 13: 140, 14: 1023,
-            16: 2, 17: 36, 18: 36, 24: 0, 25: 0, 26: 1, 27: 1, 28: 32, 29: 32, 30: 512, 32: 0, 34: 1023,
-            36: 512, 38: 0, 40: 0, 42: 120, 43: 35, 44: 0, 46: 0, 47: 0, 48: 32}
-# (address, size) -> (min, max) writable values; read-only addresses are not here.
-WRITABLE = {(3, 1): (0, 253), (4, 1): (0, 254), (5, 1): (0, 254), (6, 2): (0, 1023), (8, 2): (0, 1023),
-            (11, 1): (0, 150), (12, 1): (50, 250), (13, 1): (50, 250), (14, 2): (0, 1023), (16, 1): (0, 2),
-            (17, 1): (0, 127), (18, 1): (0, 127), (24, 1): (0, 1), (25, 1): (0, 1), (26, 1): (0, 254),
-            (27, 1): (0, 254), (28, 1): (1, 254), (29, 1): (1, 254), (30, 2): (0, 1023), (32, 2): (0, 1023),
-            (34, 2): (0, 1023), (44, 1): (0, 1), (47, 1): (0, 1), (48, 2): (0, 1023)}
+EEPROM_END, TABLE_SIZE = ax12a.EEPROM_END, ax12a.TABLE_SIZE
+# From the one control table (robot/ax12a.py): factory defaults, address -> value; and
+# (address, size) -> (min, max) of what a WRITE may set (read-only addresses are not here).
+DEFAULTS = {r.addr: r.default for r in ax12a.REGISTERS}
+WRITABLE = {(r.addr, r.size): (r.lo, r.hi) for r in ax12a.REGISTERS if r.lo is not None and r.hi is not None}
+# The addresses this emulator acts on, by name.
+_A = {r.name: r.addr for r in ax12a.REGISTERS}
+ID, RETURN_DELAY, CW_LIMIT, CCW_LIMIT = _A["ID"], _A["Return_Delay_Time"], _A["CW_Angle_Limit"], _A["CCW_Angle_Limit"]
+MIN_VOLTAGE, MAX_VOLTAGE, STATUS_LEVEL = _A["Min_Voltage_Limit"], _A["Max_Voltage_Limit"], _A["Status_Return_Level"]
+TORQUE_ENABLE, GOAL, SPEED, TORQUE_LIMIT = _A["Torque_Enable"], _A["Goal_Position"], _A["Moving_Speed"], _A["Torque_Limit"]
+POSITION, PRESENT_SPEED, LOAD = _A["Present_Position"], _A["Present_Speed"], _A["Present_Load"]
+VOLTAGE, REGISTERED, MOVING = _A["Present_Voltage"], _A["Registered"], _A["Moving"]
 
 
 def checksum(body: bytes) -> int:
@@ -67,18 +66,18 @@ class EmulatedServo:
 
     def __post_init__(self) -> None:
         self.reset()
-        self.table[3] = self.servo_id
+        self.table[ID] = self.servo_id
 
     def reset(self) -> None:
-        keep_id = self.table[3] or self.servo_id
+        keep_id = self.table[ID] or self.servo_id
         self.table[:] = bytes(TABLE_SIZE)
         for addr, v in DEFAULTS.items():
             if v > 0xFF:
                 self.set_word(addr, v)
             else:
                 self.table[addr] = v
-        self.table[3] = keep_id
-        self.position = float(self.word(36))
+        self.table[ID] = keep_id
+        self.position = float(self.word(POSITION))
 
     def word(self, addr: int) -> int:
         return self.table[addr] | (self.table[addr + 1] << 8)
@@ -102,7 +101,7 @@ class EmulatedServo:
             v = data[i] | (data[i + 1] << 8 if size == 2 else 0)
             if not lim[0] <= v <= lim[1]:
                 return ERR_RANGE
-            if a == 30 and not self.word(6) <= v <= self.word(8):
+            if a == GOAL and not self.word(CW_LIMIT) <= v <= self.word(CCW_LIMIT):
                 return ERR_ANGLE
             self.table[a] = data[i]
             if size == 2:
@@ -111,17 +110,17 @@ class EmulatedServo:
         return 0
 
     def step(self, dt_s: float) -> None:
-        if not self.table[24]:  # torque off: the shaft stays where it is
+        if not self.table[TORQUE_ENABLE]:  # torque off: the shaft stays where it is
             return
-        goal = float(self.word(30))
-        speed = self.word(32) & 0x3FF
+        goal = float(self.word(GOAL))
+        speed = self.word(SPEED) & 0x3FF
         # Moving Speed, at most the no-load speed (59 rpm at 12 V; 0 = as fast as it goes).
         rad_s = min(speed * ax12a.SPEED_UNIT_RAD_S, ax12a.NO_LOAD_SPEED_RAD_S) if speed else ax12a.NO_LOAD_SPEED_RAD_S
         step = rad_s * dt_s / ax12a.RAD_PER_TICK
         d = goal - self.position
         self.position += max(-step, min(step, d))
-        self.set_word(36, int(round(self.position)))
-        self.table[46] = 1 if abs(goal - self.position) > 0.5 else 0
+        self.set_word(POSITION, int(round(self.position)))
+        self.table[MOVING] = 1 if abs(goal - self.position) > 0.5 else 0
 
 
 class Ax12Bus:
@@ -182,7 +181,7 @@ class Ax12Bus:
             s = self.servos[servo_id]
             s.overload = on
             if on:
-                s.table[34] = s.table[35] = 0
+                s.table[TORQUE_LIMIT] = s.table[TORQUE_LIMIT + 1] = 0
 
     def brown_out(self, servo_id: int) -> None:
         """A supply dip resets the servo: RAM at factory values (torque off, the leg limp),
@@ -192,7 +191,7 @@ class Ax12Bus:
             eeprom = bytes(s.table[:EEPROM_END])
             self._reset_in_place(s)
             s.table[:EEPROM_END] = eeprom
-            s.set_word(30, int(round(s.position)))
+            s.set_word(GOAL, int(round(s.position)))
 
     def factory_reset(self, servo_id: int) -> None:
         """The EEPROM back to factory values, id 1 included (a brown-out during an EEPROM
@@ -200,7 +199,7 @@ class Ax12Bus:
         with self._lock:
             s = self.servos[servo_id]
             self._reset_in_place(s)
-            s.table[3] = 1
+            s.table[ID] = 1
 
     @staticmethod
     def _reset_in_place(s: EmulatedServo) -> None:
@@ -208,7 +207,7 @@ class Ax12Bus:
         pos = s.position
         s.reset()
         s.position = pos
-        s.set_word(36, int(round(pos)))
+        s.set_word(POSITION, int(round(pos)))
 
     def lose_status(self, servo_id: int, n: int = 1) -> None:
         """The next n status packets of this id never arrive (noise on the wire, a loose
@@ -218,7 +217,7 @@ class Ax12Bus:
 
     def set_voltage(self, servo_id: int, volts: float) -> None:
         with self._lock:
-            self.servos[servo_id].table[42] = max(0, min(255, int(round(volts * 10))))
+            self.servos[servo_id].table[VOLTAGE] = max(0, min(255, int(round(volts * 10))))
 
     def close(self) -> None:
         self._stop.set()
@@ -236,16 +235,16 @@ class Ax12Bus:
         assert w is not None, "stepped only with a world"
         order = list(self.servos.values())
         while now >= self._next_step:
-            goal = np.array([s.word(30) for s in order])
-            speed = np.array([s.word(32) & 0x3FF for s in order])
-            torque = np.array([s.table[24] for s in order])
-            w.set_goals(np.where(torque > 0, goal, [s.word(36) for s in order]), speed)
+            goal = np.array([s.word(GOAL) for s in order])
+            speed = np.array([s.word(SPEED) & 0x3FF for s in order])
+            torque = np.array([s.table[TORQUE_ENABLE] for s in order])
+            w.set_goals(np.where(torque > 0, goal, [s.word(POSITION) for s in order]), speed)
             w.advance(self.period_s)
             st = w.read_state()
             for s, p, v, ld in zip(order, st.position_ticks, st.speed_raw, st.load_raw, strict=True):
-                s.set_word(36, p)
-                s.set_word(38, v)
-                s.set_word(40, ld)
+                s.set_word(POSITION, p)
+                s.set_word(PRESENT_SPEED, v)
+                s.set_word(LOAD, ld)
             self._next_step += self.period_s
             if self.on_step is not None:
                 self.on_step()
@@ -323,10 +322,10 @@ class Ax12Bus:
 
     def _reply(self, s: EmulatedServo, error: int, params: bytes = b"", instr: int = READ,
                level: int | None = None, reply_id: int | None = None) -> None:
-        level = s.table[16] if level is None else level
+        level = s.table[STATUS_LEVEL] if level is None else level
         # The status answers the id the instruction was addressed to (a write to the ID
         # register is answered from the old id); otherwise the present ID register.
-        sid = s.table[3] if reply_id is None else reply_id
+        sid = s.table[ID] if reply_id is None else reply_id
         if sid in self.silent or (level == 0 and instr != PING) or (level == 1 and instr not in (PING, READ)):
             return
         if self.lose.get(sid, 0) > 0:  # noise on the wire: this one never arrives
@@ -334,15 +333,15 @@ class Ax12Bus:
             return
         if s.overload:
             error |= ERR_OVERLOAD
-        if s.table[42] < s.table[12] or s.table[42] > s.table[13]:
+        if s.table[VOLTAGE] < s.table[MIN_VOLTAGE] or s.table[VOLTAGE] > s.table[MAX_VOLTAGE]:
             error |= ERR_VOLTAGE
         out = packet(sid, error, params)
         if sid in self.corrupt:
             out = out[:-1] + bytes([(out[-1] + 1) & 0xFF])
         if self._collided is not None:  # another servo answers on this id too
-            self._collided.append((out, s.table[5]))
+            self._collided.append((out, s.table[RETURN_DELAY]))
             return
-        self._send(out, s.table[5])
+        self._send(out, s.table[RETURN_DELAY])
 
     def _send(self, out: bytes, return_delay: int) -> None:
         # Return Delay Time (2 us a unit), then the status packet on the wire.
@@ -370,7 +369,7 @@ class Ax12Bus:
             self.instructions += 1
             # Addressed by the ID register (set-id changes it), not by how it was created.
             targets = list(self.servos.values()) if sid == BROADCAST else [
-                s for s in self.servos.values() if s.table[3] == sid]
+                s for s in self.servos.values() if s.table[ID] == sid]
             if checksum(pkt[2:-1]) != pkt[-1]:
                 for s in targets:
                     if sid != BROADCAST:
@@ -378,7 +377,7 @@ class Ax12Bus:
                 return
             if instr == SYNC_WRITE:
                 addr, n = params[0], params[1]
-                by_id = {s.table[3]: s for s in self.servos.values()}
+                by_id = {s.table[ID]: s for s in self.servos.values()}
                 for k in range(2, len(params), n + 1):
                     target = by_id.get(params[k])
                     if target is not None:
@@ -406,20 +405,20 @@ class Ax12Bus:
                 if reply:
                     self._reply(s, 0, bytes(s.table[addr:addr + n]))
             elif instr == WRITE:
-                level = s.table[16]  # the answer follows the level in force on arrival
+                level = s.table[STATUS_LEVEL]  # the answer follows the level in force on arrival
                 err = s.write(params[0], params[1:])
                 if reply:
                     self._reply(s, err, instr=WRITE, level=level, reply_id=sid)
             elif instr == REG_WRITE:
                 s.registered[params[0]] = bytes(params[1:])
-                s.table[44] = 1
+                s.table[REGISTERED] = 1
                 if reply:
                     self._reply(s, 0, instr=REG_WRITE)
             elif instr == ACTION:
                 for addr, data in s.registered.items():
                     s.write(addr, data)
                 s.registered.clear()
-                s.table[44] = 0
+                s.table[REGISTERED] = 0
             elif instr == RESET:
                 s.reset()
                 if reply:
