@@ -7,7 +7,7 @@ the bridge's monotonic clock on the real robot. Arrays of servos are in the orde
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Literal, get_args
 
 import msgspec
 from msgspec import Meta
@@ -24,9 +24,15 @@ Quat = Annotated[list[Annotated[float, Meta(ge=-1.0, le=1.0)]], Meta(min_length=
 Feet = Annotated[list[Vec3], Meta(min_length=6, max_length=6, description="6 legs x (x, y, z) m")]
 Six = Annotated[list[bool], Meta(min_length=6, max_length=6)]
 RobotName = Annotated[str, Meta(pattern=r"^[a-z][a-z0-9_]{0,31}$")]
-LegName = Literal["left_front", "right_rear", "left_middle", "right_front", "left_rear",
-                  "right_middle"]
-Phase = Literal["stand", "lift", "swing", "depress", "level", "stance"]
+# A leg's name is the robot file's (robot/phantomx.toml); the receiving service knows its
+# robot's legs. The vocabularies below are defined here once; code takes them from here.
+LegName = Annotated[str, Meta(pattern=r"^[a-z][a-z0-9_]{0,31}$")]
+GaitName = Literal["adaptive", "regular"]
+Phase = Literal["stand", "lift", "swing", "depress", "level"]
+EventKind = Literal["touchdown", "no_ground", "search_again", "leveled", "leveling_failed", "unreachable"]
+GAIT_NAMES: tuple[GaitName, ...] = get_args(GaitName)
+PHASES: tuple[Phase, ...] = get_args(Phase)
+EVENT_KINDS: tuple[EventKind, ...] = get_args(EventKind)
 
 
 def _same_length(msg: object, *names: str) -> None:
@@ -116,7 +122,7 @@ class LevelingResult(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
 class GaitStatus(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     robot: RobotName
     stamp_ns: Stamp
-    gait: Literal["adaptive", "regular"]
+    gait: GaitName
     leg: LegName
     phase: Phase
     leg_steps: Annotated[int, Meta(ge=0)]
@@ -129,8 +135,7 @@ class GaitEvent(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
 
     robot: RobotName
     stamp_ns: Stamp
-    kind: Literal["touchdown", "no_ground", "leveled", "leveling_failed", "unreachable",
-                  "bad_input", "search_again"]
+    kind: EventKind
     leg: LegName | None = None
     detail: str = ""
     values: dict[str, float] = {}

@@ -101,3 +101,23 @@ def test_a_command_without_watch_ids_still_decodes():
     d = msgspec.to_builtins(SAMPLES["ServoCommand"])
     d.pop("watch_ids")
     assert decode(ServoCommand, json.dumps(d).encode()).watch_ids == []
+
+
+def test_each_vocabulary_is_defined_once_and_every_value_is_produced():
+    """Gait names, phases and event kinds live in schemas.messages alone; the gaits take
+    them from there (mypy checks each use against the Literal), and each value is one the
+    gaits produce somewhere, so the wire carries no value nothing sends."""
+    import re
+    from pathlib import Path
+
+    from schemas.messages import EVENT_KINDS, GAIT_NAMES, PHASES
+    from services import gait
+
+    assert gait.GAIT_NAMES is GAIT_NAMES
+    code = "\n".join(p.read_text() for p in sorted(Path(gait.__file__).parent.glob("*.py")))
+    for kind in EVENT_KINDS:
+        assert re.search(rf"event\([^)]*\"{kind}\"", code), f"event kind {kind!r} is produced by no gait"
+    for phase in PHASES:
+        assert f'"{phase}"' in code, f"phase {phase!r} is produced by no gait"
+    for name in GAIT_NAMES:
+        assert f'name = "{name}"' in code

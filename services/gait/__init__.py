@@ -1,13 +1,12 @@
 """Gait planner: adaptive (tactile + leveling) and regular ripple gaits. Sees servo
 feedback only: no simulator, no ground truth (tests/test_gait_blind.py keeps it so)."""
 
+from schemas.messages import GAIT_NAMES  # one definition: the wire's
 from services.gait.adaptive import AdaptiveGait, Leveler
 from services.gait.config import GaitConfig, TouchdownConfig
 from services.gait.planner import GaitBase, GaitOutput
 from services.gait.regular import RegularGait
 from services.gait.touchdown import TouchdownDetector
-
-GAIT_NAMES = ("adaptive", "regular")
 
 
 def make_gait(name: str, robot, cfg: GaitConfig, leveler: Leveler | None = None) -> GaitBase:

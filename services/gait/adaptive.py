@@ -19,6 +19,7 @@ import numpy as np
 from robot import Robot
 from robot.kinematics import reachability
 from schemas import AttitudeEstimate
+from schemas.messages import Phase
 from services.gait.attitude import LegOdometry, uphill_offset_m
 from services.gait.config import GaitConfig, TouchdownConfig
 from services.gait.planner import GaitBase
@@ -80,7 +81,7 @@ class AdaptiveGait(GaitBase):
         self.home_start = self.home + self.heading * cfg.step_length_m * (
             SWING_TARGET_FRACTION - (6 - k) / 6.0)
 
-    def _begin(self, phase: str, t_s: float) -> None:
+    def _begin(self, phase: Phase, t_s: float) -> None:
         self.phase = phase
         self.phase_t0 = t_s
 

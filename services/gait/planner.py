@@ -9,13 +9,14 @@ import numpy as np
 
 from robot import Robot
 from schemas import AttitudeEstimate, FootState, GaitEvent, GaitStatus, ServoCommand, ServoState
+from schemas.messages import EventKind, GaitName, Phase
 from services.gait.config import GaitConfig
 from services.gait.servo_io import Feedback, ServoMap
 from services.gait.trajectory import ease, lerp
 
 # The phases in which one leg moves on its own: the bus is asked to read its femur and
 # tibia every cycle (ServoCommand.watch_ids), touchdown is detected from them.
-MOVING_PHASES = ("lift", "swing", "depress")
+MOVING_PHASES: tuple[Phase, ...] = ("lift", "swing", "depress")
 
 
 @dataclass
@@ -28,7 +29,7 @@ class GaitOutput:
 
 
 class GaitBase:
-    name = "base"
+    name: GaitName  # each gait's own
 
     def __init__(self, robot: Robot, cfg: GaitConfig = GaitConfig()) -> None:
         self.robot = robot
@@ -49,7 +50,7 @@ class GaitBase:
         # the goal speed the servos were tracking when this state was read
         self.contact = np.ones(6, dtype=bool)
         self.leg = 0
-        self.phase = "stand"
+        self.phase: Phase = "stand"
         self.leg_steps = 0
         self.touchdowns = 0
         self._events: list[GaitEvent] = []
@@ -61,10 +62,10 @@ class GaitBase:
         raise NotImplementedError
 
     # ---- shared ----
-    def event(self, t_ns: int, kind: str, leg: int | None = None, detail: str = "",
+    def event(self, t_ns: int, kind: EventKind, leg: int | None = None, detail: str = "",
               **values: float) -> None:
-        self._events.append(GaitEvent(robot=self.robot.name, stamp_ns=t_ns, kind=kind,  # type: ignore[arg-type]  # kind: a bare str here, a Literal in schemas (issue 11: event kinds defined once)
-                                      leg=self.robot.legs[leg].name if leg is not None else None,  # type: ignore[arg-type]  # leg names: str in the robot file, the LegName Literal in schemas (issue 11)
+        self._events.append(GaitEvent(robot=self.robot.name, stamp_ns=t_ns, kind=kind,
+                                      leg=self.robot.legs[leg].name if leg is not None else None,
                                       detail=detail, values={k: float(v) for k, v in values.items()}))
 
     def tick(self, state: ServoState) -> GaitOutput:
@@ -100,8 +101,8 @@ class GaitBase:
         attitude, self._attitude = self._attitude, None
         return GaitOutput(
             command=cmd,
-            status=GaitStatus(robot=self.robot.name, stamp_ns=fb.stamp_ns, gait=self.name,  # type: ignore[arg-type]  # gait name: str here, a Literal in GaitStatus (issue 11)
-                              leg=self.robot.legs[self.leg].name, phase=self.phase,  # type: ignore[arg-type]  # leg name and phase: str here, Literals in schemas (issue 11)
+            status=GaitStatus(robot=self.robot.name, stamp_ns=fb.stamp_ns, gait=self.name,
+                              leg=self.robot.legs[self.leg].name, phase=self.phase,
                               leg_steps=self.leg_steps, touchdowns=self.touchdowns,
                               support_legs=int(self.contact.sum())),
             feet=FootState(robot=self.robot.name, stamp_ns=fb.stamp_ns,

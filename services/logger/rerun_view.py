@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 import socket
-import typing
 from pathlib import Path
 
 import numpy as np
@@ -20,13 +19,12 @@ from robot import Robot, ax12a
 from robot.kinematics import leg_points, quat_to_matrix, tilt_pitch_roll_deg
 from schemas import (AttitudeEstimate, FootState, GaitEvent, GaitStatus, LevelingRequest, LevelingResult, ServoCommand,
                      ServoState, SimTruth, decode)
-from schemas.messages import Phase
+from schemas.messages import PHASES
 from schemas.topics import (GAIT_ATTITUDE, GAIT_EVENTS, GAIT_FEET, GAIT_STATUS, LEVELING_REQUEST_LOG, LEVELING_RESULT_LOG,
                             ROOT, SERVO_COMMAND, SERVO_STATE, SIM_TRUTH)
 from services.gait.config import TouchdownConfig
 from services.runloop import GRPC_PORT, WEB_PORT
 
-PHASES: tuple[str, ...] = typing.get_args(Phase)
 # The 3D scene is drawn at this rate (plots keep every sample): plenty to watch, and it
 # keeps an offline conversion far faster than real time.
 SCENE_HZ = 30.0
@@ -260,7 +258,7 @@ class RerunView:
         m = decode(GaitEvent, payload)
         self._time(m.stamp_ns)
         vals = " ".join(f"{k}={v:.4g}" for k, v in m.values.items())
-        level = rr.TextLogLevel.WARN if m.kind in ("no_ground", "leveling_failed", "unreachable", "bad_input") \
+        level = rr.TextLogLevel.WARN if m.kind in ("no_ground", "leveling_failed", "unreachable") \
             else rr.TextLogLevel.INFO
         self.rec.log("events", rr.TextLog(f"{m.kind} {m.leg or ''} {m.detail} {vals}".strip(), level=level))
         if m.kind == "touchdown" and m.leg is not None and self.feet is not None and self.pose is not None:
