@@ -155,6 +155,21 @@ class AttitudeEstimate(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
         default_factory=lambda: [0.0, 0.0])  # x, y
 
 
+class TouchdownSignals(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+    """What the touchdown detector computes from the descending leg's femur servo, each
+    control period it takes a fresh sample, with the thresholds it compares them against
+    (services/gait/touchdown.py): touchdown when either crosses for confirm_samples."""
+
+    robot: RobotName
+    stamp_ns: Stamp
+    leg: LegName
+    residual_rise_ticks: Unit         # lag-compensated position error, above its free-air baseline
+    speed_ratio: Unit                 # Present Speed / the goal's speed (1: free air)
+    rise_threshold_ticks: Unit
+    speed_ratio_threshold: Unit
+    baseline: bool = False            # still taking the free-air baseline: not yet compared
+
+
 class SimTruth(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     """Simulator ground truth. For scoring and the dashboard only: the gait never reads it."""
 
@@ -170,5 +185,5 @@ class SimTruth(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
 
 MESSAGE_TYPES: dict[str, type[msgspec.Struct]] = {
     t.__name__: t for t in (ServoState, ServoCommand, FootState, LevelingRequest,
-                            LevelingResult, GaitStatus, GaitEvent, AttitudeEstimate, SimTruth)
+                            LevelingResult, GaitStatus, GaitEvent, AttitudeEstimate, TouchdownSignals, SimTruth)
 }

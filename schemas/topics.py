@@ -8,7 +8,7 @@ from typing import Generic, TypeVar
 import msgspec
 
 from schemas.messages import (AttitudeEstimate, FootState, GaitEvent, GaitStatus, LevelingRequest, LevelingResult,
-                              ServoCommand, ServoState, SimTruth)
+                              ServoCommand, ServoState, SimTruth, TouchdownSignals)
 
 ROOT = "hexapod"
 
@@ -36,14 +36,16 @@ GAIT_FEET = Topic("gait/feet", FootState, 100.0, "the gait's feet: measured, goa
 GAIT_EVENTS = Topic("gait/events", GaitEvent, 0.0, "touchdown, no_ground, leveled, leveling_failed, ...")
 GAIT_ATTITUDE = Topic("gait/attitude", AttitudeEstimate, 0.0,
                       "the gait's own roll and pitch from its legs, and the body offset set from it")
+GAIT_TOUCHDOWN = Topic("gait/touchdown", TouchdownSignals, 100.0,
+                       "the touchdown detector's signals and thresholds while a foot descends")
 LEVELING = Topic("leveling", LevelingRequest, 0.0, "queryable: LevelingRequest -> LevelingResult, once per step")
 # Queries are invisible to subscribers: the leveling service publishes a copy of each
 # request it answered and of its reply, for the recorder and the viewer.
 LEVELING_REQUEST_LOG = Topic("leveling/request", LevelingRequest, 0.0, "copy of each leveling request answered")
 LEVELING_RESULT_LOG = Topic("leveling/result", LevelingResult, 0.0, "copy of each leveling reply")
 
-TOPICS = (SERVO_STATE, SERVO_COMMAND, SIM_TRUTH, GAIT_STATUS, GAIT_FEET, GAIT_EVENTS, GAIT_ATTITUDE, LEVELING,
-          LEVELING_REQUEST_LOG, LEVELING_RESULT_LOG)
+TOPICS = (SERVO_STATE, SERVO_COMMAND, SIM_TRUTH, GAIT_STATUS, GAIT_FEET, GAIT_EVENTS, GAIT_ATTITUDE, GAIT_TOUCHDOWN,
+          LEVELING, LEVELING_REQUEST_LOG, LEVELING_RESULT_LOG)
 
 
 def alive_key(robot: str, service: str = "*") -> str:

@@ -7,7 +7,7 @@ import pytest
 
 from schemas import (MESSAGE_TYPES, AttitudeEstimate, DecodeError, FootState, GaitEvent, GaitStatus, LevelingRequest,
                      LevelingResult, ServoCommand, ServoState, SimTruth, decode, encode, json_schema,
-                     schema_name, type_by_name)
+                     schema_name, type_by_name, TouchdownSignals)
 
 FEET = [[0.2, 0.15, -0.1]] * 6
 SAMPLES = {
@@ -31,6 +31,8 @@ SAMPLES = {
                          terrain_height_m=0.0, p_world_cog_m=[0.001, 0.0, 0.1]),
     "AttitudeEstimate": AttitudeEstimate(robot="phantomx", stamp_ns=1, roll_deg=-0.5, pitch_deg=19.8,
                                          sigma_deg=0.7, feet_used=5, offset_body_m=[0.036, 0.0]),
+    "TouchdownSignals": TouchdownSignals(robot="phantomx", stamp_ns=1, leg="left_front", residual_rise_ticks=3.2,
+                                         speed_ratio=0.55, rise_threshold_ticks=4.0, speed_ratio_threshold=0.6),
 }
 
 

@@ -136,3 +136,26 @@ def test_the_gait_skips_femur_readings_a_lost_status_packet_left_stale(robot):
     assert touchdowns == 0 and skipped > 0
     hidden, _ = walk_in_free_air(robot, stale_read_time=False)
     assert hidden > 0  # the same stale values with a fresh read time look like touchdowns
+
+
+def test_the_gait_publishes_what_its_detector_computes():
+    """While a foot descends the adaptive gait hands out the detector's own signals with
+    its thresholds (gait/touchdown, drawn by the dashboard); the sample that ends a descent
+    has crossed one of them."""
+    from blindhex.experiment import run_walk
+
+    signals, touchdowns = [], []
+
+    def on_tick(world, out):
+        if out.touchdown is not None:
+            signals.append(out.touchdown)
+        for e in out.events:
+            if e.kind == "touchdown":
+                touchdowns.append((e, signals[-1]))
+    run_walk("flat", "adaptive", distance_m=0.03, seed=0, on_tick=on_tick)
+    compared = [s for s in signals if not s.baseline]
+    assert touchdowns and compared and len(compared) < len(signals)
+    for e, s in touchdowns:
+        assert s.leg == e.leg and s.stamp_ns == e.stamp_ns
+        assert s.residual_rise_ticks >= s.rise_threshold_ticks or s.speed_ratio <= s.speed_ratio_threshold
+    assert {s.rise_threshold_ticks for s in signals} == {TouchdownConfig().error_rise_ticks}

@@ -18,7 +18,7 @@ import numpy as np
 
 from robot import Robot
 from robot.kinematics import reachability
-from schemas import AttitudeEstimate
+from schemas import AttitudeEstimate, TouchdownSignals
 from schemas.messages import Phase
 from services.gait.attitude import LegOdometry, uphill_offset_m
 from services.gait.config import GaitConfig, TouchdownConfig
@@ -156,8 +156,16 @@ class AdaptiveGait(GaitBase):
                 self._femur_read_ns = int(fb.read_ns[i, 1])
             else:
                 self.stale_samples += 1
-            if fresh and self.detector.update(*femur_signals(fb.q_rad, fb.speed_rad_s, i, self.goal_q,
-                                                             self.prev_goal_q, self.dt_s)):
+            landed = fresh and self.detector.update(*femur_signals(fb.q_rad, fb.speed_rad_s, i, self.goal_q,
+                                                                   self.prev_goal_q, self.dt_s))
+            if fresh:
+                d = self.detector
+                self._touchdown = TouchdownSignals(
+                    robot=self.robot.name, stamp_ns=fb.stamp_ns, leg=self.robot.legs[i].name,
+                    residual_rise_ticks=d.last[0], speed_ratio=d.last[1],
+                    rise_threshold_ticks=d.cfg.error_rise_ticks, speed_ratio_threshold=d.cfg.speed_ratio,
+                    baseline=d.base is None)
+            if landed:
                 self.touchdowns += 1
                 self.contact[i] = True
                 self.odometry.update(fb.p_body_foot_m, self.contact)  # anchors the new foothold

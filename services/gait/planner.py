@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from robot import Robot
-from schemas import AttitudeEstimate, FootState, GaitEvent, GaitStatus, ServoCommand, ServoState
+from schemas import AttitudeEstimate, FootState, GaitEvent, GaitStatus, ServoCommand, ServoState, TouchdownSignals
 from schemas.messages import EventKind, GaitName, Phase
 from services.gait.config import GaitConfig
 from services.gait.servo_io import Feedback, ServoMap
@@ -26,6 +26,7 @@ class GaitOutput:
     feet: FootState
     events: list[GaitEvent] = field(default_factory=list)
     attitude: AttitudeEstimate | None = None  # when the gait's estimate changed this tick
+    touchdown: TouchdownSignals | None = None  # the detector's signals, when it took a sample
 
 
 class GaitBase:
@@ -55,6 +56,7 @@ class GaitBase:
         self.touchdowns = 0
         self._events: list[GaitEvent] = []
         self._attitude: AttitudeEstimate | None = None  # set by a gait that estimates it
+        self._touchdown: TouchdownSignals | None = None  # set by a gait that feels for the ground
         self._unreachable_said: set[int] = set()
 
     # ---- to be provided by a gait ----
@@ -99,6 +101,7 @@ class GaitBase:
         self.seq += 1
         events, self._events = self._events, []
         attitude, self._attitude = self._attitude, None
+        touchdown, self._touchdown = self._touchdown, None
         return GaitOutput(
             command=cmd,
             status=GaitStatus(robot=self.robot.name, stamp_ns=fb.stamp_ns, gait=self.name,
@@ -108,7 +111,7 @@ class GaitBase:
             feet=FootState(robot=self.robot.name, stamp_ns=fb.stamp_ns,
                            p_body_foot_m=fb.p_body_foot_m.tolist(),
                            goal_body_foot_m=self.goal.tolist(), contact=self.contact.tolist()),
-            events=events, attitude=attitude)
+            events=events, attitude=attitude, touchdown=touchdown)
 
     def stand(self, t_s: float) -> bool:
         """Move from the start pose to the stance; True once there."""

@@ -12,7 +12,8 @@ import numpy as np
 
 from robot import Robot, load_robot
 from schemas import LevelingRequest, LevelingResult, ServoCommand, ServoState
-from schemas.topics import GAIT_ATTITUDE, GAIT_EVENTS, GAIT_FEET, GAIT_STATUS, LEVELING, SERVO_COMMAND, SERVO_STATE
+from schemas.topics import (GAIT_ATTITUDE, GAIT_EVENTS, GAIT_FEET, GAIT_STATUS, GAIT_TOUCHDOWN, LEVELING, SERVO_COMMAND,
+                            SERVO_STATE)
 from services.gait.config import GaitConfig, add_step_args, step_config
 from services.gait.planner import GaitBase
 from services.gait import GAIT_NAMES, make_gait
@@ -108,6 +109,8 @@ class GaitService:
             self.transport.publish(GAIT_EVENTS, e)
         if out.attitude is not None:
             self.transport.publish(GAIT_ATTITUDE, out.attitude)
+        if out.touchdown is not None:
+            self.transport.publish(GAIT_TOUCHDOWN, out.touchdown)
         self.transport.publish(GAIT_STATUS, out.status)
         self.transport.publish(GAIT_FEET, out.feet)
 

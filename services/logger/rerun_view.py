@@ -18,11 +18,10 @@ import rerun.blueprint as rrb
 from robot import Robot, ax12a
 from robot.kinematics import leg_points, quat_to_matrix, tilt_pitch_roll_deg
 from schemas import (AttitudeEstimate, FootState, GaitEvent, GaitStatus, LevelingRequest, LevelingResult, ServoCommand,
-                     ServoState, SimTruth, decode)
+                     ServoState, SimTruth, TouchdownSignals, decode)
 from schemas.messages import PHASES
-from schemas.topics import (GAIT_ATTITUDE, GAIT_EVENTS, GAIT_FEET, GAIT_STATUS, LEVELING_REQUEST_LOG, LEVELING_RESULT_LOG,
-                            ROOT, SERVO_COMMAND, SERVO_STATE, SIM_TRUTH)
-from services.gait.config import TouchdownConfig
+from schemas.topics import (GAIT_ATTITUDE, GAIT_EVENTS, GAIT_FEET, GAIT_STATUS, GAIT_TOUCHDOWN, LEVELING_REQUEST_LOG,
+                            LEVELING_RESULT_LOG, ROOT, SERVO_COMMAND, SERVO_STATE, SIM_TRUTH)
 from services.runloop import GRPC_PORT, WEB_PORT
 
 # The 3D scene is drawn at this rate (plots keep every sample): plenty to watch, and it
@@ -35,7 +34,6 @@ BAD_SHOWN = 20  # bad payloads shown one by one in the event log; after that eve
 
 
 def blueprint(robot: Robot) -> rrb.Blueprint:
-    legs = [leg.name for leg in robot.legs]
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(rrb.Spatial3DView(name="robot", origin="world"),
@@ -45,8 +43,9 @@ def blueprint(robot: Robot) -> rrb.Blueprint:
                 rrb.TimeSeriesView(name="roll (deg)", origin="plots/roll"),
                 rrb.TimeSeriesView(name="height above plane (m)", origin="plots/height"),
                 rrb.TimeSeriesView(name="body offset (cm)", origin="plots/body_offset"),
-                rrb.TimeSeriesView(name="femur error (ticks)", origin="plots/femur_error",
-                                   contents=[f"plots/femur_error/{n}" for n in legs] + ["plots/femur_error/threshold"]),
+                rrb.TimeSeriesView(name="femur error, goal - present (ticks)", origin="plots/femur_error"),
+                rrb.TimeSeriesView(name="touchdown: the detector's rise (ticks) and speed ratio, with thresholds",
+                                   origin="plots/touchdown"),
                 rrb.TimeSeriesView(name="femur load", origin="plots/femur_load"),
                 rrb.TimeSeriesView(name="leg phase", origin="plots/phase")),
             column_shares=[3, 2]),
@@ -141,8 +140,14 @@ class RerunView:
         rec.log("world/robot/support", rr.LineStrips3D.from_fields(radii=0.003, colors=[(60, 200, 80)]), static=True)
         rec.log("world/robot/feet", rr.Points3D.from_fields(radii=0.012), static=True)
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-        rec.log("plots/femur_error/threshold", rr.SeriesLines(colors=[(200, 0, 0)], names=["touchdown rise"]),
-                static=True)
+        # The detector's own signals (gait/touchdown) against the thresholds it applies.
+        for what, colour, label in (("rise", (200, 40, 40), "residual rise (ticks)"),
+                                    ("rise_threshold", (200, 40, 40), "rise threshold"),
+                                    ("speed_ratio", (40, 110, 200), "speed ratio"),
+                                    ("speed_ratio_threshold", (40, 110, 200), "speed ratio threshold")):
+            rec.log(f"plots/touchdown/{what}", rr.SeriesLines(colors=[colour], names=[label],
+                                                              widths=[0.8 if "threshold" in what else 2.0]),
+                    static=True)
         for what in ("pitch", "roll", "height"):
             rec.log(f"plots/{what}/truth", rr.SeriesLines(colors=[(30, 30, 30)], names=["truth (sim)"]), static=True)
             rec.log(f"plots/{what}/estimate", rr.SeriesLines(colors=[(30, 120, 230)], names=["robot's estimate"]),
@@ -157,7 +162,8 @@ class RerunView:
                           p + SIM_TRUTH.suffix: self.truth, p + GAIT_FEET.suffix: self.foot_state,
                           p + GAIT_STATUS.suffix: self.status, p + GAIT_EVENTS.suffix: self.event,
                           p + LEVELING_RESULT_LOG.suffix: self.leveling, p + GAIT_ATTITUDE.suffix: self.attitude,
-                          p + LEVELING_REQUEST_LOG.suffix: self.leveling_request}
+                          p + LEVELING_REQUEST_LOG.suffix: self.leveling_request,
+                          p + GAIT_TOUCHDOWN.suffix: self.touchdown}
 
     def log_terrain(self, spec: str) -> None:
         from services.sim.terrain import parse_terrain  # numpy only: no simulator
@@ -220,7 +226,6 @@ class RerunView:
         err = (self.present_ticks - g) * self.robot.directions
         for k, name in enumerate(self.legs):
             self.cols.scalar(f"plots/femur_error/{name}", t, float(err[3 * k + 1]))
-        self.cols.scalar("plots/femur_error/threshold", t, TouchdownConfig().error_rise_ticks)
 
     def truth(self, payload: bytes) -> None:
         m = decode(SimTruth, payload)
@@ -287,6 +292,17 @@ class RerunView:
         # the body's height above its feet's plane, before this step's leveling
         self.rec.log("plots/height/estimate", rr.Scalars(-c / math.sqrt(a * a + b * b + 1)))
 
+
+    def touchdown(self, payload: bytes) -> None:
+        """The detector's signals while a foot descends (none during its free-air baseline)."""
+        m = decode(TouchdownSignals, payload)
+        if m.baseline:
+            return
+        t = m.stamp_ns * 1e-9
+        self.cols.scalar("plots/touchdown/rise", t, m.residual_rise_ticks)
+        self.cols.scalar("plots/touchdown/rise_threshold", t, m.rise_threshold_ticks)
+        self.cols.scalar("plots/touchdown/speed_ratio", t, m.speed_ratio)
+        self.cols.scalar("plots/touchdown/speed_ratio_threshold", t, m.speed_ratio_threshold)
 
     def attitude(self, payload: bytes) -> None:
         """The legs' own roll and pitch (drawn against the truth), and the body offset."""
