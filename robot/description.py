@@ -54,6 +54,8 @@ class Robot:
     limits_rad: np.ndarray  # (3, 2): coxa, femur, tibia [lo, hi]
     stance_reach_m: float
     stance_height_m: float
+    sit_femur_rad: float  # the sit-down pose ([sit]): every leg's femur and tibia angle
+    sit_tibia_rad: float
     legs: tuple[Leg, ...]
 
     @property
@@ -141,12 +143,21 @@ def _interval(d: dict[str, Any], key: str, where: str) -> tuple[float, float]:
     return float(v[0]), float(v[1])
 
 
+def _within(d: dict[str, Any], key: str, where: str, lo_hi: np.ndarray) -> float:
+    v = _get(d, key, where)
+    if not (isinstance(v, (int, float)) and not isinstance(v, bool) and lo_hi[0] <= v <= lo_hi[1]):
+        raise ValueError(f"robot file: {where}{key} must be a number within the joint's limits "
+                         f"[{lo_hi[0]:g}, {lo_hi[1]:g}] rad, got {v!r}")
+    return float(v)
+
+
 def parse_robot(doc: dict[str, Any]) -> Robot:
     """Validate a parsed robot file; errors name the field."""
     geo = _get(doc, "geometry", "")
     mass = _get(doc, "mass", "")
     lim = _get(doc, "limits", "")
     stance = _get(doc, "stance", "")
+    sit = _get(doc, "sit", "")
     legs_doc = _get(doc, "leg", "")
     if not isinstance(legs_doc, list) or len(legs_doc) != 6:
         raise ValueError(f"robot file: expected 6 [[leg]] tables, got {len(legs_doc)}")
@@ -192,6 +203,8 @@ def parse_robot(doc: dict[str, Any]) -> Robot:
         limits_rad=limits,
         stance_reach_m=_positive(stance, "foot_reach_m", "stance."),
         stance_height_m=_positive(stance, "height_m", "stance."),
+        sit_femur_rad=_within(sit, "femur_rad", "sit.", limits[1]),
+        sit_tibia_rad=_within(sit, "tibia_rad", "sit.", limits[2]),
         legs=tuple(legs),
     )
 

@@ -22,6 +22,7 @@ def test_phantomx_facts(robot):
     assert sorted(robot.servo_ids.tolist()) == list(range(1, 19))
     assert 1.9 < robot.total_mass_kg < 2.2  # ~2 kg, 18 servos 0.98 kg of it
     assert len(robot.joint_names) == 18 and robot.joint_names[1] == "left_front_femur"
+    assert (robot.sit_femur_rad, robot.sit_tibia_rad) == (0.6, -0.3)  # the sit-down pose ([sit])
 
 
 @pytest.mark.parametrize("mutate, message", [
@@ -32,7 +33,10 @@ def test_phantomx_facts(robot):
     (lambda d: d["leg"][0].update(directions=[1, 0, 1]), r"leg\[0\].directions"),
     (lambda d: d["limits"].update(femur_rad=[1, -1]), "limits.femur_rad"),
     (lambda d: d["leg"].pop(), "expected 6"),
-], ids=["missing", "negative", "ids-count", "ids-repeat", "direction", "limits-order", "five-legs"])
+    (lambda d: d["sit"].update(femur_rad=2.0), r"sit.femur_rad must be a number within the joint's limits"),
+    (lambda d: d.pop("sit"), "sit"),
+], ids=["missing", "negative", "ids-count", "ids-repeat", "direction", "limits-order", "five-legs", "sit-range",
+        "sit-missing"])
 def test_bad_robot_file_names_the_field(mutate, message):
     d = copy.deepcopy(doc())
     mutate(d)

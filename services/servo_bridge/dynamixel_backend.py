@@ -206,9 +206,9 @@ class DynamixelServoBus:
         """Sit down (femurs up slowly, the body settles), then torque off; always closes the port."""
         try:
             if self.started:
-                q_sit = np.zeros((6, 3))
-                q_sit[:, 1] = 0.6   # femurs up: the body comes down onto its belly
-                q_sit[:, 2] = -0.3
+                q_sit = np.zeros((6, 3))  # the robot file's [sit] pose
+                q_sit[:, 1] = self.robot.sit_femur_rad
+                q_sit[:, 2] = self.robot.sit_tibia_rad
                 ticks = ax12a.angle_to_ticks(q_sit.reshape(-1), self.robot.directions, self.robot.zero_offsets_rad)
                 self._sync_goal_speed(ticks.tolist(), [SIT_SPEED] * len(self.ids))
                 time.sleep(1.5)
