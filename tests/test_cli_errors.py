@@ -4,6 +4,7 @@ exit code 2, one message that names what was wrong, and never a traceback.
 The commands are listed from the parsers themselves (blindhex.cli.command_paths), so a
 command added without cases here fails test_every_command_has_cases."""
 
+import socket
 import subprocess
 import sys
 
@@ -25,7 +26,8 @@ CASES: dict[tuple[str, ...], list[tuple[tuple[str, ...], str]]] = {
                       (("--suite", "nope"), "unknown suite 'nope'"),
                       (("--terrain", "flat", "--gait", "crawl"), "invalid choice: 'crawl'")],
     ("bench",): [(("--out", "{nodir}"), "does not exist"), (("--bogus",), "unrecognized arguments: --bogus")],
-    ("up",): [(("--terrain", "nope"), "unknown kind 'nope'"), (("--record", "{nodir}"), "does not exist"),
+    ("up",): [(("--view", "--web-port", "{busyport}", "--duration", "1"), "is in use"),
+              (("--terrain", "nope"), "unknown kind 'nope'"), (("--record", "{nodir}"), "does not exist"),
               (("--robot", "nope"), "nope"), (("--step-length", "1"), "step_length_m must be within"),
               (("--rate-hz", "0"), "--rate-hz must be within 1..500, got 0")],
     ("status",): [(("--zenoh-connect", DEAD), f"could not reach zenoh at {DEAD}"),
@@ -44,7 +46,8 @@ CASES: dict[tuple[str, ...], list[tuple[tuple[str, ...], str]]] = {
                            (("{corrupt}", "--speed", "-1"), "--speed")],
     ("logger", "view"): [(("{missing}", "--save", "x.rrd"), "No such file"), (("{corrupt}",), "not an MCAP file"),
                          (("--terrain", "nope", "--duration", "1"), "unknown kind 'nope'"),
-                         (("--zenoh-connect", DEAD, "--duration", "1"), f"could not reach zenoh at {DEAD}")],
+                         (("--zenoh-connect", DEAD, "--duration", "1"), f"could not reach zenoh at {DEAD}"),
+                         (("--web", "--web-port", "{busyport}", "--duration", "1"), "is in use")],
     ("logger", "repair"): [(("{missing}",), "No such file"), (("{corrupt}",), "not an MCAP file")],
     ("dxl", "scan"): [(("--port", NO_PORT, "--json"), f"serial port {NO_PORT}"),
                       (("--port", NO_PORT, "--first", "300"), "--first")],
@@ -70,11 +73,17 @@ def test_every_command_has_cases():
 def test_bad_input_is_one_clear_line_and_exit_2(tmp_path, path, args, says):
     corrupt = tmp_path / "corrupt.mcap"
     corrupt.write_bytes(b"this is not an mcap file\n" * 10)
+    busy = socket.socket()  # a port something listens on
+    busy.bind(("127.0.0.1", 0))
+    busy.listen()
     subst = {"{missing}": str(tmp_path / "missing.mcap"), "{corrupt}": str(corrupt),
-             "{nodir}": str(tmp_path / "no" / "such" / "folder" / "x.mcap")}
+             "{nodir}": str(tmp_path / "no" / "such" / "folder" / "x.mcap"), "{busyport}": str(busy.getsockname()[1])}
     argv = [next((a.replace(k, v) for k, v in subst.items() if k in a), a) for a in args]
-    r = subprocess.run([sys.executable, "-m", "blindhex.cli", *path, *argv], capture_output=True, text=True,
-                       timeout=60, cwd=tmp_path)
+    try:
+        r = subprocess.run([sys.executable, "-m", "blindhex.cli", *path, *argv], capture_output=True, text=True,
+                           timeout=60, cwd=tmp_path)
+    finally:
+        busy.close()
     out = r.stdout + r.stderr
     assert "Traceback" not in out, out
     assert r.returncode == 2, f"exit {r.returncode}: {out}"

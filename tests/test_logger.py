@@ -404,6 +404,6 @@ def test_a_viewer_port_in_use_is_named_before_anything_starts(busy):
                             "--grpc-port", str(grpc), "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}",
                             "--no-scouting", "--duration", "5"],
                            capture_output=True, text=True, timeout=60, env=dict(os.environ, RERUN_ANALYTICS="false"))
-    assert r.returncode == 1, r.stderr
+    assert r.returncode == 2, r.stderr  # a resource that is not there: the CLI's error contract
     assert f"port {taken} is in use" in r.stderr and f"--{busy}-port" in r.stderr
     assert "up: router on" not in r.stderr  # no service was started

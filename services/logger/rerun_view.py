@@ -22,6 +22,7 @@ from schemas import (AttitudeEstimate, FootState, GaitEvent, GaitStatus, Levelin
 from schemas.messages import PHASES
 from schemas.topics import (GAIT_ATTITUDE, GAIT_EVENTS, GAIT_FEET, GAIT_STATUS, GAIT_TOUCHDOWN, LEVELING_REQUEST_LOG,
                             LEVELING_RESULT_LOG, ROOT, SERVO_COMMAND, SERVO_STATE, SIM_TRUTH)
+from services.errors import Unreachable
 from services.runloop import GRPC_PORT, WEB_PORT
 
 # The 3D scene is drawn at this rate (plots keep every sample): plenty to watch, and it
@@ -335,11 +336,11 @@ def _listening(port: int) -> bool:
 
 def serve_web(rec: rr.RecordingStream, web_port: int = WEB_PORT, grpc_port: int = GRPC_PORT) -> str:
     """A gRPC server holding the recording, and the web viewer connected to it. A port in
-    use is a ConnectionError naming the flag to change: Rerun only logs a gRPC port it
+    use is Unreachable (exit 2, a resource that is not there) naming the flag to change: Rerun only logs a gRPC port it
     cannot take, and the viewer would then show whatever recording holds that port."""
     for what, port, flag in (("data server", grpc_port, "--grpc-port"), ("web viewer", web_port, "--web-port")):
         if _listening(port):
-            raise ConnectionError(f"the Rerun {what}'s port {port} is in use (another viewer, or another "
+            raise Unreachable(f"the Rerun {what}'s port {port} is in use (another viewer, or another "
                                   f"run with --view?): choose another with {flag}")
     url = rec.serve_grpc(grpc_port=grpc_port)
     rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=url)
