@@ -131,7 +131,7 @@ def cmd_emulate(a: argparse.Namespace) -> int:
     """Serve the emulated bus until Ctrl-C; print its port first (and to --port-file)."""
     import signal
 
-    from services.servo_bridge.ax12_emulator import Ax12Bus
+    from services.sim.ax12_emulator import Ax12Bus
     world = transport = on_step = None
     if a.sim:  # the servos are the MuJoCo robot's joints; its ground truth goes out on zenoh
         from robot import load_robot

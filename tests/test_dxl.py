@@ -19,7 +19,7 @@ from robot import load_robot
 from robot.kinematics import ik
 from schemas import ServoCommand, ServoState
 from schemas.topics import SERVO_COMMAND, SERVO_STATE
-from services.servo_bridge.ax12_emulator import Ax12Bus, checksum
+from services.sim.ax12_emulator import Ax12Bus, checksum
 from services.servo_bridge.dynamixel_port import Bus
 from services_helpers import free_endpoint, peer, start, wait_for
 

@@ -181,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
         emulator = world = None
         port = a.port
         if a.backend == "emulated":
-            from services.servo_bridge.ax12_emulator import Ax12Bus
+            from services.sim.ax12_emulator import Ax12Bus
             world = sim_world(robot, a)
             emulator = Ax12Bus([int(i) for i in robot.servo_ids], world=world, keep_packets=False)
             port = emulator.path

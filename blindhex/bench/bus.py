@@ -18,7 +18,7 @@ from contextlib import contextmanager
 import psutil
 
 from robot import ax12a, load_robot
-from services.servo_bridge import ax12_emulator
+from services.sim import ax12_emulator
 from services.servo_bridge.dynamixel_backend import (HEALTH_ADDR, READ_ADDR, READ_LEN, READS_PER_CYCLE,
                                                      DynamixelServoBus)
 

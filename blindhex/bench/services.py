@@ -2,7 +2,7 @@
 across processes beside a raw zenoh ping-pong over the same router, in the same run; the
 real-time mode's 100 Hz for 60 s; CPU use of each service.
 
-Also `python -m blindhex.bench_services echo ENDPOINT`: the ping-pong's echo process."""
+Also `python -m blindhex.bench.services echo ENDPOINT`: the ping-pong's echo process."""
 
 from __future__ import annotations
 
@@ -69,7 +69,7 @@ def latency(n: int = 2000) -> dict[str, float]:
     py = [sys.executable, "-m"]
     gait = subprocess.Popen([*py, "blindhex.cli", "gait", "--gait", "regular", *client],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    echo_p = subprocess.Popen([*py, "blindhex.bench_services", "echo", ep],
+    echo_p = subprocess.Popen([*py, "blindhex.bench.services", "echo", ep],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 20

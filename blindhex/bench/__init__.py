@@ -103,9 +103,9 @@ def main(out: str | None = None, quick: bool = False) -> int:
               f"| `services.leveling.level`: checks, plane fit, R (eq. 3), t (eq. 7), new feet (eq. 2) | {lv['level_us']:.1f} us | {lv['ratio']:.2f} |",
               f"| `services.leveling.fit_plane` alone (closed form) | {lv['fit_us']:.1f} us | {lv['fit_ratio']:.2f} |",
               f"| `np.linalg.lstsq` plane fit alone | {lv['lstsq_us']:.1f} us | 1.00 |", ""]
-    from blindhex.bench_bus import report as bus_report
-    from blindhex.bench_logger import report as logger_report
-    from blindhex.bench_services import report
+    from blindhex.bench.bus import report as bus_report
+    from blindhex.bench.logger import report as logger_report
+    from blindhex.bench.services import report
     lines += report(quick)
     lines += logger_report(quick)
     lines += bus_report(quick)

@@ -1,6 +1,6 @@
 """Logger benchmarks: recorder throughput with zero loss beside the raw mcap writer in the
 same run; offline MCAP -> .rrd as a multiple of real time; the recorder's CPU with the
-services running in real time at 100 Hz. `python -m blindhex.bench_logger publish ENDPOINT N`: the load."""
+services running in real time at 100 Hz. `python -m blindhex.bench.logger publish ENDPOINT N`: the load."""
 
 from __future__ import annotations
 
@@ -62,7 +62,7 @@ def recorder_rate(n: int, path: Path) -> dict[str, float]:
     ep = free_endpoint()
     router = Transport(ZenohOptions(mode="router", listen=(ep,), scouting=False), "phantomx")
     rec = Recorder(router, path)
-    pub = subprocess.Popen([sys.executable, "-m", "blindhex.bench_logger", "publish", ep, str(n)], env=ENV,
+    pub = subprocess.Popen([sys.executable, "-m", "blindhex.bench.logger", "publish", ep, str(n)], env=ENV,
                            stdout=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
     while rec.received < n and time.monotonic() < deadline:
