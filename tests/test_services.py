@@ -317,3 +317,83 @@ def test_closing_an_inbox_wakes_it_alone():
         assert t.rejected[GAIT_EVENTS.suffix].count == 0
     finally:
         t.close()
+
+
+class ScriptedBus:
+    """A ServoBus that hands out scripted states and keeps what was written to it."""
+
+    def __init__(self) -> None:
+        self.stamp = 0
+        self.written: list[ServoCommand] = []
+
+    def read(self) -> ServoState:
+        self.stamp += 10_000_000
+        return state_msg(self.stamp)
+
+    def write(self, cmd: ServoCommand) -> None:
+        self.written.append(cmd)
+
+    def close(self) -> None:
+        pass
+
+
+class ScriptedWorld:
+    """The simulated-world seam: a clock the bridge advances, and a truth it publishes."""
+
+    def __init__(self) -> None:
+        self.advanced: list[float] = []
+
+    def advance(self, dt_s: float) -> None:
+        self.advanced.append(dt_s)
+
+    def truth(self):
+        from schemas import SimTruth
+        feet = [[0.1, 0.1, 0.0]] * 6
+        return SimTruth(robot="phantomx", stamp_ns=1, p_world_body_m=[0.0, 0.0, 0.1], q_world_body=[1.0, 0.0, 0.0, 0.0],
+                        p_world_foot_m=feet, foot_contact=[True] * 6, terrain_height_m=0.0)
+
+
+def test_the_bridge_in_lockstep_over_a_scripted_bus_and_world():
+    """The servo bridge against the narrowest seams, in this process: a scripted bus (the
+    ServoBus Protocol) and a scripted world (its clock and truth). A command for the state
+    it answers is written and the world advanced one period; a command out of the joint
+    limits never reaches the bus."""
+    from blindhex.launch import free_endpoint
+    from services.servo_bridge.service import ServoBridgeService
+    from services.transport import Transport, ZenohOptions
+
+    t = Transport(ZenohOptions(mode="peer", listen=(free_endpoint(),), scouting=False), "phantomx")
+    bus, world = ScriptedBus(), ScriptedWorld()
+    bridge = ServoBridgeService(t, ROBOT, bus, 0.01, world=world)
+    states = t.inbox(SERVO_STATE, capacity=16)
+    halt = threading.Event()
+    th = threading.Thread(target=bridge.run_lockstep, args=(halt,))
+    th.start()
+    try:
+        first = states.recv()
+        bad = np.array(STANCE_TICKS)
+        bad[1] = 0  # far outside the femur's limits
+        t.publish(SERVO_COMMAND, command_msg(first.stamp_ns, 1, ticks=bad))
+        good = command_msg(first.stamp_ns, 2)
+        t.publish(SERVO_COMMAND, good)
+        second = states.recv()
+        assert second.stamp_ns > first.stamp_ns
+        assert bus.written == [good] and world.advanced == [0.01]
+        assert t.rejected[SERVO_COMMAND.suffix].count == 1
+    finally:
+        halt.set()
+        th.join(5)
+        t.close()
+
+
+def test_lockstep_without_a_world_is_a_clear_error():
+    from services.servo_bridge.service import ServoBridgeService
+    from services.transport import Transport, ZenohOptions
+    from blindhex.launch import free_endpoint
+
+    t = Transport(ZenohOptions(mode="peer", listen=(free_endpoint(),), scouting=False), "phantomx")
+    try:
+        with pytest.raises(ValueError, match="need the simulated world"):
+            ServoBridgeService(t, ROBOT, ScriptedBus(), 0.01).run_lockstep(threading.Event())
+    finally:
+        t.close()

@@ -9,7 +9,7 @@ from typing import Protocol
 import numpy as np
 
 from robot import Robot, ax12a
-from schemas import ServoCommand, ServoState
+from schemas import ServoCommand, ServoState, SimTruth
 
 
 class ServoBus(Protocol):
@@ -21,6 +21,18 @@ class ServoBus(Protocol):
 
     def close(self) -> None:
         """Release the bus (the real backend sits the robot down and turns torque off)."""
+
+
+class World(Protocol):
+    """The simulated world behind a bus, as the bridge sees it: its clock (lockstep and
+    the paced sim advance it) and its ground truth (published for scoring and the
+    dashboard, never read by the gait). A real robot has none."""
+
+    def advance(self, dt_s: float) -> None:
+        """Step the physics dt_s of simulated time."""
+
+    def truth(self) -> SimTruth:
+        """Ground truth now."""
 
 
 @lru_cache(maxsize=8)

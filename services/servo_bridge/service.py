@@ -17,13 +17,12 @@ import argparse
 import logging
 import threading
 import time
-from typing import Callable
 
 from robot import Robot, load_robot
-from schemas import ServoCommand, SimTruth
+from schemas import ServoCommand, ServoState
 from schemas.topics import SERVO_COMMAND, SERVO_STATE, SIM_TRUTH
 from services.runloop import add_common_args, collect_young, realtime_process, setup_logging, stop_on_signals
-from services.servo_bridge.bus import checked_command
+from services.servo_bridge.bus import ServoBus, World, checked_command
 from services.servo_bridge.sim_backend import SimServoBus
 from services.sim.terrain import add_world_args
 from services.transport import Transport, add_zenoh_args, options_from_args
@@ -36,19 +35,27 @@ LOCKSTEP_REPEAT_S = 0.25
 
 
 class ServoBridgeService:
-    def __init__(self, transport: Transport, robot: Robot, bus: SimServoBus, period_s: float = 0.01) -> None:
+    """The one process that owns the servo bus. `bus` is any ServoBus (MuJoCo's, or AX-12As
+    through dynamixel-sdk); `world` is the simulated world behind it when there is one:
+    lockstep and the paced sim advance its clock, and its truth is published (an emulated
+    bus has a world whose clock the emulator keeps). `fifo`: paced loops ask for
+    SCHED_FIFO."""
+
+    def __init__(self, transport: Transport, robot: Robot, bus: ServoBus, period_s: float = 0.01,
+                 world: World | None = None, fifo: bool = True) -> None:
         self.transport = transport
         self.robot = robot
         self.bus = bus
+        self.world = world
         self.period_s = period_s
+        self._last_state: ServoState | None = None
         self._cv = threading.Condition()
         self._cmd: ServoCommand | None = None
         self.applied = 0
         self.missed_cycles = 0
         self.cycles = 0
         self.max_overrun_s = 0.0
-        self.truth_source: Callable[[], SimTruth] | None = None  # hardware backends: truth only when emulated
-        self.fifo = True          # paced loops: ask for SCHED_FIFO (--sched)
+        self.fifo = fifo
         # Validation runs in the subscriber: a malformed or out-of-limit command is
         # counted and logged there and never reaches the bus.
         transport.subscribe(SERVO_COMMAND, self._on_command, check=lambda c: checked_command(robot, c))
@@ -60,12 +67,20 @@ class ServoBridgeService:
             self._cv.notify()
 
     def _publish(self) -> int:
-        state = self.bus.read()
-        self.transport.publish(SIM_TRUTH, self.bus.world.truth())
+        """Read the bus; publish the truth (if there is a world), then the state."""
+        state = self._last_state = self.bus.read()
+        if self.world is not None:
+            self.transport.publish(SIM_TRUTH, self.world.truth())
         self.transport.publish(SERVO_STATE, state)
         return state.stamp_ns
 
+    def _sim(self) -> World:
+        if self.world is None:
+            raise ValueError("lockstep and the paced sim need the simulated world (world=)")
+        return self.world
+
     def run_lockstep(self, stop: threading.Event) -> None:
+        world = self._sim()
         stamp = self._publish()
         last_sent = time.monotonic()
         while not stop.is_set():
@@ -74,13 +89,13 @@ class ServoBridgeService:
                     self._cv.wait(0.05)
                 cmd = self._cmd if self._cmd is not None and self._cmd.stamp_ns == stamp else None
             if cmd is None:
-                if time.monotonic() - last_sent > LOCKSTEP_REPEAT_S:
-                    self.transport.publish(SERVO_STATE, self.bus.read_last())
+                if time.monotonic() - last_sent > LOCKSTEP_REPEAT_S and self._last_state is not None:
+                    self.transport.publish(SERVO_STATE, self._last_state)  # the same state again
                     last_sent = time.monotonic()
                 continue
             self.bus.write(cmd)
             self.applied += 1
-            self.bus.world.advance(self.period_s)
+            world.advance(self.period_s)
             self.cycles += 1
             stamp = self._publish()
             last_sent = time.monotonic()
@@ -90,14 +105,16 @@ class ServoBridgeService:
         Time is the bridge's monotonic clock; ground truth only from an emulated robot."""
         def cycle() -> None:
             self.transport.publish(SERVO_STATE, self.bus.read())
-            if self.truth_source is not None:
-                self.transport.publish(SIM_TRUTH, self.truth_source())
+            if self.world is not None:  # an emulated robot: its truth, its clock the emulator's
+                self.transport.publish(SIM_TRUTH, self.world.truth())
         self._run_paced(stop, cycle)
 
     def run_realtime(self, stop: threading.Event) -> None:
         """The sim paced to the wall clock: advance one period, publish."""
+        world = self._sim()
+
         def cycle() -> None:
-            self.bus.world.advance(self.period_s)
+            world.advance(self.period_s)
             self._publish()
         self._run_paced(stop, cycle)
 
@@ -189,10 +206,7 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError("--backend dynamixel needs --port (e.g. /dev/ttyUSB0)")
         hw = DynamixelServoBus(robot, port, a.baud, a.latency_ms, a.reads_per_cycle, a.spin_us)
         transport = Transport(options_from_args(a), robot.name)
-        svc = ServoBridgeService(transport, robot, hw, 1.0 / a.rate_hz)  # type: ignore[arg-type]  # typed to SimServoBus until the service takes the ServoBus Protocol (issue 11)
-        svc.fifo = a.sched == "fifo"
-        if world is not None:
-            svc.truth_source = lambda: world.truth()  # the emulated robot has ground truth
+        svc = ServoBridgeService(transport, robot, hw, 1.0 / a.rate_hz, world=world, fifo=a.sched == "fifo")
         try:
             hw.start()
             log_.info("%s backend on %s, %g Hz", a.backend, port, a.rate_hz)
@@ -210,8 +224,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     world = sim_world(robot, a)
     transport = Transport(options_from_args(a), robot.name)
-    svc = ServoBridgeService(transport, robot, SimServoBus(world), 1.0 / a.rate_hz)
-    svc.fifo = a.sched != "normal"
+    svc = ServoBridgeService(transport, robot, SimServoBus(world), 1.0 / a.rate_hz, world=world,
+                             fifo=a.sched != "normal")
     try:
         log_.info("sim backend on %s, %s, %s", a.terrain, "real time" if a.realtime else "lockstep",
                   SERVO_STATE.key(robot.name))

@@ -20,9 +20,5 @@ class SimServoBus:
         self._last = self.world.read_state()
         return self._last
 
-    def read_last(self) -> ServoState:
-        """The last state read, again (no new sample, no new noise)."""
-        return self._last if self._last is not None else self.read()
-
     def close(self) -> None:
         pass
