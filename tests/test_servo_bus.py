@@ -88,3 +88,61 @@ def test_paced_loop_scheduling_is_asked_for_only_when_wanted(fifo):
         assert out.splitlines()[-1] == "True False" or "no SCHED_FIFO" in out
     else:
         assert out.splitlines() == ["normal scheduling (SCHED_FIFO not asked for)", "False False"]
+
+
+@pytest.fixture(params=["sim", "dynamixel", "emulated"])
+def backend(request, robot):
+    """Each servo backend as the bridge gets it, with a way to let time pass: MuJoCo's
+    bus; the dynamixel backend through the real SDK on the emulated AX-12A bus (static
+    servos); and the emulated backend, the same with the MuJoCo robot behind the bus."""
+    import time
+
+    from services.servo_bridge.dynamixel_backend import DynamixelServoBus
+    from services.sim.ax12_emulator import Ax12Bus
+    ids = [int(i) for i in robot.servo_ids]
+    if request.param == "sim":
+        world = SimWorld(robot, parse_terrain("flat"))
+        yield SimServoBus(world), lambda: world.advance(0.05)
+        return
+    world = SimWorld(robot, parse_terrain("flat")) if request.param == "emulated" else None
+    emu = Ax12Bus(ids, world=world)
+    bus = DynamixelServoBus(robot, emu.path, latency_ms=1.0, reads_per_cycle=18)
+    try:
+        bus.start()
+        yield bus, lambda: time.sleep(0.05)
+    finally:
+        bus.close()
+        emu.close()
+
+
+def test_every_backend_keeps_the_same_contract(robot, backend):
+    """One contract for sim, dynamixel (on the emulator) and emulated: the robot's ids,
+    register values in the AX-12A's ranges, read times no later than the state's stamp and
+    never going back, and a malformed command refused before it reaches a servo."""
+    bus, let_time_pass = backend
+    bus.write(stance_command(robot))
+    states = []
+    for _ in range(3):
+        let_time_pass()
+        states.append(bus.read())
+    for s in states:
+        assert sorted(s.ids) == sorted(int(i) for i in robot.servo_ids)
+        assert all(0 <= p <= 1023 for p in s.position_ticks)
+        assert all(0 <= v <= 2047 for v in s.speed_raw) and all(0 <= v <= 2047 for v in s.load_raw)
+        assert all(50 <= v <= 250 for v in s.voltage_dv) and all(0 <= c <= 100 for c in s.temperature_c)
+        assert all(0 <= t <= s.stamp_ns for t in s.read_ns)
+    for a, b in zip(states, states[1:], strict=False):
+        assert b.stamp_ns > a.stamp_ns and all(tb >= ta for ta, tb in zip(a.read_ns, b.read_ns, strict=True))
+    for _ in range(10):  # 0.5 s: the servos reach the stance goals
+        let_time_pass()
+    before = bus.read().position_ticks
+    with pytest.raises(ValueError, match=r"missing \[1\], unknown \[19\]"):
+        bus.write(stance_command(robot, ids=list(range(2, 20))))
+    goals = list(stance_command(robot).goal_ticks)
+    goals[1] = 0  # far outside the femur's limits
+    with pytest.raises(ValueError, match="outside its joint limits"):
+        bus.write(stance_command(robot, goal_ticks=goals))
+    for _ in range(4):  # 0.2 s: a servo sent to 0 would have turned 200+ ticks by now
+        let_time_pass()
+    after = bus.read().position_ticks
+    assert max(abs(x - y) for x, y in zip(before, after, strict=True)) <= 10  # held: no refused goal moved a servo
