@@ -10,17 +10,16 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import threading
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Generic, TypeVar
+from typing import Callable, Generic
 
-import msgspec
 import zenoh
 
 from schemas import DecodeError, decode, encode, schema_name
 from schemas.topics import Topic, alive_key
 from services.errors import Unreachable
+from services.messaging import M, R, BurstLog, Check, Closed, decode_checked  # noqa: F401 (Closed, BurstLog: re-exported)
 
 log = logging.getLogger("blindhex.transport")
 
@@ -101,58 +100,7 @@ def options_from_args(a: argparse.Namespace) -> ZenohOptions:
                         config_file=a.zenoh_config, scouting=not a.no_scouting)
 
 
-class BurstLog:
-    """Counts rejected inputs; logs the first of a burst at once, then a summary when the
-    burst ends (no rejection for `quiet_s`) or every `quiet_s` while it lasts."""
-
-    def __init__(self, what: str, quiet_s: float = 5.0) -> None:
-        self.what = what
-        self.quiet_s = quiet_s
-        self.count = 0
-        self._pending = 0
-        self._last_log = -1e9
-        self._last_reason = ""
-        self._lock = threading.Lock()
-
-    def reject(self, reason: str) -> None:
-        now = time.monotonic()
-        with self._lock:
-            self.count += 1
-            self._last_reason = reason
-            if now - self._last_log >= self.quiet_s:
-                if self._pending:
-                    log.warning("%s: %d more rejected (last: %s)", self.what, self._pending, reason)
-                log.warning("%s: rejected: %s", self.what, reason)
-                self._pending = 0
-                self._last_log = now
-            else:
-                self._pending += 1
-
-    def flush(self) -> None:
-        with self._lock:
-            if self._pending:
-                log.warning("%s: %d more rejected (last: %s)", self.what, self._pending, self._last_reason)
-                self._pending = 0
-
-
-M = TypeVar("M", bound=msgspec.Struct)  # a topic's message type
-R = TypeVar("R", bound=msgspec.Struct)  # a queryable's reply type
-Check = Callable[[M], object]           # raises ValueError for a message it refuses
-
-
-def _decode_checked(topic: Topic[M], robot: str, payload: bytes, check: Check[M] | None) -> M:
-    """Validated decode, right robot, then the caller's own check; ValueError says why."""
-    msg = decode(topic.kind, payload)
-    sender = getattr(msg, "robot", robot)
-    if sender != robot:
-        raise ValueError(f"message for robot {sender!r}, this is {robot!r}")
-    if check is not None:
-        check(msg)
-    return msg
-
-
-class Closed(Exception):
-    """The inbox was closed (the service is stopping)."""
+_decode_checked = decode_checked
 
 
 # An inbox's close() wakes its waiting thread with an empty sample that never leaves the

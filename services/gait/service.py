@@ -19,7 +19,8 @@ from services.gait.planner import GaitBase
 from services.gait import GAIT_NAMES, make_gait
 from services.leveling.plane import Leveling
 from services.runloop import add_common_args, setup_logging, stop_on_signals
-from services.transport import Closed, Transport, add_zenoh_args, options_from_args
+from services.messaging import Closed, MessageBus
+from services.transport import Transport, add_zenoh_args, options_from_args
 
 log = logging.getLogger("blindhex.gait")
 
@@ -28,7 +29,7 @@ class RemoteLeveler:
     """The gait's leveler over zenoh. A timeout raises TimeoutError, which the gait
     handles by keeping every foot where it is (a `leveling_failed` event), and is logged."""
 
-    def __init__(self, transport: Transport, robot: Robot, timeout_s: float) -> None:
+    def __init__(self, transport: MessageBus, robot: Robot, timeout_s: float) -> None:
         self.transport, self.robot, self.timeout_s = transport, robot, timeout_s
         self.stamp_ns = 0
         self.request_id = 0
@@ -53,7 +54,7 @@ class GaitService:
     """One worker thread takes servo states from the inbox and does all the work (tick,
     leveling query, publishing); the main thread only waits for the stop signal."""
 
-    def __init__(self, transport: Transport, gait: GaitBase, leveler: RemoteLeveler | None = None) -> None:
+    def __init__(self, transport: MessageBus, gait: GaitBase, leveler: RemoteLeveler | None = None) -> None:
         """leveler: the gait's RemoteLeveler, stamped with each state's time for its requests."""
         self.transport = transport
         self.gait = gait

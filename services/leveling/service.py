@@ -8,6 +8,7 @@ from robot import load_robot
 from schemas import LevelingRequest, LevelingResult
 from schemas.topics import LEVELING, LEVELING_REQUEST_LOG, LEVELING_RESULT_LOG
 from services.leveling.plane import level
+from services.messaging import MessageBus
 from services.runloop import add_common_args, setup_logging, stop_on_signals
 from services.transport import Transport, add_zenoh_args, options_from_args
 
@@ -21,7 +22,7 @@ def solve(req: LevelingRequest) -> LevelingResult:
 
 
 class LevelingService:
-    def __init__(self, transport: Transport) -> None:
+    def __init__(self, transport: MessageBus) -> None:
         self.transport = transport
         self.solved = 0
         transport.serve(LEVELING, LevelingResult, self._handle, after_reply=self._log_copy)

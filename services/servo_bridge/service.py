@@ -21,6 +21,7 @@ import time
 from robot import Robot, load_robot
 from schemas import ServoCommand, ServoState
 from schemas.topics import SERVO_COMMAND, SERVO_STATE, SIM_TRUTH
+from services.messaging import MessageBus
 from services.runloop import add_common_args, collect_young, realtime_process, setup_logging, stop_on_signals
 from services.servo_bridge.bus import ServoBus, World, checked_command
 from services.servo_bridge.sim_backend import SimServoBus
@@ -41,7 +42,7 @@ class ServoBridgeService:
     bus has a world whose clock the emulator keeps). `fifo`: paced loops ask for
     SCHED_FIFO."""
 
-    def __init__(self, transport: Transport, robot: Robot, bus: ServoBus, period_s: float = 0.01,
+    def __init__(self, transport: MessageBus, robot: Robot, bus: ServoBus, period_s: float = 0.01,
                  world: World | None = None, fifo: bool = True) -> None:
         self.transport = transport
         self.robot = robot
