@@ -100,9 +100,6 @@ def options_from_args(a: argparse.Namespace) -> ZenohOptions:
                         config_file=a.zenoh_config, scouting=not a.no_scouting)
 
 
-_decode_checked = decode_checked
-
-
 # An inbox's close() wakes its waiting thread with an empty sample that never leaves the
 # session, on the inbox's own key (the only key sure to match it), marked by an attachment
 # that starts with WAKE and ends with that inbox's own number. Every other subscriber of
@@ -136,7 +133,7 @@ class Inbox(Generic[M]):
             if is_wake(sample):  # another inbox of this session on this key closing
                 continue
             try:
-                return _decode_checked(self.topic, self.robot, sample.payload.to_bytes(), self.check)
+                return decode_checked(self.topic, self.robot, sample.payload.to_bytes(), self.check)
             except (DecodeError, ValueError) as e:
                 self.burst.reject(str(e))
 
@@ -254,7 +251,7 @@ class Transport:
             if is_wake(sample):
                 return
             try:
-                msg = _decode_checked(topic, self.robot, sample.payload.to_bytes(), check)
+                msg = decode_checked(topic, self.robot, sample.payload.to_bytes(), check)
             except (DecodeError, ValueError) as e:
                 burst.reject(str(e))
                 return
@@ -302,7 +299,7 @@ class Transport:
             try:
                 if query.payload is None:
                     raise ValueError("query without a payload")
-                request = _decode_checked(topic, self.robot, query.payload.to_bytes(), None)
+                request = decode_checked(topic, self.robot, query.payload.to_bytes(), None)
                 reply = handler(request)
             except (DecodeError, ValueError) as e:
                 burst.reject(str(e))
