@@ -24,11 +24,12 @@ def _progress_printer(label: str):
 def cmd_experiment(a: argparse.Namespace) -> int:
     from services.gait.config import step_config, step_flags_given
     from blindhex.experiment import run_walk
-    from blindhex.suite import SUITES, run_suite, verdict, write_outputs
+    from blindhex.suite import SUITES, cm, run_suite, verdict, write_outputs
     from services.sim.terrain import FRICTION
     if a.suite:
-        if step_flags_given(a):
-            print(f"blindhex experiment: a suite walks each gait's defaults; drop {' '.join(step_flags_given(a))}",
+        given = step_flags_given(a)
+        if given:
+            print(f"blindhex experiment: a suite walks each gait's defaults; drop {' '.join(given)}",
                   file=sys.stderr)
             return 2
         from blindhex import sweep
@@ -92,19 +93,15 @@ def cmd_experiment(a: argparse.Namespace) -> int:
               f"({res.wall_time_s:.1f} s wall, {res.real_time_factor:.0f}x real time); "
               f"{res.touchdowns} touchdowns, max tilt {res.max_tilt_deg} deg, "
               f"min support {res.min_support_legs} legs, min stability margin "
-              f"{_cm(res.min_stability_margin_m)}, max foot slip {_cm(res.max_foot_slip_m)}"
+              f"{cm(res.min_stability_margin_m)}, max foot slip {cm(res.max_foot_slip_m)}"
               + ("" if res.attitude_error_deg is None else f", attitude estimate off by {res.attitude_error_deg} deg"))
     return 0
-
-
-def _cm(m: float | None) -> str:
-    return "-" if m is None else f"{m * 100:.1f} cm"
 
 
 def cmd_bench(a: argparse.Namespace) -> int:
     from blindhex.bench import main as bench_main
     if a.out:  # minutes of benchmarks must not end on a file that cannot be written
-        from services.logger.mcap_io import check_output
+        from services.runloop import check_output
         check_output(a.out, "--out")
     return bench_main(a.out, a.quick)
 
@@ -242,15 +239,12 @@ def _guarded(name: str, run, verbose: bool = False) -> int:
     the traceback with BLINDHEX_TRACEBACK=1 or --verbose."""
     try:
         return run()
-    except ValueError as e:
+    except (ValueError, Unreachable) as e:  # Unreachable before ConnectionError, its base
         print(f"blindhex {name}: error: {e}", file=sys.stderr)
         return 2
     except (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError) as e:
         what = e.filename if e.filename is not None else ""
         print(f"blindhex {name}: error: {what}{': ' if what else ''}{e.strerror or e}", file=sys.stderr)
-        return 2
-    except Unreachable as e:
-        print(f"blindhex {name}: error: {e}", file=sys.stderr)
         return 2
     except (ConnectionError, RuntimeError) as e:
         print(f"blindhex {name}: {e}", file=sys.stderr)

@@ -10,7 +10,7 @@ from pathlib import Path
 from blindhex.launch import ServiceSet
 from blindhex.monitor import Monitor
 from services.gait.config import step_argv, step_config
-from services.runloop import stop_on_signals
+from services.runloop import check_output, stop_on_signals
 from services.transport import DEFAULT_ENDPOINT, Transport, options_from_args
 from schemas.topics import ROOT, TOPICS
 
@@ -43,11 +43,7 @@ def check_up_args(a: argparse.Namespace) -> None:
     if not 1.0 <= a.rate_hz <= 500.0:  # the servo bridge's own range
         raise ValueError(f"--rate-hz must be within 1..500, got {a.rate_hz:g}")
     if a.record:
-        rec = Path(a.record)
-        if rec.is_dir():
-            raise ValueError(f"--record {a.record}: is a folder; give a file name, e.g. {rec / 'run.mcap'}")
-        if not rec.parent.is_dir():
-            raise ValueError(f"--record {a.record}: the folder {rec.parent} does not exist")
+        check_output(a.record, "--record")
     if a.log_dir and Path(a.log_dir).exists() and not Path(a.log_dir).is_dir():
         raise ValueError(f"--log-dir {a.log_dir}: is a file, not a folder")
 

@@ -78,12 +78,17 @@ def run_suite(name: str, distance_m: float = 1.0, jobs: int | None = None,
     return run_jobs(todo, jobs, progress, cluster)
 
 
+def default_workers(jobs: int | None, n_todo: int) -> int:
+    """`jobs`, or one worker process per core (no more than there are walks)."""
+    return jobs or max(1, min(n_todo, os.cpu_count() or 1))
+
+
 @contextlib.contextmanager
 def executor(jobs: int | None, n_todo: int, cluster: str | None) -> Iterator[Executor]:
     """Worker processes on this machine (one per core by default), or a Dask cluster's
     workers when `cluster` is its scheduler's address (the optional `cluster` extra)."""
     if cluster is None:
-        with ProcessPoolExecutor(max_workers=jobs or max(1, min(n_todo, os.cpu_count() or 1))) as pool:
+        with ProcessPoolExecutor(max_workers=default_workers(jobs, n_todo)) as pool:
             yield pool
         return
     try:
@@ -126,6 +131,11 @@ def label(r: Result) -> str:
     return r.terrain if r.friction == FRICTION else f"{r.terrain} mu={r.friction:g}"
 
 
+def cm(m: float | None) -> str:
+    """Metres as centimetres for a table; None as '-'."""
+    return "-" if m is None else f"{m * 100:.1f} cm"
+
+
 def markdown_table(results: list[Result]) -> str:
     by = {(label(r), variant_of(r)): r for r in results}
     terrains = list(dict.fromkeys(label(r) for r in results))
@@ -140,9 +150,6 @@ def markdown_table(results: list[Result]) -> str:
             return "-"
         v = verdict(r)
         return f"{'**success**' if r.success else v}, {r.distance_m:.2f} m / {r.sim_time_s:.0f} s"
-
-    def cm(m: float | None) -> str:
-        return "-" if m is None else f"{m * 100:.1f} cm"
 
     for t in terrains:
         a = by.get((t, "adaptive"))

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Callable
 
 from blindhex.experiment import Result
-from blindhex.suite import COLOURS, VARIANTS, Job, run_jobs, variant_of, verdict
+from blindhex.suite import COLOURS, VARIANTS, Job, default_workers, run_jobs, variant_of, verdict
 from services.sim.terrain import FRICTION
 
 SLOPES_DEG = tuple(range(-30, 45, 5))        # 0 is `flat`
@@ -65,7 +65,7 @@ def run_sweep(name: str, distance_m: float = 1.0, jobs: int | None = None,
               progress: Callable[[str], None] = print, cluster: str | None = None) -> tuple[list[Result], float, int]:
     """(results in job order, wall time in s, workers used)."""
     todo = sweep_jobs(name, distance_m)
-    workers = jobs or max(1, min(len(todo), os.cpu_count() or 1))
+    workers = default_workers(jobs, len(todo))
     progress(f"sweep {name}: {len(todo)} walks on "
              + (f"the Dask cluster at {cluster}" if cluster else f"{workers} worker processes"))
     t0 = time.perf_counter()
@@ -102,7 +102,7 @@ def static_foot_limit_deg(mu: float) -> float:
     return math.degrees(math.atan(mu))
 
 
-def markdown(results: list[Result], command: str, wall_s: float, workers: int, where: str) -> str:
+def markdown(results: list[Result], command: str, wall_s: float, where: str) -> str:
     names = [v for v in VARIANTS if any(variant_of(r) == v for r in results)]
     frictions = sorted({r.friction for r in results if slope_deg(r) is not None})
     lines = [f"Made by `{command}`: {len(results)} walks in {wall_s / 60:.1f} min wall on {where}.", ""]
@@ -191,7 +191,7 @@ def write_outputs(results: list[Result], out_dir: Path, command: str, wall_s: fl
     (out_dir / "results.json").write_text(json.dumps(
         {"command": command, "wall_time_s": round(wall_s, 1), "workers": workers, "where": where,
          "results": [r.to_json() for r in results]}, indent=0))
-    table = markdown(results, command, wall_s, workers, where)
+    table = markdown(results, command, wall_s, where)
     (out_dir / "table.md").write_text(table + "\n")
     figure(results, out_dir / "figure.png")
     return table

@@ -7,6 +7,7 @@ import logging
 import signal
 import sys
 import threading
+from pathlib import Path
 
 
 def stop_on_signals() -> threading.Event:
@@ -69,3 +70,13 @@ def add_view_port_args(p: argparse.ArgumentParser, with_flag: str) -> None:
                    help=f"with {with_flag}: the web viewer's port (default {WEB_PORT})")
     p.add_argument("--grpc-port", type=int, default=GRPC_PORT,
                    help=f"with {with_flag}: its data server's port (default {GRPC_PORT})")
+
+
+def check_output(path: str | Path, what: str = "output") -> None:
+    """ValueError unless a file can be created at path: its folder exists, it is no folder.
+    For a command that writes at the end of its work, checked before it starts."""
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{what} {path}: is a folder; give a file name")
+    if not p.parent.is_dir():
+        raise ValueError(f"{what} {path}: the folder {p.parent} does not exist")

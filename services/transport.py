@@ -112,8 +112,15 @@ def _wake_token() -> bytes:
     return WAKE + str(next(_wake_ids)).encode()
 
 
+def wake_token(sample: zenoh.Sample) -> bytes | None:
+    """The closing inbox's token a wake-up sample carries; None for a message."""
+    a = sample.attachment
+    token = a.to_bytes() if a is not None else b""
+    return token if token.startswith(WAKE) else None
+
+
 def is_wake(sample: zenoh.Sample) -> bool:
-    return sample.attachment is not None and sample.attachment.to_bytes().startswith(WAKE)
+    return wake_token(sample) is not None
 
 
 class Inbox(Generic[M]):
@@ -164,8 +171,9 @@ class RawInbox:
         try_recv, now = self._sub.try_recv, time.time_ns
         s: zenoh.Sample | None = self._sub.recv()
         while s is not None:
-            if s.attachment is not None and s.attachment.to_bytes().startswith(WAKE):
-                if s.attachment.to_bytes() == self._token:
+            token = wake_token(s)
+            if token is not None:
+                if token == self._token:
                     self._drained = True
                     if out:
                         return out

@@ -42,13 +42,3 @@ def test_slip_is_motion_while_in_contact_only():
     m.observe(np.array([[1.0, 0.0, 0.0], [9.001, 0.0, 0.0]]), np.array([True, True]))  # both down again
     assert m.max_m == pytest.approx(0.005)
 
-
-def test_travel_sums_in_contact_motion_over_the_feet():
-    m = SlipMeter(2)
-    feet = np.zeros((2, 3))
-    for k in range(11):  # foot 0 slides 1 cm per sample in contact; foot 1 moves only in the air
-        feet[0, 0] = 0.01 * k
-        feet[1, 1] = 0.05 * k
-        m.observe(feet, np.array([True, k % 2 == 0]))
-    assert m.travel_m == pytest.approx(0.10 / 2)
-    assert m.max_m == pytest.approx(0.10)

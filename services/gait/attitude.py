@@ -37,12 +37,6 @@ class Attitude:
     roll_deg: float    # left side up +
     pitch_deg: float   # nose up +
     sigma_deg: float   # one standard deviation of the tilt, accumulated over the updates
-    R_world_body: np.ndarray  # (3, 3)
-
-    @property
-    def up_body(self) -> np.ndarray:
-        """The world's vertical in the body frame (3,)."""
-        return self.R_world_body[2].copy()
 
 
 def rigid_fit(p_body: np.ndarray, p_world: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
@@ -84,16 +78,14 @@ class LegOdometry:
         self.world_feet = np.zeros((6, 3))
         self.anchored = np.zeros(6, dtype=bool)  # feet whose world position is known and held
         self.var_rad2 = 0.0
-        self.updates = 0
         self.feet_used = 0  # anchored feet the last update rested on
-        self.started = False
 
     def start(self, p_body_feet: np.ndarray) -> None:
         """All six feet on level ground: the world frame is the body frame now."""
         self.R, self.t = np.eye(3), np.zeros(3)
         self.world_feet = np.asarray(p_body_feet, dtype=float).copy()
         self.anchored[:] = True
-        self.var_rad2, self.updates, self.started = 0.0, 0, True
+        self.var_rad2 = 0.0
 
     def release(self, leg: int) -> None:
         """A foot leaves its foothold: its world position is no longer known."""
@@ -117,7 +109,6 @@ class LegOdometry:
                 self.R, self.t = r, t
                 spread = float(np.sqrt(np.mean(np.sum((p[use] - p[use].mean(axis=0)) ** 2, axis=1))))
                 self.var_rad2 += (rms / max(spread, 1e-3)) ** 2
-                self.updates += 1
         new = down & ~self.anchored
         self.world_feet[new] = p[new] @ self.R.T + self.t
         self.anchored = down.copy()
@@ -125,8 +116,7 @@ class LegOdometry:
 
     def attitude(self) -> Attitude:
         pitch, roll = pitch_roll_deg(self.R)
-        return Attitude(roll_deg=roll, pitch_deg=pitch, sigma_deg=math.degrees(math.sqrt(self.var_rad2)),
-                        R_world_body=self.R.copy())
+        return Attitude(roll_deg=roll, pitch_deg=pitch, sigma_deg=math.degrees(math.sqrt(self.var_rad2)))
 
 
 def uphill_offset_m(up_body: np.ndarray, height_m: float, max_m: float) -> np.ndarray:

@@ -65,8 +65,9 @@ class GaitConfig:
         if self.body_offset_mode not in BODY_OFFSET_MODES:
             raise ValueError(f"GaitConfig.body_offset_mode must be one of {', '.join(BODY_OFFSET_MODES)}, "
                              f"got {self.body_offset_mode!r}")
-        if not -0.05 <= self.body_offset_m <= 0.05:  # also false for NaN
-            raise ValueError(f"GaitConfig.body_offset_m must be within -0.05..0.05 m, got {self.body_offset_m!r}")
+        if not -BODY_OFFSET_LIMIT_M <= self.body_offset_m <= BODY_OFFSET_LIMIT_M:  # also false for NaN
+            raise ValueError(f"GaitConfig.body_offset_m must be within {-BODY_OFFSET_LIMIT_M:g}..{BODY_OFFSET_LIMIT_M:g} m, "
+                             f"got {self.body_offset_m!r}")
         if not 0 <= self.body_offset_max_m <= 0.08:
             raise ValueError(f"GaitConfig.body_offset_max_m must be within 0..0.08 m, got {self.body_offset_max_m!r}")
         if not 0 <= self.step_length_m <= 0.15:
@@ -74,6 +75,7 @@ class GaitConfig:
 
 
 BODY_OFFSET_MODES = ("off", "manual", "auto")
+BODY_OFFSET_LIMIT_M = 0.05  # a manual offset's largest size, either way
 
 # The paper's baseline lifts each leg "at the minimal height" flat ground needs (section 1).
 # The simulated flat floor needs less than any real one: the regular gait walks it on a
@@ -101,8 +103,8 @@ def parse_body_offset(text: str) -> tuple[str, float]:
         m = float(t)
     except ValueError:
         raise ValueError(f"--body-offset must be off, auto or metres (e.g. 0.02), got {text!r}") from None
-    if not -0.05 <= m <= 0.05:
-        raise ValueError(f"--body-offset must be within -0.05..0.05 m, got {text!r}")
+    if not -BODY_OFFSET_LIMIT_M <= m <= BODY_OFFSET_LIMIT_M:
+        raise ValueError(f"--body-offset must be within {-BODY_OFFSET_LIMIT_M:g}..{BODY_OFFSET_LIMIT_M:g} m, got {text!r}")
     return "manual", m
 
 

@@ -123,15 +123,6 @@ def check_mcap(path: str | Path) -> None:
                          + (", it is empty" if not head else "") + ")")
 
 
-def check_output(path: str | Path, what: str = "output") -> None:
-    """ValueError unless a file can be created at path: its folder exists, it is no folder."""
-    p = Path(path)
-    if p.is_dir():
-        raise ValueError(f"{what} {path}: is a folder; give a file name")
-    if not p.parent.is_dir():
-        raise ValueError(f"{what} {path}: the folder {p.parent} does not exist")
-
-
 @contextmanager
 def _reader(path: str | Path) -> Iterator[McapReader]:
     """The mcap reader on path; a truncated file (a recorder that was killed) raises

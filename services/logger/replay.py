@@ -28,10 +28,14 @@ class ReplayReport:
     replies_differing: list[str] = field(default_factory=list)
 
 
+def check_speed(speed: float) -> None:
+    if not speed >= 0:  # NaN too
+        raise ValueError(f"--speed must be >= 0 (0: as fast as possible), got {speed:g}")
+
+
 def replay(transport: Transport, path: str | Path, speed: float = 1.0, keys: str | None = None,
            stop: threading.Event | None = None, loop: bool = False, query_timeout_s: float = 2.0) -> ReplayReport:
-    if speed < 0:
-        raise ValueError(f"--speed must be >= 0 (0: as fast as possible), got {speed:g}")
+    check_speed(speed)
     msgs = [m for m in read(path) if keys is None or key_matches(keys, m.key)]
     if not msgs:
         raise ValueError(f"{path}: no messages" + (f" on {keys}" if keys else ""))

@@ -34,7 +34,7 @@ TIMELINE = "sim_time"
 BAD_SHOWN = 20  # bad payloads shown one by one in the event log; after that every 100th
 
 
-def blueprint(robot: Robot) -> rrb.Blueprint:
+def blueprint() -> rrb.Blueprint:
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(rrb.Spatial3DView(name="robot", origin="world"),
@@ -133,7 +133,7 @@ class RerunView:
         self.bad = 0  # payloads that are no valid message of their key's type
         self.cols = Columns(rec)
         self.t = 0.0
-        rec.send_blueprint(blueprint(robot))
+        rec.send_blueprint(blueprint())
         body = robot.body_size_m
         rec.log("world/robot/body", rr.Boxes3D(half_sizes=[(body[0] / 2, body[1] / 2, body[2] / 2)],
                                                colors=[(50, 90, 160, 255)], fill_mode="solid"), static=True)

@@ -9,10 +9,10 @@ import time
 from pathlib import Path
 
 from robot import load_robot
-from services.logger.mcap_io import check_mcap, check_output, metadata, read, repair
+from services.logger.mcap_io import check_mcap, metadata, read, repair
 from services.logger.recorder import Recorder, WriterFailed
-from services.logger.replay import replay
-from services.runloop import add_common_args, add_view_port_args, setup_logging, stop_on_signals
+from services.logger.replay import check_speed, replay
+from services.runloop import add_common_args, add_view_port_args, check_output, setup_logging, stop_on_signals
 from services.transport import Transport, add_zenoh_args, key_matches, options_from_args
 
 log = logging.getLogger("blindhex.logger")
@@ -59,8 +59,7 @@ def cmd_record(a: argparse.Namespace) -> int:
 
 
 def cmd_replay(a: argparse.Namespace) -> int:
-    if not a.speed >= 0:  # NaN too
-        raise ValueError(f"--speed must be >= 0 (0: as fast as possible), got {a.speed:g}")
+    check_speed(a.speed)
     check_mcap(a.file)
     stop = stop_on_signals()
     transport = connected(a, a.robot)
