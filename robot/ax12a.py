@@ -126,7 +126,7 @@ def encode_load(duty: np.ndarray | float) -> np.ndarray:
     The AX-12A infers load from its motor drive, not from a torque sensor: bits 0..9 are
     the magnitude (1023 = full drive) and bit 10 is set when the drive is clockwise.
     """
-    d = np.clip(np.asarray(duty, dtype=float), -1.0, 1.0)
+    d = np.minimum(np.maximum(np.asarray(duty, dtype=float), -1.0), 1.0)
     mag = np.minimum(np.rint(np.abs(d) * LOAD_MAGNITUDE_MASK), LOAD_MAGNITUDE_MASK).astype(np.int64)
     return np.where(d < 0, mag | LOAD_DIRECTION_BIT, mag)
 

@@ -26,6 +26,13 @@ def _joint_order(robot_ids: tuple[int, ...], ids: tuple[int, ...]) -> np.ndarray
 ROBOT_DIR = Path(__file__).resolve().parent
 
 
+def _frozen(a: np.ndarray) -> np.ndarray:
+    """A derived array computed once per Robot (kinematics reads them every tick), read-only
+    as it is shared by every caller."""
+    a.setflags(write=False)
+    return a
+
+
 @dataclass(frozen=True)
 class Leg:
     name: str
@@ -42,7 +49,8 @@ class Leg:
 
 @dataclass(frozen=True, eq=False)  # identity: hashable for caches despite array fields
 class Robot:
-    """Per-robot facts. Legs are in the gait order (LF, RR, LM, RF, LR, RM)."""
+    """Per-robot facts. Legs are in the gait order (LF, RR, LM, RF, LR, RM). The derived
+    arrays (servo_ids, mounts, ...) are computed once and read-only."""
 
     name: str
     coxa_m: float
@@ -63,10 +71,10 @@ class Robot:
         """The 18 joint names, leg-major in gait order: one naming used everywhere."""
         return [n for leg in self.legs for n in leg.joint_names()]
 
-    @property
+    @cached_property
     def servo_ids(self) -> np.ndarray:
         """(18,) servo ids in joint_names order."""
-        return np.array([i for leg in self.legs for i in leg.ids], dtype=np.int64)
+        return _frozen(np.array([i for leg in self.legs for i in leg.ids], dtype=np.int64))
 
     @cached_property
     def _servo_id_tuple(self) -> tuple[int, ...]:
@@ -85,27 +93,27 @@ class Robot:
                              f"(missing {missing}, unknown {unknown}{repeated})")
         return idx
 
-    @property
+    @cached_property
     def directions(self) -> np.ndarray:
-        return np.array([d for leg in self.legs for d in leg.directions], dtype=np.int64)
+        return _frozen(np.array([d for leg in self.legs for d in leg.directions], dtype=np.int64))
 
-    @property
+    @cached_property
     def zero_offsets_rad(self) -> np.ndarray:
-        return np.array([o for leg in self.legs for o in leg.zero_offsets_rad], dtype=float)
+        return _frozen(np.array([o for leg in self.legs for o in leg.zero_offsets_rad], dtype=float))
 
-    @property
+    @cached_property
     def mounts(self) -> np.ndarray:
         """(6, 3) coxa joint positions in the body frame, m."""
-        return np.array([[*leg.mount_xy_m, 0.0] for leg in self.legs])
+        return _frozen(np.array([[*leg.mount_xy_m, 0.0] for leg in self.legs]))
 
-    @property
+    @cached_property
     def mount_yaws_rad(self) -> np.ndarray:
-        return np.array([leg.mount_yaw_rad for leg in self.legs])
+        return _frozen(np.array([leg.mount_yaw_rad for leg in self.legs]))
 
-    @property
+    @cached_property
     def joint_limits_rad(self) -> np.ndarray:
         """(18, 2) limits in joint_names order."""
-        return np.tile(self.limits_rad, (len(self.legs), 1))
+        return _frozen(np.tile(self.limits_rad, (len(self.legs), 1)))
 
     def stance_feet(self, height_m: float | None = None) -> np.ndarray:
         """(6, 3) default standing foot positions in the body frame."""

@@ -47,10 +47,12 @@ def ik_unchecked(robot: Robot, p_body_foot: np.ndarray) -> tuple[np.ndarray, lis
     z = d[:, 2]
     lf, lt = robot.femur_m, robot.tibia_m
     dist = np.hypot(u, z)
-    dc = np.clip(dist, abs(lt - lf) + 1e-9, lf + lt - 1e-9)
-    gamma = np.arccos(np.clip((lf**2 + lt**2 - dc**2) / (2 * lf * lt), -1.0, 1.0))
-    beta = np.arccos(np.clip((lf**2 + dc**2 - lt**2) / (2 * lf * dc), -1.0, 1.0))
-    q = np.stack([qc, np.arctan2(z, u) + beta, gamma - np.pi / 2], axis=1)
+    # np.minimum(np.maximum()) is np.clip without its wrapper: this runs several times a tick.
+    dc = np.minimum(np.maximum(dist, abs(lt - lf) + 1e-9), lf + lt - 1e-9)
+    gamma = np.arccos(np.minimum(np.maximum((lf**2 + lt**2 - dc**2) / (2 * lf * lt), -1.0), 1.0))
+    beta = np.arccos(np.minimum(np.maximum((lf**2 + dc**2 - lt**2) / (2 * lf * dc), -1.0), 1.0))
+    q = np.empty((len(p), 3))
+    q[:, 0], q[:, 1], q[:, 2] = qc, np.arctan2(z, u) + beta, gamma - np.pi / 2
     lim = robot.limits_rad
     finite = np.isfinite(p).all(axis=1)
     in_reach = (dist <= lf + lt) & (dist >= abs(lt - lf))

@@ -36,9 +36,10 @@ EVENT_KINDS: tuple[EventKind, ...] = get_args(EventKind)
 
 
 def _same_length(msg: object, *names: str) -> None:
-    lens = {n: len(getattr(msg, n)) for n in names}
-    if len(set(lens.values())) > 1:
-        raise ValueError("array lengths differ: " + ", ".join(f"{k}={v}" for k, v in lens.items()))
+    n = len(getattr(msg, names[0]))
+    for k in names[1:]:  # on every decode: a plain loop is the cheapest check
+        if len(getattr(msg, k)) != n:
+            raise ValueError("array lengths differ: " + ", ".join(f"{k}={len(getattr(msg, k))}" for k in names))
 
 
 class ServoState(msgspec.Struct, forbid_unknown_fields=True, frozen=True):

@@ -3,9 +3,11 @@ torque saturating at stall, speed limits, load sign)."""
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from robot import ax12a
-from services.sim.ax12a_model import (ReadoutNoise, ServoSettings, advance_setpoint, drive_duty,
+from services.sim.ax12a_model import (ReadoutNoise, ServoLaw, ServoSettings, advance_setpoint, drive_duty,
                                       motor_torque_nm, speed_limit_rad_s)
 from services.sim.terrain import parse_terrain
 from services.sim.world import SimWorld
@@ -98,3 +100,23 @@ def test_load_sign_follows_the_direction_bit(robot):
     assert np.all(joint_load > 0.01)
     cw = (raw & ax12a.LOAD_DIRECTION_BIT) > 0
     assert np.array_equal(cw, dirs < 0)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.floats(-3, 3), st.floats(-3, 3), st.floats(-3, 3), st.floats(-10, 10)),
+                min_size=18, max_size=18),
+       st.sampled_from([0.0, 100.0]), st.sampled_from([0.002, 0.001]))
+def test_the_in_place_step_is_the_law(rows, moving_speed, dt):
+    """ServoLaw.step (what the physics loop runs) gives the set-point and duty that
+    advance_setpoint and duty give, to the bit, with and without the speed governor."""
+    sp, goal, q, qdot = (np.array(c) for c in zip(*rows, strict=True))
+    s = ServoSettings.defaults(18)
+    s.moving_speed = np.full(18, moving_speed)
+    law = ServoLaw(s)
+    want_sp = law.advance_setpoint(sp, goal, dt)
+    want_duty = law.duty(want_sp, q, qdot)
+    got_sp, got_duty = sp.copy(), np.full(18, np.nan)
+    for _ in range(2):  # the second call reuses its work arrays
+        got_sp, got_duty = sp.copy(), np.full(18, np.nan)
+        law.step(got_sp, goal, q, qdot, dt, got_duty)
+    assert np.array_equal(got_sp, want_sp) and np.array_equal(got_duty, want_duty)

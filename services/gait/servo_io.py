@@ -51,7 +51,7 @@ class ServoMap:
 
     def command(self, stamp_ns: int, seq: int, q_rad: np.ndarray, watch_leg: int | None = None) -> ServoCommand:
         """watch_leg: the leg whose femur and tibia the bus should read every cycle."""
-        g = np.clip(self.goal_ticks(q_rad), 0, 1023)
+        g = np.minimum(np.maximum(self.goal_ticks(q_rad), 0), 1023)
         watch = [] if watch_leg is None else self.ids.reshape(-1, 3)[watch_leg, 1:].tolist()
         return ServoCommand(robot=self.robot.name, stamp_ns=stamp_ns, seq=seq,
                             ids=self.ids.tolist(), goal_ticks=g.tolist(),

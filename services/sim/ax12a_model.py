@@ -89,6 +89,7 @@ class ServoLaw:
     def refresh(self) -> None:
         s = self.settings
         self._key = self._settings_key()
+        self._buffers: tuple | None = None  # step()'s work arrays, for one dt
         self.margin_rad = s.margin_ticks * ax12a.RAD_PER_TICK
         self.inv_slope_rad = 1.0 / (np.maximum(s.slope_ticks, 1.0) * ax12a.RAD_PER_TICK)
         self.limit = s.torque_limit / 1023.0
@@ -104,6 +105,37 @@ class ServoLaw:
 
     def advance_setpoint(self, setpoint: np.ndarray, goal: np.ndarray, dt_s: float) -> np.ndarray:
         return _toward(setpoint, goal, self.w_lim * dt_s)
+
+    def step(self, setpoint: np.ndarray, goal: np.ndarray, q: np.ndarray, qdot: np.ndarray, dt_s: float,
+             duty_out: np.ndarray) -> None:
+        """One physics step of the firmware, in place and allocating nothing (it runs at
+        every physics step): `setpoint` moves as advance_setpoint moves it, then duty_out
+        gets what duty() gives, the same numbers."""
+        if self.any_governed:  # a Moving Speed set: the governor's path, as it is
+            setpoint[:] = self.advance_setpoint(setpoint, goal, dt_s)
+            duty_out[:] = self.duty(setpoint, q, qdot)
+            return
+        b = self._buffers
+        if b is None or b[0] != dt_s or len(b[1]) != len(setpoint):
+            n = len(setpoint)
+            step = self.w_lim * dt_s
+            b = self._buffers = (dt_s, step, -step, np.empty(n), np.empty(n), np.empty(n), np.empty(n, dtype=bool))
+        _, step, neg_step, move, err, mag, outside = b
+        np.subtract(goal, setpoint, out=move)           # _toward
+        np.maximum(move, neg_step, out=move)
+        np.minimum(move, step, out=move)
+        setpoint += move
+        np.subtract(setpoint, q, out=err)               # duty
+        np.abs(err, out=mag)
+        mag -= self.margin_rad
+        np.multiply(mag, self.inv_slope_rad, out=move)  # the ramp
+        np.maximum(move, self.punch, out=move)
+        np.minimum(move, 1.0, out=move)
+        move *= self.limit
+        np.copysign(move, err, out=move)
+        np.greater(mag, 0.0, out=outside)
+        duty_out.fill(0.0)
+        np.copyto(duty_out, move, where=outside)
 
     def duty(self, setpoint: np.ndarray, q: np.ndarray, qdot: np.ndarray | None = None) -> np.ndarray:
         err = setpoint - q
@@ -142,7 +174,7 @@ def read_registers(q: np.ndarray, qdot: np.ndarray, duty: np.ndarray, directions
     pos = ax12a.angle_to_ticks(q, directions, zero_offsets_rad).astype(float)
     if noise.position_ticks_sigma > 0:
         pos = pos + np.rint(rng.normal(0.0, noise.position_ticks_sigma, n))
-    pos = np.clip(pos, 0, 1023).astype(np.int64)
+    pos = np.minimum(np.maximum(pos, 0), 1023).astype(np.int64)
     servo_w = qdot * directions
     if noise.speed_sigma > 0:
         servo_w = servo_w + rng.normal(0.0, noise.speed_sigma * ax12a.SPEED_UNIT_RAD_S, n)

@@ -21,6 +21,14 @@ SIM_VOLTAGE_DV = 111     # a 3S LiPo at nominal charge
 SIM_TEMPERATURE_C = 38
 
 
+def contiguous(idx: np.ndarray) -> slice | np.ndarray:
+    """An index array as the slice it is, when its entries run 0, 1, 2... from a start."""
+    idx = np.asarray(idx)
+    if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
+        return slice(int(idx[0]), int(idx[0]) + len(idx))
+    return idx
+
+
 class SimWorld:
     def __init__(self, robot: Robot, terrain: Terrain, seed: int = 0,
                  noise: ReadoutNoise = ReadoutNoise(), fixed_base_z_m: float | None = None,
@@ -37,7 +45,12 @@ class SimWorld:
         self._qadr = np.array([m.jnt_qposadr[m.joint(n).id] for n in names])
         self._dadr = np.array([m.jnt_dofadr[m.joint(n).id] for n in names])
         self._act = np.array([m.actuator(n).id for n in names])
+        # As slices where the addresses run in order (they do in our MJCF): views, not copies,
+        # at every physics step.
+        self._q_at, self._dq_at, self._act_at = (contiguous(a) for a in (self._qadr, self._dadr, self._act))
         self._foot_geoms = np.array([m.geom(f"{leg.name}_foot").id for leg in robot.legs])
+        self._foot_of_geom = np.full(m.ngeom, -1)  # geom id -> leg index (-1: not a foot)
+        self._foot_of_geom[self._foot_geoms] = np.arange(len(self._foot_geoms))
         self._foot_sites = np.array([m.site(f"{leg.name}_foot").id for leg in robot.legs])
         self._body = m.body("body").id
         self._dirs = robot.directions
@@ -75,12 +88,15 @@ class SimWorld:
         h = m.opt.timestep
         law = self.law
         law.check()
-        qadr, dadr, act = self._qadr, self._dadr, self._act
+        sp, goal = self.setpoint_rad, self.goal_rad
+        q, dq = d.qpos[self._q_at], d.qvel[self._dq_at]  # views (slices), read at each step
+        duty = self.duty = np.empty(len(sp))
         stall = ax12a.STALL_TORQUE_NM  # drive torque = stall * duty (back-EMF: joint damping)
         for _ in range(max(1, int(round(dt_s / h)))):
-            self.setpoint_rad = law.advance_setpoint(self.setpoint_rad, self.goal_rad, h)
-            self.duty = law.duty(self.setpoint_rad, d.qpos[qadr], d.qvel[dadr])
-            d.ctrl[act] = stall * self.duty
+            if not isinstance(self._q_at, slice):
+                q, dq = d.qpos[self._q_at], d.qvel[self._dq_at]
+            law.step(sp, goal, q, dq, h, duty)
+            d.ctrl[self._act_at] = stall * duty
             mujoco.mj_step(m, d)
 
     def read_state(self) -> ServoState:
@@ -112,21 +128,16 @@ class SimWorld:
         return self.data.site_xpos[self._foot_sites].copy()
 
     def foot_contacts(self) -> np.ndarray:
-        d = self.data
-        fg = self._foot_geoms
-        out = np.zeros(len(fg), dtype=bool)
-        for i in range(d.ncon):
-            c = d.contact[i]
-            for g in (c.geom1, c.geom2):
-                hit = np.nonzero(fg == g)[0]
-                if hit.size:
-                    out[hit[0]] = True
+        """(6,) bool: each foot's geom in some contact now."""
+        legs = self._foot_of_geom[self.data.contact.geom.ravel()]
+        out = np.zeros(len(self._foot_geoms), dtype=bool)
+        out[legs[legs >= 0]] = True
         return out
 
     def truth(self) -> SimTruth:
         p, q = self.body_pose()
         return SimTruth(robot=self.robot.name, stamp_ns=self.stamp_ns,
-                        p_world_body_m=p.tolist(), q_world_body=np.clip(q, -1, 1).tolist(),
+                        p_world_body_m=p.tolist(), q_world_body=np.minimum(np.maximum(q, -1), 1).tolist(),
                         p_world_foot_m=self.feet_world().tolist(),
                         foot_contact=self.foot_contacts().tolist(),
                         terrain_height_m=float(self.terrain.height_m(p[0], p[1])),
