@@ -1,5 +1,5 @@
 """`blindhex experiment --distributed`: the same walk through separate processes over zenoh,
-scored by the same Scorer from the bridge's ground-truth messages."""
+scored by the same WalkWatch from the bridge's ground-truth messages."""
 
 from __future__ import annotations
 
@@ -11,12 +11,9 @@ import time
 from pathlib import Path
 from typing import Callable
 
-import numpy as np
-
-from blindhex.experiment import Result, Scorer, Trace
+from blindhex.experiment import Result, Scorer, Trace, WalkWatch
 from blindhex.launch import ServiceSet, free_endpoint
-from robot.kinematics import quat_to_matrix
-from schemas import AttitudeEstimate, GaitEvent, GaitStatus, SimTruth
+from schemas import GaitStatus, SimTruth
 from schemas.topics import GAIT_ATTITUDE, GAIT_EVENTS, GAIT_STATUS, SIM_TRUTH
 from services.gait import GaitConfig
 from services.gait.config import default_config, step_argv, step_config_only
@@ -49,8 +46,8 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
     if services.live is not None:
         print(f"rerun web viewer: {services.live.url}", file=sys.stderr, flush=True)
     truths: queue.Queue[SimTruth] = queue.Queue()
+    watch = WalkWatch(scorer, progress)
     status: dict[int, GaitStatus] = {}
-    no_ground: list[int] = []
     cv = threading.Condition()
 
     def on_status(s: GaitStatus) -> None:
@@ -58,24 +55,13 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
             status[s.stamp_ns] = s
             cv.notify_all()
 
-    def on_event(e: GaitEvent) -> None:
-        if e.kind == "no_ground":
-            no_ground.append(e.stamp_ns)
-
-    attitudes: list[AttitudeEstimate] = []
-
-    def on_attitude(a: AttitudeEstimate) -> None:
-        attitudes.append(a)
-        scorer.estimate = a  # for the trace; the result takes the one of the last tick
-
-    router.subscribe(SIM_TRUTH, truths.put)
+    router.subscribe(SIM_TRUTH, truths.put)  # scored on this thread, in order
     router.subscribe(GAIT_STATUS, on_status)
-    router.subscribe(GAIT_EVENTS, on_event)
-    router.subscribe(GAIT_ATTITUDE, on_attitude)
+    router.subscribe(GAIT_EVENTS, watch.on_event)
+    router.subscribe(GAIT_ATTITUDE, watch.on_attitude)
     wall0 = time.perf_counter()
     try:
         services.start()
-        prev_stamp: int | None = None
         while True:
             waited = 0.0
             while True:
@@ -89,28 +75,17 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
                         raise RuntimeError(f"{dead.name} exited with code {dead.returncode}:\n{dead.tail()}") from None
                     if waited >= NO_MESSAGE_S:
                         raise RuntimeError(f"no ground truth for {NO_MESSAGE_S:g} s (logs in {services.log_dir})") from None
-            t = truth.stamp_ns * 1e-9
-            p = np.array(truth.p_world_body_m)
-            if scorer.x0 is None:
-                scorer.start(float(p[0]))
-                prev_stamp = truth.stamp_ns
-                continue
-            n_trace = len(scorer.trace.t_s)
-            done = scorer.observe(t, p, quat_to_matrix(truth.q_world_body), int(sum(truth.foot_contact)),
-                                  truth.terrain_height_m,
-                                  cog=None if truth.p_world_cog_m is None else np.array(truth.p_world_cog_m),
-                                  feet=np.array(truth.p_world_foot_m), contact=np.array(truth.foot_contact))
-            if progress is not None and len(scorer.trace.t_s) > n_trace:
-                progress(scorer.t_s, scorer.x_m)
-            if done:
+            watch.on_truth(truth)
+            if watch.done:
                 break
-            prev_stamp = truth.stamp_ns
-        # The gait's counts after the tick that produced this state (stamped prev_stamp).
-        assert prev_stamp is not None, "the walk ended before its first state"
+        # The gait's counts after the tick that answered the last state it saw.
+        answered = watch.answered_ns
+        if answered is None:
+            raise RuntimeError("the walk ended before its first state")
         with cv:
-            if not cv.wait_for(lambda: prev_stamp in status, timeout=5.0):
-                raise RuntimeError(f"no gait status for stamp {prev_stamp}")
-            last = status[prev_stamp]
+            if not cv.wait_for(lambda: answered in status, timeout=5.0):
+                raise RuntimeError(f"no gait status for stamp {answered}")
+            last = status[answered]
     finally:
         try:
             _, _, record_error = services.finish()
@@ -118,7 +93,6 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
             logs.cleanup()
     if record_error is not None:  # the file holds what was written
         raise RuntimeError(record_error)
-    scorer.estimate = next((a for a in reversed(attitudes) if a.stamp_ns <= prev_stamp), None)
-    res = scorer.result(terrain, gait, seed, friction, time.perf_counter() - wall0, last.touchdowns,
-                        last.leg_steps, sum(1 for s in no_ground if s <= prev_stamp), cfg)
+    res = watch.result(terrain, gait, seed, friction, time.perf_counter() - wall0, last.touchdowns,
+                       last.leg_steps, cfg)
     return res, scorer.trace

@@ -1,4 +1,5 @@
-"""One walk, in-process and lockstep: servo bus <- gait -> servo bus, scored by ground truth.
+"""One walk, in-process and lockstep: the servo bridge, gait and leveling services on an
+in-memory bus, scored by ground truth from the bridge's truth messages.
 
 Deterministic for a seed (readout noise and block fields are seeded; MuJoCo is
 deterministic on one machine). Ground truth is read here, for scoring, never by the gait.
@@ -15,12 +16,16 @@ import numpy as np
 
 from blindhex.stability import SlipMeter, stability_margin_m
 from robot import load_robot
-from robot.kinematics import tilt_pitch_roll_deg
-from schemas import AttitudeEstimate
+from robot.kinematics import quat_to_matrix, tilt_pitch_roll_deg
+from schemas import AttitudeEstimate, GaitEvent, SimTruth
+from schemas.topics import GAIT_ATTITUDE, GAIT_EVENTS, SIM_TRUTH
 from services.gait import GaitConfig, make_gait
 from services.gait.attitude import up_from_pitch_roll
 from services.gait.config import body_offset_label, default_config
-from services.leveling import level
+from services.gait.service import GaitService
+from services.leveling.service import LevelingService
+from services.messaging import InMemoryTransport
+from services.servo_bridge.service import ServoBridgeService
 from services.servo_bridge.sim_backend import SimServoBus
 from services.sim.terrain import FRICTION, parse_terrain
 from services.sim.world import SimWorld
@@ -201,42 +206,99 @@ class Scorer:
                       attitude_error_deg=None if att is None else round(att, 2))
 
 
+class WalkWatch:
+    """The Scorer fed from a walk's messages: the bridge's ground truth (the first one
+    sets the start), the gait's no-ground events and its attitude estimates. The same in
+    one process and distributed; the result counts what the gait did up to the last state
+    it answered (the one before the final truth)."""
+
+    def __init__(self, scorer: Scorer, progress: Callable[[float, float], None] | None = None) -> None:
+        self.scorer = scorer
+        self.progress = progress
+        self.no_ground: list[int] = []             # stamps of no_ground events
+        self.attitudes: list[AttitudeEstimate] = []
+        self.answered_ns: int | None = None         # the last state the gait answered
+        self.done = False
+
+    def on_truth(self, truth: SimTruth) -> None:
+        """One truth sample; `done` says when the walk is over."""
+        sc = self.scorer
+        p = np.array(truth.p_world_body_m)
+        if sc.x0 is None:
+            sc.start(float(p[0]))
+        else:
+            n_trace = len(sc.trace.t_s)
+            self.done = sc.observe(truth.stamp_ns * 1e-9, p, quat_to_matrix(truth.q_world_body),
+                                   int(sum(truth.foot_contact)), truth.terrain_height_m,
+                                   cog=None if truth.p_world_cog_m is None else np.array(truth.p_world_cog_m),
+                                   feet=np.array(truth.p_world_foot_m), contact=np.array(truth.foot_contact))
+            if self.progress is not None and len(sc.trace.t_s) > n_trace:
+                self.progress(sc.t_s, sc.x_m)
+        if not self.done:
+            self.answered_ns = truth.stamp_ns
+
+    def on_event(self, e: GaitEvent) -> None:
+        if e.kind == "no_ground":
+            self.no_ground.append(e.stamp_ns)
+
+    def on_attitude(self, a: AttitudeEstimate) -> None:
+        self.attitudes.append(a)
+        self.scorer.estimate = a  # for the trace; the result takes the one of the last tick
+
+    def result(self, terrain: str, gait: str, seed: int, friction: float, wall_s: float, touchdowns: int,
+               leg_steps: int, cfg: GaitConfig) -> Result:
+        last = self.answered_ns
+        if last is None:
+            raise RuntimeError("the walk ended before its first state")
+        self.scorer.estimate = next((a for a in reversed(self.attitudes) if a.stamp_ns <= last), None)
+        return self.scorer.result(terrain, gait, seed, friction, wall_s, touchdowns, leg_steps,
+                                  sum(1 for s in self.no_ground if s <= last), cfg)
+
+
+class InProcessWalk:
+    """One walk as the real services in one process: servo bridge (MuJoCo backend),
+    leveling and gait on one in-memory bus, the bridge in lockstep. The loop is the
+    bridge's own lockstep cycle and the gait service's own tick; only the scheduling
+    differs from the distributed walk (one thread here, processes over zenoh there).
+    Subscribe to `bus` before run() to see the walk's messages."""
+
+    def __init__(self, terrain: str, gait: str, distance_m: float = 1.0, seed: int = 0,
+                 robot_name: str = "phantomx", cfg: GaitConfig | None = None, friction: float = FRICTION,
+                 budget_s: float | None = None) -> None:
+        self.terrain, self.gait_name, self.seed, self.friction = terrain, gait, seed, friction
+        self.cfg = cfg = cfg or default_config(gait)
+        robot = load_robot(robot_name)
+        self.world = SimWorld(robot, parse_terrain(terrain), seed=seed, friction=friction)
+        self.bus = InMemoryTransport(robot.name, keep=False)
+        self.watch = WalkWatch(Scorer(distance_m, cfg.stand_time_s, budget_s))
+        self.bus.subscribe(SIM_TRUTH, self.watch.on_truth)
+        self.bus.subscribe(GAIT_EVENTS, self.watch.on_event)
+        self.bus.subscribe(GAIT_ATTITUDE, self.watch.on_attitude)
+        self.bridge = ServoBridgeService(self.bus, robot, SimServoBus(self.world), cfg.control_period_s,
+                                         world=self.world)
+        if gait == "adaptive":
+            LevelingService(self.bus)
+        self.gait = GaitService(self.bus, make_gait(gait, robot, cfg), lockstep=True)
+
+    def run(self, progress: Callable[[float, float], None] | None = None) -> tuple[Result, Trace]:
+        self.watch.progress = progress
+        wall0 = time.perf_counter()
+        self.bridge.lockstep_begin()
+        while not self.watch.done:
+            self.gait.step(self.gait.inbox.recv())
+            if not self.bridge.lockstep_step():
+                raise RuntimeError(f"the gait did not answer the servo state of t={self.world.time_s:.2f} s")
+        g = self.gait.gait
+        res = self.watch.result(self.terrain, self.gait_name, self.seed, self.friction, time.perf_counter() - wall0,
+                                g.touchdowns, g.leg_steps, self.cfg)
+        return res, self.watch.scorer.trace
+
+
 def run_walk(terrain: str, gait: str, distance_m: float = 1.0, seed: int = 0,
              robot_name: str = "phantomx", cfg: GaitConfig | None = None,
              friction: float = FRICTION,
              progress: Callable[[float, float], None] | None = None,
-             on_tick: Callable[[object, object], None] | None = None,
              budget_s: float | None = None) -> tuple[Result, Trace]:
-    """One walk, in-process and lockstep: read, tick, write, advance, score. cfg: the
-    gait's own defaults (default_config) when not given."""
-    cfg = cfg or default_config(gait)
-    scorer = Scorer(distance_m, cfg.stand_time_s, budget_s)
-    robot = load_robot(robot_name)
-    world = SimWorld(robot, parse_terrain(terrain), seed=seed, friction=friction)
-    bus = SimServoBus(world)
-    planner = make_gait(gait, robot, cfg, leveler=level)  # in-process: the solver called directly
-    scorer.start(float(world.body_pose()[0][0]))
-    no_ground = 0
-    wall0 = time.perf_counter()
-    while True:
-        out = planner.tick(bus.read())
-        bus.write(out.command)
-        no_ground += sum(1 for e in out.events if e.kind == "no_ground")
-        if out.attitude is not None:
-            scorer.estimate = out.attitude
-        if on_tick is not None:
-            on_tick(world, out)
-        world.advance(cfg.control_period_s)
-        p, _ = world.body_pose()
-        n_trace = len(scorer.trace.t_s)
-        contact = world.foot_contacts()
-        done = scorer.observe(world.time_s, p, world.body_rotation(), int(contact.sum()),
-                              float(world.terrain.height_m(p[0], p[1])), cog=world.cog(),
-                              feet=world.feet_world(), contact=contact)
-        if progress is not None and len(scorer.trace.t_s) > n_trace:
-            progress(scorer.t_s, scorer.x_m)
-        if done:
-            break
-    res = scorer.result(terrain, gait, seed, friction, time.perf_counter() - wall0,
-                        planner.touchdowns, planner.leg_steps, no_ground, cfg)
-    return res, scorer.trace
+    """One walk in one process (InProcessWalk), scored from ground truth. cfg: the gait's
+    own defaults (default_config) when not given; budget_s: the sim time allowed."""
+    return InProcessWalk(terrain, gait, distance_m, seed, robot_name, cfg, friction, budget_s).run(progress)

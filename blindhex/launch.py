@@ -115,8 +115,11 @@ class ServiceSet:
         common = ["--robot", self.robot, *self.client_args()]
         world = ["--terrain", self.terrain, "--seed", str(self.seed),
                  *(("--friction", str(self.friction)) if self.friction is not None else ())]
+        # A lockstep sim: the gait takes each leveling answer a tick after asking (the same
+        # walk as in one process); on a paced bridge it never waits for one.
+        lockstep_gait = ("--lockstep",) if self.backend == "sim" and not self.realtime else ()
         children = [Child("leveling", [*py, "leveling", *common], self.log_dir / "leveling.log"),
-                    Child("gait", [*py, "gait", "--gait", self.gait, *self.gait_args, *common],
+                    Child("gait", [*py, "gait", "--gait", self.gait, *self.gait_args, *lockstep_gait, *common],
                           self.log_dir / "gait.log")]
         if self.backend == "emulated":
             children.append(Child("emulator", [*py, "dxl", "emulate", "--sim", "--wire-timing", "--hot-poll-us", "0",

@@ -104,6 +104,11 @@ class MessageBus(Protocol):
 
     def query(self, topic: Topic[M], request: M, reply_kind: type[R], timeout_s: float) -> R: ...
 
+    def query_async(self, topic: Topic[M], request: M, reply_kind: type[R], timeout_s: float,
+                    on_reply: Callable[[R | Exception], None]) -> None:
+        """Ask without waiting: on_reply gets the reply, or the TimeoutError or ValueError
+        query() would raise, once (from another thread over zenoh)."""
+
     def announce(self, service: str) -> None: ...
 
     def close(self) -> None: ...
@@ -130,14 +135,18 @@ class MemoryInbox(Generic[M]):
 
 class InMemoryTransport:
     """One process's message bus: publish delivers at once, in the order of subscription,
-    to every subscriber, inbox and log of the key; a query calls the key's server at once.
-    `published` keeps every message that went out, by topic suffix, for a test to read."""
+    to every subscriber, inbox and log of the key; a query calls the key's server at once,
+    and so does query_async, before it returns. `published` keeps every message that went
+    out, by topic suffix, for a test to read (keep=False: none, for a long walk; a message
+    nobody subscribed to is then not even encoded)."""
 
-    def __init__(self, robot: str) -> None:
+    def __init__(self, robot: str, keep: bool = True) -> None:
         self.robot = robot
+        self.keep = keep
         self.rejected: dict[str, BurstLog] = {}
         self.announced: list[str] = []
         self.published: dict[str, list[msgspec.Struct]] = {}
+        # By topic suffix: one robot's keys (the zenoh one matches whole keys).
         self._subs: dict[str, list[Callable[[bytes], None]]] = {}
         self._servers: dict[str, Callable[[bytes], bytes]] = {}
 
@@ -150,12 +159,15 @@ class InMemoryTransport:
     def publish(self, topic: Topic[M], msg: M) -> None:
         if not isinstance(msg, topic.kind):
             raise TypeError(f"{topic.suffix} carries {topic.kind.__name__}, not {type(msg).__name__}")
-        self.published.setdefault(topic.suffix, []).append(msg)
+        if self.keep:
+            self.published.setdefault(topic.suffix, []).append(msg)
+        elif topic.suffix not in self._subs:
+            return
         self.put_raw(topic, encode(msg))
 
     def put_raw(self, topic: Topic, payload: bytes) -> None:
         """Bytes as they would come off the wire (a test's malformed input)."""
-        for deliver in list(self._subs.get(topic.key(self.robot), ())):
+        for deliver in list(self._subs.get(topic.suffix, ())):
             deliver(payload)
 
     def _receiver(self, topic: Topic[M], check: Check[M] | None,
@@ -172,11 +184,11 @@ class InMemoryTransport:
         return deliver
 
     def subscribe(self, topic: Topic[M], on_msg: Callable[[M], None], check: Check[M] | None = None) -> None:
-        self._subs.setdefault(topic.key(self.robot), []).append(self._receiver(topic, check, on_msg))
+        self._subs.setdefault(topic.suffix, []).append(self._receiver(topic, check, on_msg))
 
     def inbox(self, topic: Topic[M], check: Check[M] | None = None, capacity: int = 2) -> MemoryInbox[M]:
         ib: MemoryInbox[M] = MemoryInbox(topic, capacity)
-        self._subs.setdefault(topic.key(self.robot), []).append(self._receiver(topic, check, ib.queue.append))
+        self._subs.setdefault(topic.suffix, []).append(self._receiver(topic, check, ib.queue.append))
         return ib
 
     def serve(self, topic: Topic[M], reply_kind: type[R], handler: Callable[[M], R],
@@ -193,13 +205,21 @@ class InMemoryTransport:
             if after_reply is not None:
                 after_reply(request, reply)
             return encode(reply)
-        self._servers[topic.key(self.robot)] = answer
+        self._servers[topic.suffix] = answer
 
     def query(self, topic: Topic[M], request: M, reply_kind: type[R], timeout_s: float) -> R:
-        server = self._servers.get(topic.key(self.robot))
+        server = self._servers.get(topic.suffix)
         if server is None:
             raise TimeoutError(f"{topic.key(self.robot)}: no service answers (no queryable on this key)")
         return decode(reply_kind, server(encode(request)))
+
+    def query_async(self, topic: Topic[M], request: M, reply_kind: type[R], timeout_s: float,
+                    on_reply: Callable[[R | Exception], None]) -> None:
+        try:
+            reply: R | Exception = self.query(topic, request, reply_kind, timeout_s)
+        except (TimeoutError, DecodeError, ValueError) as e:
+            reply = e
+        on_reply(reply)
 
     def announce(self, service: str) -> None:
         self.announced.append(service)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Generic
@@ -335,6 +336,20 @@ class Transport:
         when the answer is an error or not a valid reply."""
         data = self.query_raw(topic.key(self.robot), encode(request), schema_name(topic.kind), timeout_s)
         return decode(reply_kind, data)
+
+    def query_async(self, topic: Topic[M], request: M, reply_kind: type[R], timeout_s: float,
+                    on_reply: Callable[[R | Exception], None]) -> None:
+        """query() on a thread of its own (a leveling is asked once a step or so): the
+        caller's control loop never waits on the network."""
+        def ask() -> None:
+            try:
+                reply: R | Exception = self.query(topic, request, reply_kind, timeout_s)
+            except (TimeoutError, ValueError) as e:  # DecodeError is a ValueError
+                reply = e
+            except zenoh.ZError as e:  # the session closing under the query
+                reply = TimeoutError(f"{topic.key(self.robot)}: {e}")
+            on_reply(reply)
+        threading.Thread(target=ask, name=f"query-{topic.suffix}", daemon=True).start()
 
     # ---- liveliness ----
     def announce(self, service: str) -> None:

@@ -1,5 +1,5 @@
 """The body offset of the adaptive gait's leveling (paper section 4): geometry, and what the
-gait hands the leveler. Pure: a scripted Feedback, no simulator."""
+gait asks the leveling. Pure: a scripted Feedback, no simulator, the solver called here."""
 
 import math
 from dataclasses import replace
@@ -22,12 +22,7 @@ def leveled_gait(mode: str, metres: float = 0.0, slope_deg: float = 0.0, steps_m
     steps_m (6,): each foot that much higher besides (stairs, blocks)."""
     cfg = replace(GaitConfig(), body_offset_mode=mode, body_offset_m=metres)
     calls = []
-
-    def leveler(feet, h, support):
-        calls.append(np.asarray(support).copy())
-        return level(feet, h, support)
-
-    g = AdaptiveGait(ROBOT, leveler, cfg)
+    g = AdaptiveGait(ROBOT, cfg)
     feet = ROBOT.stance_feet()
     feet[:, 2] += feet[:, 0] * math.tan(math.radians(slope_deg))  # the plane in the body frame
     if steps_m is not None:
@@ -36,8 +31,21 @@ def leveled_gait(mode: str, metres: float = 0.0, slope_deg: float = 0.0, steps_m
     g.odometry.start(feet)
     fb = Feedback(stamp_ns=1, q_rad=np.zeros((6, 3)), speed_rad_s=np.zeros((6, 3)), load=np.zeros((6, 3)),
                   p_body_foot_m=feet, read_ns=np.zeros((6, 3), dtype=int))
-    g._start_level(0.0, fb)
+    level_now(g, fb, calls)
     return g, feet, calls
+
+
+def level_now(g: AdaptiveGait, fb: Feedback, calls: list | None = None) -> None:
+    """The gait asks for a leveling at this feedback; the solver answers at once; the next
+    tick (the same feedback) takes the answer."""
+    g._start_level(0.0, fb)
+    req = g.awaiting
+    assert req is not None and req.stamp_ns == fb.stamp_ns
+    if calls is not None:
+        calls.append(np.array(req.support))
+    g.leveled(req.request_id, level(req.p_body_foot_m, req.height_m, req.support))
+    g.plan(0.0, fb)
+    assert g.awaiting is None and g.phase == "level"
 
 
 def test_offset_off_is_eq7_exactly():
@@ -97,17 +105,17 @@ def test_a_stair_edge_in_the_last_cycle_keeps_the_offset_faded():
     g, _, _ = leveled_gait("auto", slope_deg=12.0, steps_m=off_plane(0.01))
     planar = ROBOT.stance_feet()
     for k in range(6):  # five planar levelings after it: the rough one is still in the cycle
-        g._start_level(0.0, Feedback(stamp_ns=3 + k, q_rad=np.zeros((6, 3)), speed_rad_s=np.zeros((6, 3)),
-                                     load=np.zeros((6, 3)), p_body_foot_m=planar, read_ns=np.zeros((6, 3), dtype=int)))
+        level_now(g, Feedback(stamp_ns=3 + k, q_rad=np.zeros((6, 3)), speed_rad_s=np.zeros((6, 3)),
+                              load=np.zeros((6, 3)), p_body_foot_m=planar, read_ns=np.zeros((6, 3), dtype=int)))
         assert (g.planar_weight() == 0.0) == (k < 5)
 
 
-def test_the_leveler_gets_the_feet_on_the_ground():
+def test_the_leveling_request_names_the_feet_on_the_ground():
     g, feet, calls = leveled_gait("off")
     assert calls[-1].tolist() == [True] * 6
     g.contact[2] = False  # a foot that found no ground
-    g._start_level(0.0, Feedback(stamp_ns=2, q_rad=np.zeros((6, 3)), speed_rad_s=np.zeros((6, 3)),
-                                 load=np.zeros((6, 3)), p_body_foot_m=feet, read_ns=np.zeros((6, 3), dtype=int)))
+    level_now(g, Feedback(stamp_ns=2, q_rad=np.zeros((6, 3)), speed_rad_s=np.zeros((6, 3)),
+                          load=np.zeros((6, 3)), p_body_foot_m=feet, read_ns=np.zeros((6, 3), dtype=int)), calls)
     assert calls[-1].tolist() == [True, True, False, True, True, True]
 
 

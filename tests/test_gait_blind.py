@@ -60,9 +60,8 @@ def test_gait_runs_on_wire_messages_alone(robot):
     from robot import ax12a
     from robot.kinematics import ik
     from services.gait import AdaptiveGait
-    from services.leveling import level
 
-    gait = AdaptiveGait(robot, leveler=level)
+    gait = AdaptiveGait(robot)
     q = ik(robot, robot.stance_feet()).reshape(-1)
     ticks = ax12a.angle_to_ticks(q, robot.directions, robot.zero_offsets_rad)
     phases = []

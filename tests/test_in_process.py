@@ -7,9 +7,10 @@ import pytest
 from robot import ax12a, load_robot
 from robot.kinematics import ik
 from schemas import LevelingRequest, LevelingResult, ServoState
-from schemas.topics import GAIT_EVENTS, GAIT_STATUS, LEVELING, LEVELING_RESULT_LOG, SERVO_COMMAND, SERVO_STATE
+from schemas.topics import (GAIT_EVENTS, GAIT_STATUS, LEVELING, LEVELING_REQUEST_LOG, LEVELING_RESULT_LOG, SERVO_COMMAND,
+                            SERVO_STATE)
 from services.gait import GaitConfig, make_gait
-from services.gait.service import GaitService, RemoteLeveler
+from services.gait.service import GaitService
 from services.leveling.service import LevelingService
 from services.messaging import Closed, Empty, InMemoryTransport
 
@@ -28,8 +29,7 @@ def state(stamp_ns: int, ids=None) -> ServoState:
 def services():
     bus = InMemoryTransport("phantomx")
     leveling = LevelingService(bus)
-    leveler = RemoteLeveler(bus, ROBOT, timeout_s=1.0)
-    gait = GaitService(bus, make_gait("adaptive", ROBOT, GaitConfig(), leveler=leveler), leveler)
+    gait = GaitService(bus, make_gait("adaptive", ROBOT, GaitConfig()))
     return bus, gait, leveling
 
 
@@ -73,3 +73,24 @@ def test_a_leveling_request_it_cannot_solve_is_an_error_reply():
     with pytest.raises(ValueError, match="leveling"):
         bus.query(LEVELING, req, LevelingResult, 1.0)
     assert bus.rejected[LEVELING.suffix].count == 1 and leveling.solved == 1
+
+
+def test_the_gait_takes_each_leveling_answer_one_tick_after_asking():
+    """The gait's tick never calls the solver: it asks (a LevelingRequest through the bus)
+    and takes the answer on the next tick, the one the leveled event is stamped with."""
+    bus, gait, leveling = services()
+    for k in range(1, 401):
+        bus.publish(SERVO_STATE, state(k * 10_000_000))
+        gait.step(gait.inbox.recv())
+    asked = bus.published[LEVELING_REQUEST_LOG.suffix]
+    leveled = [e for e in bus.published[GAIT_EVENTS.suffix] if e.kind == "leveled"]
+    assert asked and len(leveled) == len(asked)
+    assert [e.stamp_ns for e in leveled] == [r.stamp_ns + 10_000_000 for r in asked]
+
+
+def test_the_in_process_walk_is_the_services():
+    from blindhex.experiment import InProcessWalk
+    walk = InProcessWalk("flat", "adaptive", distance_m=0.01)
+    assert walk.bus.announced == ["servo_bridge", "leveling", "gait"]
+    res, _ = walk.run()
+    assert res.success and walk.bridge.applied == walk.gait.ticks == walk.bridge.cycles

@@ -14,7 +14,7 @@ import pytest
 
 from robot import ax12a, load_robot
 from robot.kinematics import ik
-from schemas import LevelingRequest, LevelingResult, ServoCommand, ServoState, encode
+from schemas import LevelingRequest, LevelingResult, ServoCommand, ServoState, decode, encode
 from schemas.topics import (GAIT_EVENTS, GAIT_STATUS, LEVELING, SERVO_COMMAND, SERVO_STATE, SIM_TRUTH)
 from services.leveling import level
 from services_helpers import running, stop
@@ -110,6 +110,12 @@ def gait():
         yield proc, t, Recorder(t, SERVO_COMMAND, GAIT_STATUS, GAIT_EVENTS)
 
 
+@pytest.fixture
+def lockstep_gait():
+    with running("gait", "--leveling-timeout", "0.2", "--lockstep", alive="gait") as (proc, t):
+        yield proc, t, Recorder(t, SERVO_COMMAND, GAIT_STATUS, GAIT_EVENTS)
+
+
 def test_gait_answers_each_state_with_a_command_of_the_same_stamp(gait):
     proc, t, rec = gait
     for k in range(5):
@@ -175,9 +181,10 @@ def drive_to_first_level(t, rec, ticks, n=400):
     raise AssertionError("no leveling attempt")
 
 
-def test_gait_slow_leveling_service_times_out(gait):
-    """A leveling service that answers after the gait's 0.2 s timeout: a timeout, not a hang."""
-    proc, t, rec = gait
+def test_gait_slow_leveling_service_times_out(lockstep_gait):
+    """A leveling service that answers after the gait's 0.2 s timeout: in lockstep the
+    tick after the question waits for the answer, and gets the timeout, not a hang."""
+    proc, t, rec = lockstep_gait
     import time as _t
 
     def slow(q):
@@ -189,6 +196,47 @@ def test_gait_slow_leveling_service_times_out(gait):
     assert "no reply within 0.2 s" in failed.detail
     code, _, err = stop(proc)
     assert code == 0 and "no reply within" in err
+
+
+def test_gait_ticks_on_while_the_leveling_service_thinks():
+    """A real-time gait never waits on the leveling query: a service that takes 0.4 s
+    to answer sees the gait answer every 100 Hz servo state meanwhile with every foot
+    held, then take the answer (a leveled event) and move on."""
+    from services.leveling.service import solve
+    with running("gait", "--leveling-timeout", "2.0", alive="gait") as (proc, t):
+        rec = Recorder(t, SERVO_COMMAND, GAIT_STATUS, GAIT_EVENTS)
+        asked = []
+
+        def slow(q):
+            asked.append(time.monotonic())
+            req = decode(LevelingRequest, q.payload.to_bytes())
+            time.sleep(0.4)
+            q.reply(q.key_expr, encode(solve(req)))
+        t._keep.append(t.session.declare_queryable(LEVELING.key("phantomx"), slow))
+        ticks, stamp = STANCE_TICKS.copy(), 0
+        for k in range(400):  # to the question
+            stamp = k * 10_000_000
+            t.publish(SERVO_STATE, state_msg(stamp, ticks))
+            cmd = rec.wait("servo/command", lambda m, s=stamp: m.stamp_ns == s)
+            ticks = np.array([cmd.goal_ticks[cmd.ids.index(int(i))] for i in ROBOT.servo_ids])
+            if asked:
+                break
+        assert asked, "no leveling question"
+        held, waits = ticks.copy(), []
+        while not any(e.kind == "leveled" for e in rec.msgs["gait/events"]):
+            stamp += 10_000_000
+            sent = time.monotonic()
+            t.publish(SERVO_STATE, state_msg(stamp, ticks))
+            cmd = rec.wait("servo/command", lambda m, s=stamp: m.stamp_ns == s)
+            waits.append(time.monotonic() - sent)
+            ticks = np.array([cmd.goal_ticks[cmd.ids.index(int(i))] for i in ROBOT.servo_ids])
+            if not any(e.kind == "leveled" for e in rec.msgs["gait/events"]):
+                assert np.array_equal(ticks, held)  # every foot holds while the answer is out
+            time.sleep(max(0.0, 0.01 - (time.monotonic() - sent)))  # 100 Hz, as a paced bridge
+        assert time.monotonic() - asked[0] >= 0.4 and len(waits) >= 20
+        assert max(waits) < 0.2  # no state waited for the answer
+        code, _, _ = stop(proc)
+    assert code == 0
 
 
 def test_gait_rejects_a_state_naming_the_wrong_servos(gait):

@@ -106,12 +106,11 @@ def walk_in_free_air(robot, stale_read_time: bool, seconds: float = 4.0) -> tupl
     READ is lost twice in a row, so its values stay as they were. With `stale_read_time`
     its read time stays too, as the AX-12A bridge reports it; without, the loss is hidden.
     Returns (touchdowns, stale samples the gait skipped)."""
-    from services.gait import make_gait
-    from services.leveling import level
+    from services.gait import make_gait, tick_inline
     from services.servo_bridge.sim_backend import SimServoBus
     cfg = GaitConfig(descend_speed_m_s=0.3)
     bus = SimServoBus(SimWorld(robot, parse_terrain("flat"), seed=2, fixed_base_z_m=0.4))
-    gait = make_gait("adaptive", robot, cfg, leveler=level)
+    gait = make_gait("adaptive", robot, cfg)
     ids = robot.servo_ids.tolist()
     prev, watch, touchdowns = None, [], 0
     for k in range(int(seconds / cfg.control_period_s)):
@@ -122,7 +121,7 @@ def walk_in_free_air(robot, stale_read_time: bool, seconds: float = 4.0) -> tupl
             for f in ("position_ticks", "speed_raw", "load_raw") + (("read_ns",) if stale_read_time else ()):
                 fields[f][j] = getattr(prev, f)[j]
             state = msgspec.structs.replace(state, **fields)
-        out = gait.tick(state)
+        out = tick_inline(gait, state)
         touchdowns += sum(1 for e in out.events if e.kind == "touchdown")
         watch = out.command.watch_ids
         bus.write(out.command)
@@ -142,20 +141,19 @@ def test_the_gait_publishes_what_its_detector_computes():
     """While a foot descends the adaptive gait hands out the detector's own signals with
     its thresholds (gait/touchdown, drawn by the dashboard); the sample that ends a descent
     has crossed one of them."""
-    from blindhex.experiment import run_walk
+    from blindhex.experiment import InProcessWalk
+    from schemas.topics import GAIT_EVENTS, GAIT_TOUCHDOWN
 
     signals, touchdowns = [], []
-
-    def on_tick(world, out):
-        if out.touchdown is not None:
-            signals.append(out.touchdown)
-        for e in out.events:
-            if e.kind == "touchdown":
-                touchdowns.append((e, signals[-1]))
-    run_walk("flat", "adaptive", distance_m=0.03, seed=0, on_tick=on_tick)
+    walk = InProcessWalk("flat", "adaptive", distance_m=0.03, seed=0)
+    walk.bus.subscribe(GAIT_TOUCHDOWN, signals.append)
+    walk.bus.subscribe(GAIT_EVENTS, lambda e: touchdowns.append(e) if e.kind == "touchdown" else None)
+    walk.run()
     compared = [s for s in signals if not s.baseline]
     assert touchdowns and compared and len(compared) < len(signals)
-    for e, s in touchdowns:
-        assert s.leg == e.leg and s.stamp_ns == e.stamp_ns
+    by_stamp = {s.stamp_ns: s for s in signals}
+    for e in touchdowns:
+        s = by_stamp[e.stamp_ns]  # the sample of the tick that saw the touchdown
+        assert s.leg == e.leg
         assert s.residual_rise_ticks >= s.rise_threshold_ticks or s.speed_ratio <= s.speed_ratio_threshold
     assert {s.rise_threshold_ticks for s in signals} == {TouchdownConfig().error_rise_ticks}

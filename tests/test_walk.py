@@ -79,12 +79,13 @@ def test_the_papers_baseline_is_stuck_on_stairs_and_walks_flat():
 def test_no_ground_is_searched_again_then_left_out():
     """A trench deeper than the search: the foot over it searches again nearer its last
     foothold, and a foot that finds nothing is reported as no ground."""
-    kinds: dict[str, int] = {}
+    from blindhex.experiment import InProcessWalk
+    from schemas.topics import GAIT_EVENTS
 
-    def count(world, out):
-        for e in out.events:
-            kinds[e.kind] = kinds.get(e.kind, 0) + 1
-    res, _ = run_walk("gap:20:40", "adaptive", 1.0, 0, on_tick=count, budget_s=40.0)
+    kinds: dict[str, int] = {}
+    walk = InProcessWalk("gap:20:40", "adaptive", 1.0, 0, budget_s=40.0)
+    walk.bus.subscribe(GAIT_EVENTS, lambda e: kinds.__setitem__(e.kind, kinds.get(e.kind, 0) + 1))
+    res, _ = walk.run()
     assert kinds.get("search_again", 0) >= 1
     assert res.no_ground == kinds.get("no_ground", 0) >= 1
 
@@ -112,10 +113,14 @@ def test_walking_direction_is_a_parameter(direction_deg):
 
     from services.gait import GaitConfig
 
+    from blindhex.experiment import InProcessWalk
+    from schemas.topics import SIM_TRUTH
+
     ys, xs = [], []
     cfg = GaitConfig(direction_rad=math.radians(direction_deg))
-    res, _ = run_walk("flat", "adaptive", distance_m=1.0, seed=0, cfg=cfg,
-                      on_tick=lambda w, out: (xs.append(w.body_pose()[0][0]), ys.append(w.body_pose()[0][1])))
+    walk = InProcessWalk("flat", "adaptive", distance_m=1.0, seed=0, cfg=cfg)
+    walk.bus.subscribe(SIM_TRUTH, lambda t: (xs.append(t.p_world_body_m[0]), ys.append(t.p_world_body_m[1])))
+    walk.run()
     # The walk ends as "stuck" (no +x progress for 60 s): long enough to see where it went.
     heading = np.array([math.cos(math.radians(direction_deg)), math.sin(math.radians(direction_deg))])
     moved = np.array([xs[-1] - xs[0], ys[-1] - ys[0]])

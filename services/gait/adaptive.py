@@ -1,10 +1,12 @@
 """The paper's adaptive gait: pentapod ripple, tactile touchdown, body leveling per step.
 
 Per leg, in the order LF, RR, LM, RF, LR, RM: lift, swing forward, depress in 1 mm
-increments until the touchdown detector fires, then level: fit the plane of the feet on
-the ground, and move all six feet by the inverse body motion (eq. 2), interpolated, with
-the body shifted by its offset (paper section 4; auto: uphill from the legs' attitude
-estimate). No touchdown down to the search depth (a hole, an edge): the foot searches
+increments until the touchdown detector fires, then level: ask for the plane of the feet
+on the ground (a LevelingRequest in the tick's output; the feet hold until the answer is
+handed back with leveled()), and move all six feet by the inverse body motion (eq. 2),
+interpolated, with the body shifted by its offset (paper section 4; auto: uphill from the
+legs' attitude estimate). The gait never calls the solver and never waits: the leveling
+service answers over the bus, or tick_inline() solves it in this process. No touchdown down to the search depth (a hole, an edge): the foot searches
 again nearer the foothold it left, which was ground; if that fails too it is left out of
 the plane fit.
 """
@@ -12,13 +14,12 @@ the plane fit.
 from __future__ import annotations
 
 from collections import deque
-from typing import Callable
 
 import numpy as np
 
 from robot import Robot
 from robot.kinematics import reachability
-from schemas import AttitudeEstimate, TouchdownSignals
+from schemas import AttitudeEstimate, LevelingRequest, TouchdownSignals
 from schemas.messages import Phase
 from services.gait.attitude import LegOdometry, uphill_offset_m
 from services.gait.config import GaitConfig, TouchdownConfig
@@ -28,8 +29,9 @@ from services.gait.touchdown import TouchdownDetector, femur_signals
 from services.gait.trajectory import ease, lerp
 from services.leveling import Leveling
 
-# feet (6, 3), height, support (6,) bool -> Leveling; raises ValueError or TimeoutError.
-Leveler = Callable[[np.ndarray, float, np.ndarray], Leveling]
+# The answer to a leveling request: the solver's, or why there is none (ValueError: no
+# plane in those feet; TimeoutError: the leveling service did not answer in time).
+LevelingReply = Leveling | ValueError | TimeoutError
 
 # Steady-state swing target, as a fraction of the step length ahead of the stance point:
 # each leveling moves every foot back by about step/6, so a foot placed 7/12 of a step
@@ -54,10 +56,12 @@ PLANAR_RMS_M = (0.003, 0.008)
 class AdaptiveGait(GaitBase):
     name = "adaptive"
 
-    def __init__(self, robot: Robot, leveler: Leveler, cfg: GaitConfig = GaitConfig(),
+    def __init__(self, robot: Robot, cfg: GaitConfig = GaitConfig(),
                  touchdown: TouchdownConfig = TouchdownConfig()) -> None:
         super().__init__(robot, cfg)
-        self.leveler = leveler
+        self.request_id = 0
+        self._awaiting: LevelingRequest | None = None  # asked, not yet answered
+        self._reply: LevelingReply | None = None        # answered, not yet taken
         self.detector = TouchdownDetector(touchdown)
         self._femur_read_ns = -1                # the read time of the last femur sample fed to it
         self.stale_samples = 0                   # femur readings skipped as not newer
@@ -202,6 +206,11 @@ class AdaptiveGait(GaitBase):
             self.goal[i] = nxt
             return
         if self.phase == "level":
+            if self._awaiting is not None:
+                if self._reply is None:
+                    return  # every foot holds until the answer is in
+                self._take_leveling(t_s, fb.stamp_ns)
+                u_t = 0.0
             u = u_t / self.level_time_s
             self.goal = lerp(self.feet_from, self.feet_to, ease(u))
             if u >= 1.0:
@@ -249,21 +258,49 @@ class AdaptiveGait(GaitBase):
                                           sigma_deg=min(att.sigma_deg, 1e3), feet_used=self.odometry.feet_used,
                                           offset_body_m=self.offset_xy.tolist())
 
+    @property
+    def awaiting(self) -> LevelingRequest | None:
+        return self._awaiting
+
+    def leveled(self, request_id: int, reply: object) -> None:
+        """The answer to leveling request `request_id`: a Leveling, or the ValueError or
+        TimeoutError that stands for none. Taken on the next tick. An answer to a request
+        no longer awaited (late, after a timeout) is ignored; anything else is refused."""
+        if not isinstance(reply, (Leveling, ValueError, TimeoutError)):
+            raise TypeError(f"a leveling reply is a Leveling, ValueError or TimeoutError, not {type(reply).__name__}")
+        if self._awaiting is None or request_id != self._awaiting.request_id or self._reply is not None:
+            return
+        self._reply = reply
+
     def _start_level(self, t_s: float, fb: Feedback) -> None:
+        """Ask for the plane of the feet on the ground as measured now; hold until answered."""
         self.feet_from = self.goal.copy()
-        try:
-            lev = self.leveler(fb.p_body_foot_m, self.cfg.body_height_m, self.contact.copy())
-        except (ValueError, TimeoutError) as e:
+        self.feet_to = self.goal.copy()
+        self.request_id += 1
+        self._awaiting = self._asked = LevelingRequest(
+            robot=self.robot.name, stamp_ns=fb.stamp_ns, request_id=self.request_id,
+            p_body_foot_m=fb.p_body_foot_m.tolist(), height_m=self.cfg.body_height_m,
+            support=self.contact.tolist())
+        self._reply = None
+        self._begin("level", t_s)
+
+    def _take_leveling(self, t_s: float, stamp_ns: int) -> None:
+        """Apply the answer: the level phase's motion starts now."""
+        req, lev = self._awaiting, self._reply
+        assert req is not None and lev is not None
+        self._awaiting = self._reply = None
+        if not isinstance(lev, Leveling):
             # Safe fallback: keep every foot where it is; the next step tries again.
-            self.event(fb.stamp_ns, "leveling_failed", self.leg, str(e))
+            self.event(stamp_ns, "leveling_failed", self.leg, str(lev))
             self.feet_to = self.goal.copy()
         else:
             # Apply the rigid body motion to the goals (eq. 2): goals keep each servo's
             # compliance offset, the measured feet defined the motion. The offset moves the
             # body within the new plane (the feet the other way): orientation and height
             # stay eq. 7's. Shrunk while it would leave a foot out of reach.
+            support = np.array(req.support, dtype=bool)
             moved = self.goal @ lev.rotation - lev.translation
-            self.plane_rms_m.append(plane_rms_m(fb.p_body_foot_m, lev.plane, self.contact))
+            self.plane_rms_m.append(plane_rms_m(np.array(req.p_body_foot_m), lev.plane, support))
             want = self.body_offset(lev.rotation)
             for k in OFFSET_SHRINK:
                 d = want * k
@@ -272,16 +309,15 @@ class AdaptiveGait(GaitBase):
                     break
             self.offset_xy = d
             a, b, _ = lev.plane
-            self.event(fb.stamp_ns, "leveled", self.leg, "",
+            self.event(stamp_ns, "leveled", self.leg, "",
                        pitch_deg=float(np.degrees(np.arctan(a))),
                        roll_deg=float(np.degrees(np.arctan(b))),
                        shift_x_m=float(lev.translation[0]), shift_z_m=float(lev.translation[2]),
                        offset_x_m=float(d[0]), offset_y_m=float(d[1]),
-                       support_legs=float(self.contact.sum()))
+                       support_legs=float(support.sum()))
         move = float(np.max(np.linalg.norm(self.feet_to - self.feet_from, axis=1)))
         self.level_time_s = max(self.cfg.level_min_time_s, move / self.cfg.level_speed_m_s)
         self._begin("level", t_s)
-
 
 def plane_rms_m(feet: np.ndarray, plane: np.ndarray, support: np.ndarray) -> float:
     """RMS vertical distance of the supporting feet (body frame) from z = a x + b y + c."""

@@ -8,7 +8,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from robot import Robot
-from schemas import AttitudeEstimate, FootState, GaitEvent, GaitStatus, ServoCommand, ServoState, TouchdownSignals
+from schemas import (AttitudeEstimate, FootState, GaitEvent, GaitStatus, LevelingRequest, ServoCommand, ServoState,
+                     TouchdownSignals)
 from schemas.messages import EventKind, GaitName, Phase
 from services.gait.config import GaitConfig
 from services.gait.servo_io import Feedback, ServoMap
@@ -27,6 +28,9 @@ class GaitOutput:
     events: list[GaitEvent] = field(default_factory=list)
     attitude: AttitudeEstimate | None = None  # when the gait's estimate changed this tick
     touchdown: TouchdownSignals | None = None  # the detector's signals, when it took a sample
+    # A leveling the gait asks for (adaptive): whoever runs the gait sends it and hands the
+    # answer back with gait.leveled(); the gait holds its feet until then, never waits.
+    leveling: LevelingRequest | None = None
 
 
 class GaitBase:
@@ -57,11 +61,21 @@ class GaitBase:
         self._events: list[GaitEvent] = []
         self._attitude: AttitudeEstimate | None = None  # set by a gait that estimates it
         self._touchdown: TouchdownSignals | None = None  # set by a gait that feels for the ground
+        self._asked: LevelingRequest | None = None  # set by a gait that levels
         self._unreachable_said: set[int] = set()
 
     # ---- to be provided by a gait ----
     def plan(self, t_s: float, fb: Feedback) -> None:
         raise NotImplementedError
+
+    @property
+    def awaiting(self) -> LevelingRequest | None:
+        """The leveling request still unanswered (None: none)."""
+        return None
+
+    def leveled(self, request_id: int, reply: object) -> None:
+        """The answer to a leveling request; a gait that never asks refuses it."""
+        raise ValueError(f"the {self.name} gait asked no leveling (reply to request {request_id})")
 
     # ---- shared ----
     def event(self, t_ns: int, kind: EventKind, leg: int | None = None, detail: str = "",
@@ -102,6 +116,7 @@ class GaitBase:
         events, self._events = self._events, []
         attitude, self._attitude = self._attitude, None
         touchdown, self._touchdown = self._touchdown, None
+        asked, self._asked = self._asked, None
         return GaitOutput(
             command=cmd,
             status=GaitStatus(robot=self.robot.name, stamp_ns=fb.stamp_ns, gait=self.name,
@@ -111,7 +126,7 @@ class GaitBase:
             feet=FootState(robot=self.robot.name, stamp_ns=fb.stamp_ns,
                            p_body_foot_m=fb.p_body_foot_m.tolist(),
                            goal_body_foot_m=self.goal.tolist(), contact=self.contact.tolist()),
-            events=events, attitude=attitude, touchdown=touchdown)
+            events=events, attitude=attitude, touchdown=touchdown, leveling=asked)
 
     def stand(self, t_s: float) -> bool:
         """Move from the start pose to the stance; True once there."""

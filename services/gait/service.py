@@ -1,5 +1,6 @@
 """The gait service: servo state in, servo commands, status, feet and events out; leveling
-by query. One worker thread does all the work; the main thread waits for the stop signal."""
+by query, asked without waiting. One worker thread does all the work; the main thread
+waits for the stop signal."""
 
 from __future__ import annotations
 
@@ -10,13 +11,13 @@ import threading
 
 import numpy as np
 
-from robot import Robot, load_robot
+from robot import load_robot
 from schemas import LevelingRequest, LevelingResult, ServoCommand, ServoState
 from schemas.topics import (GAIT_ATTITUDE, GAIT_EVENTS, GAIT_FEET, GAIT_STATUS, GAIT_TOUCHDOWN, LEVELING, SERVO_COMMAND,
                             SERVO_STATE)
-from services.gait.config import GaitConfig, add_step_args, step_config
+from services.gait.config import add_step_args, step_config
 from services.gait.planner import GaitBase
-from services.gait import GAIT_NAMES, make_gait
+from services.gait import GAIT_NAMES, LevelingReply, make_gait
 from services.leveling.plane import Leveling
 from services.runloop import add_common_args, setup_logging, stop_on_signals
 from services.messaging import Closed, MessageBus
@@ -24,45 +25,53 @@ from services.transport import Transport, add_zenoh_args, options_from_args
 
 log = logging.getLogger("blindhex.gait")
 
+# Lockstep: how long past the leveling timeout a tick waits for the query's own timeout
+# answer before it counts the question unanswered itself.
+LOCKSTEP_MARGIN_S = 0.5
 
-class RemoteLeveler:
-    """The gait's leveler over zenoh. A timeout raises TimeoutError, which the gait
-    handles by keeping every foot where it is (a `leveling_failed` event), and is logged."""
 
-    def __init__(self, transport: MessageBus, robot: Robot, timeout_s: float) -> None:
-        self.transport, self.robot, self.timeout_s = transport, robot, timeout_s
-        self.stamp_ns = 0
-        self.request_id = 0
-
-    def __call__(self, feet: np.ndarray, height: float, support: np.ndarray | None = None) -> Leveling:
-        self.request_id += 1
-        on = [True] * 6 if support is None else [bool(v) for v in support]
-        req = LevelingRequest(robot=self.robot.name, stamp_ns=self.stamp_ns, request_id=self.request_id,
-                              p_body_foot_m=np.asarray(feet).tolist(), height_m=height, support=on)
-        try:
-            res = self.transport.query(LEVELING, req, LevelingResult, self.timeout_s)
-        except (TimeoutError, ValueError) as e:
-            log.warning("leveling request %d failed (%s): feet stay where they are", self.request_id, e)
-            raise
-        if res.request_id != self.request_id:
-            raise ValueError(f"leveling reply {res.request_id} for request {self.request_id}")
-        return Leveling(plane=np.array(res.plane), rotation=np.array(res.rotation).reshape(3, 3),
-                        translation=np.array(res.translation_m), feet=np.array(res.p_body_foot_m))
+def leveling_reply(req: LevelingRequest, res: LevelingResult | Exception) -> LevelingReply:
+    """The leveling service's answer as the gait takes it; a reply to another request, or
+    an exception other than a timeout, is a ValueError that says so."""
+    if isinstance(res, TimeoutError):
+        return res
+    if isinstance(res, Exception):
+        return res if isinstance(res, ValueError) else ValueError(f"leveling request {req.request_id}: {res}")
+    if res.request_id != req.request_id:
+        return ValueError(f"leveling reply {res.request_id} for request {req.request_id}")
+    return Leveling(plane=np.array(res.plane), rotation=np.array(res.rotation).reshape(3, 3),
+                    translation=np.array(res.translation_m), feet=np.array(res.p_body_foot_m))
 
 
 class GaitService:
-    """One worker thread takes servo states from the inbox and does all the work (tick,
-    leveling query, publishing); the main thread only waits for the stop signal."""
+    """The gait on a message bus. step() is one control tick for one servo state: it never
+    waits on the network. A leveling the gait asks for goes out as a query without waiting
+    (MessageBus.query_async); the answer is handed to the gait before a later tick, and a
+    question unanswered for `timeout_s` is a TimeoutError the gait handles by keeping every
+    foot where it is (a `leveling_failed` event).
 
-    def __init__(self, transport: MessageBus, gait: GaitBase, leveler: RemoteLeveler | None = None) -> None:
-        """leveler: the gait's RemoteLeveler, stamped with each state's time for its requests."""
+    lockstep=True (a lockstep bridge: simulated time stands still until the gait answers)
+    makes a tick whose gait awaits an answer wait for it first, up to `timeout_s`: the
+    answer is then always taken one tick after the question, as in-process, so a walk is
+    the same walk in one process and across several. On a real robot (lockstep=False) the
+    gait ticks on and holds its feet until the answer is in.
+
+    run() serves from a worker thread; the main thread only waits for the stop signal."""
+
+    def __init__(self, transport: MessageBus, gait: GaitBase, timeout_s: float = 1.0, lockstep: bool = False) -> None:
+        if not (math.isfinite(timeout_s) and timeout_s > 0):
+            raise ValueError(f"the leveling timeout must be a positive number of seconds, got {timeout_s!r}")
         self.transport = transport
         self.gait = gait
-        self.leveler = leveler
+        self.timeout_s = timeout_s
+        self.lockstep = lockstep
         self.last_stamp = -1
         self.last_command: ServoCommand | None = None
         self.ticks = 0
         self.error: BaseException | None = None
+        self._answer = threading.Condition()
+        self._reply: tuple[int, LevelingReply] | None = None
+        self._asked_id = -1   # the open question
         # A state that names the wrong servos is bad input, rejected like a malformed one.
         self.inbox = transport.inbox(SERVO_STATE, check=lambda st: gait.map.order(st.ids))
         transport.announce("gait")
@@ -88,9 +97,40 @@ class GaitService:
         except BaseException as e:  # surfaced by run(): the process ends non-zero
             self.error = e
 
+    def _ask(self, req: LevelingRequest) -> None:
+        def on_reply(res: LevelingResult | Exception) -> None:
+            reply = leveling_reply(req, res)
+            if isinstance(reply, Exception):
+                log.warning("leveling request %d failed (%s): feet stay where they are", req.request_id, reply)
+            with self._answer:
+                if req.request_id == self._asked_id:  # not a late answer to an earlier question
+                    self._reply = (req.request_id, reply)
+                    self._answer.notify_all()
+        with self._answer:
+            self._reply = None
+            self._asked_id = req.request_id
+        self.transport.query_async(LEVELING, req, LevelingResult, self.timeout_s, on_reply)
+
+    def _hand_over_answer(self) -> None:
+        """Before a tick: the answer to the gait's open question, if it is in. The query
+        itself ends by its timeout (a TimeoutError answer), so an answer always comes."""
+        asked = self.gait.awaiting
+        if asked is None:
+            return
+        with self._answer:
+            if self._reply is None and self.lockstep:
+                # Simulated time stands still meanwhile; past the query's own timeout (and
+                # a margin for its thread) the question counts as unanswered.
+                if not self._answer.wait_for(lambda: self._reply is not None, self.timeout_s + LOCKSTEP_MARGIN_S):
+                    self._reply = (asked.request_id, TimeoutError(
+                        f"{LEVELING.suffix}: no reply within {self.timeout_s:g} s"))
+            reply, self._reply = self._reply, None
+        if reply is not None:
+            self.gait.leveled(*reply)
+
     def step(self, state: ServoState) -> None:
         """One control tick for one servo state: the command first (the bridge waits for
-        it), then events, status and feet."""
+        it), then events, status and feet, then the leveling question, if any."""
         if state.stamp_ns == self.last_stamp:
             # The same state again (the lockstep bridge repeats it until answered).
             if self.last_command is not None:
@@ -99,8 +139,7 @@ class GaitService:
         if state.stamp_ns < self.last_stamp:
             raise RuntimeError(f"servo state time went backwards ({self.last_stamp} -> {state.stamp_ns} ns): "
                                "the servo bridge restarted; restart the gait so it stands up afresh")
-        if self.leveler is not None:
-            self.leveler.stamp_ns = state.stamp_ns
+        self._hand_over_answer()
         out = self.gait.tick(state)
         self.last_stamp = state.stamp_ns
         self.ticks += 1
@@ -114,12 +153,8 @@ class GaitService:
             self.transport.publish(GAIT_TOUCHDOWN, out.touchdown)
         self.transport.publish(GAIT_STATUS, out.status)
         self.transport.publish(GAIT_FEET, out.feet)
-
-
-def build_service(name: str, robot: Robot, cfg: GaitConfig, transport: Transport, timeout_s: float) -> GaitService:
-    """Over zenoh: the adaptive gait asks the leveling service."""
-    leveler = RemoteLeveler(transport, robot, timeout_s) if name == "adaptive" else None  # the regular gait has none
-    return GaitService(transport, make_gait(name, robot, cfg, leveler=leveler), leveler)
+        if out.leveling is not None:
+            self._ask(out.leveling)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -127,7 +162,11 @@ def build_parser() -> argparse.ArgumentParser:
     add_common_args(p)
     p.add_argument("--gait", choices=GAIT_NAMES, default="adaptive")
     add_step_args(p)
-    p.add_argument("--leveling-timeout", type=float, default=1.0, help="s to wait for the leveling service")
+    p.add_argument("--leveling-timeout", type=float, default=1.0,
+                   help="s to wait for the leveling service's answer (the feet hold meanwhile)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="the bridge runs lockstep: take each leveling answer one tick after asking, waiting "
+                        "for it if need be (the same walk as in one process); never on a real robot")
     add_zenoh_args(p)
     return p
 
@@ -143,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
     stop = stop_on_signals()
     transport = Transport(options_from_args(a), robot.name)
     try:
-        svc = build_service(a.gait, robot, cfg, transport, a.leveling_timeout)
+        svc = GaitService(transport, make_gait(a.gait, robot, cfg), a.leveling_timeout, lockstep=a.lockstep)
         log.info("%s gait on %s", a.gait, SERVO_STATE.key(robot.name))
         svc.run(stop)
         log.info("stopping after %d ticks", svc.ticks)

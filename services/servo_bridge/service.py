@@ -80,26 +80,45 @@ class ServoBridgeService:
             raise ValueError("lockstep and the paced sim need the simulated world (world=)")
         return self.world
 
-    def run_lockstep(self, stop: threading.Event) -> None:
+    def _answered(self) -> ServoCommand | None:
+        """The command answering the last state published, if it has come (call under _cv)."""
+        cmd, last = self._cmd, self._last_state
+        return cmd if cmd is not None and last is not None and cmd.stamp_ns == last.stamp_ns else None
+
+    def lockstep_begin(self) -> None:
+        """Lockstep's first state (and truth): the gait answers it."""
+        self._sim()
+        self._publish()
+
+    def lockstep_step(self) -> bool:
+        """One lockstep cycle, if the gait has answered the last state: apply its command,
+        advance the world one period, publish the new truth and state. False: no answer
+        yet (nothing done). The same cycle in one process (experiment.run_walk, on the
+        in-memory bus) and in the bridge's own (run_lockstep)."""
         world = self._sim()
-        stamp = self._publish()
+        with self._cv:
+            cmd = self._answered()
+        if cmd is None:
+            return False
+        self.bus.write(cmd)
+        self.applied += 1
+        world.advance(self.period_s)
+        self.cycles += 1
+        self._publish()
+        return True
+
+    def run_lockstep(self, stop: threading.Event) -> None:
+        self.lockstep_begin()
         last_sent = time.monotonic()
         while not stop.is_set():
             with self._cv:
-                if self._cmd is None or self._cmd.stamp_ns != stamp:
+                if self._answered() is None:
                     self._cv.wait(0.05)
-                cmd = self._cmd if self._cmd is not None and self._cmd.stamp_ns == stamp else None
-            if cmd is None:
-                if time.monotonic() - last_sent > LOCKSTEP_REPEAT_S and self._last_state is not None:
-                    self.transport.publish(SERVO_STATE, self._last_state)  # the same state again
-                    last_sent = time.monotonic()
-                continue
-            self.bus.write(cmd)
-            self.applied += 1
-            world.advance(self.period_s)
-            self.cycles += 1
-            stamp = self._publish()
-            last_sent = time.monotonic()
+            if self.lockstep_step():
+                last_sent = time.monotonic()
+            elif time.monotonic() - last_sent > LOCKSTEP_REPEAT_S and self._last_state is not None:
+                self.transport.publish(SERVO_STATE, self._last_state)  # the same state again
+                last_sent = time.monotonic()
 
     def run_hardware(self, stop: threading.Event) -> None:
         """A real (or emulated) bus: each period, write the latest command, read, publish.
