@@ -117,7 +117,10 @@ class LevelingResult(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     rotation: Annotated[list[Unit], Meta(min_length=9, max_length=9)]
     translation_m: Vec3
     p_body_foot_m: Feet
-    error: str = ""
+    # Always empty: a request with no solution gets a zenoh error reply naming why, never a
+    # result. Kept (and held empty) only so that recordings made before 2026-12-15, which
+    # carry "error": "", still decode with forbid_unknown_fields.
+    error: Annotated[str, Meta(max_length=0)] = ""
 
 
 class GaitStatus(msgspec.Struct, forbid_unknown_fields=True, frozen=True):

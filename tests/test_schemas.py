@@ -123,3 +123,12 @@ def test_each_vocabulary_is_defined_once_and_every_value_is_produced():
         assert f'"{phase}"' in code, f"phase {phase!r} is produced by no gait"
     for name in GAIT_NAMES:
         assert f'name = "{name}"' in code
+
+
+def test_a_leveling_result_carries_no_error():
+    """Errors are error replies: the legacy `error` field of old recordings decodes when
+    empty, and a result that says it failed is refused."""
+    d = msgspec.to_builtins(SAMPLES["LevelingResult"])
+    assert decode(LevelingResult, json.dumps({**d, "error": ""}).encode()) == SAMPLES["LevelingResult"]
+    with pytest.raises(DecodeError, match="error"):
+        decode(LevelingResult, json.dumps({**d, "error": "no plane"}).encode())

@@ -9,13 +9,16 @@ most the chunk it was filling (`repair` recovers every completed chunk).
 
 from __future__ import annotations
 
+import logging
 import os
+import struct
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Iterator
 
 import msgspec
+import zstandard
 from mcap.exceptions import McapError
 from mcap.reader import McapReader, make_reader
 from mcap.records import Channel, Chunk, Message, Metadata, Schema
@@ -152,6 +155,12 @@ def metadata(path: str | Path) -> dict[str, str]:
     return {}
 
 
+# What the mcap reader raises on a file cut short or damaged, measured on 500 cuts and
+# corruptions of a zstd-chunked file: its own errors, zstd's, a short struct read, bytes
+# that are no UTF-8 (a ValueError) and a length that overflows.
+TRUNCATED = (McapError, zstandard.ZstdError, struct.error, ValueError, OverflowError)
+
+
 def repair(src: str | Path, dst: str | Path) -> dict[str, int]:
     """Recover every complete record of a truncated MCAP file (a linear scan, chunk by
     chunk) into a new, valid file, written as it is read (a long recording is never held
@@ -181,7 +190,8 @@ def repair(src: str | Path, dst: str | Path) -> dict[str, int]:
                         kept += 1
                     elif isinstance(r, Metadata):
                         w.add_metadata(r.name, dict(r.metadata))
-        except Exception:  # the truncated tail: whatever the reader makes of it, stop there
-            pass
+        except TRUNCATED as e:  # the truncated (or damaged) tail: stop there
+            logging.getLogger("blindhex.logger").info("repair of %s stopped at a damaged record (%s: %s)",
+                                                      src, type(e).__name__, e)
         w.finish()
     return {"messages": kept, "channels": len(cid_map), "chunks": chunks}

@@ -14,6 +14,7 @@ measured against the emulator that made the bus cycle 1.58x slower (docs/bench.m
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import threading
 import time
@@ -213,47 +214,44 @@ def main(argv: list[str] | None = None) -> int:
         raise ValueError(f"--spin-us must be within 0..5000 (a status packet is due within ~1 ms), got {a.spin_us:g}")
     robot = load_robot(a.robot)
     stop = stop_on_signals()
-    if a.backend in ("dynamixel", "emulated"):
-        from services.servo_bridge.dynamixel_backend import DynamixelServoBus
-        emulator = world = None
-        port = a.port
-        if a.backend == "emulated":
-            from services.sim.ax12_emulator import Ax12Bus
-            world = sim_world(robot, a)
-            emulator = Ax12Bus([int(i) for i in robot.servo_ids], world=world, keep_packets=False)
-            port = emulator.path
-        elif not port:
-            raise ValueError("--backend dynamixel needs --port (e.g. /dev/ttyUSB0)")
-        hw = DynamixelServoBus(robot, port, a.baud, a.latency_ms, a.reads_per_cycle, a.spin_us)
-        transport = Transport(options_from_args(a), robot.name)
-        svc = ServoBridgeService(transport, robot, hw, 1.0 / a.rate_hz, world=world, fifo=a.sched == "fifo")
-        try:
+    # Closed in reverse order on the way out, errors and signals included: the bus first
+    # (the AX-12A backends sit the robot down and take torque off), then zenoh (or its
+    # threads keep the process alive), then an emulator. Each runs even if one before failed.
+    if a.backend == "dynamixel" and not a.port:
+        raise ValueError("--backend dynamixel needs --port (e.g. /dev/ttyUSB0)")
+    with contextlib.ExitStack() as closing:
+        world: World | None = None
+        bus: ServoBus
+        if a.backend in ("dynamixel", "emulated"):
+            from services.servo_bridge.dynamixel_backend import DynamixelServoBus
+            port = a.port
+            if a.backend == "emulated":
+                from services.sim.ax12_emulator import Ax12Bus
+                world = emulated = sim_world(robot, a)
+                emulator = Ax12Bus([int(i) for i in robot.servo_ids], world=emulated, keep_packets=False)
+                closing.callback(emulator.close)
+                port = emulator.path
+            transport = Transport(options_from_args(a), robot.name)
+            closing.callback(transport.close)
+            hw = DynamixelServoBus(robot, port, a.baud, a.latency_ms, a.reads_per_cycle, a.spin_us)
+            bus, fifo, where = hw, a.sched == "fifo", f"on {port}"
+        else:
+            world = sim = sim_world(robot, a)
+            transport = Transport(options_from_args(a), robot.name)
+            closing.callback(transport.close)
+            bus, fifo = SimServoBus(sim), a.sched != "normal"
+            where = f"on {a.terrain}, {'real time' if a.realtime else 'lockstep'}"
+        closing.callback(bus.close)
+        svc = ServoBridgeService(transport, robot, bus, 1.0 / a.rate_hz, world=world, fifo=fifo)
+        if a.backend == "sim":
+            log_.info("sim backend %s, %s", where, SERVO_STATE.key(robot.name))
+            (svc.run_realtime if a.realtime else svc.run_lockstep)(stop)
+        else:
             hw.start()
-            log_.info("%s backend on %s, %g Hz", a.backend, port, a.rate_hz)
+            log_.info("%s backend %s, %g Hz", a.backend, where, a.rate_hz)
             svc.run_hardware(stop)
-            log_.info("stopping after %d cycles (%d commands applied, %d bad, %d missed cycles, %d status packets lost)",
-                      svc.cycles, svc.applied, sum(b.count for b in transport.rejected.values()), svc.missed_cycles,
-                      hw.missed_reads)
-        finally:
-            try:
-                hw.close()  # sit down, torque off: on Ctrl-C, SIGTERM and errors too
-            finally:  # even if the sit-down failed (the port gone): or zenoh's threads keep us
-                transport.close()
-                if emulator is not None:
-                    emulator.close()
-        return 0
-    world = sim_world(robot, a)
-    transport = Transport(options_from_args(a), robot.name)
-    svc = ServoBridgeService(transport, robot, SimServoBus(world), 1.0 / a.rate_hz, world=world,
-                             fifo=a.sched != "normal")
-    try:
-        log_.info("sim backend on %s, %s, %s", a.terrain, "real time" if a.realtime else "lockstep",
-                  SERVO_STATE.key(robot.name))
-        (svc.run_realtime if a.realtime else svc.run_lockstep)(stop)
-        log_.info("stopping after %d cycles (%d commands applied, %d bad, %d missed cycles, max overrun %.1f ms)",
+        lost = f", {hw.missed_reads} status packets lost" if a.backend != "sim" else ""
+        log_.info("stopping after %d cycles (%d commands applied, %d bad, %d missed cycles, max overrun %.1f ms%s)",
                   svc.cycles, svc.applied, sum(b.count for b in transport.rejected.values()),
-                  svc.missed_cycles, svc.max_overrun_s * 1e3)
-    finally:
-        svc.bus.close()
-        transport.close()
+                  svc.missed_cycles, svc.max_overrun_s * 1e3, lost)
     return 0
