@@ -14,6 +14,7 @@ the plane fit.
 from __future__ import annotations
 
 from collections import deque
+from typing import Callable
 
 import numpy as np
 
@@ -62,6 +63,10 @@ class AdaptiveGait(GaitBase):
         self.request_id = 0
         self._awaiting: LevelingRequest | None = None  # asked, not yet answered
         self._reply: LevelingReply | None = None        # answered, not yet taken
+        # The phase machine: phase -> handler(t_s, time in phase, feedback).
+        self._phases: dict[Phase, Callable[[float, float, Feedback], None]] = {
+            "stand": self._stand, "lift": self._lift, "swing": self._swing, "depress": self._depress,
+            "level": self._level}
         self.detector = TouchdownDetector(touchdown)
         self._femur_read_ns = -1                # the read time of the last femur sample fed to it
         self.stale_samples = 0                   # femur readings skipped as not newer
@@ -121,107 +126,117 @@ class AdaptiveGait(GaitBase):
         return lifted.copy()
 
     def plan(self, t_s: float, fb: Feedback) -> None:
-        cfg = self.cfg
+        """One tick of the phase machine: each phase's handler sets the goals and, when
+        its phase is done, begins the next (stand -> lift -> swing -> depress -> level ->
+        lift of the next leg; depress may go back to lift to search again)."""
+        handler = self._phases.get(self.phase)
+        if handler is None:
+            raise RuntimeError(f"adaptive gait in unknown phase {self.phase!r}")
+        handler(t_s, t_s - self.phase_t0, fb)
+
+    def _stand(self, t_s: float, u_t: float, fb: Feedback) -> None:
+        if self.stand(t_s):
+            # Standing on the level start: the world frame of the attitude estimate.
+            self.odometry.start(fb.p_body_foot_m)
+            self._say_attitude(fb.stamp_ns)
+            self._start_lift(t_s)
+
+    def _lift(self, t_s: float, u_t: float, fb: Feedback) -> None:
         i = self.leg
-        u_t = t_s - self.phase_t0
-        if self.phase == "stand":
-            if self.stand(t_s):
-                # Standing on the level start: the world frame of the attitude estimate.
-                self.odometry.start(fb.p_body_foot_m)
-                self._say_attitude(fb.stamp_ns)
-                self._start_lift(t_s)
+        u = u_t / self.cfg.lift_time_s
+        self.goal[i] = lerp(self.p_from, self.p_to, ease(u))
+        if u >= 1.0:
+            self.p_from = self.goal[i].copy()
+            self.p_to = self._swing_target(i, self.p_from)
+            if not self.searches:
+                self.first_target = self.p_to.copy()
+            self._begin("swing", t_s)
+
+    def _swing(self, t_s: float, u_t: float, fb: Feedback) -> None:
+        i = self.leg
+        u = u_t / self.cfg.swing_time_s
+        self.goal[i] = lerp(self.p_from, self.p_to, ease(u))
+        if u >= 1.0:
+            self.detector.reset()
+            self._femur_read_ns = int(fb.read_ns[i, 1])  # the first sample must be newer too
+            self._begin("depress", t_s)
+
+    def _depress(self, t_s: float, u_t: float, fb: Feedback) -> None:
+        i = self.leg
+        if self._felt_ground(fb):
+            self.touchdowns += 1
+            self.contact[i] = True
+            self.odometry.update(fb.p_body_foot_m, self.contact)  # anchors the new foothold
+            self._say_attitude(fb.stamp_ns)
+            rise, ratio = self.detector.last
+            self.event(fb.stamp_ns, "touchdown", i, self.detector.reason,
+                       z_m=float(fb.p_body_foot_m[i, 2]), residual_rise_ticks=rise,
+                       speed_ratio=ratio, femur_load=float(fb.load[i, 1]),
+                       depth_m=float(self.p_from[2] - self.goal[i, 2]))
+            self._start_level(t_s, fb)
             return
-        if self.phase == "lift":
-            u = u_t / cfg.lift_time_s
-            self.goal[i] = lerp(self.p_from, self.p_to, ease(u))
-            if u >= 1.0:
-                self.p_from = self.goal[i].copy()
-                self.p_to = self._swing_target(i, self.p_from)
-                if not self.searches:
-                    self.first_target = self.p_to.copy()
-                self._begin("swing", t_s)
+        nxt = self.goal[i].copy()
+        nxt[2] -= self.cfg.descend_speed_m_s * self.dt_s
+        test = self.goal.copy()
+        test[i] = nxt
+        why = reachability(self.robot, test)[i]
+        if nxt[2] < self.floor_z or why is not None:
+            self._no_ground(t_s, fb, why or f"no touchdown down to the search depth z={self.floor_z:.3f} m")
             return
-        if self.phase == "swing":
-            u = u_t / cfg.swing_time_s
-            self.goal[i] = lerp(self.p_from, self.p_to, ease(u))
-            if u >= 1.0:
-                self.detector.reset()
-                self._femur_read_ns = int(fb.read_ns[i, 1])  # the first sample must be newer too
-                self._begin("depress", t_s)
+        self.goal[i] = nxt
+
+    def _felt_ground(self, fb: Feedback) -> bool:
+        """Feed the moving femur's reading to the detector; True on a touchdown. A reading no
+        newer than the last one fed (its status packet lost on the bus) is not a sample:
+        against a goal that moved on it would look like a lag, and two in a row like a
+        touchdown. The foot goes on down; the next fresh reading is checked."""
+        assert self.goal_q is not None and self.prev_goal_q is not None
+        i = self.leg
+        if fb.read_ns[i, 1] <= self._femur_read_ns:
+            self.stale_samples += 1
+            return False
+        self._femur_read_ns = int(fb.read_ns[i, 1])
+        d = self.detector
+        landed = d.update(*femur_signals(fb.q_rad, fb.speed_rad_s, i, self.goal_q, self.prev_goal_q, self.dt_s))
+        self._touchdown = TouchdownSignals(
+            robot=self.robot.name, stamp_ns=fb.stamp_ns, leg=self.robot.legs[i].name,
+            residual_rise_ticks=d.last[0], speed_ratio=d.last[1],
+            rise_threshold_ticks=d.cfg.error_rise_ticks, speed_ratio_threshold=d.cfg.speed_ratio,
+            baseline=d.base is None)
+        return landed
+
+    def _no_ground(self, t_s: float, fb: Feedback, found: str) -> None:
+        """No touchdown within reach: search again nearer the foothold, or leave it out."""
+        i = self.leg
+        if self.searches < len(SEARCH_AGAIN_FRACTIONS):
+            self.searches += 1
+            frac = SEARCH_AGAIN_FRACTIONS[self.searches - 1]
+            self.event(fb.stamp_ns, "search_again", i,
+                       f"{found}; searching again {frac:.0%} of the way from the foothold it left",
+                       z_m=float(self.goal[i, 2]), fraction=frac)
+            # Straight up out of the hole to the lift height, then the swing back.
+            self.p_from = self.goal[i].copy()
+            self.p_to = np.array([*self.goal[i, :2], self._lift_target(i, self.foothold)[2]])
+            self._begin("lift", t_s)
             return
-        if self.phase == "depress":
-            assert self.goal_q is not None and self.prev_goal_q is not None
-            # A femur reading no newer than the last one fed (its status packet lost on the
-            # bus) is not a sample: against a goal that moved on it would look like a lag,
-            # and two in a row like a touchdown. The foot goes on down; the next fresh
-            # reading is checked.
-            fresh = fb.read_ns[i, 1] > self._femur_read_ns
-            if fresh:
-                self._femur_read_ns = int(fb.read_ns[i, 1])
-            else:
-                self.stale_samples += 1
-            landed = fresh and self.detector.update(*femur_signals(fb.q_rad, fb.speed_rad_s, i, self.goal_q,
-                                                                   self.prev_goal_q, self.dt_s))
-            if fresh:
-                d = self.detector
-                self._touchdown = TouchdownSignals(
-                    robot=self.robot.name, stamp_ns=fb.stamp_ns, leg=self.robot.legs[i].name,
-                    residual_rise_ticks=d.last[0], speed_ratio=d.last[1],
-                    rise_threshold_ticks=d.cfg.error_rise_ticks, speed_ratio_threshold=d.cfg.speed_ratio,
-                    baseline=d.base is None)
-            if landed:
-                self.touchdowns += 1
-                self.contact[i] = True
-                self.odometry.update(fb.p_body_foot_m, self.contact)  # anchors the new foothold
-                self._say_attitude(fb.stamp_ns)
-                rise, ratio = self.detector.last
-                self.event(fb.stamp_ns, "touchdown", i, self.detector.reason,
-                           z_m=float(fb.p_body_foot_m[i, 2]), residual_rise_ticks=rise,
-                           speed_ratio=ratio, femur_load=float(fb.load[i, 1]),
-                           depth_m=float(self.p_from[2] - self.goal[i, 2]))
-                self._start_level(t_s, fb)
-                return
-            nxt = self.goal[i].copy()
-            nxt[2] -= cfg.descend_speed_m_s * self.dt_s
-            test = self.goal.copy()
-            test[i] = nxt
-            why = reachability(self.robot, test)[i]
-            if nxt[2] < self.floor_z or why is not None:
-                found = why or f"no touchdown down to the search depth z={self.floor_z:.3f} m"
-                if self.searches < len(SEARCH_AGAIN_FRACTIONS):
-                    self.searches += 1
-                    frac = SEARCH_AGAIN_FRACTIONS[self.searches - 1]
-                    self.event(fb.stamp_ns, "search_again", i,
-                               f"{found}; searching again {frac:.0%} of the way from the foothold it left",
-                               z_m=float(self.goal[i, 2]), fraction=frac)
-                    # Straight up out of the hole to the lift height, then the swing back.
-                    self.p_from = self.goal[i].copy()
-                    self.p_to = np.array([*self.goal[i, :2], self._lift_target(i, self.foothold)[2]])
-                    self._begin("lift", t_s)
-                    return
-                self.event(fb.stamp_ns, "no_ground", i, f"{found}; left out of the plane fit",
-                           z_m=float(self.goal[i, 2]))
-                self._start_level(t_s, fb)
-                return
-            self.goal[i] = nxt
-            return
-        if self.phase == "level":
-            if self._awaiting is not None:
-                if self._reply is None:
-                    return  # every foot holds until the answer is in
-                self._take_leveling(t_s, fb.stamp_ns)
-                u_t = 0.0
-            u = u_t / self.level_time_s
-            self.goal = lerp(self.feet_from, self.feet_to, ease(u))
-            if u >= 1.0:
-                self.goal = self.feet_to.copy()
-                self.odometry.update(fb.p_body_foot_m, self.contact)  # the motion as carried out
-                self._say_attitude(fb.stamp_ns)
-                self.leg_steps += 1
-                self.leg = (self.leg + 1) % 6
-                self._start_lift(t_s)
-            return
-        raise RuntimeError(f"adaptive gait in unknown phase {self.phase!r}")
+        self.event(fb.stamp_ns, "no_ground", i, f"{found}; left out of the plane fit", z_m=float(self.goal[i, 2]))
+        self._start_level(t_s, fb)
+
+    def _level(self, t_s: float, u_t: float, fb: Feedback) -> None:
+        if self._awaiting is not None:
+            if self._reply is None:
+                return  # every foot holds until the answer is in
+            self._take_leveling(t_s, fb.stamp_ns)
+            u_t = 0.0
+        u = u_t / self.level_time_s
+        self.goal = lerp(self.feet_from, self.feet_to, ease(u))
+        if u >= 1.0:
+            self.goal = self.feet_to.copy()
+            self.odometry.update(fb.p_body_foot_m, self.contact)  # the motion as carried out
+            self._say_attitude(fb.stamp_ns)
+            self.leg_steps += 1
+            self.leg = (self.leg + 1) % 6
+            self._start_lift(t_s)
 
     def _start_lift(self, t_s: float) -> None:
         i = self.leg
