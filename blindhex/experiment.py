@@ -278,7 +278,8 @@ class InProcessWalk:
                                          world=self.world)
         if gait == "adaptive":
             LevelingService(self.bus)
-        self.gait = GaitService(self.bus, make_gait(gait, robot, cfg), lockstep=True)
+        # Walk commands (if any are published on the bus) age on the simulated clock here.
+        self.gait = GaitService(self.bus, make_gait(gait, robot, cfg), lockstep=True, clock=lambda: self.world.time_s)
 
     def run(self, progress: Callable[[float, float], None] | None = None) -> tuple[Result, Trace]:
         self.watch.progress = progress

@@ -28,11 +28,26 @@ RobotName = Annotated[str, Meta(pattern=r"^[a-z][a-z0-9_]{0,31}$")]
 # robot's legs. The vocabularies below are defined here once; code takes them from here.
 LegName = Annotated[str, Meta(pattern=r"^[a-z][a-z0-9_]{0,31}$")]
 GaitName = Literal["adaptive", "regular"]
-Phase = Literal["stand", "lift", "swing", "depress", "level"]
-EventKind = Literal["touchdown", "no_ground", "search_again", "leveled", "leveling_failed", "unreachable"]
+# stand: standing up (or back up from sitting); hold: standing still, no step to take;
+# sit: lowering the body to the ground, or sat.
+Phase = Literal["stand", "lift", "swing", "depress", "level", "hold", "sit"]
+EventKind = Literal["touchdown", "no_ground", "search_again", "leveled", "leveling_failed", "unreachable",
+                    "mode", "command_timeout"]
+# What a WalkCommand asks: walk (at its speeds and turn rate), stop (finish the step and
+# hold), stand (stop, and stand up if sat), sit (stop, then lower the body to the ground).
+WalkMode = Literal["walk", "stop", "stand", "sit"]
+# The servo bridge's safety state: ok (applying commands), estop (latched: holding, until
+# released), deadman (no valid command stream: holding, until a fresh one).
+SafetyState = Literal["ok", "estop", "deadman"]
 GAIT_NAMES: tuple[GaitName, ...] = get_args(GaitName)
 PHASES: tuple[Phase, ...] = get_args(Phase)
 EVENT_KINDS: tuple[EventKind, ...] = get_args(EventKind)
+WALK_MODES: tuple[WalkMode, ...] = get_args(WalkMode)
+SAFETY_STATES: tuple[SafetyState, ...] = get_args(SafetyState)
+# A walk command's limits: well past what the PhantomX walks (about 1-2 cm/s adaptive, 3
+# cm/s regular, at most its step length per leg cycle), so a clamp is the gait's, not the wire's.
+MAX_WALK_SPEED_M_S = 0.5
+MAX_TURN_DEG_S = 90.0
 
 
 def _same_length(msg: object, *names: str) -> None:
@@ -187,7 +202,46 @@ class SimTruth(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     p_world_cog_m: Vec3 | None = None  # the whole robot's centre of gravity
 
 
+class WalkCommand(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+    """What a person (or a script) asks of the gait: speeds in the body frame (x forward,
+    y left) and a turn rate (+ = left, counter-clockwise seen from above). The gait follows
+    the latest; when none newer has come within `deadline_ms` it stops (finishing the
+    step). `stamp_ns` is the sender's clock (not the robot's): for logs only."""
+
+    robot: RobotName
+    stamp_ns: Stamp
+    seq: Annotated[int, Meta(ge=0)]
+    mode: WalkMode
+    forward_m_s: Annotated[float, Meta(ge=-MAX_WALK_SPEED_M_S, le=MAX_WALK_SPEED_M_S)] = 0.0
+    sideways_m_s: Annotated[float, Meta(ge=-MAX_WALK_SPEED_M_S, le=MAX_WALK_SPEED_M_S)] = 0.0
+    turn_deg_s: Annotated[float, Meta(ge=-MAX_TURN_DEG_S, le=MAX_TURN_DEG_S)] = 0.0
+    deadline_ms: Annotated[int, Meta(ge=50, le=5000)] = 500
+    sender: Annotated[str, Meta(max_length=64)] = ""
+
+
+class EStop(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+    """Emergency stop for the servo bridge: engage (True) latches it, release (False)
+    unlatches it. `sender` names who, for the event log."""
+
+    robot: RobotName
+    stamp_ns: Stamp
+    engage: bool
+    sender: Annotated[str, Meta(max_length=64)] = ""
+
+
+class BridgeSafety(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+    """The servo bridge's safety state, on each change and once a second: what it does
+    with commands now, and why (the e-stop's sender, the deadman's silence)."""
+
+    robot: RobotName
+    stamp_ns: Stamp
+    state: SafetyState
+    detail: str = ""
+    changes: Annotated[int, Meta(ge=0)] = 0  # state changes so far
+
+
 MESSAGE_TYPES: dict[str, type[msgspec.Struct]] = {
-    t.__name__: t for t in (ServoState, ServoCommand, FootState, LevelingRequest,
-                            LevelingResult, GaitStatus, GaitEvent, AttitudeEstimate, TouchdownSignals, SimTruth)
+    t.__name__: t for t in (ServoState, ServoCommand, FootState, LevelingRequest, LevelingResult, GaitStatus,
+                            GaitEvent, AttitudeEstimate, TouchdownSignals, SimTruth, WalkCommand, EStop,
+                            BridgeSafety)
 }

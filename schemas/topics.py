@@ -7,8 +7,8 @@ from typing import Generic, TypeVar
 
 import msgspec
 
-from schemas.messages import (AttitudeEstimate, FootState, GaitEvent, GaitStatus, LevelingRequest, LevelingResult,
-                              ServoCommand, ServoState, SimTruth, TouchdownSignals)
+from schemas.messages import (AttitudeEstimate, BridgeSafety, EStop, FootState, GaitEvent, GaitStatus, LevelingRequest,
+                              LevelingResult, ServoCommand, ServoState, SimTruth, TouchdownSignals, WalkCommand)
 
 ROOT = "hexapod"
 
@@ -44,8 +44,12 @@ LEVELING = Topic("leveling", LevelingRequest, 0.0, "queryable: LevelingRequest -
 LEVELING_REQUEST_LOG = Topic("leveling/request", LevelingRequest, 0.0, "copy of each leveling request answered")
 LEVELING_RESULT_LOG = Topic("leveling/result", LevelingResult, 0.0, "copy of each leveling reply")
 
+WALK_COMMAND = Topic("cmd/walk", WalkCommand, 10.0, "speeds, turn rate and mode for the gait, from drive")
+ESTOP = Topic("cmd/estop", EStop, 0.0, "engage or release the servo bridge's e-stop, from estop")
+BRIDGE_SAFETY = Topic("bridge/safety", BridgeSafety, 1.0, "the servo bridge's safety state: ok, estop, deadman")
+
 TOPICS = (SERVO_STATE, SERVO_COMMAND, SIM_TRUTH, GAIT_STATUS, GAIT_FEET, GAIT_EVENTS, GAIT_ATTITUDE, GAIT_TOUCHDOWN,
-          LEVELING, LEVELING_REQUEST_LOG, LEVELING_RESULT_LOG)
+          LEVELING, LEVELING_REQUEST_LOG, LEVELING_RESULT_LOG, WALK_COMMAND, ESTOP, BRIDGE_SAFETY)
 
 
 def alive_key(robot: str, service: str = "*") -> str:

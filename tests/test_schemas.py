@@ -5,7 +5,7 @@ import json
 import msgspec
 import pytest
 
-from schemas import (MESSAGE_TYPES, AttitudeEstimate, DecodeError, FootState, GaitEvent, GaitStatus, LevelingRequest,
+from schemas import (MESSAGE_TYPES, BridgeSafety, EStop, WalkCommand, AttitudeEstimate, DecodeError, FootState, GaitEvent, GaitStatus, LevelingRequest,
                      LevelingResult, ServoCommand, ServoState, SimTruth, decode, encode, json_schema,
                      schema_name, type_by_name, TouchdownSignals)
 
@@ -33,6 +33,10 @@ SAMPLES = {
                                          sigma_deg=0.7, feet_used=5, offset_body_m=[0.036, 0.0]),
     "TouchdownSignals": TouchdownSignals(robot="phantomx", stamp_ns=1, leg="left_front", residual_rise_ticks=3.2,
                                          speed_ratio=0.55, rise_threshold_ticks=4.0, speed_ratio_threshold=0.6),
+    "WalkCommand": WalkCommand(robot="phantomx", stamp_ns=5, seq=2, mode="walk", forward_m_s=0.01, turn_deg_s=-2.0,
+                               sender="laptop"),
+    "EStop": EStop(robot="phantomx", stamp_ns=5, engage=True, sender="laptop"),
+    "BridgeSafety": BridgeSafety(robot="phantomx", stamp_ns=7, state="estop", detail="laptop", changes=1),
 }
 
 

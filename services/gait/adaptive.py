@@ -24,6 +24,7 @@ from schemas import AttitudeEstimate, LevelingRequest, TouchdownSignals
 from schemas.messages import Phase
 from services.gait.attitude import LegOdometry, uphill_offset_m
 from services.gait.config import GaitConfig, TouchdownConfig
+from services.gait.motion import turned
 from services.gait.planner import GaitBase
 from services.gait.servo_io import Feedback
 from services.gait.touchdown import TouchdownDetector, femur_signals
@@ -52,6 +53,9 @@ OFFSET_SHRINK = (1.0, 0.75, 0.5, 0.25, 0.0)
 # Measured at the levelings of one walk each: the median RMS is 0.3-0.5 mm on slopes, 9
 # mm on blocks:4, 13 mm on stairs:5 (2.4 mm on stairs:3).
 PLANAR_RMS_M = (0.003, 0.008)
+# The leg step's duration is averaged with this weight for the newest (about the last
+# cycle of six steps).
+LEG_STEP_SMOOTHING = 0.2
 
 
 class AdaptiveGait(GaitBase):
@@ -66,11 +70,10 @@ class AdaptiveGait(GaitBase):
         # The phase machine: phase -> handler(t_s, time in phase, feedback).
         self._phases: dict[Phase, Callable[[float, float, Feedback], None]] = {
             "stand": self._stand, "lift": self._lift, "swing": self._swing, "depress": self._depress,
-            "level": self._level}
+            "level": self._level, "hold": lambda t, u, fb: self.hold(t, fb), "sit": lambda t, u, fb: self.sit(t, fb)}
         self.detector = TouchdownDetector(touchdown)
         self._femur_read_ns = -1                # the read time of the last femur sample fed to it
         self.stale_samples = 0                   # femur readings skipped as not newer
-        self.phase_t0 = 0.0
         self.p_from = self.goal.copy()
         self.p_to = self.goal.copy()
         self.feet_from = self.goal.copy()
@@ -83,16 +86,19 @@ class AdaptiveGait(GaitBase):
         self.searches = 0              # searches again of the moving leg (no ground)
         self.foothold = self.goal[0].copy()  # where the moving leg lifted from
         self.first_target = self.goal[0].copy()  # its first swing target
+        # How long a leg's step takes (lift to lift), averaged: turns a commanded speed into
+        # a step length and a turn rate into a yaw per step. Before the first: lift, swing,
+        # a descent of the lift height and the shortest leveling.
+        self.leg_step_s = cfg.lift_time_s + cfg.swing_time_s + cfg.step_height_m / cfg.descend_speed_m_s \
+            + cfg.level_min_time_s
+        self._lift_t_s: float | None = None
+        self._odometry_started = False
         # Stand up into the ripple's steady state: leg k last swung 6 - k levelings ago,
         # so it starts (6 - k) * step/6 behind its swing target. Starting from the plain
         # stance instead leaves every later swing short: the stagger is a neutral mode.
         k = np.arange(6)[:, None]
         self.home_start = self.home + self.heading * cfg.step_length_m * (
             SWING_TARGET_FRACTION - (6 - k) / 6.0)
-
-    def _begin(self, phase: Phase, t_s: float) -> None:
-        self.phase = phase
-        self.phase_t0 = t_s
 
     def _reachable(self, leg: int, p: np.ndarray) -> bool:
         test = self.goal.copy()
@@ -116,10 +122,13 @@ class AdaptiveGait(GaitBase):
             tgt = self.foothold + (self.first_target - self.foothold) * frac
             tgt = np.array([tgt[0], tgt[1], lifted[2]])
             return tgt if self._reachable(leg, tgt) else lifted.copy()
-        stance = self.home[leg] - np.array([self.offset_xy[0], self.offset_xy[1], 0.0])
+        # A leg's stance cycle is six leg steps: the body travels a step and turns six
+        # yaws per step over it, and the foot lands 7/12 of that ahead of its stance point.
+        step, psi = self.stride()
+        stance = turned(self.home[leg], psi * SWING_TARGET_FRACTION) - np.array([self.offset_xy[0], self.offset_xy[1], 0.0])
         for dz in (0.0, -0.01, -0.02):
             for frac in (1.0, 0.75, 0.5, 0.25, 0.0):
-                tgt = stance + self.heading * self.cfg.step_length_m * SWING_TARGET_FRACTION * frac
+                tgt = stance + self.heading * step * SWING_TARGET_FRACTION * frac
                 tgt = np.array([tgt[0], tgt[1], lifted[2] + dz])
                 if self._reachable(leg, tgt):
                     return tgt
@@ -136,10 +145,20 @@ class AdaptiveGait(GaitBase):
 
     def _stand(self, t_s: float, u_t: float, fb: Feedback) -> None:
         if self.stand(t_s):
-            # Standing on the level start: the world frame of the attitude estimate.
-            self.odometry.start(fb.p_body_foot_m)
-            self._say_attitude(fb.stamp_ns)
-            self._start_lift(t_s)
+            if not self._odometry_started:
+                # Standing on the level start: the world frame of the attitude estimate.
+                self._odometry_started = True
+                self.odometry.start(fb.p_body_foot_m)
+                self._say_attitude(fb.stamp_ns)
+            self.step_done(t_s, fb)
+
+    def step_begins(self, t_s: float, fb: Feedback) -> None:
+        self._start_lift(t_s)
+
+    def stride(self) -> tuple[float, float]:
+        """(step, yaw) per stance cycle: six leg steps, each one leveling that carries the
+        body a sixth of the step and turns it a sixth of the yaw."""
+        return self.motion.stride(self.cfg, 6 * self.leg_step_s, self.stance_radius_m)
 
     def _lift(self, t_s: float, u_t: float, fb: Feedback) -> None:
         i = self.leg
@@ -236,9 +255,12 @@ class AdaptiveGait(GaitBase):
             self._say_attitude(fb.stamp_ns)
             self.leg_steps += 1
             self.leg = (self.leg + 1) % 6
-            self._start_lift(t_s)
+            self.step_done(t_s, fb)
 
     def _start_lift(self, t_s: float) -> None:
+        if self._lift_t_s is not None and self.phase == "level":  # one leg step, lift to lift
+            self.leg_step_s += LEG_STEP_SMOOTHING * (t_s - self._lift_t_s - self.leg_step_s)
+        self._lift_t_s = t_s
         i = self.leg
         self.contact[i] = False
         self.odometry.release(i)
@@ -323,6 +345,13 @@ class AdaptiveGait(GaitBase):
                 if k == 0.0 or all(r is None for r in reachability(self.robot, self.feet_to)):
                     break
             self.offset_xy = d
+            # The turn: the body yaws by a leg step's worth about its own (new) z axis, so
+            # the feet turn the other way; less while that would leave a foot out of reach.
+            shifted, psi = self.feet_to, self.stride()[1] / 6
+            for k in OFFSET_SHRINK:
+                self.feet_to = turned(shifted, -psi * k)
+                if k == 0.0 or all(r is None for r in reachability(self.robot, self.feet_to)):
+                    break
             a, b, _ = lev.plane
             self.event(stamp_ns, "leveled", self.leg, "",
                        pitch_deg=float(np.degrees(np.arctan(a))),

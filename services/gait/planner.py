@@ -12,12 +12,17 @@ from schemas import (AttitudeEstimate, FootState, GaitEvent, GaitStatus, Levelin
                      TouchdownSignals)
 from schemas.messages import EventKind, GaitName, Phase
 from services.gait.config import GaitConfig
+from services.gait.motion import Motion, configured
 from services.gait.servo_io import Feedback, ServoMap
 from services.gait.trajectory import ease, lerp
 
 # The phases in which one leg moves on its own: the bus is asked to read its femur and
 # tibia every cycle (ServoCommand.watch_ids), touchdown is detected from them.
 MOVING_PHASES: tuple[Phase, ...] = ("lift", "swing", "depress")
+# Sitting down (SIT_SPREAD_M, SIT_CLEARANCE_M): at the stance's reach the femur folds to its
+# limit before the foot comes above -2 cm; 2 cm further out it reaches the belly's height.
+SIT_SPREAD_M = 0.02
+SIT_CLEARANCE_M = 0.005
 
 
 @dataclass
@@ -41,8 +46,20 @@ class GaitBase:
         self.cfg = cfg
         self.map = ServoMap(robot)
         self.home = robot.stance_feet(cfg.body_height_m)
-        c, s = np.cos(cfg.direction_rad), np.sin(cfg.direction_rad)
-        self.heading = np.array([c, s, 0.0])
+        self.motion: Motion = configured(cfg)  # as asked (WalkCommand); configured until then
+        self.stance_radius_m = float(np.max(np.hypot(self.home[:, 0], self.home[:, 1])))
+        self._motion_said = (self.motion.mode, self.motion.moving)
+        # Sitting: the feet SIT_SPREAD_M further out than the stance and just above the
+        # belly (the body's underside at half its height), so the body rests on the ground
+        # with the legs still under torque (the robot file's [sit] pose is the one the
+        # AX-12A backends take before torque goes off).
+        yaws = robot.mount_yaws_rad
+        self.sit_feet = self.home + SIT_SPREAD_M * np.stack([np.cos(yaws), np.sin(yaws), 0 * yaws], 1)
+        self.sit_feet[:, 2] = -robot.body_size_m[2] / 2 + SIT_CLEARANCE_M
+        self.pose_from = self.home.copy()   # where the running stand or sit began
+        self.pose_to = self.home.copy()     # and where it ends
+        self.before_sit = self.home.copy()  # the feet the robot stood on before it sat
+        self.phase_t0 = 0.0
         self.seq = 0
         self.t0_ns: int | None = None
         self.last_ns = 0
@@ -68,6 +85,59 @@ class GaitBase:
     def plan(self, t_s: float, fb: Feedback) -> None:
         raise NotImplementedError
 
+    def step_begins(self, t_s: float, fb: Feedback) -> None:
+        """Take the next step: the gait's own (adaptive: lift the next leg; regular: run
+        its clock on)."""
+        raise NotImplementedError
+
+    @property
+    def heading(self) -> np.ndarray:
+        return self.motion.heading
+
+    def follow(self, motion: Motion) -> None:
+        """Walk as asked from the next tick: a new speed, direction or turn applies from the
+        next step; stop, stand and sit once the step under way is finished."""
+        self.motion = motion
+
+    def _begin(self, phase: Phase, t_s: float) -> None:
+        self.phase = phase
+        self.phase_t0 = t_s
+
+    def step_done(self, t_s: float, fb: Feedback) -> None:
+        """A step has ended: take the next, or hold, or sit down, as the motion asks."""
+        if self.motion.moving:
+            self.step_begins(t_s, fb)
+        elif self.motion.mode == "sit":
+            self._sit_down(t_s)
+        else:
+            self._begin("hold", t_s)
+
+    def hold(self, t_s: float, fb: Feedback) -> None:
+        """Phase hold: every foot where it is until a step or a sit is asked."""
+        if self.motion.moving or self.motion.mode == "sit":
+            self.step_done(t_s, fb)
+
+    def _sit_down(self, t_s: float) -> None:
+        self.before_sit = self.goal.copy()
+        self.pose_from, self.pose_to = self.goal.copy(), self.sit_feet.copy()
+        self._begin("sit", t_s)
+
+    def sit(self, t_s: float, fb: Feedback) -> None:
+        """Phase sit: lower the body onto its belly over stand_time_s, stay there; asked
+        to stand or walk, stand back up onto the feet it sat down from."""
+        if self.motion.mode in ("stand", "walk"):
+            self.pose_from, self.pose_to = self.goal.copy(), self.before_sit.copy()
+            self._begin("stand", t_s)
+            return
+        u = (t_s - self.phase_t0) / self.cfg.stand_time_s
+        self.goal = lerp(self.pose_from, self.pose_to, ease(u))
+
+    def _say_motion(self, stamp_ns: int) -> None:
+        said = (self.motion.mode, self.motion.moving)
+        if said != self._motion_said:
+            self._motion_said = said
+            self.event(stamp_ns, "mode", None, self.motion.describe() if self.motion.moving else self.motion.mode)
+
     @property
     def awaiting(self) -> LevelingRequest | None:
         """The leveling request still unanswered (None: none)."""
@@ -90,6 +160,7 @@ class GaitBase:
             self.t0_ns = self.last_ns = fb.stamp_ns
             self.start_feet = fb.p_body_foot_m.copy()
             self.goal = self.start_feet.copy()
+            self.pose_from, self.pose_to = self.start_feet.copy(), self.home_start.copy()
             # The fallback goal for an unreachable target: the measured pose, within limits
             # (a joint read a tick past its limit must not make every command invalid).
             lim = self.robot.limits_rad
@@ -100,6 +171,7 @@ class GaitBase:
         self.dt_s = round(step_ns / 1e5) * 1e-4 if step_ns > 0 else self.cfg.control_period_s
         self.last_ns = fb.stamp_ns
         t_s = (fb.stamp_ns - self.t0_ns) * 1e-9
+        self._say_motion(fb.stamp_ns)
         self.plan(t_s, fb)
         assert self.goal_q is not None
         q, reasons = self.map.solve(self.goal, self.goal_q)
@@ -129,8 +201,8 @@ class GaitBase:
             events=events, attitude=attitude, touchdown=touchdown, leveling=asked)
 
     def stand(self, t_s: float) -> bool:
-        """Move from the start pose to the stance; True once there."""
-        assert self.start_feet is not None
-        u = t_s / self.cfg.stand_time_s
-        self.goal = lerp(self.start_feet, self.home_start, ease(u))
+        """Phase stand: from the start pose (or the sit) to the stance over stand_time_s;
+        True once there."""
+        u = (t_s - self.phase_t0) / self.cfg.stand_time_s
+        self.goal = lerp(self.pose_from, self.pose_to, ease(u))
         return u >= 1.0

@@ -1,10 +1,15 @@
 """The regular baseline: the same leg order with fixed foot trajectories for flat ground.
 
-A classic ripple (wave) gait: each leg in turn lifts, swings from -step/2 to +step/2 and
-lowers to the nominal stance height, while the five others slide back continuously, so
-the body moves at step / (5 T) with T = lift + swing + lower. No touchdown detection, no
-leveling: every foot goes where a flat floor would put it. Lift, swing and lower use the
-same times and speeds as the adaptive gait.
+A classic ripple (wave) gait: each leg in turn lifts, swings to half a stride ahead of its
+stance point and lowers to the nominal stance height, while the five others slide back
+with the body's motion, so the body moves at stride / (5 T) with T = lift + swing +
+lower. No touchdown detection, no leveling: every foot goes where a flat floor would put
+it. Lift, swing and lower use the same times and speeds as the adaptive gait.
+
+The feet move with the asked motion each tick: the stance feet by the body's velocity and
+turn (backwards, in the body frame), the swinging one from where it lifted to where the
+stance ahead will carry it through its stance point. With no command that is the
+configured step along the configured direction, as the fixed pattern it replaces.
 """
 
 from __future__ import annotations
@@ -13,6 +18,7 @@ import numpy as np
 
 from robot import Robot
 from services.gait.config import GaitConfig
+from services.gait.motion import turned
 from services.gait.planner import GaitBase
 from services.gait.servo_io import Feedback
 from services.gait.trajectory import ease
@@ -23,7 +29,10 @@ class RegularGait(GaitBase):
 
     def __init__(self, robot: Robot, cfg: GaitConfig = GaitConfig()) -> None:
         super().__init__(robot, cfg)
-        self.home_start = self.pattern(0.0)  # stand up into the pattern's first pose
+        self.tau_s = 0.0  # the ripple's clock: runs while stepping (0 = first lift of LF)
+        self.home_start = self.initial_pose()  # stand up into the ripple's first pose
+        self.lift_off = self.home_start.copy()  # where each leg's swing began
+        self._swing_leg: int | None = None
 
     @property
     def lower_time_s(self) -> float:
@@ -34,44 +43,84 @@ class RegularGait(GaitBase):
         c = self.cfg
         return c.lift_time_s + c.swing_time_s + self.lower_time_s
 
-    def pattern(self, tau_s: float) -> np.ndarray:
-        """Feet (6, 3) at time tau_s into the walk (0 = first lift of LF)."""
-        c = self.cfg
+    def velocity(self) -> tuple[np.ndarray, float]:
+        """The body's velocity (3,) in its frame and turn rate (rad/s) the motion asks,
+        clamped together so that no foot's stride passes the configured step."""
+        stance_s = 5 * self.leg_period_s
+        step, psi = self.motion.stride(self.cfg, stance_s, self.stance_radius_m)
+        return self.heading * step / stance_s, psi / stance_s
+
+    def initial_pose(self) -> np.ndarray:
+        """Feet at the start of the first step (tau = 0): leg 0 about to lift at the end of
+        its stance, leg k (6 - k) / 5 of its stance on from where it landed."""
         T = self.leg_period_s
-        s = c.step_length_m
+        v, w = self.velocity()
         feet = self.home.copy()
         for k in range(6):
-            local = (tau_s - k * T) % (6 * T)
-            lift_z = 0.0
-            if local < T:  # swing phase of leg k
-                if local < c.lift_time_s:
-                    off, lift_z = -0.5, ease(local / c.lift_time_s)
-                elif local < c.lift_time_s + c.swing_time_s:
-                    off = -0.5 + ease((local - c.lift_time_s) / c.swing_time_s)
-                    lift_z = 1.0
-                else:
-                    off, lift_z = 0.5, 1.0 - ease((local - c.lift_time_s - c.swing_time_s) / self.lower_time_s)
-            else:  # stance: slide back from +s/2 to -s/2 over 5 T
-                off = 0.5 - (local - T) / (5 * T)
-            feet[k] = self.home[k] + self.heading * s * off
-            feet[k, 2] += c.step_height_m * lift_z
+            local = (-k * T) % (6 * T)
+            in_stance = local - T if local >= T else 5 * T  # leg 0: its stance just ended
+            feet[k] = turned(self.landing(k, v, w), -w * in_stance) - v * in_stance
         return feet
 
+    def landing(self, k: int, v: np.ndarray, w: float) -> np.ndarray:
+        """Where leg k's swing ends: half a stance ahead of its stance point, so that the
+        stance carries it through the stance point to as far behind."""
+        half = 2.5 * self.leg_period_s
+        return turned(self.home[k], w * half) + v * half
+
     def plan(self, t_s: float, fb: Feedback) -> None:
-        c = self.cfg
-        if t_s < c.stand_time_s:
-            self.stand(t_s)
-            self.phase = "stand"
+        if self.phase == "stand":
+            if self.stand(t_s):
+                self.step_done(t_s, fb)
             return
-        tau = t_s - c.stand_time_s
-        T = self.leg_period_s
-        self.goal = self.pattern(tau)
-        leg = int(tau // T) % 6
-        if leg != self.leg:
+        if self.phase == "hold":
+            self.hold(t_s, fb)
+            return
+        if self.phase == "sit":
+            self.sit(t_s, fb)
+            return
+        self._ripple(t_s, fb)
+
+    def step_begins(self, t_s: float, fb: Feedback) -> None:
+        self._ripple(t_s, fb, advance=False)
+
+    def _ripple(self, t_s: float, fb: Feedback, advance: bool = True) -> None:
+        c, T = self.cfg, self.leg_period_s
+        if advance:
+            self.tau_s += self.dt_s
+        leg = int(self.tau_s // T) % 6
+        if self._swing_leg is not None and leg != self._swing_leg:
+            # The step of the swinging leg is done: the next leg's, or a stop here.
             self.leg_steps += 1
+            self._swing_leg = None
+            if not self.motion.moving:
+                self.tau_s = (self.tau_s // T) * T  # the next step starts from its beginning
+                self.contact[:] = True
+                self.step_done(t_s, fb)
+                return
+        v, w = self.velocity()
+        dt = self.dt_s if advance else 0.0
+        for k in range(6):  # the stance feet move with the body, the other way
+            if k != leg:
+                self.goal[k] = turned(self.goal[k], -w * dt) - v * dt
+                self.goal[k, 2] = self.home[k, 2]
+        if self._swing_leg != leg:
+            self._swing_leg = leg
+            self.lift_off[leg] = self.goal[leg].copy()
+        local = self.tau_s % T
+        land = self.landing(leg, v, w)
+        p0 = self.lift_off[leg]
+        if local < c.lift_time_s:
+            xy, z = p0, ease(local / c.lift_time_s)
+            self.phase = "lift"
+        elif local < c.lift_time_s + c.swing_time_s:
+            xy, z = p0 + (land - p0) * ease((local - c.lift_time_s) / c.swing_time_s), 1.0
+            self.phase = "swing"
+        else:
+            xy, z = land, 1.0 - ease((local - c.lift_time_s - c.swing_time_s) / self.lower_time_s)
+            self.phase = "depress"
+        self.goal[leg, :2] = xy[:2]
+        self.goal[leg, 2] = self.home[leg, 2] + c.step_height_m * z
         self.leg = leg
-        local = tau % T
-        self.phase = ("lift" if local < c.lift_time_s else
-                      "swing" if local < c.lift_time_s + c.swing_time_s else "depress")
         self.contact[:] = True
         self.contact[leg] = False

@@ -8,14 +8,17 @@ import argparse
 import logging
 import math
 import threading
+import time
+from typing import Callable
 
 import numpy as np
 
 from robot import load_robot
-from schemas import LevelingRequest, LevelingResult, ServoCommand, ServoState
+from schemas import LevelingRequest, LevelingResult, ServoCommand, ServoState, WalkCommand
 from schemas.topics import (GAIT_ATTITUDE, GAIT_EVENTS, GAIT_FEET, GAIT_STATUS, GAIT_TOUCHDOWN, LEVELING, SERVO_COMMAND,
-                            SERVO_STATE)
+                            SERVO_STATE, WALK_COMMAND)
 from services.gait.config import add_step_args, step_config
+from services.gait.motion import STOP, from_command
 from services.gait.planner import GaitBase
 from services.gait import GAIT_NAMES, LevelingReply, make_gait
 from services.leveling.plane import Leveling
@@ -58,7 +61,10 @@ class GaitService:
 
     run() serves from a worker thread; the main thread only waits for the stop signal."""
 
-    def __init__(self, transport: MessageBus, gait: GaitBase, timeout_s: float = 1.0, lockstep: bool = False) -> None:
+    def __init__(self, transport: MessageBus, gait: GaitBase, timeout_s: float = 1.0, lockstep: bool = False,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        """clock: what a walk command's deadline is measured on (seconds): the wall clock,
+        as a person's commands come; an in-process walk passes its simulated one."""
         if not (math.isfinite(timeout_s) and timeout_s > 0):
             raise ValueError(f"the leveling timeout must be a positive number of seconds, got {timeout_s!r}")
         self.transport = transport
@@ -72,9 +78,39 @@ class GaitService:
         self._answer = threading.Condition()
         self._reply: tuple[int, LevelingReply] | None = None
         self._asked_id = -1   # the open question
+        self.clock = clock
+        self._walk: tuple[WalkCommand, float] | None = None  # the latest, and when it came
+        self._walk_lock = threading.Lock()
+        self._walk_expired = False
         # A state that names the wrong servos is bad input, rejected like a malformed one.
         self.inbox = transport.inbox(SERVO_STATE, check=lambda st: gait.map.order(st.ids))
+        transport.subscribe(WALK_COMMAND, self._on_walk)
         transport.announce("gait")
+
+    def _on_walk(self, cmd: WalkCommand) -> None:
+        with self._walk_lock:
+            self._walk = (cmd, self.clock())
+
+    def _follow_walk_command(self, stamp_ns: int) -> None:
+        """Before a tick: the latest walk command to the gait, or a stop once it is older
+        than its deadline (said once, as a command_timeout event). None ever: the gait
+        walks as configured."""
+        with self._walk_lock:
+            got = self._walk
+        if got is None:
+            return
+        cmd, at = got
+        age_s = self.clock() - at
+        if age_s > cmd.deadline_ms * 1e-3:
+            if not self._walk_expired:
+                self._walk_expired = True
+                self.gait.event(stamp_ns, "command_timeout", None,
+                                f"no walk command for {age_s * 1e3:.0f} ms (deadline {cmd.deadline_ms} ms): stopping")
+                log.warning("no walk command for %.0f ms (deadline %d ms): stopping", age_s * 1e3, cmd.deadline_ms)
+            self.gait.follow(STOP)
+            return
+        self._walk_expired = False
+        self.gait.follow(from_command(cmd))
 
     def run(self, stop: threading.Event) -> None:
         """Serve until stop is set (then the inbox closes and the worker ends)."""
@@ -140,6 +176,7 @@ class GaitService:
             raise RuntimeError(f"servo state time went backwards ({self.last_stamp} -> {state.stamp_ns} ns): "
                                "the servo bridge restarted; restart the gait so it stands up afresh")
         self._hand_over_answer()
+        self._follow_walk_command(state.stamp_ns)
         out = self.gait.tick(state)
         self.last_stamp = state.stamp_ns
         self.ticks += 1

@@ -1,0 +1,134 @@
+"""Walk commands (issue 12): the gait follows speeds, turn rates and modes from
+hexapod/<robot>/cmd/walk, and stops when they stop coming. In-process walks (the real
+services on the in-memory bus), commands published at 10 Hz of simulated time, the body
+measured from ground truth."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from blindhex.experiment import InProcessWalk
+from robot.kinematics import quat_to_matrix
+from schemas import GaitEvent, GaitStatus, SimTruth, WalkCommand
+from schemas.topics import GAIT_EVENTS, GAIT_STATUS, SIM_TRUTH, WALK_COMMAND
+
+Schedule = list[tuple[float, dict]]  # (from sim time s, WalkCommand fields); {} sends nothing
+
+
+class Driven:
+    """An in-process walk driven by a schedule of commands, with what happened."""
+
+    def __init__(self, gait: str, schedule: Schedule, seconds: float, terrain: str = "flat") -> None:
+        self.walk = InProcessWalk(terrain, gait, distance_m=5.0, budget_s=seconds)
+        self.schedule = schedule
+        self.t: list[float] = []
+        self.xy: list[tuple[float, float]] = []
+        self.yaw_deg: list[float] = []
+        self.height: list[float] = []
+        self.events: list[GaitEvent] = []
+        self.status: list[GaitStatus] = []
+        self._next_send = 0.0
+        self._seq = 0
+        bus = self.walk.bus
+        bus.subscribe(SIM_TRUTH, self._on_truth)
+        bus.subscribe(GAIT_EVENTS, self.events.append)
+        bus.subscribe(GAIT_STATUS, self.status.append)
+
+    def _on_truth(self, tr: SimTruth) -> None:
+        ts = tr.stamp_ns * 1e-9
+        r = quat_to_matrix(tr.q_world_body)
+        self.t.append(ts)
+        self.xy.append((tr.p_world_body_m[0], tr.p_world_body_m[1]))
+        self.yaw_deg.append(math.degrees(math.atan2(r[1, 0], r[0, 0])))
+        self.height.append(tr.p_world_body_m[2] - tr.terrain_height_m)
+        if ts + 1e-9 >= self._next_send:
+            self._next_send += 0.1
+            fields = next((f for t0, f in reversed(self.schedule) if ts >= t0), {})
+            if fields:
+                self._seq += 1
+                self.walk.bus.publish(WALK_COMMAND, WalkCommand(robot="phantomx", stamp_ns=tr.stamp_ns, seq=self._seq,
+                                                                **fields))
+
+    def run(self) -> "Driven":
+        self.walk.run()
+        return self
+
+    def at(self, t_s: float) -> int:
+        return int(np.searchsorted(self.t, t_s))
+
+    def yaw_rate_deg_s(self, t0: float, t1: float) -> float:
+        yaw = np.degrees(np.unwrap(np.radians(self.yaw_deg)))
+        i, j = self.at(t0), self.at(t1)
+        return float((yaw[j] - yaw[i]) / (self.t[j] - self.t[i]))
+
+    def velocity_m_s(self, t0: float, t1: float) -> np.ndarray:
+        """World-frame body velocity; the body starts facing +x."""
+        i, j = self.at(t0), self.at(t1)
+        return (np.array(self.xy[j]) - np.array(self.xy[i])) / (self.t[j] - self.t[i])
+
+    def phases(self, t0: float, t1: float) -> set[str]:
+        return {s.phase for s in self.status if t0 <= s.stamp_ns * 1e-9 <= t1}
+
+
+def walk_cmd(forward=0.0, sideways=0.0, turn=0.0, mode="walk") -> dict:
+    return {"mode": mode, "forward_m_s": forward, "sideways_m_s": sideways, "turn_deg_s": turn}
+
+
+@pytest.mark.parametrize("gait, turn_deg_s", [("adaptive", 1.5), ("regular", 3.0)])
+def test_the_robot_turns_in_place_at_the_rate_asked(gait, turn_deg_s):
+    d = Driven(gait, [(0.0, walk_cmd(turn=turn_deg_s))], seconds=40.0).run()
+    rate = d.yaw_rate_deg_s(5.0, 40.0)
+    assert rate == pytest.approx(turn_deg_s, rel=0.3)
+    assert np.linalg.norm(d.velocity_m_s(5.0, 40.0)) < 0.002  # on the spot
+
+
+@pytest.mark.parametrize("gait, speed", [("adaptive", 0.006), ("regular", 0.012)])
+def test_the_robot_walks_forward_sideways_and_right_turning(gait, speed):
+    d = Driven(gait, [(0.0, walk_cmd(forward=speed)), (20.0, walk_cmd(sideways=speed)),
+                      (40.0, walk_cmd(forward=speed, turn=-1.0))], seconds=60.0).run()
+    vx, vy = d.velocity_m_s(5.0, 20.0)
+    assert vx == pytest.approx(speed, rel=0.3) and abs(vy) < 0.3 * speed
+    vx, vy = d.velocity_m_s(25.0, 40.0)
+    assert vy == pytest.approx(speed, rel=0.3) and abs(vx) < 0.3 * speed
+    assert d.yaw_rate_deg_s(45.0, 60.0) == pytest.approx(-1.0, rel=0.3)
+
+
+@pytest.mark.parametrize("gait", ["adaptive", "regular"])
+def test_stop_finishes_the_step_then_holds(gait):
+    d = Driven(gait, [(0.0, walk_cmd(forward=0.01)), (10.0, walk_cmd(mode="stop"))], seconds=20.0).run()
+    kinds = [(e.kind, e.detail) for e in d.events if e.kind == "mode"]
+    assert kinds and kinds[-1] == ("mode", "stop")
+    assert d.phases(13.0, 20.0) == {"hold"}  # the step under way finished within 3 s
+    assert np.linalg.norm(np.array(d.xy[d.at(20.0) - 1]) - np.array(d.xy[d.at(13.0)])) < 0.002
+
+
+@pytest.mark.parametrize("gait", ["adaptive", "regular"])
+def test_a_command_stream_that_stops_stops_the_walk(gait):
+    """Commands every 0.1 s until 7.9 s, then none: after their 0.5 s deadline the gait says so and
+    stops as for a stop command."""
+    d = Driven(gait, [(0.0, walk_cmd(forward=0.01)), (8.0, {})], seconds=16.0).run()
+    timeouts = [e for e in d.events if e.kind == "command_timeout"]
+    assert len(timeouts) == 1 and 8.4 <= timeouts[0].stamp_ns * 1e-9 <= 8.5  # the last came at 7.9 s
+    assert "deadline 500 ms" in timeouts[0].detail
+    assert d.phases(12.0, 16.0) == {"hold"}
+
+
+@pytest.mark.parametrize("gait", ["adaptive", "regular"])
+def test_sit_then_stand_then_walk_again(gait):
+    d = Driven(gait, [(0.0, walk_cmd(forward=0.01)), (6.0, walk_cmd(mode="sit")), (14.0, walk_cmd(mode="stand")),
+                      (20.0, walk_cmd(forward=0.01))], seconds=30.0).run()
+    standing = d.height[d.at(5.0)]
+    assert standing > 0.09
+    assert "sit" in d.phases(8.0, 13.0) and max(d.height[d.at(11.0):d.at(14.0)]) < 0.06  # on its belly
+    assert d.phases(17.0, 19.5) == {"hold"} and d.height[d.at(19.0)] == pytest.approx(standing, abs=0.01)
+    assert d.velocity_m_s(22.0, 30.0)[0] > 0.004  # and off again
+
+
+def test_no_command_is_the_configured_walk():
+    """Without any walk command the gait walks as configured and says nothing about modes."""
+    d = Driven("adaptive", [], seconds=12.0).run()
+    assert not [e for e in d.events if e.kind in ("mode", "command_timeout")]
+    assert d.velocity_m_s(3.0, 12.0)[0] > 0.005
