@@ -214,6 +214,14 @@ def build_parser() -> argparse.ArgumentParser:
     add_zenoh_args(st)
     st.set_defaults(func=lambda a: __import__("blindhex.services_cli", fromlist=["cmd_status"]).cmd_status(a))
 
+    from blindhex.operate import add_drive_args, add_estop_args
+    dr = sub.add_parser("drive", help="drive the robot: keyboard teleop, or --speed-m-s/--turn-deg-s --for S")
+    add_drive_args(dr)
+    dr.set_defaults(func=lambda a: __import__("blindhex.operate", fromlist=["cmd_drive"]).cmd_drive(a))
+    es = sub.add_parser("estop", help="engage the servo bridge's latched e-stop (--release: release it)")
+    add_estop_args(es)
+    es.set_defaults(func=lambda a: __import__("blindhex.operate", fromlist=["cmd_estop"]).cmd_estop(a))
+
     d = sub.add_parser("demo", help="the services walk the robot over stairs; MCAP, .rrd and a figure")
     d.add_argument("--out", default="out/demo")
     d.add_argument("--terrain", default="stairs:3")

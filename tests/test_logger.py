@@ -269,8 +269,9 @@ def walk_recording(tmp_path_factory):
 
 
 def test_distributed_record_holds_every_key(walk_recording):
+    """Every key the services publish (a person's commands, cmd/*, come from drive and estop)."""
     keys = {m.key for m in read(walk_recording)}
-    assert {f"hexapod/phantomx/{t.suffix}" for t in PUBLISHED} <= keys
+    assert {f"hexapod/phantomx/{t.suffix}" for t in PUBLISHED if not t.suffix.startswith("cmd/")} <= keys
 
 
 def test_replayed_leveling_requests_get_the_recorded_replies(walk_recording):

@@ -3,6 +3,8 @@ time comes in with each servo state, commands go out as return values."""
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -48,7 +50,7 @@ class GaitBase:
         self.home = robot.stance_feet(cfg.body_height_m)
         self.motion: Motion = configured(cfg)  # as asked (WalkCommand); configured until then
         self.stance_radius_m = float(np.max(np.hypot(self.home[:, 0], self.home[:, 1])))
-        self._motion_said = (self.motion.mode, self.motion.moving)
+        self._motion_said = self.motion
         # Sitting: the feet SIT_SPREAD_M further out than the stance and just above the
         # belly (the body's underside at half its height), so the body rests on the ground
         # with the legs still under torque (the robot file's [sit] pose is the one the
@@ -132,11 +134,25 @@ class GaitBase:
         u = (t_s - self.phase_t0) / self.cfg.stand_time_s
         self.goal = lerp(self.pose_from, self.pose_to, ease(u))
 
+    def resume(self, stamp_ns: int) -> None:
+        """Carry on after a pause (the bridge held the servos: e-stop or deadman) as if no
+        time had passed: every phase picks up where it stopped, nothing jumps ahead."""
+        if self.t0_ns is None:
+            return
+        period_ns = int(round(self.cfg.control_period_s * 1e9))
+        gap = stamp_ns - self.last_ns - period_ns
+        if gap > 0:
+            self.t0_ns += gap
+            self.last_ns += gap
+
     def _say_motion(self, stamp_ns: int) -> None:
-        said = (self.motion.mode, self.motion.moving)
-        if said != self._motion_said:
-            self._motion_said = said
-            self.event(stamp_ns, "mode", None, self.motion.describe() if self.motion.moving else self.motion.mode)
+        """A mode event when what is asked changes (a command repeated changes nothing)."""
+        if self.motion != self._motion_said:
+            self._motion_said = self.motion
+            m = self.motion
+            self.event(stamp_ns, "mode", None, m.describe() if m.moving or m.mode != "walk" else "stop",
+                       speed_m_s=m.speed_m_s or 0.0, direction_deg=math.degrees(m.direction_rad),
+                       turn_deg_s=math.degrees(m.turn_rad_s))
 
     @property
     def awaiting(self) -> LevelingRequest | None:

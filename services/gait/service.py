@@ -14,9 +14,10 @@ from typing import Callable
 import numpy as np
 
 from robot import load_robot
-from schemas import LevelingRequest, LevelingResult, ServoCommand, ServoState, WalkCommand
-from schemas.topics import (GAIT_ATTITUDE, GAIT_EVENTS, GAIT_FEET, GAIT_STATUS, GAIT_TOUCHDOWN, LEVELING, SERVO_COMMAND,
-                            SERVO_STATE, WALK_COMMAND)
+from schemas import BridgeSafety, LevelingRequest, LevelingResult, ServoCommand, ServoState, WalkCommand
+from schemas.messages import SafetyState
+from schemas.topics import (BRIDGE_SAFETY, GAIT_ATTITUDE, GAIT_EVENTS, GAIT_FEET, GAIT_STATUS, GAIT_TOUCHDOWN, LEVELING,
+                            SERVO_COMMAND, SERVO_STATE, WALK_COMMAND)
 from services.gait.config import add_step_args, step_config
 from services.gait.motion import STOP, from_command
 from services.gait.planner import GaitBase
@@ -85,7 +86,14 @@ class GaitService:
         # A state that names the wrong servos is bad input, rejected like a malformed one.
         self.inbox = transport.inbox(SERVO_STATE, check=lambda st: gait.map.order(st.ids))
         transport.subscribe(WALK_COMMAND, self._on_walk)
+        # The bridge holding the servos (e-stop, deadman): the gait pauses with them.
+        self.bridge_state: SafetyState = "ok"
+        self._paused = False
+        transport.subscribe(BRIDGE_SAFETY, self._on_safety)
         transport.announce("gait")
+
+    def _on_safety(self, msg: BridgeSafety) -> None:
+        self.bridge_state = msg.state
 
     def _on_walk(self, cmd: WalkCommand) -> None:
         with self._walk_lock:
@@ -175,6 +183,20 @@ class GaitService:
         if state.stamp_ns < self.last_stamp:
             raise RuntimeError(f"servo state time went backwards ({self.last_stamp} -> {state.stamp_ns} ns): "
                                "the servo bridge restarted; restart the gait so it stands up afresh")
+        if self.bridge_state != "ok":
+            # Held by the bridge: the gait's plan waits (the same command again answers the
+            # state), and carries on from where it was once the bridge applies commands again.
+            if not self._paused:
+                self._paused = True
+                log.warning("the servo bridge holds the servos (%s): the gait pauses", self.bridge_state)
+            self.last_stamp = state.stamp_ns
+            if self.last_command is not None:
+                self.transport.publish(SERVO_COMMAND, self.last_command)
+            return
+        if self._paused:
+            self._paused = False
+            log.info("the servo bridge applies commands again: the gait carries on")
+            self.gait.resume(state.stamp_ns)
         self._hand_over_answer()
         self._follow_walk_command(state.stamp_ns)
         out = self.gait.tick(state)

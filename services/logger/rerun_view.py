@@ -17,11 +17,12 @@ import rerun.blueprint as rrb
 
 from robot import Robot, ax12a
 from robot.kinematics import leg_points, quat_to_matrix, tilt_pitch_roll_deg
-from schemas import (AttitudeEstimate, FootState, GaitEvent, GaitStatus, LevelingRequest, LevelingResult, ServoCommand,
-                     ServoState, SimTruth, TouchdownSignals, decode)
+from schemas import (AttitudeEstimate, BridgeSafety, FootState, GaitEvent, GaitStatus, LevelingRequest, LevelingResult,
+                     ServoCommand, ServoState, SimTruth, TouchdownSignals, WalkCommand, decode)
 from schemas.messages import PHASES
-from schemas.topics import (GAIT_ATTITUDE, GAIT_EVENTS, GAIT_FEET, GAIT_STATUS, GAIT_TOUCHDOWN, LEVELING_REQUEST_LOG,
-                            LEVELING_RESULT_LOG, ROOT, SERVO_COMMAND, SERVO_STATE, SIM_TRUTH)
+from schemas.topics import (BRIDGE_SAFETY, GAIT_ATTITUDE, GAIT_EVENTS, GAIT_FEET, GAIT_STATUS, GAIT_TOUCHDOWN,
+                            LEVELING_REQUEST_LOG, LEVELING_RESULT_LOG, ROOT, SERVO_COMMAND, SERVO_STATE, SIM_TRUTH,
+                            WALK_COMMAND)
 from services.errors import Unreachable
 from services.runloop import GRPC_PORT, WEB_PORT
 
@@ -164,7 +165,10 @@ class RerunView:
                           p + GAIT_STATUS.suffix: self.status, p + GAIT_EVENTS.suffix: self.event,
                           p + LEVELING_RESULT_LOG.suffix: self.leveling, p + GAIT_ATTITUDE.suffix: self.attitude,
                           p + LEVELING_REQUEST_LOG.suffix: self.leveling_request,
-                          p + GAIT_TOUCHDOWN.suffix: self.touchdown}
+                          p + GAIT_TOUCHDOWN.suffix: self.touchdown, p + BRIDGE_SAFETY.suffix: self.safety,
+                          p + WALK_COMMAND.suffix: self.walk_command}
+        self._safety_changes = 0
+        self._walk_mode: str | None = None
 
     def log_terrain(self, spec: str) -> None:
         from services.sim.terrain import parse_terrain  # numpy only: no simulator
@@ -271,6 +275,25 @@ class RerunView:
             p, rot = self.pose
             self.footholds.append((p + rot @ self.feet[self.legs.index(m.leg)]).tolist())
             self.rec.log("world/footholds", rr.Points3D(self.footholds, radii=0.008, colors=[(230, 60, 160)]))
+
+    def safety(self, payload: bytes) -> None:
+        """The bridge's safety state: each change a line in the event log (it also comes
+        once a second unchanged)."""
+        m = decode(BridgeSafety, payload)
+        if m.changes == self._safety_changes:
+            return
+        self._safety_changes = m.changes
+        self._time(m.stamp_ns)
+        level = rr.TextLogLevel.INFO if m.state == "ok" else rr.TextLogLevel.ERROR
+        self.rec.log("events", rr.TextLog(f"bridge {m.state}: {m.detail}", level=level))
+
+    def walk_command(self, payload: bytes) -> None:
+        """A person's commands: a line when the mode changes (speeds are in the gait's mode events)."""
+        m = decode(WalkCommand, payload)
+        if m.mode != self._walk_mode:
+            self._walk_mode = m.mode
+            self.rec.log("events", rr.TextLog(f"walk command from {m.sender or 'someone'}: {m.mode}",
+                                              level=rr.TextLogLevel.INFO))
 
     def leveling_request(self, payload: bytes) -> None:
         m = decode(LevelingRequest, payload)

@@ -20,11 +20,12 @@ import threading
 import time
 
 from robot import Robot, load_robot
-from schemas import ServoCommand, ServoState
-from schemas.topics import SERVO_COMMAND, SERVO_STATE, SIM_TRUTH
+from schemas import BridgeSafety, EStop, ServoCommand, ServoState
+from schemas.topics import BRIDGE_SAFETY, ESTOP, SERVO_COMMAND, SERVO_STATE, SIM_TRUTH
 from services.messaging import MessageBus
 from services.runloop import add_common_args, collect_young, realtime_process, setup_logging, stop_on_signals
 from services.servo_bridge.bus import ServoBus, World, checked_command
+from services.servo_bridge.safety import Change, SafetyGate
 from services.servo_bridge.sim_backend import SimServoBus
 from services.sim.terrain import add_world_args
 from services.transport import Transport, add_zenoh_args, options_from_args
@@ -34,6 +35,10 @@ log = logging.getLogger("blindhex.servo_bridge")
 # In lockstep, a state not answered within this time is published again: a gait that
 # started late, or missed it, picks up from there.
 LOCKSTEP_REPEAT_S = 0.25
+# The deadman's default: 30 control periods at 100 Hz. A gait misses a period now and then
+# (a leveling query, a GC pause: 2-4 periods measured); a laptop gone misses them all.
+COMMAND_TIMEOUT_MS = 300.0
+SAFETY_REPEAT_S = 1.0  # the safety state is published on each change and this often
 
 
 class ServoBridgeService:
@@ -44,7 +49,9 @@ class ServoBridgeService:
     SCHED_FIFO."""
 
     def __init__(self, transport: MessageBus, robot: Robot, bus: ServoBus, period_s: float = 0.01,
-                 world: World | None = None, fifo: bool = True) -> None:
+                 world: World | None = None, fifo: bool = True,
+                 command_timeout_s: float | None = COMMAND_TIMEOUT_MS * 1e-3) -> None:
+        """command_timeout_s: the deadman's (paced loops only; None: no deadman)."""
         self.transport = transport
         self.robot = robot
         self.bus = bus
@@ -58,15 +65,49 @@ class ServoBridgeService:
         self.cycles = 0
         self.max_overrun_s = 0.0
         self.fifo = fifo
+        self.safety = SafetyGate(command_timeout_s)
+        self.held = 0  # commands not applied: e-stop or deadman
+        self._safety_said_s = -1e9
         # Validation runs in the subscriber: a malformed or out-of-limit command is
         # counted and logged there and never reaches the bus.
         transport.subscribe(SERVO_COMMAND, self._on_command, check=lambda c: checked_command(robot, c))
+        transport.subscribe(ESTOP, self._on_estop)
         transport.announce("servo_bridge")
 
     def _on_command(self, cmd: ServoCommand) -> None:
         with self._cv:
             self._cmd = cmd
+            change = self.safety.command(time.monotonic())
             self._cv.notify()
+        self._say(change)
+
+    def _on_estop(self, msg: EStop) -> None:
+        with self._cv:
+            change = self.safety.estop(msg.engage, msg.sender)
+        self._say(change)
+
+    def _stamp_ns(self) -> int:
+        state = self._last_state
+        return state.stamp_ns if state is not None else time.monotonic_ns()
+
+    def _say(self, change: Change | None) -> None:
+        """A safety state change on its key and in the log (and the state once a second)."""
+        now = time.monotonic()
+        if change is None and now - self._safety_said_s < SAFETY_REPEAT_S:
+            return
+        self._safety_said_s = now
+        g = self.safety
+        if change is not None:
+            (log.warning if change.state != "ok" else log.info)("safety: %s: %s", change.state, change.detail)
+        self.transport.publish(BRIDGE_SAFETY, BridgeSafety(robot=self.robot.name, stamp_ns=self._stamp_ns(),
+                                                           state=g.state, detail=g.detail, changes=g.changes))
+
+    def _may_apply(self) -> bool:
+        with self._cv:
+            ok = self.safety.may_apply()
+        if not ok:
+            self.held += 1
+        return ok
 
     def _publish(self) -> int:
         """Read the bus; publish the truth (if there is a world), then the state."""
@@ -101,11 +142,13 @@ class ServoBridgeService:
             cmd = self._answered()
         if cmd is None:
             return False
-        self.bus.write(cmd)
-        self.applied += 1
+        if self._may_apply():  # held (e-stop): time goes on, the servos keep their goals
+            self.bus.write(cmd)
+            self.applied += 1
         world.advance(self.period_s)
         self.cycles += 1
         self._publish()
+        self._say(None)
         return True
 
     def run_lockstep(self, stop: threading.Event) -> None:
@@ -149,7 +192,9 @@ class ServoBridgeService:
         while not stop.is_set():
             with self._cv:
                 cmd = self._cmd
-            if cmd is not None and cmd.seq != applied_seq:
+                change = self.safety.check(time.monotonic())
+            self._say(change)
+            if cmd is not None and cmd.seq != applied_seq and self._may_apply():
                 self.bus.write(cmd)
                 applied_seq = cmd.seq
                 self.applied += 1
@@ -197,6 +242,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="advance only when the gait has answered (default)")
     clock.add_argument("--realtime", dest="realtime", action="store_true", help="pace to the wall clock")
     p.add_argument("--rate-hz", type=float, default=100.0, help="control rate (default 100)")
+    p.add_argument("--command-timeout-ms", type=float, default=COMMAND_TIMEOUT_MS,
+                   help=f"deadman (real time and AX-12A backends): hold every servo when no valid command has "
+                        f"come for this long, until a fresh stream (default {COMMAND_TIMEOUT_MS:g})")
     p.add_argument("--sched", choices=("fifo", "normal"), default=None,
                    help="paced loops: SCHED_FIFO or normal priority (default: fifo for the sim, normal for "
                         "the AX-12A backends, whose serial I/O a FIFO loop slows: see docs/bench.md)")
@@ -210,6 +258,8 @@ def main(argv: list[str] | None = None) -> int:
     log_ = setup_logging("servo_bridge", a.verbose)
     if not 1.0 <= a.rate_hz <= 500.0:
         raise ValueError(f"--rate-hz must be within 1..500, got {a.rate_hz:g}")
+    if not 20.0 <= a.command_timeout_ms <= 10_000.0:  # also false for NaN
+        raise ValueError(f"--command-timeout-ms must be within 20..10000, got {a.command_timeout_ms:g}")
     if not 0.0 <= a.spin_us <= 5000.0:
         raise ValueError(f"--spin-us must be within 0..5000 (a status packet is due within ~1 ms), got {a.spin_us:g}")
     robot = load_robot(a.robot)
@@ -242,7 +292,8 @@ def main(argv: list[str] | None = None) -> int:
             bus, fifo = SimServoBus(sim), a.sched != "normal"
             where = f"on {a.terrain}, {'real time' if a.realtime else 'lockstep'}"
         closing.callback(bus.close)
-        svc = ServoBridgeService(transport, robot, bus, 1.0 / a.rate_hz, world=world, fifo=fifo)
+        svc = ServoBridgeService(transport, robot, bus, 1.0 / a.rate_hz, world=world, fifo=fifo,
+                                 command_timeout_s=a.command_timeout_ms * 1e-3)
         if a.backend == "sim":
             log_.info("sim backend %s, %s", where, SERVO_STATE.key(robot.name))
             (svc.run_realtime if a.realtime else svc.run_lockstep)(stop)

@@ -1,0 +1,227 @@
+"""`blindhex drive` and `blindhex estop`: a person (or a script) commanding the robot from
+a laptop, over zenoh like any service. drive publishes WalkCommand at 10 Hz (the gait
+stops the walk when they stop: their deadline); estop engages or releases the servo
+bridge's latched e-stop and prints the bridge's safety state as it answers."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import select
+import sys
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+from schemas import BridgeSafety, EStop, WalkCommand
+from schemas.messages import MAX_TURN_DEG_S, MAX_WALK_SPEED_M_S, WALK_MODES, WalkMode
+from schemas.topics import BRIDGE_SAFETY, ESTOP, WALK_COMMAND
+from services.transport import Transport, add_zenoh_args, options_from_args
+
+RATE_HZ = 10.0
+STOP_REPEATS = 5  # a stop is sent this many times (0.5 s) at the end: a lost packet is no run-away
+# Keyboard teleop: each press of an arrow or WASD changes the speed or turn by one step.
+SPEED_STEP_M_S = 0.005
+TURN_STEP_DEG_S = 1.0
+SENDER = f"drive@{os.uname().nodename}"
+
+
+def _speed(v: str) -> float:
+    x = float(v)
+    if not -MAX_WALK_SPEED_M_S <= x <= MAX_WALK_SPEED_M_S:  # also false for NaN
+        raise argparse.ArgumentTypeError(f"must be within +-{MAX_WALK_SPEED_M_S:g} m/s, got {v}")
+    return x
+
+
+def _turn(v: str) -> float:
+    x = float(v)
+    if not -MAX_TURN_DEG_S <= x <= MAX_TURN_DEG_S:
+        raise argparse.ArgumentTypeError(f"must be within +-{MAX_TURN_DEG_S:g} deg/s, got {v}")
+    return x
+
+
+def _seconds(v: str) -> float:
+    x = float(v)
+    if not (x > 0 and math.isfinite(x)):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {v}")
+    return x
+
+
+def add_drive_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robot", default="phantomx")
+    p.add_argument("--speed-m-s", type=_speed, default=None, help="forward speed (scripted: with --for)")
+    p.add_argument("--sideways-m-s", type=_speed, default=0.0, help="leftward speed (scripted)")
+    p.add_argument("--turn-deg-s", type=_turn, default=0.0, help="turn rate, + = left (scripted)")
+    p.add_argument("--mode", choices=WALK_MODES, default="walk",
+                   help="scripted: what to send for --for seconds (default walk)")
+    p.add_argument("--for", dest="for_s", type=_seconds, default=None, metavar="S",
+                   help="scripted: send for S seconds of wall clock, then stop; without it, keyboard teleop")
+    add_zenoh_args(p)
+
+
+def add_estop_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robot", default="phantomx")
+    p.add_argument("--release", action="store_true", help="release the latched e-stop (an operator's right)")
+    p.add_argument("--wait", type=_seconds, default=2.0, help="seconds to wait for the bridge to confirm")
+    add_zenoh_args(p)
+
+
+@dataclass(frozen=True)
+class Ask:
+    """What drive sends now."""
+
+    mode: WalkMode = "stop"
+    forward_m_s: float = 0.0
+    sideways_m_s: float = 0.0
+    turn_deg_s: float = 0.0
+
+    def line(self) -> str:
+        return (f"{self.mode:5s}  forward {self.forward_m_s * 100:+5.1f} cm/s  sideways {self.sideways_m_s * 100:+5.1f} "
+                f"cm/s  turn {self.turn_deg_s:+5.1f} deg/s")
+
+
+def _clamp(x: float, limit: float) -> float:
+    return max(-limit, min(limit, x))
+
+
+def key_to_ask(key: str, ask: Ask) -> Ask | None:
+    """The new ask after a key, or None for a key that quits. Unknown keys change nothing."""
+    v, s, w = ask.forward_m_s, ask.sideways_m_s, ask.turn_deg_s
+    moves = {"w": (SPEED_STEP_M_S, 0, 0), "\x1b[A": (SPEED_STEP_M_S, 0, 0),
+             "s": (-SPEED_STEP_M_S, 0, 0), "\x1b[B": (-SPEED_STEP_M_S, 0, 0),
+             "a": (0, 0, TURN_STEP_DEG_S), "\x1b[D": (0, 0, TURN_STEP_DEG_S),
+             "d": (0, 0, -TURN_STEP_DEG_S), "\x1b[C": (0, 0, -TURN_STEP_DEG_S),
+             "q": (0, SPEED_STEP_M_S, 0), "e": (0, -SPEED_STEP_M_S, 0)}
+    if key in moves:
+        dv, ds, dw = moves[key]
+        return Ask("walk", _clamp(v + dv, MAX_WALK_SPEED_M_S), _clamp(s + ds, MAX_WALK_SPEED_M_S),
+                   _clamp(w + dw, MAX_TURN_DEG_S))
+    if key == " ":
+        return Ask("stop")
+    if key == "z":
+        return Ask("sit")
+    if key == "x":
+        return Ask("stand")
+    if key in ("\x03", "\x04", "\x1b"):  # Ctrl-C, Ctrl-D, Esc
+        return None
+    return ask
+
+
+KEYS_HELP = ("w/s or up/down: faster/slower   a/d or left/right: turn left/right   q/e: sideways\n"
+             "space: stop   z: sit   x: stand   Esc or Ctrl-C: stop and quit")
+
+
+class Driver:
+    def __init__(self, transport: Transport, robot: str, clock: Callable[[], float] = time.monotonic) -> None:
+        self.transport, self.robot, self.clock = transport, robot, clock
+        self.seq = 0
+
+    def send(self, ask: Ask) -> None:
+        self.seq += 1
+        self.transport.publish(WALK_COMMAND, WalkCommand(
+            robot=self.robot, stamp_ns=time.time_ns(), seq=self.seq, mode=ask.mode,
+            forward_m_s=ask.forward_m_s, sideways_m_s=ask.sideways_m_s, turn_deg_s=ask.turn_deg_s, sender=SENDER))
+
+    def scripted(self, ask: Ask, seconds: float) -> int:
+        """Send `ask` at RATE_HZ for `seconds`, then a stop; the number sent."""
+        t_end = self.clock() + seconds
+        n, next_t = 0, self.clock()
+        while self.clock() < t_end:
+            self.send(ask)
+            n += 1
+            next_t += 1.0 / RATE_HZ
+            time.sleep(max(0.0, next_t - self.clock()))
+        for _ in range(STOP_REPEATS):
+            self.send(Ask("stop"))
+            time.sleep(1.0 / RATE_HZ)
+        return n + STOP_REPEATS
+
+
+def read_key(fd: int, timeout_s: float) -> str | None:
+    """One key (an arrow's escape sequence whole) within timeout_s, else None."""
+    r, _, _ = select.select([fd], [], [], timeout_s)
+    if not r:
+        return None
+    data = os.read(fd, 1)
+    if data == b"\x1b":  # an arrow key sends three bytes, Esc alone one
+        r, _, _ = select.select([fd], [], [], 0.02)
+        if r:
+            data += os.read(fd, 2)
+    return data.decode(errors="replace")
+
+
+def teleop(driver: Driver, fd: int, out=sys.stdout) -> int:
+    """Keyboard teleop on a terminal: the ask shown on one line, sent at RATE_HZ."""
+    import termios
+    import tty
+    old = termios.tcgetattr(fd)
+    ask = Ask("stop")
+    print(KEYS_HELP, file=out, flush=True)
+    try:
+        tty.setcbreak(fd)
+        next_t = driver.clock()
+        while True:
+            driver.send(ask)
+            print(f"\r{ask.line()}   ", end="", file=out, flush=True)
+            next_t += 1.0 / RATE_HZ
+            while (left := next_t - driver.clock()) > 0:
+                key = read_key(fd, left)
+                if key is None:
+                    break
+                new = key_to_ask(key, ask)
+                if new is None:
+                    raise KeyboardInterrupt
+                ask = new
+    except KeyboardInterrupt:
+        pass
+    finally:
+        termios.tcsetattr(fd, termios.TCSADRAIN, old)
+        for _ in range(STOP_REPEATS):
+            driver.send(Ask("stop"))
+            time.sleep(1.0 / RATE_HZ)
+        print(f"\r{Ask('stop').line()}   \nstopped", file=out, flush=True)
+    return 0
+
+
+def cmd_drive(a: argparse.Namespace) -> int:
+    if a.for_s is None and (a.speed_m_s is not None or a.sideways_m_s or a.turn_deg_s or a.mode != "walk"):
+        raise ValueError("--speed-m-s, --sideways-m-s, --turn-deg-s and --mode are for a scripted drive: give --for S")
+    if a.for_s is None and not sys.stdin.isatty():
+        raise ValueError("keyboard teleop needs a terminal; for a script give --for S (and the speeds)")
+    transport = Transport(options_from_args(a), a.robot)
+    try:
+        transport.require_connected()
+        driver = Driver(transport, a.robot)
+        if a.for_s is None:
+            return teleop(driver, sys.stdin.fileno())
+        mode = next(m for m in WALK_MODES if m == a.mode)  # argparse checked it
+        ask = Ask(mode, a.speed_m_s or 0.0, a.sideways_m_s, a.turn_deg_s)
+        print(f"drive: {ask.line()} for {a.for_s:g} s, then stop", file=sys.stderr, flush=True)
+        n = driver.scripted(ask, a.for_s)
+        print(f"drive: sent {n} commands, the last ones stop", file=sys.stderr)
+    finally:
+        transport.close()
+    return 0
+
+
+def cmd_estop(a: argparse.Namespace) -> int:
+    transport = Transport(options_from_args(a), a.robot)
+    got: list[BridgeSafety] = []
+    try:
+        transport.require_connected()
+        transport.subscribe(BRIDGE_SAFETY, got.append)
+        engage = not a.release
+        transport.publish(ESTOP, EStop(robot=a.robot, stamp_ns=time.time_ns(), engage=engage,
+                                       sender=SENDER.replace("drive@", "estop@")))
+        want = ("estop",) if engage else ("ok", "deadman")
+        t_end = time.monotonic() + a.wait
+        while time.monotonic() < t_end:
+            if got and got[-1].state in want:
+                print(f"bridge: {got[-1].state}: {got[-1].detail}")
+                return 0
+            time.sleep(0.02)
+        seen = f"the bridge says {got[-1].state}: {got[-1].detail}" if got else "no answer from the servo bridge"
+        raise RuntimeError(f"{'e-stop' if engage else 'release'} not confirmed within {a.wait:g} s ({seen})")
+    finally:
+        transport.close()
