@@ -288,6 +288,8 @@ def command_paths() -> list[tuple[str, ...]]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from services.runloop import die_with_parent
+    die_with_parent()
     argv = sys.argv[1:] if argv is None else argv
     verbose = "--verbose" in argv
     if argv and argv[0] in SERVICES:

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, TYPE_CHECKING
 
-from services.runloop import GRPC_PORT, WEB_PORT
+from services.runloop import DIE_WITH_ENV, GRPC_PORT, WEB_PORT
 from services.transport import Transport, ZenohOptions
 
 if TYPE_CHECKING:  # imported when asked for (--record, --view): rerun and mcap load only then
@@ -62,6 +62,8 @@ class Child:
         """In a process group of its own: a Ctrl-C at the terminal reaches the supervisor
         only, which stops the children in order (the emulator after the bridge)."""
         self._log = self.log_path.open("ab")
+        # The child dies with its supervisor, even one SIGKILLed (blindhex.cli: PDEATHSIG).
+        env = {**env, DIE_WITH_ENV: str(os.getpid())}
         self.proc = subprocess.Popen(self.argv, stdout=self._log, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, env=env, process_group=0)
 

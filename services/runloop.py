@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
 import threading
@@ -80,3 +81,24 @@ def check_output(path: str | Path, what: str = "output") -> None:
         raise ValueError(f"{what} {path}: is a folder; give a file name")
     if not p.parent.is_dir():
         raise ValueError(f"{what} {path}: the folder {p.parent} does not exist")
+
+
+# A supervisor (blindhex up) puts its pid here for each child: the child asks the kernel for
+# a SIGTERM when that parent dies (prctl PR_SET_PDEATHSIG), so a SIGKILLed `up` leaves no
+# service behind; each then stops as on any SIGTERM (the AX-12A bridge sits the robot down).
+DIE_WITH_ENV = "BLINDHEX_DIE_WITH"
+PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent() -> None:
+    """Called first thing by every command: when started by a supervisor, die with it."""
+    parent = os.environ.pop(DIE_WITH_ENV, None)  # not for our own children: they have their own parent
+    if not parent or not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0) != 0:
+        logging.getLogger("blindhex").warning("prctl(PR_SET_PDEATHSIG) failed: errno %d", ctypes.get_errno())
+        return
+    if os.getppid() != int(parent):  # the supervisor died before we asked
+        os.kill(os.getpid(), signal.SIGTERM)

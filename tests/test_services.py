@@ -252,13 +252,23 @@ def test_gait_rejects_a_state_naming_the_wrong_servos(gait):
     assert code == 0 and "missing [1], unknown [19]" in err
 
 
-def test_gait_stops_on_time_going_backwards(gait):
+def test_gait_ignores_a_stale_state_but_stops_when_time_runs_backwards(gait):
+    """One state older than the last is a stray (rejected, the gait goes on); fifty in a
+    row are a restarted bridge: the gait stops, saying so."""
+    from services.gait.service import STALE_RESTART_STATES
     proc, t, rec = gait
     t.publish(SERVO_STATE, state_msg(50_000_000))
     rec.wait("servo/command", lambda m: m.stamp_ns == 50_000_000)
     t.publish(SERVO_STATE, state_msg(0))
+    t.publish(SERVO_STATE, state_msg(60_000_000))
+    rec.wait("servo/command", lambda m: m.stamp_ns == 60_000_000)
+    assert proc.poll() is None
+    for k in range(STALE_RESTART_STATES):
+        t.publish(SERVO_STATE, state_msg(k * 1_000))
+        time.sleep(0.002)
     assert proc.wait(5) == 1
-    assert "went backwards" in proc.stderr.read()
+    err = proc.stderr.read()
+    assert "stale, ignored" in err and "went backwards" in err and f"{STALE_RESTART_STATES} states in a row" in err
 
 
 # ---------------------------------------------------------------- servo bridge

@@ -148,3 +148,28 @@ def test_step_flags_round_trip_and_a_suite_refuses_them():
     r = subprocess.run([sys.executable, "-m", "blindhex.cli", "experiment", "--suite", "quick", "--step-length", "0.04"],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "a suite walks each gait's defaults; drop --step-length" in r.stderr
+
+
+def test_a_sigkilled_up_takes_its_children_with_it():
+    """No orphans: `up` SIGKILLed (no chance to stop anyone) and every service it started
+    stops within its own stop time (PR_SET_PDEATHSIG: each gets a SIGTERM)."""
+    import time
+    ep = free_endpoint()
+    proc = up(endpoint=ep)
+    t = peer(ep)
+    try:
+        wait_for(lambda: {"servo_bridge", "gait", "leveling"} <= set(t.alive(0.3)), 20, "all services alive")
+        children = psutil.Process(proc.pid).children()
+        assert len(children) == 3
+        proc.kill()
+        proc.wait(5)
+        killed = time.monotonic()
+        gone, alive = psutil.wait_procs(children, timeout=5)
+        took = time.monotonic() - killed
+    finally:
+        t.close()
+        for c in psutil.Process().children(recursive=True):
+            if c.pid != proc.pid:
+                c.kill()
+    assert not alive, [c.cmdline() for c in alive]
+    assert took < 3.0 and len(gone) == 3  # (their exit codes go to init: they are not ours)

@@ -29,6 +29,9 @@ from services.transport import Transport, add_zenoh_args, options_from_args
 
 log = logging.getLogger("blindhex.gait")
 
+# Servo states older than the last one in a row before the gait concludes the bridge
+# restarted (its clock began again) and stops: half a second at 100 Hz. Fewer are strays.
+STALE_RESTART_STATES = 50
 # Lockstep: how long past the leveling timeout a tick waits for the query's own timeout
 # answer before it counts the question unanswered itself.
 LOCKSTEP_MARGIN_S = 0.5
@@ -83,8 +86,11 @@ class GaitService:
         self._walk: tuple[WalkCommand, float] | None = None  # the latest, and when it came
         self._walk_lock = threading.Lock()
         self._walk_expired = False
-        # A state that names the wrong servos is bad input, rejected like a malformed one.
-        self.inbox = transport.inbox(SERVO_STATE, check=lambda st: gait.map.order(st.ids))
+        # A state that names the wrong servos is bad input, rejected like a malformed one;
+        # so is one older than the last (a stray or replayed packet), until there have been
+        # STALE_RESTART_STATES in a row: then the bridge restarted, and the gait stops.
+        self.stale_in_a_row = 0
+        self.inbox = transport.inbox(SERVO_STATE, check=self._check_state)
         transport.subscribe(WALK_COMMAND, self._on_walk)
         # The bridge holding the servos (e-stop, deadman): the gait pauses with them.
         self.bridge_state: SafetyState = "ok"
@@ -94,6 +100,19 @@ class GaitService:
 
     def _on_safety(self, msg: BridgeSafety) -> None:
         self.bridge_state = msg.state
+
+    def _check_state(self, st: ServoState) -> None:
+        self.gait.map.order(st.ids)
+        if st.stamp_ns < self.last_stamp:
+            self.stale_in_a_row += 1
+            if self.stale_in_a_row >= STALE_RESTART_STATES and self.error is None:
+                self.error = RuntimeError(
+                    f"servo state time went backwards ({self.last_stamp} -> {st.stamp_ns} ns) for "
+                    f"{self.stale_in_a_row} states in a row: the servo bridge restarted; restart the gait so it "
+                    "stands up afresh")
+            raise ValueError(f"servo state stamped {st.stamp_ns} ns, older than the last one ({self.last_stamp} ns): "
+                             "stale, ignored")
+        self.stale_in_a_row = 0
 
     def _on_walk(self, cmd: WalkCommand) -> None:
         with self._walk_lock:
@@ -125,7 +144,7 @@ class GaitService:
         worker = threading.Thread(target=self._work, name="gait-worker", daemon=True)
         worker.start()
         while not stop.wait(0.1):
-            if not worker.is_alive():
+            if not worker.is_alive() or self.error is not None:
                 break
         self.inbox.close()
         worker.join(1.5)
@@ -180,9 +199,6 @@ class GaitService:
             if self.last_command is not None:
                 self.transport.publish(SERVO_COMMAND, self.last_command)
             return
-        if state.stamp_ns < self.last_stamp:
-            raise RuntimeError(f"servo state time went backwards ({self.last_stamp} -> {state.stamp_ns} ns): "
-                               "the servo bridge restarted; restart the gait so it stands up afresh")
         if self.bridge_state != "ok":
             # Held by the bridge: the gait's plan waits (the same command again answers the
             # state), and carries on from where it was once the bridge applies commands again.

@@ -22,7 +22,7 @@ import time
 from robot import Robot, load_robot
 from schemas import BridgeSafety, EStop, ServoCommand, ServoState
 from schemas.topics import BRIDGE_SAFETY, ESTOP, SERVO_COMMAND, SERVO_STATE, SIM_TRUTH
-from services.messaging import MessageBus
+from services.messaging import BurstLog, MessageBus
 from services.runloop import add_common_args, collect_young, realtime_process, setup_logging, stop_on_signals
 from services.servo_bridge.bus import ServoBus, World, checked_command
 from services.servo_bridge.safety import Change, SafetyGate
@@ -67,6 +67,7 @@ class ServoBridgeService:
         self.fifo = fifo
         self.safety = SafetyGate(command_timeout_s)
         self.held = 0  # commands not applied: e-stop or deadman
+        self.stale = 0  # commands older than one already received: never applied
         self._safety_said_s = -1e9
         # Validation runs in the subscriber: a malformed or out-of-limit command is
         # counted and logged there and never reaches the bus.
@@ -75,6 +76,16 @@ class ServoBridgeService:
         transport.announce("servo_bridge")
 
     def _on_command(self, cmd: ServoCommand) -> None:
+        with self._cv:
+            if self._cmd is not None and cmd.stamp_ns < self._cmd.stamp_ns:
+                self.stale += 1  # older than one already here: late, or replayed; never applied
+                burst = self.transport.rejected.setdefault("servo/command (stale)", BurstLog(
+                    f"{self.robot.name}/servo/command"))
+            else:
+                burst = None
+        if burst is not None:
+            burst.reject(f"command stamped {cmd.stamp_ns} ns, older than one already received: stale, ignored")
+            return
         with self._cv:
             self._cmd = cmd
             change = self.safety.command(time.monotonic())
