@@ -102,7 +102,7 @@ def test_an_estop_holds_within_the_control_period_it_arrives_in():
         assert bridge.lockstep_step()
     assert bridge.applied == applied and bridge.held == 5 and world.time_s == pytest.approx(0.10)
     safety = bus.published[BRIDGE_SAFETY.suffix]
-    assert [s.state for s in safety if s.changes] == ["estop"] and "test" in safety[-1].detail
+    assert [s.state for s in safety if s.changes] == ["estop"] and "test" in safety[-1].detail  # said once
     bus.publish(ESTOP, EStop(robot="phantomx", stamp_ns=2, engage=False, sender="op"))
     answer(bus, bridge)
     assert bridge.lockstep_step() and bridge.applied == applied + 1
@@ -134,7 +134,8 @@ def test_the_deadman_in_a_paced_bridge():
     finally:
         stop.set()
         runner.join(2)
-    states = [s.state for s in bus.published[BRIDGE_SAFETY.suffix] if s.changes]
+    changes = {s.changes: s.state for s in bus.published[BRIDGE_SAFETY.suffix]}
+    states = [changes[k] for k in sorted(changes)]
     assert "deadman" in states and states[-1] == "ok"
 
 
@@ -207,7 +208,8 @@ def test_estop_and_release_from_the_command_line():
         assert r.returncode == 0 and "released" in r.stdout, r.stderr
         x_released = truths.rows[-1][2]
         wait_for(lambda: truths.rows[-1][2] > x_released + 0.003, 20, "walking again")
-        assert [s.state for s in safety if s.changes][-2:] == ["estop", "ok"]
+        changes = {s.changes: s.state for s in safety}  # each change once (the state repeats at 1 Hz)
+        assert [changes[k] for k in sorted(changes)][-2:] == ["estop", "ok"]
     finally:
         t.close()
         proc.send_signal(signal.SIGTERM)

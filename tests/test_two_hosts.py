@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import select
 import shutil
 import signal
 import subprocess
@@ -91,3 +92,63 @@ def test_messages_cross_survive_a_cut_link_and_resume(hosts):
     assert max(during) == 0, buckets
     assert min(after) >= 15, buckets
     assert code == 0
+
+
+def test_the_deadman_holds_the_robot_when_the_laptops_link_is_cut(hosts):
+    """The servo bridge on the robot, the gait on the laptop: the link cut mid-walk, and
+    the bridge holds every servo within its command timeout; the link back, and the
+    gait's stream unlatches it with nothing restarted."""
+    robot, laptop, laptop_dev = hosts
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    endpoint = f"tcp/{ROBOT_IP}:7447"
+    client = ["--zenoh-mode", "client", "--zenoh-connect", endpoint, "--no-scouting"]
+
+    def run(ns: str, *args: str, **kw) -> subprocess.Popen:
+        return subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, *args], env=env, text=True, **kw)
+    procs = [run(robot, "-m", "blindhex.cli", "servo-bridge", "--backend", "sim", "--terrain", "flat", "--realtime",
+                 "--zenoh-mode", "router", "--zenoh-listen", endpoint, "--no-scouting",
+                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    listener = run(robot, str(HERE / "safety_listener.py"), endpoint, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                   stderr=subprocess.DEVNULL)
+    lines: list[dict] = []
+
+    def next_line(what: str, pred, timeout_s: float = 30.0) -> dict:
+        t_end = time.monotonic() + timeout_s
+        while time.monotonic() < t_end:
+            r, _, _ = select.select([listener.stdout], [], [], 0.2)
+            if r:
+                line = listener.stdout.readline()
+                if not line:
+                    break
+                lines.append(json.loads(line))
+                if pred(lines[-1]):
+                    return lines[-1]
+        raise AssertionError(f"no {what} within {timeout_s:g} s; seen: {lines}")
+    try:
+        next_line("safety state from the bridge", lambda m: "state" in m, 60.0)  # its router listens
+        procs += [run(robot, "-m", "blindhex.cli", "leveling", *client, stdout=subprocess.DEVNULL,
+                      stderr=subprocess.DEVNULL),
+                  run(laptop, "-m", "blindhex.cli", "gait", *client, stdout=subprocess.DEVNULL,
+                      stderr=subprocess.DEVNULL)]
+        next_line("command from the laptop's gait", lambda m: m.get("commanded"), 60.0)
+        time.sleep(3.0)  # walking
+        sh("ip", "-n", laptop, "link", "set", laptop_dev, "down")
+        cut = time.monotonic()
+        held = next_line("deadman", lambda m: m.get("state") == "deadman", 5.0)
+        time.sleep(max(0.0, cut + 3.0 - time.monotonic()))
+        sh("ip", "-n", laptop, "link", "set", laptop_dev, "up")
+        back = time.monotonic()
+        resumed = next_line("ok again", lambda m: m.get("state") == "ok" and m["changes"] > held["changes"], 20.0)
+        assert all(p.poll() is None for p in procs)  # nothing died, nothing restarted
+    finally:
+        listener.stdin.close()
+        for p in procs[::-1]:
+            p.send_signal(signal.SIGTERM)
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        listener.kill()
+    print(f"deadman {held['t'] - cut:.3f} s after the cut; ok again {resumed['t'] - back:.2f} s after the link came back")
+    assert held["state"] == "deadman" and held["t"] - cut < 0.3 + 0.2, held
+    assert resumed["t"] - back < 10.0, resumed
