@@ -222,6 +222,11 @@ def build_parser() -> argparse.ArgumentParser:
     add_estop_args(es)
     es.set_defaults(func=lambda a: __import__("blindhex.operate", fromlist=["cmd_estop"]).cmd_estop(a))
 
+    from blindhex.auth import add_auth_args
+    au = sub.add_parser("auth", help="only authorised peers in command: a PKI and a zenoh config per role")
+    add_auth_args(au)
+    au.set_defaults(func=lambda a: __import__("blindhex.auth", fromlist=["cmd_auth"]).cmd_auth(a))
+
     d = sub.add_parser("demo", help="the services walk the robot over stairs; MCAP, .rrd and a figure")
     d.add_argument("--out", default="out/demo")
     d.add_argument("--terrain", default="stairs:3")

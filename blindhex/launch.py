@@ -101,9 +101,19 @@ class ServiceSet:
 
     def client_args(self) -> list[str]:
         """Children connect to the router's first endpoint; one listening on every
-        interface (0.0.0.0 / [::]) is reached on loopback."""
+        interface (0.0.0.0 / [::]) is reached on loopback (which `auth init`'s certificates
+        name)."""
         ep = self.endpoints[0].replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]")
-        return ZenohOptions(mode="client", connect=(ep,), scouting=False).as_args()
+        return ZenohOptions(mode="client", connect=(ep,), scouting=False, config_file=self.child_config()).as_args()
+
+    def child_config(self) -> str | None:
+        """The children's zenoh config: with a router config from `blindhex auth init`, the
+        robot's own credentials beside it (robot.json5), so that the children pass the
+        router's access control as the robot; else none."""
+        if self.config_file is None:
+            return None
+        robot = Path(self.config_file).with_name("robot.json5")
+        return str(robot) if robot.exists() else None
 
     def plan(self) -> list[Child]:
         """The children, in start order. Backend "emulated": the emulator (`dxl emulate

@@ -16,7 +16,7 @@ from typing import Callable
 
 from schemas import BridgeSafety, EStop, WalkCommand
 from schemas.messages import MAX_TURN_DEG_S, MAX_WALK_SPEED_M_S, WALK_MODES, WalkMode
-from schemas.topics import BRIDGE_SAFETY, ESTOP, WALK_COMMAND
+from schemas.topics import BRIDGE_SAFETY, ESTOP, ESTOP_RELEASE, WALK_COMMAND
 from services.transport import Transport, add_zenoh_args, options_from_args
 
 RATE_HZ = 10.0
@@ -212,8 +212,9 @@ def cmd_estop(a: argparse.Namespace) -> int:
         transport.require_connected()
         transport.subscribe(BRIDGE_SAFETY, got.append)
         engage = not a.release
-        transport.publish(ESTOP, EStop(robot=a.robot, stamp_ns=time.time_ns(), engage=engage,
-                                       sender=SENDER.replace("drive@", "estop@")))
+        transport.publish(ESTOP if engage else ESTOP_RELEASE,
+                          EStop(robot=a.robot, stamp_ns=time.time_ns(), engage=engage,
+                                sender=SENDER.replace("drive@", "estop@")))
         want = ("estop",) if engage else ("ok", "deadman")
         t_end = time.monotonic() + a.wait
         while time.monotonic() < t_end:

@@ -45,11 +45,13 @@ LEVELING_REQUEST_LOG = Topic("leveling/request", LevelingRequest, 0.0, "copy of 
 LEVELING_RESULT_LOG = Topic("leveling/result", LevelingResult, 0.0, "copy of each leveling reply")
 
 WALK_COMMAND = Topic("cmd/walk", WalkCommand, 10.0, "speeds, turn rate and mode for the gait, from drive")
-ESTOP = Topic("cmd/estop", EStop, 0.0, "engage or release the servo bridge's e-stop, from estop")
+ESTOP = Topic("cmd/estop", EStop, 0.0, "engage the servo bridge's e-stop (engage=true), from estop")
+# Its own key, so that an ACL can let anyone stop the robot and only an operator release it.
+ESTOP_RELEASE = Topic("cmd/release", EStop, 0.0, "release the servo bridge's e-stop (engage=false), from estop --release")
 BRIDGE_SAFETY = Topic("bridge/safety", BridgeSafety, 1.0, "the servo bridge's safety state: ok, estop, deadman")
 
 TOPICS = (SERVO_STATE, SERVO_COMMAND, SIM_TRUTH, GAIT_STATUS, GAIT_FEET, GAIT_EVENTS, GAIT_ATTITUDE, GAIT_TOUCHDOWN,
-          LEVELING, LEVELING_REQUEST_LOG, LEVELING_RESULT_LOG, WALK_COMMAND, ESTOP, BRIDGE_SAFETY)
+          LEVELING, LEVELING_REQUEST_LOG, LEVELING_RESULT_LOG, WALK_COMMAND, ESTOP, ESTOP_RELEASE, BRIDGE_SAFETY)
 
 
 def alive_key(robot: str, service: str = "*") -> str:

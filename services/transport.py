@@ -215,7 +215,10 @@ class Transport:
         except zenoh.ZError as e:
             where = ", ".join([*(f"listen {x}" for x in options.listen), *(f"connect {x}" for x in options.connect)])
             why = str(e).split(" at /")[0].rstrip(".! ")  # zenoh appends its Rust source location
+            tls = any(e.startswith("tls/") for e in (*options.connect, *options.listen))
             hint = ("nothing listening there? Start `blindhex up` (or a zenoh router) first, or fix --zenoh-connect"
+                    + ("; over TLS, also: a certificate the router refuses (not from its CA, or none), or a router "
+                       "address its certificate does not name (blindhex auth init --robot-address)" if tls else "")
                     if options.connect else "is the port in use by another process?" if options.listen else
                     "check --zenoh-config")
             raise Unreachable(f"cannot open a zenoh session (mode {options.mode or 'from config/peer'}"

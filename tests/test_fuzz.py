@@ -23,7 +23,8 @@ from robot import ax12a, load_robot
 from robot.kinematics import ik
 from schemas import (BridgeSafety, DecodeError, EStop, LevelingRequest, LevelingResult, ServoCommand, ServoState,
                      SimTruth, WalkCommand, decode, encode)
-from schemas.topics import BRIDGE_SAFETY, ESTOP, LEVELING, SERVO_COMMAND, SERVO_STATE, WALK_COMMAND, Topic
+from schemas.topics import (BRIDGE_SAFETY, ESTOP, ESTOP_RELEASE, LEVELING, SERVO_COMMAND, SERVO_STATE, WALK_COMMAND,
+                            Topic)
 from services.gait import make_gait
 from services.gait.config import default_config
 from services.gait.service import GaitService
@@ -36,7 +37,7 @@ ROBOT = load_robot()
 TICKS = [int(t) for t in ax12a.angle_to_ticks(ik(ROBOT, ROBOT.stance_feet()).reshape(-1), ROBOT.directions,
                                               ROBOT.zero_offsets_rad)]
 IDS = ROBOT.servo_ids.tolist()
-EXAMPLES = 2000  # per key: 6 keys, 12,000 inputs in all
+EXAMPLES = 2000  # per test: 6 tests over 7 keys (e-stop and release share one), 12,000 inputs in all
 TRIED: Counter[str] = Counter()
 ACCEPTED: Counter[str] = Counter()
 COUNTS_FILE = Path(__file__).resolve().parent.parent / "out" / "fuzz-counts.json"
@@ -80,6 +81,7 @@ SAMPLES: dict[str, msgspec.Struct] = {
     SERVO_COMMAND.suffix: ServoCommand(robot="phantomx", stamp_ns=10_000_000, seq=1, ids=IDS, goal_ticks=TICKS,
                                        moving_speed=[0] * 18),
     ESTOP.suffix: EStop(robot="phantomx", stamp_ns=5, engage=True, sender="fuzz"),
+    ESTOP_RELEASE.suffix: EStop(robot="phantomx", stamp_ns=6, engage=False, sender="fuzz"),
     SERVO_STATE.suffix: ServoState(robot="phantomx", stamp_ns=20_000_000, ids=IDS, position_ticks=TICKS,
                                    speed_raw=[0] * 18, load_raw=[0] * 18, voltage_dv=[111] * 18,
                                    temperature_c=[38] * 18, read_ns=[20_000_000] * 18),
@@ -144,6 +146,8 @@ def oracle(topic: Topic, payload: bytes) -> bool:
             checked_command(ROBOT, msg)
         except ValueError:
             return False
+    if topic is ESTOP and not msg.engage or topic is ESTOP_RELEASE and msg.engage:
+        return False  # each key carries one of the two
     if topic is SERVO_STATE:
         try:
             ROBOT.joint_order(msg.ids)
@@ -188,18 +192,19 @@ def test_fuzz_servo_command(payload):
 
 
 @FUZZ
-@given(payloads(SAMPLES[ESTOP.suffix]))
-def test_fuzz_estop(payload):
+@given(st.sampled_from([ESTOP, ESTOP_RELEASE]).flatmap(lambda t: st.tuples(st.just(t), payloads(SAMPLES[t.suffix]))))
+def test_fuzz_estop_and_release(case):
+    topic, payload = case
     bus, servo, bridge = RIG_BRIDGE
-    TRIED[ESTOP.suffix] += 1
+    TRIED[topic.suffix] += 1
     state = bridge.safety.state
-    bus.put_raw(ESTOP, payload)
-    ok = oracle(ESTOP, payload)
-    ACCEPTED[ESTOP.suffix] += ok
+    bus.put_raw(topic, payload)
+    ok = oracle(topic, payload)
+    ACCEPTED[topic.suffix] += ok
     if not ok:
         assert bridge.safety.state == state  # a bad e-stop message changes nothing
     else:
-        assert bridge.safety.state == ("estop" if decode(EStop, payload).engage else "ok")
+        assert bridge.safety.state == ("estop" if topic is ESTOP else "ok")
 
 
 @FUZZ
@@ -278,5 +283,5 @@ def counts():
     COUNTS_FILE.parent.mkdir(exist_ok=True)
     COUNTS_FILE.write_text(json.dumps(report, indent=1) + "\n")
     print("\nfuzz inputs per key:", {k: TRIED[k] for k in sorted(TRIED)}, "total", total)
-    if len(TRIED) == 6:  # the whole file ran
+    if len(TRIED) == 7:  # the whole file ran
         assert total >= 10_000

@@ -17,7 +17,7 @@ import pytest
 from robot import load_robot
 from robot.kinematics import quat_to_matrix
 from schemas import BridgeSafety, EStop, ServoCommand, SimTruth
-from schemas.topics import BRIDGE_SAFETY, ESTOP, GAIT_EVENTS, SERVO_COMMAND, SERVO_STATE, SIM_TRUTH
+from schemas.topics import BRIDGE_SAFETY, ESTOP, ESTOP_RELEASE, GAIT_EVENTS, SERVO_COMMAND, SERVO_STATE, SIM_TRUTH
 from services.messaging import InMemoryTransport
 from services.servo_bridge.safety import FRESH_COMMANDS, SafetyGate
 from services.servo_bridge.service import ServoBridgeService
@@ -103,7 +103,9 @@ def test_an_estop_holds_within_the_control_period_it_arrives_in():
     assert bridge.applied == applied and bridge.held == 5 and world.time_s == pytest.approx(0.10)
     safety = bus.published[BRIDGE_SAFETY.suffix]
     assert [s.state for s in safety if s.changes] == ["estop"] and "test" in safety[-1].detail  # said once
-    bus.publish(ESTOP, EStop(robot="phantomx", stamp_ns=2, engage=False, sender="op"))
+    bus.publish(ESTOP, EStop(robot="phantomx", stamp_ns=2, engage=False, sender="op"))  # not on this key
+    assert bridge.safety.state == "estop" and bus.rejected[ESTOP.suffix].count == 1
+    bus.publish(ESTOP_RELEASE, EStop(robot="phantomx", stamp_ns=2, engage=False, sender="op"))
     answer(bus, bridge)
     assert bridge.lockstep_step() and bridge.applied == applied + 1
 

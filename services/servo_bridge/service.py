@@ -21,7 +21,7 @@ import time
 
 from robot import Robot, load_robot
 from schemas import BridgeSafety, EStop, ServoCommand, ServoState
-from schemas.topics import BRIDGE_SAFETY, ESTOP, SERVO_COMMAND, SERVO_STATE, SIM_TRUTH
+from schemas.topics import BRIDGE_SAFETY, ESTOP, ESTOP_RELEASE, SERVO_COMMAND, SERVO_STATE, SIM_TRUTH
 from services.messaging import BurstLog, MessageBus
 from services.runloop import add_common_args, collect_young, realtime_process, setup_logging, stop_on_signals
 from services.servo_bridge.bus import ServoBus, World, checked_command
@@ -39,6 +39,11 @@ LOCKSTEP_REPEAT_S = 0.25
 # (a leveling query, a GC pause: 2-4 periods measured); a laptop gone misses them all.
 COMMAND_TIMEOUT_MS = 300.0
 SAFETY_REPEAT_S = 1.0  # the safety state is published on each change and this often
+
+
+def _must(ok: bool, why: str) -> None:
+    if not ok:
+        raise ValueError(why)
 
 
 class ServoBridgeService:
@@ -72,7 +77,10 @@ class ServoBridgeService:
         # Validation runs in the subscriber: a malformed or out-of-limit command is
         # counted and logged there and never reaches the bus.
         transport.subscribe(SERVO_COMMAND, self._on_command, check=lambda c: checked_command(robot, c))
-        transport.subscribe(ESTOP, self._on_estop)
+        transport.subscribe(ESTOP, self._on_estop, check=lambda m: _must(m.engage, "an e-stop on cmd/estop engages "
+                                                                                   "(a release goes on cmd/release)"))
+        transport.subscribe(ESTOP_RELEASE, self._on_estop,
+                            check=lambda m: _must(not m.engage, "cmd/release carries releases (engage=false)"))
         transport.announce("servo_bridge")
 
     def _on_command(self, cmd: ServoCommand) -> None:
@@ -171,7 +179,9 @@ class ServoBridgeService:
                     self._cv.wait(0.05)
             if self.lockstep_step():
                 last_sent = time.monotonic()
-            elif time.monotonic() - last_sent > LOCKSTEP_REPEAT_S and self._last_state is not None:
+                continue
+            self._say(None)  # its safety state once a second, also while no gait answers
+            if time.monotonic() - last_sent > LOCKSTEP_REPEAT_S and self._last_state is not None:
                 self.transport.publish(SERVO_STATE, self._last_state)  # the same state again
                 last_sent = time.monotonic()
 
