@@ -164,24 +164,27 @@ class Truths:
         return float((yaw[j] - yaw[i]) / (a[j, 0] - a[i, 0]))
 
 
+@pytest.mark.parametrize("gait, turn, seconds", [("regular", 3.0, 6.0), ("adaptive", 1.5, 12.0)])
 @pytest.mark.parametrize("clock", ["--lockstep", "--realtime"])
-def test_drive_turns_the_robot_then_stops_it(clock):
+def test_drive_turns_the_robot_then_stops_it(clock, gait, turn, seconds):
+    """`drive --turn-deg-s W --for S` against `up`: the robot turns at W deg/s of its own
+    clock, within 30 % (W within what each gait's legs reach), then stops."""
     ep = free_endpoint()
-    proc = start("up", "--terrain", "flat", "--gait", "regular", clock, endpoint=ep)
+    proc = start("up", "--terrain", "flat", "--gait", gait, clock, endpoint=ep)
     t = peer(ep)
     try:
         wait_for(lambda: {"servo_bridge", "gait", "leveling"} <= set(t.alive(0.3)), 30, "the services")
         truths = Truths(t)
         wait_for(lambda: truths.rows and truths.rows[-1][0] > 1.5, 30, "standing")
         start_s = truths.rows[-1][0]
-        r = run_cli("drive", "--turn-deg-s", "3", "--for", "6", "--zenoh-connect", ep, "--no-scouting")
+        r = run_cli("drive", "--turn-deg-s", str(turn), "--for", str(seconds), "--zenoh-connect", ep, "--no-scouting")
         assert r.returncode == 0, r.stderr
         end_s = truths.rows[-1][0]
-        time.sleep(1.5)
-        rate = truths.yaw_rate(start_s + 1.0, end_s)
-        assert rate == pytest.approx(3.0, rel=0.3)
+        rate = truths.yaw_rate(start_s + 2.0, end_s)
+        assert rate == pytest.approx(turn, rel=0.3)
+        wait_for(lambda: truths.rows[-1][0] > end_s + 3.0, 30, "the step under way finished")  # sim time
         settled = truths.rows[-1][0]
-        assert abs(truths.yaw_rate(settled - 0.5, settled)) < 0.3  # stopped
+        assert abs(truths.yaw_rate(settled - 1.0, settled)) < 0.1 * turn  # stopped
     finally:
         t.close()
         proc.send_signal(signal.SIGTERM)
