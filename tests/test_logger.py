@@ -408,3 +408,32 @@ def test_a_viewer_port_in_use_is_named_before_anything_starts(busy):
     assert r.returncode == 2, r.stderr  # a resource that is not there: the CLI's error contract
     assert f"port {taken} is in use" in r.stderr and f"--{busy}-port" in r.stderr
     assert "up: router on" not in r.stderr  # no service was started
+
+
+def test_safety_changes_and_walk_modes_are_lines_in_the_event_log():
+    """The bridge's safety state comes once a second: each change is one line in the
+    dashboard's event log, the repeats none; a person's walk command, a line per mode."""
+    from unittest import mock
+
+    import rerun as rr
+
+    from robot import load_robot
+    from schemas import BridgeSafety, WalkCommand
+    from schemas.topics import BRIDGE_SAFETY, WALK_COMMAND
+    from services.logger.rerun_view import RerunView
+    rec = rr.RecordingStream("blindhex-test")
+    rec.memory_recording()
+    view = RerunView(load_robot(), rec)
+    spy = mock.patch.object(rec, "log", wraps=rec.log)
+    logged = spy.start()
+    for k, (state, changes) in enumerate([("ok", 0), ("ok", 0), ("estop", 1), ("estop", 1), ("ok", 2)]):
+        view.on(BRIDGE_SAFETY.key("phantomx"), encode(BridgeSafety(robot="phantomx", stamp_ns=k * 10**9, state=state,
+                                                                    detail=f"d{k}", changes=changes)))
+    for k, mode in enumerate(["walk", "walk", "stop"]):
+        view.on(WALK_COMMAND.key("phantomx"), encode(WalkCommand(robot="phantomx", stamp_ns=k, seq=k, mode=mode,
+                                                                  sender="laptop")))
+    spy.stop()
+    lines = [str(c.args[1].text.as_arrow_array()[0]) for c in logged.call_args_list if c.args[0] == "events"]
+    assert view.count == 8 and view.bad == 0
+    assert lines == ["bridge estop: d2", "bridge ok: d4", "walk command from laptop: walk",
+                     "walk command from laptop: stop"]
