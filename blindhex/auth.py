@@ -24,6 +24,7 @@ import datetime
 import ipaddress
 import json
 import os
+import re
 import socket
 from pathlib import Path
 
@@ -148,6 +149,15 @@ def make_pki(pki: Path, robot_names: list[str], days: int = DAYS) -> None:
         (pki / f"{role}.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
 
 
+def _address_or_name(n: str) -> bool:
+    try:
+        ipaddress.ip_address(n)
+        return True
+    except ValueError:
+        return bool(re.fullmatch(r"(?=.{1,253}$)[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?"
+                                 r"(?:\.[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*", n))
+
+
 def _json5(cfg: dict, what: str) -> str:
     return f"// {what}\n// Written by `blindhex auth init`; the endpoints can be overridden with --zenoh-listen / --zenoh-connect.\n" \
            + json.dumps(cfg, indent=2) + "\n"
@@ -161,6 +171,9 @@ def init(out: Path, robot_address: str, port: int = DEFAULT_PORT, extra_names: t
         raise ValueError(f"{out} already holds a PKI or configs (keys are not overwritten without --force)")
     if not 1 <= port <= 65535:
         raise ValueError(f"--port must be within 1..65535, got {port}")
+    for n in (robot_address, *extra_names):
+        if not _address_or_name(n):
+            raise ValueError(f"{n!r} is not a valid address or name for the robot (an IP, or a DNS name)")
     names = list(dict.fromkeys([robot_address, "localhost", "127.0.0.1", socket.gethostname(), *extra_names]))
     out.mkdir(parents=True, exist_ok=True)
     pki = (out / "pki").resolve()

@@ -32,6 +32,8 @@ CASES: dict[tuple[str, ...], list[tuple[tuple[str, ...], str]]] = {
               (("--rate-hz", "0"), "--rate-hz must be within 1..500, got 0")],
     ("status",): [(("--zenoh-connect", DEAD), f"could not reach zenoh at {DEAD}"),
                   (CLIENT_DEAD, f"connect {DEAD}"), (("--duration", "abc"), "invalid float value: 'abc'")],
+    ("auth", "init"): [(("{tmp}/x", "--port", "0"), "--port must be within 1..65535"),
+                       (("{tmp}/x", "--robot-address", "a b"), "not a valid address or name")],
     ("drive",): [(("--turn-deg-s", "500", "--for", "1"), "within +-90 deg/s"),
                  (("--speed-m-s", "0.01"), "give --for S"), (("--for", "-1"), "positive number of seconds"),
                  (("--for", "1", "--zenoh-connect", DEAD), f"could not reach zenoh at {DEAD}")],
@@ -83,7 +85,8 @@ def test_bad_input_is_one_clear_line_and_exit_2(tmp_path, path, args, says):
     busy.bind(("127.0.0.1", 0))
     busy.listen()
     subst = {"{missing}": str(tmp_path / "missing.mcap"), "{corrupt}": str(corrupt),
-             "{nodir}": str(tmp_path / "no" / "such" / "folder" / "x.mcap"), "{busyport}": str(busy.getsockname()[1])}
+             "{nodir}": str(tmp_path / "no" / "such" / "folder" / "x.mcap"), "{busyport}": str(busy.getsockname()[1]),
+             "{tmp}": str(tmp_path)}
     argv = [next((a.replace(k, v) for k, v in subst.items() if k in a), a) for a in args]
     try:
         r = subprocess.run([sys.executable, "-m", "blindhex.cli", *path, *argv], capture_output=True, text=True,

@@ -164,7 +164,8 @@ def test_a_sigkilled_up_takes_its_children_with_it():
         proc.kill()
         proc.wait(5)
         killed = time.monotonic()
-        gone, alive = psutil.wait_procs(children, timeout=5)
+        gone, alive = psutil.wait_procs(children, timeout=15)
+        print(f"children gone {time.monotonic() - killed:.2f} s after up was killed")
         took = time.monotonic() - killed
     finally:
         t.close()
@@ -172,4 +173,6 @@ def test_a_sigkilled_up_takes_its_children_with_it():
             if c.pid != proc.pid:
                 c.kill()
     assert not alive, [c.cmdline() for c in alive]
-    assert took < 3.0 and len(gone) == 3  # (their exit codes go to init: they are not ours)
+    # 1.3-1.9 s alone on this machine; a service closing its zenoh session while the link
+    # to the dead router is torn down can take several seconds more under load.
+    assert took < 12.0 and len(gone) == 3  # (their exit codes go to init: they are not ours)
