@@ -43,17 +43,18 @@ def cmd_experiment(a: argparse.Namespace) -> int:
             return 2
         out = a.out or ("docs/results" if a.suite == "paper" else f"docs/results/{a.suite}")
         cmd = (f"blindhex experiment --suite {a.suite}" + (f" --distance {a.distance:g}" if a.distance != 1.0 else "")
-               + "".join(f" --friction {mu:g}" for mu in (a.friction or [])) + f" --out {out}")
+               + "".join(f" --friction {mu:g}" for mu in (a.friction or []))
+               + (f" --servo-law {a.servo_law}" if a.servo_law != "native" else "") + f" --out {out}")
         def say(line: str) -> None:
             print(line, file=sys.stderr, flush=True)
         try:
             if a.suite in sweep.PARTS:
-                results, wall_s, workers = sweep.run_sweep(a.suite, a.distance, a.jobs, say, a.cluster)
+                results, wall_s, workers = sweep.run_sweep(a.suite, a.distance, a.jobs, say, a.cluster, a.servo_law)
                 table = sweep.write_outputs(results, Path(out), cmd, wall_s, workers, a.cluster)
             else:
                 frictions = tuple(a.friction) if a.friction else (FRICTION,)
                 runs = run_suite(a.suite, a.distance, a.jobs, progress=say, frictions=frictions,
-                                 cluster=a.cluster)
+                                 cluster=a.cluster, servo_law=a.servo_law)
                 table = write_outputs(runs, Path(out), cmd)
         except ValueError as e:
             print(f"blindhex experiment: {e}", file=sys.stderr)
@@ -71,6 +72,10 @@ def cmd_experiment(a: argparse.Namespace) -> int:
     if a.friction and len(a.friction) > 1:
         print("blindhex experiment: one --friction for a single walk", file=sys.stderr)
         return 2
+    if a.distributed and a.servo_law != "native":
+        print("blindhex experiment: --servo-law is for walks in one process (the servo bridge's sim is native)",
+              file=sys.stderr)
+        return 2
     cfg = step_config(a)
     progress = None if a.quiet else _progress_printer(f"{a.terrain} {a.gait}")
     friction = a.friction[0] if a.friction else FRICTION
@@ -85,7 +90,7 @@ def cmd_experiment(a: argparse.Namespace) -> int:
                                  view_ports=(a.web_port, a.grpc_port))
     else:
         res, _ = run_walk(a.terrain, a.gait, a.distance, a.seed, robot_name=a.robot, cfg=cfg,
-                          friction=friction, progress=progress)
+                          friction=friction, progress=progress, servo_law=a.servo_law)
     if a.json:
         print(json.dumps(res.to_json()))
     else:
@@ -156,6 +161,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_step_args(e)
     e.add_argument("--friction", type=float, action="append",
                    help="contact friction coefficient (default 0.5, plastic on wood); a suite takes several")
+    e.add_argument("--servo-law", choices=("native", "python"), default="native",
+                   help="the simulated AX-12As' law: native (MuJoCo's position actuator, default) or python (the "
+                        "firmware law with its dead band and punch at every physics step); not with --distributed")
     e.add_argument("--json", action="store_true", help="print the result as one JSON line (last line of stdout)")
     e.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     e.add_argument("--distributed", action="store_true",

@@ -148,7 +148,7 @@ def cmd_emulate(a: argparse.Namespace) -> int:
         ids = parse_ids(a.ids)
     try:
         emu = Ax12Bus(ids, wire_timing=a.wire_timing, baud=a.baud, hot_poll_s=a.hot_poll_us * 1e-6,
-                      keep_packets=False, world=world, on_step=on_step)
+                      keep_packets=False, world=world, on_step=on_step, usb_latency_s=a.usb_latency_ms * 1e-3)
     except BaseException:
         if transport is not None:
             transport.close()
@@ -159,7 +159,9 @@ def cmd_emulate(a: argparse.Namespace) -> int:
                 f.write(emu.path + "\n")
         print(f"port: {emu.path}", flush=True)
         print(f"emulating {len(ids)} AX-12A ({'the MuJoCo robot on ' + a.terrain if a.sim else a.ids}) on {emu.path}"
-              f"{', wire timing at %d baud' % a.baud if a.wire_timing else ''}; Ctrl-C to stop", file=sys.stderr)
+              f"{', wire timing at %d baud' % a.baud if a.wire_timing else ''}"
+              f"{', USB latency timer %g ms' % a.usb_latency_ms if a.usb_latency_ms else ''}; Ctrl-C to stop",
+              file=sys.stderr)
         stops = [signal.SIGINT, signal.SIGTERM, signal.SIGHUP]
         signal.pthread_sigmask(signal.SIG_BLOCK, stops)
         while emu.error is None and signal.sigtimedwait(stops, 0.5) is None:
@@ -222,6 +224,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--baud", type=int, default=1_000_000, help="with --wire-timing: the wire's speed")
     e.add_argument("--hot-poll-us", type=float, default=2000.0,
                    help="poll the pty this long after each packet instead of sleeping (0: always sleep)")
+    e.add_argument("--usb-latency-ms", type=float, default=0.0,
+                   help="the host link: a USB serial adapter's latency timer, each status packet held that long "
+                        "(FTDI: 16 by default, 1 at best; 0: a native UART, or the pty as it is)")
     e.add_argument("--port-file", help="also write the port's path into this file")
     e.add_argument("--sim", action="store_true",
                    help="the servos are the MuJoCo robot's (ids from --robot), in real time; its ground "

@@ -49,6 +49,7 @@ class Job:
     seed: int
     distance_m: float
     friction: float
+    servo_law: str = "native"  # SimWorld's: the AX-12A law in MuJoCo, or in Python
 
 
 def seed_of(terrain: str) -> int:
@@ -59,7 +60,8 @@ def seed_of(terrain: str) -> int:
 
 def _run(job: Job) -> tuple[Result, Trace]:
     gait, cfg = VARIANTS[job.variant]
-    return run_walk(job.terrain, gait, job.distance_m, job.seed, cfg=cfg, friction=job.friction)
+    return run_walk(job.terrain, gait, job.distance_m, job.seed, cfg=cfg, friction=job.friction,
+                    servo_law=job.servo_law)
 
 
 def variant_of(r: Result) -> str:
@@ -71,10 +73,12 @@ def variant_of(r: Result) -> str:
 
 def run_suite(name: str, distance_m: float = 1.0, jobs: int | None = None,
               progress: Callable[[str], None] = print,
-              frictions: tuple[float, ...] = (FRICTION,), cluster: str | None = None) -> list[tuple[Result, Trace]]:
+              frictions: tuple[float, ...] = (FRICTION,), cluster: str | None = None,
+              servo_law: str = "native") -> list[tuple[Result, Trace]]:
     if name not in SUITES:
         raise ValueError(f"unknown suite {name!r} (known: {', '.join(SUITES)})")
-    todo = [Job(t, v, seed_of(t), distance_m, mu) for mu in frictions for t in SUITES[name] for v in PAPER_VARIANTS]
+    todo = [Job(t, v, seed_of(t), distance_m, mu, servo_law) for mu in frictions for t in SUITES[name]
+            for v in PAPER_VARIANTS]
     return run_jobs(todo, jobs, progress, cluster)
 
 

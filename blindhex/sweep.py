@@ -57,14 +57,15 @@ def scenarios(name: str) -> list[Scenario]:
     return out
 
 
-def sweep_jobs(name: str, distance_m: float = 1.0) -> list[Job]:
-    return [Job(s.terrain, v, s.seed, distance_m, s.friction) for s in scenarios(name) for v in VARIANTS]
+def sweep_jobs(name: str, distance_m: float = 1.0, servo_law: str = "native") -> list[Job]:
+    return [Job(s.terrain, v, s.seed, distance_m, s.friction, servo_law) for s in scenarios(name) for v in VARIANTS]
 
 
 def run_sweep(name: str, distance_m: float = 1.0, jobs: int | None = None,
-              progress: Callable[[str], None] = print, cluster: str | None = None) -> tuple[list[Result], float, int]:
+              progress: Callable[[str], None] = print, cluster: str | None = None,
+              servo_law: str = "native") -> tuple[list[Result], float, int]:
     """(results in job order, wall time in s, workers used)."""
-    todo = sweep_jobs(name, distance_m)
+    todo = sweep_jobs(name, distance_m, servo_law)
     workers = default_workers(jobs, len(todo))
     progress(f"sweep {name}: {len(todo)} walks on "
              + (f"the Dask cluster at {cluster}" if cluster else f"{workers} worker processes"))

@@ -630,3 +630,27 @@ def test_ctrl_c_at_the_terminal_sits_the_emulated_robot_down_before_the_emulator
     err = proc.stderr.read()
     assert code == 0, err
     assert "servo_bridge 0, emulator 0)" in err, err
+
+
+@pytest.mark.parametrize("latency_ms", [1.0, 4.0])
+def test_a_usb_adapters_latency_timer_holds_each_status_packet(latency_ms):
+    """The emulated host link as a USB serial adapter: each READ's status packet reaches
+    the SDK one latency timer after it left the wire, so 18 READs cost at least 18 timers
+    (and not much more), what no schedule of single READs gets around."""
+    emu = Ax12Bus(list(range(1, 19)), wire_timing=True, usb_latency_s=latency_ms * 1e-3)
+    b = Bus(emu.path)
+    try:
+        b.read(1, "Present_Position")  # the port open and warm
+        t0 = time.perf_counter()
+        for i in range(1, 19):
+            b.read(i, "Present_Position")
+        took = time.perf_counter() - t0
+    finally:
+        b.close()
+        emu.close()
+    assert 18 * latency_ms * 1e-3 <= took < 18 * (latency_ms + 1.5) * 1e-3
+
+
+def test_the_usb_latency_timer_has_the_adapters_range():
+    with pytest.raises(ValueError, match="within 0..255 ms"):
+        Ax12Bus([1], usb_latency_s=0.3)

@@ -120,3 +120,46 @@ def test_the_in_place_step_is_the_law(rows, moving_speed, dt):
         got_sp, got_duty = sp.copy(), np.full(18, np.nan)
         law.step(got_sp, goal, q, qdot, dt, got_duty)
     assert np.array_equal(got_sp, want_sp) and np.array_equal(got_duty, want_duty)
+
+
+def test_the_native_law_follows_the_python_law(robot):
+    """The robot standing on flat ground for 1.5 s, then bolted in the air through a goal
+    step: MuJoCo's position actuator (native) and the firmware law in Python agree within
+    2 ticks (the margin and punch the native law leaves out) and 0.02 of full drive in
+    load, the femurs carrying the body with the same sign, the body within 1 mm."""
+    got = {}
+    for law in ("native", "python"):
+        w = SimWorld(robot, parse_terrain("flat"), law=law)
+        for _ in range(150):
+            w.advance(0.01)
+        st = w.read_state()
+        idx = robot.joint_order(st.ids)
+        standing = (np.asarray(st.position_ticks)[idx], ax12a.decode_load(np.asarray(st.load_raw)[idx]),
+                    float(w.body_pose()[0][2]))
+        w = SimWorld(robot, parse_terrain("flat"), fixed_base_z_m=0.4, law=law)
+        w.set_goals(np.asarray(standing[0]) + np.tile([0, 40, -30], 6), np.zeros(18))  # femurs up, tibias in
+        for _ in range(100):
+            w.advance(0.01)
+        st = w.read_state()
+        got[law] = (*standing, np.asarray(st.position_ticks)[robot.joint_order(st.ids)])
+    (qn, ln, zn, sn), (qp, lp, zp, sp) = got["native"], got["python"]
+    assert np.abs(qn - qp).max() <= 2 and np.abs(sn - sp).max() <= 2
+    assert np.abs(ln - lp).max() < 0.02 and abs(zn - zp) < 0.001
+    carrying = np.abs(lp) > 0.03
+    assert carrying.sum() >= 6 and np.all(np.sign(ln[carrying]) == np.sign(lp[carrying]))
+
+
+def test_a_moving_speed_or_a_compliance_write_reconfigures_the_native_law(robot):
+    w = SimWorld(robot, parse_terrain("flat"))
+    kp = w.model.actuator_gainprm[w._act, 0].copy()
+    assert w._native and kp[0] == pytest.approx(ax12a.STALL_TORQUE_NM / (32 * ax12a.RAD_PER_TICK))
+    w.settings.slope_ticks = np.full(18, 64.0)  # what a register write does
+    w.advance(0.01)
+    assert w.model.actuator_gainprm[w._act, 0] == pytest.approx(kp / 2)
+    ticks = np.asarray(w.read_state().position_ticks)[robot.joint_order(w.read_state().ids)]
+    w.set_goals(ticks, np.full(18, 100))  # a Moving Speed: its governor is the Python law's
+    w.advance(0.01)
+    assert not w._native and w.model.actuator_gainprm[w._act, 0][0] == 1.0
+    w.set_goals(ticks, np.zeros(18))
+    w.advance(0.01)
+    assert w._native

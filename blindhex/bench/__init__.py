@@ -34,13 +34,16 @@ def machine() -> str:
 
 
 def bench_walk(terrain: str, sim_s: float) -> dict[str, float]:
-    """The lockstep walk, then bare mj_step on the same model from the same state."""
+    """The lockstep walk, then bare mj_step on the same model, standing."""
     robot = load_robot()
     # A walk of fixed sim time: the budget ends it; the distance is never reached.
     t0 = time.perf_counter()
     res, _ = run_walk(terrain, "adaptive", distance_m=100.0, seed=0, budget_s=sim_s)
     wall_walk = time.perf_counter() - t0
+    # The baseline: the same model standing, its servos (native law) holding the stance:
+    # six feet in contact as in the walk, not the body on its belly.
     world = SimWorld(robot, parse_terrain(terrain))
+    world.advance(0.5)
     m, d = world.model, world.data
     n = int(round(res.sim_time_s / m.opt.timestep))
     t0 = time.perf_counter()

@@ -47,10 +47,13 @@ def cycle_bytes(n_servos: int, reads: int) -> int:
 
 
 class Emulator:
-    """`blindhex dxl emulate --wire-timing` in its own process, as a user would run it."""
+    """`blindhex dxl emulate --wire-timing` in its own process, as a user would run it;
+    usb_latency_ms: behind an emulated USB adapter's latency timer."""
 
-    def __init__(self) -> None:
-        self.proc = subprocess.Popen([sys.executable, "-m", "blindhex.cli", "dxl", "emulate", "--wire-timing"],
+    def __init__(self, usb_latency_ms: float = 0.0) -> None:
+        self.usb_latency_ms = usb_latency_ms
+        self.proc = subprocess.Popen([sys.executable, "-m", "blindhex.cli", "dxl", "emulate", "--wire-timing",
+                                      "--usb-latency-ms", str(usb_latency_ms)],
                                      stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
         assert self.proc.stdout is not None  # stdout=PIPE
         line = self.proc.stdout.readline()
@@ -82,7 +85,8 @@ def walking_bus(emu: Emulator, **bus_args):
     moving, watch_ids set), made before any timed part so that the gait's own compute is
     not timed. The bus is closed afterwards."""
     from services.gait import GaitConfig, make_gait
-    bus = DynamixelServoBus(load_robot(), emu.path, latency_ms=2.0, **bus_args)
+    # The bridge's --latency-ms as a user sets it: the adapter's latency timer (2 ms over the pty).
+    bus = DynamixelServoBus(load_robot(), emu.path, latency_ms=max(2.0, emu.usb_latency_ms), **bus_args)
     try:
         bus.start()
         gait = make_gait("regular", bus.robot, GaitConfig())
@@ -114,6 +118,23 @@ def measure(emu: Emulator, reads_per_cycle: int, cycles: int, spin_us: float = 0
     return {"reads": reads_per_cycle, "spin_us": spin_us, "bytes": nbytes, "limit_hz": 1 / limit_s,
             "hz": 1 / per, "fraction": limit_s / per,
             "cpu_percent": 100 * ((c1.user + c1.system) - (c0.user + c0.system)) / wall}
+
+
+def usb_rows(cycles: int, latencies_ms: tuple[float, ...] = (1.0, 16.0)) -> list[dict[str, float]]:
+    """The same cycle behind a USB adapter's latency timer, against that link's physical
+    limit: the wire's bytes plus one USB transaction (a latency timer) per request."""
+    rows = []
+    for lat in latencies_ms:
+        emu = Emulator(usb_latency_ms=lat)
+        try:
+            for reads in (READS_PER_CYCLE, 18):
+                r = measure(emu, reads, max(20, cycles // int(max(1.0, lat))))
+                r["usb_latency_ms"] = lat
+                r["link_limit_hz"] = 1.0 / (1.0 / r["limit_hz"] + reads * lat * 1e-3)
+                rows.append(r)
+        finally:
+            emu.close()
+    return rows
 
 
 def link_round_trip(n: int) -> dict[str, float]:
@@ -209,6 +230,7 @@ def report(quick: bool = False) -> list[str]:
         sched = [paced(emu, fifo, paced_s) for fifo in (False, True)]
     finally:
         emu.close()
+    usb = usb_rows(cycles)
     for r in rows:
         print(f"bus: {r['reads']} reads/cycle, spin {r['spin_us']:.0f} us: {r['hz']:.0f} Hz of {r['limit_hz']:.0f} Hz "
               f"physical ({r['fraction']:.0%}), CPU {r['cpu_percent']:.0f} %", flush=True)
@@ -234,6 +256,16 @@ def report(quick: bool = False) -> list[str]:
         lines.append(f"| SYNC_WRITE + {r['reads']} READs | {wait} | {r['bytes']} | {r['limit_hz']:.0f} Hz | "
                      f"{bound_hz(r):.0f} Hz | {r['hz']:.0f} Hz | {r['fraction']:.0%} | {r['hz'] / bound_hz(r):.0%} | "
                      f"{r['cpu_percent']:.0f} % |")
+    lines += ["", "### Behind a USB adapter (the link a PhantomX has: a U2D2 or USB2Dynamixel, FTDI)", "",
+              "The emulator holds each status packet for the adapter's latency timer after its last byte left the "
+              "wire (`dxl emulate --usb-latency-ms`): one USB transaction per request. The link's limit is the "
+              "wire's bytes plus one latency timer per READ.", "",
+              "| latency timer | schedule | link limit | measured | fraction of the link limit | full state of every "
+              "servo |", "|---|---|---|---|---|---|"]
+    for r in usb:
+        full = r["hz"] * r["reads"] / 18
+        lines.append(f"| {r['usb_latency_ms']:g} ms | SYNC_WRITE + {r['reads']} READs | {r['link_limit_hz']:.0f} Hz | "
+                     f"{r['hz']:.0f} Hz | {r['hz'] / r['link_limit_hz']:.0%} | {full:.0f} Hz |")
     met = all(f >= 0.8 for f in best.values())
     ceiling = {rd: bound_hz(next(r for r in rows if r["reads"] == rd)) / next(
         r["limit_hz"] for r in rows if r["reads"] == rd) for rd in (READS_PER_CYCLE, 18)}

@@ -128,7 +128,8 @@ class Ax12Bus:
 
     def __init__(self, ids: list[int], wire_timing: bool = False, baud: int = 1_000_000,
                  world: SimWorld | None = None, period_s: float = 0.01, hot_poll_s: float = 0.0,
-                 keep_packets: bool = True, on_step: Callable[[], None] | None = None) -> None:
+                 keep_packets: bool = True, on_step: Callable[[], None] | None = None,
+                 usb_latency_s: float = 0.0) -> None:
         """`world`: a services.sim.world.SimWorld whose joints are these servos (ids in
         robot order): the emulator then runs its physics in real time, `period_s` a step,
         goal registers in, register readings out (instead of the simple servo model);
@@ -144,7 +145,16 @@ class Ax12Bus:
         servo's does. `hot_poll_s`: for that long after each packet, poll the pty instead
         of sleeping in select(), so the next instruction is seen within microseconds, not
         a scheduler wake-up (a core's worth while the bus is busy: for an emulator in its
-        own process, `blindhex dxl emulate`; 0 in-process, where it would starve the SDK)."""
+        own process, `blindhex dxl emulate`; 0 in-process, where it would starve the SDK).
+
+        The host link: `usb_latency_s` > 0 is a USB serial adapter (an FTDI one, as in the
+        U2D2 or USB2Dynamixel) whose latency timer holds a short status packet in the
+        adapter until it expires: each status packet reaches the host that long after its
+        last byte left the wire, one USB transaction per request. 0: a native UART (or
+        this pty as it is, whose own round trip the bus benchmark measures)."""
+        if not 0.0 <= usb_latency_s <= 0.255:  # the FTDI latency timer's range, 0..255 ms
+            raise ValueError(f"the USB latency timer must be within 0..255 ms, got {usb_latency_s * 1e3:g} ms")
+        self.usb_latency_s = usb_latency_s
         self.servos = {i: EmulatedServo(i) for i in ids}
         self.world = world
         self.period_s = period_s
@@ -344,9 +354,12 @@ class Ax12Bus:
         self._send(out, s.table[RETURN_DELAY])
 
     def _send(self, out: bytes, return_delay: int) -> None:
-        # Return Delay Time (2 us a unit), then the status packet on the wire.
+        # Return Delay Time (2 us a unit), then the status packet on the wire, then (a USB
+        # adapter) its latency timer before the host has it.
         done = self._wire(len(out), after_s=return_delay * 2e-6)
-        if self.wire_timing:
+        if self.usb_latency_s:
+            self._until(max(done if self.wire_timing else 0.0, time.monotonic()) + self.usb_latency_s)
+        elif self.wire_timing:
             self._until(done)
         os.write(self._master, out)
 

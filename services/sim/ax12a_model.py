@@ -98,10 +98,13 @@ class ServoLaw:
         self.governed = np.asarray(s.moving_speed) > 0
         self.any_governed = bool(self.governed.any())
 
-    def check(self) -> None:
-        """Re-derive if the settings changed (cheap enough to call each control period)."""
+    def check(self) -> bool:
+        """Re-derive if the settings changed (cheap enough to call each control period);
+        True when they had."""
         if self._settings_key() != self._key:
             self.refresh()
+            return True
+        return False
 
     def advance_setpoint(self, setpoint: np.ndarray, goal: np.ndarray, dt_s: float) -> np.ndarray:
         return _toward(setpoint, goal, self.w_lim * dt_s)

@@ -67,7 +67,12 @@ def robot_defaults_xml(friction: float = FRICTION) -> str:
     <default class="ax12a">
       <joint damping="{BACK_EMF_DAMPING_NM_S:.6g}" armature="{ARMATURE_KG_M2:.6g}"
              frictionloss="{GEAR_FRICTION_NM}" limited="true"/>
-      <motor ctrlrange="{-ax12a.STALL_TORQUE_NM} {ax12a.STALL_TORQUE_NM}" ctrllimited="true"/>
+      <!-- force = gain * ctrl + bias0 + bias1 * q: a torque motor (gain 1, bias 0) for the
+           firmware law in Python, or the position servo it maps onto (gain kp, bias1 -kp);
+           SimWorld sets which. ctrl: torque (N m) or set-point (rad). -->
+      <general gaintype="fixed" biastype="affine" gainprm="1" biasprm="0 0 0"
+               ctrlrange="-3.2 3.2" ctrllimited="true"
+               forcerange="{-ax12a.STALL_TORQUE_NM} {ax12a.STALL_TORQUE_NM}" forcelimited="true"/>
     </default>
     <default class="link">
       <geom contype="1" conaffinity="0" rgba="0.15 0.15 0.17 1" friction="{friction} 0.005 0.0001"/>
@@ -85,8 +90,9 @@ def robot_defaults_xml(friction: float = FRICTION) -> str:
 
 
 def actuators_xml(robot: Robot) -> str:
-    # Motors take the drive torque stall * duty; the firmware law (ax12a_model) sets it.
-    return "\n".join(f'    <motor name="{n}" joint="{n}" class="ax12a"/>' for n in robot.joint_names)
+    # One actuator per servo; SimWorld makes it the AX-12A's position law (native) or a
+    # motor taking the drive torque the Python firmware law computes (ax12a_model).
+    return "\n".join(f'    <general name="{n}" joint="{n}" class="ax12a"/>' for n in robot.joint_names)
 
 
 def scene_xml(robot: Robot, terrain: Terrain, fixed_base_z_m: float | None = None,

@@ -29,10 +29,28 @@ def contiguous(idx: np.ndarray) -> slice | np.ndarray:
     return idx
 
 
+SERVO_LAWS = ("native", "python")
+
+
 class SimWorld:
+    """The MuJoCo robot on a terrain, its servos the AX-12A's position law.
+
+    law "native" (default): the law as MuJoCo's own actuator, a position servo whose gain
+    is the compliance slope's (full drive over the slope, at the torque limit) and whose
+    force range is the torque limit, back-EMF the joint damping; MuJoCo steps it at its own
+    speed. What does not map is left out: the compliance margin (no drive within 1 tick of
+    the set-point) and the punch (at least 32/1023 of full drive outside it), 1/32 of full
+    drive either way; the set-point's slew toward the goal is applied once per control
+    period. A Moving Speed set on any servo (its speed governor does not map) switches to:
+    law "python": the firmware law in Python at every physics step (ax12a_model.ServoLaw),
+    the actuator a torque motor. README "Benchmarks" compares the two on the paper suite."""
+
     def __init__(self, robot: Robot, terrain: Terrain, seed: int = 0,
                  noise: ReadoutNoise = ReadoutNoise(), fixed_base_z_m: float | None = None,
-                 friction: float = FRICTION) -> None:
+                 friction: float = FRICTION, law: str = "native") -> None:
+        if law not in SERVO_LAWS:
+            raise ValueError(f"servo law must be one of {', '.join(SERVO_LAWS)}, got {law!r}")
+        self.law_name = law
         self.robot = robot
         self.terrain = terrain
         self.noise = noise
@@ -65,6 +83,24 @@ class SimWorld:
         self.goal_rad = q0.copy()
         self.setpoint_rad = q0.copy()
         self.duty = np.zeros(n)
+        self._native = False
+        self._configure_actuators()
+
+    def _configure_actuators(self) -> None:
+        """The actuators as the law and the servos' settings make them (at start, and when
+        a register write changed the settings)."""
+        m, law, act = self.model, self.law, self._act
+        stall = ax12a.STALL_TORQUE_NM
+        self._native = self.law_name == "native" and not law.any_governed
+        if self._native:
+            kp = stall * law.limit * law.inv_slope_rad  # full drive (at the limit) over the slope
+            m.actuator_gainprm[act, 0] = kp
+            m.actuator_biasprm[act, 1] = -kp
+            m.actuator_forcerange[act, 0], m.actuator_forcerange[act, 1] = -stall * law.limit, stall * law.limit
+        else:
+            m.actuator_gainprm[act, 0] = 1.0
+            m.actuator_biasprm[act, 1] = 0.0
+            m.actuator_forcerange[act, 0], m.actuator_forcerange[act, 1] = -stall, stall
 
     @property
     def time_s(self) -> float:
@@ -83,16 +119,25 @@ class SimWorld:
         self.settings.moving_speed = np.asarray(moving_speed, dtype=float)
 
     def advance(self, dt_s: float) -> None:
-        """Run the physics for dt_s, the servo firmware law at every physics step."""
+        """Run the physics for dt_s: the servos' law natively (the set-point moved once), or
+        the firmware law in Python at every physics step."""
         m, d = self.model, self.data
         h = m.opt.timestep
         law = self.law
-        law.check()
+        if law.check():
+            self._configure_actuators()
+        steps = max(1, int(round(dt_s / h)))
         sp, goal = self.setpoint_rad, self.goal_rad
+        if self._native:
+            sp[:] = law.advance_setpoint(sp, goal, steps * h)
+            d.ctrl[self._act_at] = sp
+            mujoco.mj_step(m, d, nstep=steps)
+            self.duty = d.actuator_force[self._act_at] / ax12a.STALL_TORQUE_NM  # what Present Load reads
+            return
         q, dq = d.qpos[self._q_at], d.qvel[self._dq_at]  # views (slices), read at each step
         duty = self.duty = np.empty(len(sp))
         stall = ax12a.STALL_TORQUE_NM  # drive torque = stall * duty (back-EMF: joint damping)
-        for _ in range(max(1, int(round(dt_s / h)))):
+        for _ in range(steps):
             if not isinstance(self._q_at, slice):
                 q, dq = d.qpos[self._q_at], d.qvel[self._dq_at]
             law.step(sp, goal, q, dq, h, duty)
