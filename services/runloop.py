@@ -11,12 +11,26 @@ import threading
 from pathlib import Path
 
 
-def stop_on_signals() -> threading.Event:
+# After a stop signal a service has this long to finish (the AX-12A bridge's sit-down takes
+# about 1.5 s); past it the process dumps every thread's stack to its log and exits 1. A
+# zenoh session closing while its router vanishes can block for good in a callback's
+# teardown (seen once with `up` SIGKILLed under load: the leveling service stuck in a
+# futex); a service must not outlive a stop.
+STOP_GRACE_S = 10.0
+
+
+def stop_on_signals(grace_s: float | None = None) -> threading.Event:
     """An event set by SIGINT, SIGTERM or SIGHUP (the terminal or ssh session closed): the
-    run loop checks it and reaches its finally (the servo bridge sits the robot down)."""
+    run loop checks it and reaches its finally (the servo bridge sits the robot down).
+    With grace_s (the services: STOP_GRACE_S), the first signal also arms a watchdog that
+    needs no Python thread to run (faulthandler's own): grace_s later the process ends,
+    whatever it is stuck in. Not for the recorder, whose finish must not be cut short."""
+    import faulthandler
     ev = threading.Event()
 
     def handler(signum, frame):  # noqa: ARG001
+        if grace_s is not None and not ev.is_set():
+            faulthandler.dump_traceback_later(grace_s, exit=True)
         ev.set()
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, handler)

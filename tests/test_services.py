@@ -455,3 +455,20 @@ def test_lockstep_without_a_world_is_a_clear_error():
             ServoBridgeService(t, ROBOT, ScriptedBus(), 0.01).run_lockstep(threading.Event())
     finally:
         t.close()
+
+
+def test_a_service_stuck_after_a_stop_signal_ends_after_its_grace():
+    """The stop watchdog: a process that does not finish within its grace after SIGTERM
+    (here: asleep; in life, a zenoh close stuck in a futex) dumps its threads and exits 1,
+    with no Python thread needed to do it."""
+    import subprocess
+    import sys
+    code = ("import os, signal, time\n"
+            "from services.runloop import stop_on_signals\n"
+            "stop_on_signals(0.5)\n"
+            "os.kill(os.getpid(), signal.SIGTERM)\n"
+            "time.sleep(30)\n")
+    t0 = time.monotonic()
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=20)
+    assert r.returncode == 1 and time.monotonic() - t0 < 5.0
+    assert "Timeout (0:00:00.500000)!" in r.stderr and "File" in r.stderr  # the stacks, where it was stuck

@@ -23,7 +23,7 @@ from services.gait.motion import STOP, from_command
 from services.gait.planner import GaitBase
 from services.gait import GAIT_NAMES, LevelingReply, make_gait
 from services.leveling.plane import Leveling
-from services.runloop import add_common_args, setup_logging, stop_on_signals
+from services.runloop import STOP_GRACE_S, add_common_args, setup_logging, stop_on_signals
 from services.messaging import Closed, MessageBus
 from services.transport import Transport, add_zenoh_args, options_from_args
 
@@ -254,7 +254,7 @@ def main(argv: list[str] | None = None) -> int:
         raise ValueError(f"--leveling-timeout must be a positive number of seconds, got {a.leveling_timeout!r}")
     robot = load_robot(a.robot)
     cfg = step_config(a)
-    stop = stop_on_signals()
+    stop = stop_on_signals(STOP_GRACE_S)
     transport = Transport(options_from_args(a), robot.name)
     try:
         svc = GaitService(transport, make_gait(a.gait, robot, cfg), a.leveling_timeout, lockstep=a.lockstep)

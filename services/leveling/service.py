@@ -9,7 +9,7 @@ from schemas import LevelingRequest, LevelingResult
 from schemas.topics import LEVELING, LEVELING_REQUEST_LOG, LEVELING_RESULT_LOG
 from services.leveling.plane import level
 from services.messaging import MessageBus
-from services.runloop import add_common_args, setup_logging, stop_on_signals
+from services.runloop import STOP_GRACE_S, add_common_args, setup_logging, stop_on_signals
 from services.transport import Transport, add_zenoh_args, options_from_args
 
 
@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     log = setup_logging("leveling", a.verbose)
     robot = load_robot(a.robot)
-    stop = stop_on_signals()
+    stop = stop_on_signals(STOP_GRACE_S)
     transport = Transport(options_from_args(a), robot.name)
     try:
         svc = LevelingService(transport)

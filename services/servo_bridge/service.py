@@ -23,7 +23,7 @@ from robot import Robot, load_robot
 from schemas import BridgeSafety, EStop, ServoCommand, ServoState
 from schemas.topics import BRIDGE_SAFETY, ESTOP, ESTOP_RELEASE, SERVO_COMMAND, SERVO_STATE, SIM_TRUTH
 from services.messaging import BurstLog, MessageBus
-from services.runloop import add_common_args, collect_young, realtime_process, setup_logging, stop_on_signals
+from services.runloop import STOP_GRACE_S, add_common_args, collect_young, realtime_process, setup_logging, stop_on_signals
 from services.servo_bridge.bus import ServoBus, World, checked_command
 from services.servo_bridge.safety import Change, SafetyGate
 from services.servo_bridge.sim_backend import SimServoBus
@@ -284,7 +284,7 @@ def main(argv: list[str] | None = None) -> int:
     if not 0.0 <= a.spin_us <= 5000.0:
         raise ValueError(f"--spin-us must be within 0..5000 (a status packet is due within ~1 ms), got {a.spin_us:g}")
     robot = load_robot(a.robot)
-    stop = stop_on_signals()
+    stop = stop_on_signals(STOP_GRACE_S)
     # Closed in reverse order on the way out, errors and signals included: the bus first
     # (the AX-12A backends sit the robot down and take torque off), then zenoh (or its
     # threads keep the process alive), then an emulator. Each runs even if one before failed.
