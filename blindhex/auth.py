@@ -5,9 +5,9 @@ list that denies by default:
 
 - robot (the router, and every service it runs: `up` gives its children DIR/robot.json5):
   everything under hexapod/**;
-- operator: sees everything; may put servo/command, cmd/walk, cmd/estop and cmd/release,
-  and ask the leveling queryable: it may run the gait, drive, estop and release it from a
-  laptop;
+- operator: sees everything; may put servo/command, cmd/walk, cmd/estop, cmd/release and
+  the gait's own keys (gait/**), announce itself, and ask the leveling queryable: it may
+  run the gait, drive, estop and release it from a laptop;
 - viewer: sees everything; may put cmd/estop only: anyone let in may stop the robot, only
   an operator may release it (a release is its own key, so the ACL can tell them apart);
 - no certificate from this CA: no session at all.
@@ -48,10 +48,19 @@ def access_control() -> dict:
          "key_exprs": ["hexapod/**"]},
         {"id": "receive", "permission": "allow", "flows": ["egress"], "messages": ["put", "delete", "liveliness_token"],
          "key_exprs": ["hexapod/**"]},
+        # A declared publisher sends only where it knows of a subscriber: the subscribers'
+        # declarations must reach the peers that publish (measured: an operator's gait status
+        # reached nobody without it).
+        {"id": "learn_subscribers", "permission": "allow", "flows": ["egress"], "messages": ["declare_subscriber"],
+         "key_exprs": ["hexapod/**"]},
         {"id": "estop", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
          "key_exprs": ["hexapod/*/cmd/estop"]},
         {"id": "command", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
          "key_exprs": ["hexapod/*/servo/command", "hexapod/*/cmd/walk", "hexapod/*/cmd/release"]},
+        {"id": "gait_out", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
+         "key_exprs": ["hexapod/*/gait/**"]},  # a gait on the operator's laptop: its status, events, feet
+        {"id": "announce", "permission": "allow", "flows": ["ingress"], "messages": ["liveliness_token"],
+         "key_exprs": ["hexapod/*/alive/**"]},
         {"id": "ask_leveling", "permission": "allow", "flows": ["ingress"], "messages": ["query"],
          "key_exprs": ["hexapod/*/leveling"]},
         {"id": "leveling_replies", "permission": "allow", "flows": ["egress"], "messages": ["reply"],
@@ -62,8 +71,9 @@ def access_control() -> dict:
             "policies": [
                 {"id": "robot", "rules": ["everything"], "subjects": ["robot"]},
                 {"id": "operator", "subjects": ["operator"],
-                 "rules": ["subscribe", "receive", "estop", "command", "ask_leveling", "leveling_replies"]},
-                {"id": "viewer", "subjects": ["viewer"], "rules": ["subscribe", "receive", "estop"]},
+                 "rules": ["subscribe", "receive", "learn_subscribers", "estop", "command", "gait_out", "announce",
+                           "ask_leveling", "leveling_replies"]},
+                {"id": "viewer", "subjects": ["viewer"], "rules": ["subscribe", "receive", "learn_subscribers", "estop"]},
             ]}
 
 

@@ -11,8 +11,8 @@ import time
 
 import pytest
 
-from schemas import BridgeSafety, EStop, ServoCommand, ServoState
-from schemas.topics import BRIDGE_SAFETY, ESTOP, ESTOP_RELEASE, SERVO_COMMAND, SERVO_STATE
+from schemas import BridgeSafety, EStop, GaitEvent, GaitStatus, ServoCommand, ServoState
+from schemas.topics import BRIDGE_SAFETY, ESTOP, ESTOP_RELEASE, GAIT_EVENTS, GAIT_STATUS, SERVO_COMMAND, SERVO_STATE
 from services.errors import Unreachable
 from services.transport import Transport, ZenohOptions
 from services_helpers import accepts, free_endpoint, wait_for
@@ -85,6 +85,19 @@ def test_a_viewer_sees_but_does_not_command_an_operator_does(pki, bridge):
         assert {s.stamp_ns for s in seen["viewer"]} == {first.stamp_ns}  # never applied
         operator.publish(SERVO_COMMAND, answer_of(first, 10))
         wait_for(lambda: seen["viewer"][-1].stamp_ns > first.stamp_ns, 5, "the next state")
+        # A gait on the operator's laptop: its status reaches the others, and it is seen alive;
+        # the viewer's own are not passed on.
+        got: dict[str, set[int]] = {"viewer": set(), "operator": set()}
+        viewer.subscribe(GAIT_STATUS, lambda m: got["viewer"].add(m.stamp_ns))
+        operator.subscribe(GAIT_STATUS, lambda m: got["operator"].add(m.stamp_ns))
+        for stamp, t in ((1, viewer), (2, operator)):  # (a session sees its own puts: the ACL is between)
+            t.publish(GAIT_STATUS, GaitStatus(robot="phantomx", stamp_ns=stamp, gait="adaptive", leg="left_front",
+                                              phase="hold", leg_steps=0, touchdowns=0, support_legs=6))
+        wait_for(lambda: 2 in got["viewer"], 5, "the operator's gait status at the viewer")
+        time.sleep(0.5)
+        assert 1 not in got["operator"]  # the viewer's was not passed on
+        operator.announce("gait")
+        wait_for(lambda: "gait" in viewer.alive(0.3), 5, "the operator's gait alive")
     finally:
         viewer.close()
         operator.close()
@@ -148,6 +161,20 @@ def test_up_runs_its_services_as_the_robot_behind_the_acl(pki):
         assert r.returncode == 1 and "not confirmed" in r.stderr  # the ACL dropped it
         r = cli("estop", "--release", "--zenoh-config", str(pki / "operator.json5"), "--zenoh-connect", ep)
         assert r.returncode == 0 and "released" in r.stdout, r.stderr
+        watcher = session(pki, "viewer", ep)
+        try:  # an operator's drive reaches the gait on the robot (a viewer's would not)
+            events: list[GaitEvent] = []
+            watcher.subscribe(GAIT_EVENTS, events.append)
+            r = cli("drive", "--turn-deg-s", "2", "--for", "1.5", "--zenoh-config", str(pki / "operator.json5"),
+                    "--zenoh-connect", ep)
+            assert r.returncode == 0, r.stderr
+            try:
+                wait_for(lambda: any(e.kind == "mode" and "turn +2.0" in e.detail for e in events), 10, "the gait driven")
+            except AssertionError:
+                print("EVENTS", [(e.kind, e.detail) for e in events][-10:], r.stderr)
+                raise
+        finally:
+            watcher.close()
     finally:
         proc.terminate()
         proc.wait(15)

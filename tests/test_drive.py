@@ -132,3 +132,33 @@ def test_no_command_is_the_configured_walk():
     d = Driven("adaptive", [], seconds=12.0).run()
     assert not [e for e in d.events if e.kind in ("mode", "command_timeout")]
     assert d.velocity_m_s(3.0, 12.0)[0] > 0.005
+
+
+def test_an_estop_in_lockstep_holds_and_a_release_carries_on():
+    """In lockstep the bridge advances only on an answer to its own state: while it holds,
+    the paused gait answers each state with the same goals, so time goes on; the walk
+    carries on after the release."""
+    from schemas import EStop
+    from schemas.topics import ESTOP, ESTOP_RELEASE
+    walk = InProcessWalk("flat", "adaptive", distance_m=5.0, budget_s=20.0)
+    xs: list[tuple[float, float]] = []
+    said: set[str] = set()
+
+    def on_truth(tr: SimTruth) -> None:
+        t = tr.stamp_ns * 1e-9
+        xs.append((t, tr.p_world_body_m[0]))
+        if t >= 5.0 and "engage" not in said:
+            said.add("engage")
+            walk.bus.publish(ESTOP, EStop(robot="phantomx", stamp_ns=tr.stamp_ns, engage=True, sender="test"))
+        if t >= 9.0 and "release" not in said:
+            said.add("release")
+            walk.bus.publish(ESTOP_RELEASE, EStop(robot="phantomx", stamp_ns=tr.stamp_ns, engage=False, sender="test"))
+    walk.bus.subscribe(SIM_TRUTH, on_truth)
+    walk.run()
+    a = np.array(xs)
+
+    def x_at(t: float) -> float:
+        return float(a[np.searchsorted(a[:, 0], t), 1])
+    assert a[-1, 0] >= 19.9  # time went on throughout
+    assert abs(x_at(9.0) - x_at(5.5)) < 0.002  # held
+    assert x_at(20.0) - x_at(9.0) > 0.03  # and walking again

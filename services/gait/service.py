@@ -11,6 +11,7 @@ import threading
 import time
 from typing import Callable
 
+import msgspec
 import numpy as np
 
 from robot import load_robot
@@ -207,6 +208,9 @@ class GaitService:
                 log.warning("the servo bridge holds the servos (%s): the gait pauses", self.bridge_state)
             self.last_stamp = state.stamp_ns
             if self.last_command is not None:
+                # The same goals, answering this state (a lockstep bridge advances only on an
+                # answer to its own state); the same seq (a paced bridge applies a seq once).
+                self.last_command = msgspec.structs.replace(self.last_command, stamp_ns=state.stamp_ns)
                 self.transport.publish(SERVO_COMMAND, self.last_command)
             return
         if self._paused:
