@@ -64,6 +64,11 @@ class GaitService:
     the same walk in one process and across several. On a real robot (lockstep=False) the
     gait ticks on and holds its feet until the answer is in.
 
+    Walk commands (cmd/walk) go to the gait before each tick, or a stop once the latest is
+    older than its deadline. While the servo bridge holds the servos (bridge/safety: e-stop
+    or deadman) the gait pauses: each state is answered with its last goals, and it carries
+    on from where it was when the bridge applies commands again.
+
     run() serves from a worker thread; the main thread only waits for the stop signal."""
 
     def __init__(self, transport: MessageBus, gait: GaitBase, timeout_s: float = 1.0, lockstep: bool = False,
