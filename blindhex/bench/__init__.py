@@ -88,8 +88,8 @@ def main(out: str | None = None, quick: bool = False) -> int:
     lines = ["# blindhex benchmarks", "", f"Machine: {machine()}", "",
              "Made by `blindhex bench`" + (" --quick" if quick else "") + ". Ratios are measured "
              "in one run; absolute times are this machine's. The bare `mj_step` baseline steps the same "
-             "model from the same start pose with no drive (the robot settles onto its belly, so its "
-             "contacts are not the walk's: the ratio is indicative).", "",
+             "model with the robot standing, its servos (the native law) holding the stance: six feet in "
+             "contact, as in the walk.", "",
              "## In-process lockstep walk (adaptive gait, control 100 Hz)", "",
              "| terrain | sim time | physics | walk: real-time factor | bare mj_step: real-time factor | walk cost / bare mj_step |",
              "|---|---|---|---|---|---|"]
