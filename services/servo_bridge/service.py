@@ -73,6 +73,8 @@ class ServoBridgeService:
         self.safety = SafetyGate(command_timeout_s)
         self.held = 0  # commands not applied: e-stop or deadman
         self.stale = 0  # commands older than one already received: never applied
+        self._stale_log = transport.rejected.setdefault("servo/command (stale)",
+                                                        BurstLog(f"{robot.name}/servo/command (stale)"))
         self._safety_said_s = -1e9
         # Validation runs in the subscriber: a malformed or out-of-limit command is
         # counted and logged there and never reaches the bus.
@@ -85,14 +87,12 @@ class ServoBridgeService:
 
     def _on_command(self, cmd: ServoCommand) -> None:
         with self._cv:
-            if self._cmd is not None and cmd.stamp_ns < self._cmd.stamp_ns:
+            stale = self._cmd is not None and cmd.stamp_ns < self._cmd.stamp_ns
+            if stale:
                 self.stale += 1  # older than one already here: late, or replayed; never applied
-                burst = self.transport.rejected.setdefault("servo/command (stale)", BurstLog(
-                    f"{self.robot.name}/servo/command"))
-            else:
-                burst = None
-        if burst is not None:
-            burst.reject(f"command stamped {cmd.stamp_ns} ns, older than one already received: stale, ignored")
+        if stale:
+            self._stale_log.reject(f"command stamped {cmd.stamp_ns} ns, older than one already received: "
+                                   "stale, ignored")
             return
         with self._cv:
             self._cmd = cmd
