@@ -30,6 +30,7 @@ from pathlib import Path
 
 ROLES = ("robot", "operator", "viewer")
 DEFAULT_PORT = 7447
+CONFIG_FILES = ("router.json5", "robot.json5", "operator.json5", "viewer.json5")  # written by init()
 DAYS = 825  # the longest validity a TLS library is happy with; renew with a new `auth init`
 
 _ALL_MESSAGES = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable", "liveliness_token",
@@ -176,8 +177,7 @@ def _json5(cfg: dict, what: str) -> str:
 def init(out: Path, robot_address: str, port: int = DEFAULT_PORT, extra_names: tuple[str, ...] = (),
          force: bool = False) -> list[Path]:
     """Write the PKI and the four configs into `out`; the files written."""
-    configs = {"router.json5": None, "robot.json5": None, "operator.json5": None, "viewer.json5": None}
-    if out.exists() and not force and any((out / n).exists() for n in (*configs, "pki")):
+    if out.exists() and not force and any((out / n).exists() for n in (*CONFIG_FILES, "pki")):
         raise ValueError(f"{out} already holds a PKI or configs (keys are not overwritten without --force)")
     if not 1 <= port <= 65535:
         raise ValueError(f"--port must be within 1..65535, got {port}")

@@ -7,18 +7,11 @@ import sys
 import threading
 import time
 
-from services.transport import Transport, ZenohOptions
+from services_helpers import client_when_up
 
 endpoint, duration = sys.argv[1], float(sys.argv[2])
-deadline = time.monotonic() + 60.0
-while True:
-    try:
-        t = Transport(ZenohOptions(mode="client", connect=(endpoint,), scouting=False), "phantomx")
-        break
-    except ConnectionError:  # the robot's router is not listening yet
-        if time.monotonic() > deadline:
-            raise
-        time.sleep(0.2)
+deadline = time.monotonic() + 60.0  # for the router and the first state together
+t = client_when_up(endpoint, timeout_s=60.0)
 arrivals: list[float] = []
 flowing = threading.Event()
 

@@ -9,18 +9,10 @@ import time
 
 from schemas import BridgeSafety, ServoCommand
 from schemas.topics import BRIDGE_SAFETY, SERVO_COMMAND
-from services.transport import Transport, ZenohOptions
+from services_helpers import client_when_up
 
 endpoint = sys.argv[1]
-deadline = time.monotonic() + 60.0
-while True:
-    try:
-        t = Transport(ZenohOptions(mode="client", connect=(endpoint,), scouting=False), "phantomx")
-        break
-    except ConnectionError:  # the bridge's router is not listening yet
-        if time.monotonic() > deadline:
-            raise
-        time.sleep(0.2)
+t = client_when_up(endpoint)
 seen = [-1]
 
 

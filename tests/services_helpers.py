@@ -52,6 +52,19 @@ def accepts(endpoint: str) -> bool:
         return False
 
 
+def client_when_up(endpoint: str, timeout_s: float = 60.0, robot: str = "phantomx") -> Transport:
+    """A zenoh client of the router at endpoint, retrying until it listens (for a script in
+    another network namespace, which cannot see when the router is up: no fixed sleep)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return Transport(ZenohOptions(mode="client", connect=(endpoint,), scouting=False), robot)
+        except ConnectionError:  # the router is not listening yet
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
+
+
 def peer(endpoint: str, robot: str = "phantomx") -> Transport:
     return Transport(ZenohOptions(mode="peer", connect=(endpoint,), scouting=False), robot)
 

@@ -10,13 +10,15 @@ import subprocess
 import sys
 import threading
 import time
+from contextlib import contextmanager
+from typing import Iterator
 
 import numpy as np
 import pytest
 
 from robot import load_robot
 from robot.kinematics import quat_to_matrix
-from schemas import BridgeSafety, EStop, ServoCommand, SimTruth
+from schemas import BridgeSafety, EStop, GaitEvent, ServoCommand, SimTruth
 from schemas.topics import BRIDGE_SAFETY, ESTOP, ESTOP_RELEASE, GAIT_EVENTS, SERVO_COMMAND, SERVO_STATE, SIM_TRUTH
 from services.messaging import InMemoryTransport
 from services.servo_bridge.safety import FRESH_COMMANDS, SafetyGate
@@ -24,6 +26,7 @@ from services.servo_bridge.service import ServoBridgeService
 from services.servo_bridge.sim_backend import SimServoBus
 from services.sim.terrain import parse_terrain
 from services.sim.world import SimWorld
+from services.transport import Transport
 from services_helpers import accepts, free_endpoint, peer, start, wait_for
 
 ROBOT = load_robot()
@@ -164,16 +167,28 @@ class Truths:
         return float((yaw[j] - yaw[i]) / (a[j, 0] - a[i, 0]))
 
 
-@pytest.mark.parametrize("gait, turn, seconds", [("regular", 3.0, 6.0), ("adaptive", 1.5, 12.0)])
-@pytest.mark.parametrize("clock", ["--lockstep", "--realtime"])
-def test_drive_turns_the_robot_then_stops_it(clock, gait, turn, seconds):
-    """`drive --turn-deg-s W --for S` against `up`: the robot turns at W deg/s of its own
-    clock, within 30 % (W within what each gait's legs reach), then stops."""
+@contextmanager
+def up_running(gait: str, clock: str) -> Iterator[tuple[str, Transport]]:
+    """`blindhex up` on flat ground on a fresh endpoint, and a peer connected to it once
+    its services are alive; both stopped however the test ends."""
     ep = free_endpoint()
     proc = start("up", "--terrain", "flat", "--gait", gait, clock, endpoint=ep)
     t = peer(ep)
     try:
         wait_for(lambda: {"servo_bridge", "gait", "leveling"} <= set(t.alive(0.3)), 30, "the services")
+        yield ep, t
+    finally:
+        t.close()
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(15)
+
+
+@pytest.mark.parametrize("gait, turn, seconds", [("regular", 3.0, 6.0), ("adaptive", 1.5, 12.0)])
+@pytest.mark.parametrize("clock", ["--lockstep", "--realtime"])
+def test_drive_turns_the_robot_then_stops_it(clock, gait, turn, seconds):
+    """`drive --turn-deg-s W --for S` against `up`: the robot turns at W deg/s of its own
+    clock, within 30 % (W within what each gait's legs reach), then stops."""
+    with up_running(gait, clock) as (ep, t):
         truths = Truths(t)
         wait_for(lambda: truths.rows and truths.rows[-1][0] > 1.5, 30, "standing")
         start_s = truths.rows[-1][0]
@@ -185,20 +200,12 @@ def test_drive_turns_the_robot_then_stops_it(clock, gait, turn, seconds):
         wait_for(lambda: truths.rows[-1][0] > end_s + 3.0, 30, "the step under way finished")  # sim time
         settled = truths.rows[-1][0]
         assert abs(truths.yaw_rate(settled - 1.0, settled)) < 0.1 * turn  # stopped
-    finally:
-        t.close()
-        proc.send_signal(signal.SIGTERM)
-        proc.wait(15)
 
 
 def test_estop_and_release_from_the_command_line():
-    ep = free_endpoint()
-    proc = start("up", "--terrain", "flat", "--gait", "adaptive", "--realtime", endpoint=ep)
-    t = peer(ep)
-    safety: list[BridgeSafety] = []
-    t.subscribe(BRIDGE_SAFETY, safety.append)
-    try:
-        wait_for(lambda: {"servo_bridge", "gait", "leveling"} <= set(t.alive(0.3)), 30, "the services")
+    with up_running("adaptive", "--realtime") as (ep, t):
+        safety: list[BridgeSafety] = []
+        t.subscribe(BRIDGE_SAFETY, safety.append)
         truths = Truths(t)
         wait_for(lambda: truths.rows and truths.rows[-1][0] > 3.0, 30, "walking")
         r = run_cli("estop", "--zenoh-connect", ep, "--no-scouting")
@@ -215,10 +222,6 @@ def test_estop_and_release_from_the_command_line():
         wait_for(lambda: truths.rows[-1][2] > x_released + 0.003, 20, "walking again")
         changes = {s.changes: s.state for s in safety}  # each change once (the state repeats at 1 Hz)
         assert [changes[k] for k in sorted(changes)][-2:] == ["estop", "ok"]
-    finally:
-        t.close()
-        proc.send_signal(signal.SIGTERM)
-        proc.wait(15)
 
 
 def test_drive_refuses_what_it_cannot_do():
@@ -266,13 +269,9 @@ def test_a_killed_gait_leaves_the_robot_held_by_the_deadman():
 
 
 def test_a_killed_drive_stops_the_walk_at_its_deadline():
-    ep = free_endpoint()
-    proc = start("up", "--terrain", "flat", "--gait", "regular", "--realtime", endpoint=ep)
-    t = peer(ep)
-    events = []
-    t.subscribe(GAIT_EVENTS, lambda e: events.append((time.monotonic(), e)))
-    try:
-        wait_for(lambda: {"servo_bridge", "gait", "leveling"} <= set(t.alive(0.3)), 30, "the services")
+    with up_running("regular", "--realtime") as (ep, t):
+        events: list[tuple[float, GaitEvent]] = []
+        t.subscribe(GAIT_EVENTS, lambda e: events.append((time.monotonic(), e)))
         drive = subprocess.Popen([sys.executable, "-m", "blindhex.cli", "drive", "--speed-m-s", "0.01", "--for", "60",
                                   "--zenoh-connect", ep, "--no-scouting"], stderr=subprocess.DEVNULL)
         wait_for(lambda: any(e.kind == "mode" and e.detail.startswith("walk") for _, e in events), 20, "walking")
@@ -284,10 +283,6 @@ def test_a_killed_drive_stops_the_walk_at_its_deadline():
         took = next(at for at, e in events if e.kind == "command_timeout") - killed
         assert 0.35 < took < 0.5 + 0.15  # its 500 ms deadline (less the time since its last send)
         wait_for(lambda: any(e.kind == "mode" and e.detail == "stop" for _, e in events), 3, "the stop")
-    finally:
-        t.close()
-        proc.send_signal(signal.SIGTERM)
-        proc.wait(15)
 
 
 def test_keyboard_teleop_in_a_terminal():
