@@ -31,6 +31,32 @@ def fk(robot: Robot, q: np.ndarray) -> np.ndarray:
     return out
 
 
+def jacobian(robot: Robot, q: np.ndarray) -> np.ndarray:
+    """q (6, 3) rad -> (6, 3, 3): d p_body_foot / d q per leg (fk's derivative)."""
+    q = np.asarray(q, dtype=float).reshape(len(robot.legs), 3)
+    psi = robot.mount_yaws_rad + q[:, 0]
+    a, t = q[:, 1], q[:, 2]
+    u = robot.coxa_m + robot.femur_m * np.cos(a) + robot.tibia_m * np.sin(a + t)
+    du_da = -robot.femur_m * np.sin(a) + robot.tibia_m * np.cos(a + t)
+    dz_da = robot.femur_m * np.cos(a) + robot.tibia_m * np.sin(a + t)
+    du_dt, dz_dt = robot.tibia_m * np.cos(a + t), robot.tibia_m * np.sin(a + t)
+    c, s = np.cos(psi), np.sin(psi)
+    j = np.zeros((len(q), 3, 3))
+    j[:, 0, 0], j[:, 1, 0] = -u * s, u * c
+    j[:, 0, 1], j[:, 1, 1], j[:, 2, 1] = du_da * c, du_da * s, dz_da
+    j[:, 0, 2], j[:, 1, 2], j[:, 2, 2] = du_dt * c, du_dt * s, dz_dt
+    return j
+
+
+def foot_forces(robot: Robot, q: np.ndarray, torque_nm: np.ndarray) -> np.ndarray:
+    """The force the ground puts on each foot (6, 3), N, body frame, from the joints'
+    motor torques (6, 3), N m, in statics: torque + J^T F = 0, the legs' own weight left
+    out. A leg at a singular pose (stretched straight) gets the least-squares force."""
+    j = jacobian(robot, q)
+    tau = np.asarray(torque_nm, dtype=float).reshape(len(robot.legs), 3)
+    return -np.stack([np.linalg.lstsq(ji.T, ti, rcond=1e-6)[0] for ji, ti in zip(j, tau, strict=True)])
+
+
 def _wrap(a: np.ndarray) -> np.ndarray:
     return (a + np.pi) % (2 * np.pi) - np.pi
 

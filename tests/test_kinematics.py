@@ -80,3 +80,43 @@ def test_leg_points_end_at_the_feet(robot):
     from robot.kinematics import leg_points
     q = ik(robot, robot.stance_feet())
     assert np.allclose(leg_points(robot, q)[:, -1], fk(robot, q))
+
+
+def test_jacobian_is_fks_derivative(robot):
+    from robot.kinematics import jacobian
+    rng = np.random.default_rng(4)
+    h = 1e-6
+    for q in random_q(robot, rng, 20):
+        j = jacobian(robot, q)
+        for k in range(3):
+            dq = np.zeros((6, 3))
+            dq[:, k] = h
+            assert np.allclose((fk(robot, q + dq) - fk(robot, q - dq)) / (2 * h), j[:, :, k], atol=1e-8)
+
+
+def test_foot_forces_from_the_servos_torques_match_mujocos_contacts(robot):
+    """The robot standing in MuJoCo: each foot's vertical force from its joints' actuator
+    torques (statics, the legs' own weight left out) against MuJoCo's own contact force, in
+    the body frame. The estimate falls short by the leg's own weight, about 1 N a leg."""
+    from robot.kinematics import foot_forces
+    world = SimWorld(robot, parse_terrain("flat"))
+    world.advance(1.0)
+    m, d = world.model, world.data
+    est = foot_forces(robot, world.joint_positions().reshape(6, 3), d.qfrc_actuator[world._dadr].reshape(6, 3))
+    rot = world.body_rotation()
+    true = np.zeros((6, 3))
+    f6 = np.zeros(6)
+    for k in range(d.ncon):
+        c = d.contact[k]
+        leg = world._foot_of_geom[[c.geom1, c.geom2]].max()
+        if leg < 0:
+            continue
+        mujoco.mj_contactForce(m, d, k, f6)
+        frame = c.frame.reshape(3, 3)  # rows: the contact normal, then the two tangents
+        f_world = frame.T @ f6[:3]
+        if world._foot_of_geom[c.geom1] >= 0:  # the force is on geom2: flip it for geom1's foot
+            f_world = -f_world
+        true[leg] += rot.T @ f_world
+    assert true[:, 2].sum() > 15.0  # the whole robot stands on its feet
+    legs_own_weight = true[:, 2] - est[:, 2]  # what the servos hold up of the leg itself
+    assert np.all((legs_own_weight > 0.3) & (legs_own_weight < 1.5)), (est[:, 2], true[:, 2])
