@@ -90,6 +90,8 @@ class Result:
     low_margin_fraction: float | None     # of the time after the stand, margin below LOW_MARGIN_M
     max_foot_slip_m: float
     attitude_error_deg: float | None      # the estimate against the truth at the end; None: no estimate
+    # The adaptive gait's press of feet that carry no weight (0: none; the regular gait's).
+    press_depth_m: float = GaitConfig.press_depth_m
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -198,6 +200,7 @@ class Scorer:
                       speed_m_s=round(dist / max(sim_t - self.stand_time_s, 1e-9), 4),
                       real_time_factor=round(sim_t / max(wall_s, 1e-9), 1),
                       step_height_m=cfg.step_height_m,
+                      press_depth_m=cfg.press_depth_m if gait == "adaptive" else 0.0,
                       body_offset=body_offset_label(cfg) if gait == "adaptive" else "off",
                       min_stability_margin_m=None if margin is None else round(max(margin, -1.0), 4),
                       low_margin_fraction=(round(self.low_margin_samples / self.margin_samples, 3)

@@ -29,10 +29,11 @@ RobotName = Annotated[str, Meta(pattern=r"^[a-z][a-z0-9_]{0,31}$")]
 LegName = Annotated[str, Meta(pattern=r"^[a-z][a-z0-9_]{0,31}$")]
 GaitName = Literal["adaptive", "regular"]
 # stand: standing up (or back up from sitting); hold: standing still, no step to take;
-# sit: lowering the body to the ground, or sat.
-Phase = Literal["stand", "lift", "swing", "depress", "level", "hold", "sit"]
+# sit: lowering the body to the ground, or sat; press: stance feet found carrying no weight
+# lowered until they do, before the next leg lifts (adaptive).
+Phase = Literal["stand", "lift", "swing", "depress", "level", "hold", "sit", "press"]
 EventKind = Literal["touchdown", "no_ground", "search_again", "leveled", "leveling_failed", "unreachable",
-                    "mode", "command_timeout"]
+                    "mode", "command_timeout", "pressed"]
 # What a WalkCommand asks: walk (at its speeds and turn rate), stop (finish the step and
 # hold), stand (stop, and stand up if sat), sit (stop, then lower the body to the ground).
 WalkMode = Literal["walk", "stop", "stand", "sit"]

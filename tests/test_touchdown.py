@@ -108,7 +108,9 @@ def walk_in_free_air(robot, stale_read_time: bool, seconds: float = 4.0) -> tupl
     Returns (touchdowns, stale samples the gait skipped)."""
     from services.gait import make_gait, tick_inline
     from services.servo_bridge.sim_backend import SimServoBus
-    cfg = GaitConfig(descend_speed_m_s=0.3)
+    # No press (GaitConfig.press_depth_m): in free air every stance foot reads no weight,
+    # and the presses would push the first descent later, out of this window of time.
+    cfg = GaitConfig(descend_speed_m_s=0.3, press_depth_m=0.0)
     bus = SimServoBus(SimWorld(robot, parse_terrain("flat"), seed=2, fixed_base_z_m=0.4))
     gait = make_gait("adaptive", robot, cfg)
     ids = robot.servo_ids.tolist()

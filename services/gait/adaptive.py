@@ -9,6 +9,11 @@ legs' attitude estimate). The gait never calls the solver and never waits: the l
 service answers over the bus, or tick_inline() solves it in this process. No touchdown down to the search depth (a hole, an edge): the foot searches
 again nearer the foothold it left, which was ground; if that fails too it is left out of
 the plane fit.
+
+Beyond the paper, before each lift (phase press): a foot believed down that the ground
+does not push up (Present Load through the leg's Jacobian, foot_load_n) is lowered in
+small probes until it does, when the feet that carry weight would not hold the robot up
+without it, so the next leg does not lift off a body that would tip.
 """
 
 from __future__ import annotations
@@ -20,8 +25,9 @@ from typing import Callable
 
 import numpy as np
 
-from robot import Robot
-from robot.kinematics import reachability
+from robot import Robot, ax12a
+from robot.kinematics import foot_forces, reachability
+from robot.support import stability_margin_m
 from schemas import AttitudeEstimate, LevelingRequest, TouchdownSignals
 from schemas.messages import Phase
 from services.gait.attitude import LegOdometry, uphill_offset_m
@@ -55,6 +61,20 @@ OFFSET_SHRINK = (1.0, 0.75, 0.5, 0.25, 0.0)
 # Measured at the levelings of one walk each: the median RMS is 0.3-0.5 mm on slopes, 9
 # mm on blocks:4, 13 mm on stairs:5 (2.4 mm on stairs:3).
 PLANAR_RMS_M = (0.003, 0.008)
+# Phase press (GaitConfig.press_depth_m): each turn lowers an unloaded stance foot this far,
+# then holds this long before its servos' loads are read as weight: at the AX-12A's 32-tick
+# compliance slope a leg settles within a few control periods of its goal stopping (in
+# free air a femur's Present Load read -0.09 to -0.13 three millimetres into a descent at
+# 0.1 m/s, beyond what its Present Speed accounts for).
+PRESS_PROBE_M = 0.002
+PRESS_SETTLE_S = 0.03
+# Feet that carry no weight are pressed only while the feet that do, without the leg about
+# to lift, would leave the gait's own stability margin (own_margin_m) below this: the body
+# would tip off them. On flat ground a stance foot or two often carries little (the
+# compliant legs share the weight unevenly): pressing every such foot (this at 1 m) took
+# 2 % longer there (106 s against 104 s to the metre, two seeds); at 0 the flat walk is as
+# fast as without the press.
+PRESS_MARGIN_M = 0.0
 # The leg step's duration is averaged with this weight for the newest (about the last
 # cycle of six steps).
 LEG_STEP_SMOOTHING = 0.2
@@ -72,7 +92,7 @@ class AdaptiveGait(GaitBase):
         # The phase machine: phase -> handler(t_s, time in phase, feedback).
         self._phases: dict[Phase, Callable[[float, float, Feedback], None]] = {
             "stand": self._stand, "lift": self._lift, "swing": self._swing, "depress": self._depress,
-            "level": self._level, "hold": lambda t, u, fb: self.hold(t, fb), "sit": lambda t, u, fb: self.sit(t, fb)}
+            "level": self._level, "press": self._press, "hold": lambda t, u, fb: self.hold(t, fb), "sit": lambda t, u, fb: self.sit(t, fb)}
         self.detector = TouchdownDetector(touchdown)
         self._femur_read_ns = -1                # the read time of the last femur sample fed to it
         self.stale_samples = 0                   # femur readings skipped as not newer
@@ -94,6 +114,11 @@ class AdaptiveGait(GaitBase):
         self.leg_step_s = cfg.lift_time_s + cfg.swing_time_s + cfg.step_height_m / cfg.descend_speed_m_s \
             + cfg.level_min_time_s
         self._lift_t_s: float | None = None
+        self.pressing = np.zeros(len(robot.legs), dtype=bool)  # feet lowered in phase press
+        self.press_from_z = np.zeros(len(robot.legs))
+        self._press_read_ns = np.zeros(len(robot.legs), dtype=np.int64)  # per leg, its oldest joint's
+        self.press_lowered = 0.0  # how far this turn's probe has lowered the feet
+        self.press_t0 = 0.0  # the time in phase press at which it stopped (the settle began)
         self._odometry_started = False
         # Stand up into the ripple's steady state: leg k last swung 6 - k levelings ago,
         # so it starts (6 - k) * step/6 behind its swing target. Starting from the plain
@@ -155,7 +180,85 @@ class AdaptiveGait(GaitBase):
             self.step_done(t_s, fb)
 
     def step_begins(self, t_s: float, fb: Feedback) -> None:
+        """Before the next leg lifts: if the other feet believed down that carry weight would
+        not hold the robot up (PRESS_MARGIN_M), those that carry none are pressed until they
+        do (phase press); then the lift."""
+        c = self.cfg
+        if c.press_depth_m > 0:
+            others = self.contact.copy()
+            others[self.leg] = False
+            unloaded = others & (foot_load_n(self.robot, fb) < c.press_unloaded_n)
+            if unloaded.any() and self.own_margin_m(fb.p_body_foot_m, others & ~unloaded) < PRESS_MARGIN_M:
+                self.pressing = unloaded
+                self.press_from_z = self.goal[:, 2].copy()
+                self._press_read_ns = fb.read_ns.min(axis=1).astype(np.int64)
+                self.press_lowered = 0.0
+                for j in np.flatnonzero(unloaded):
+                    self.contact[j] = False
+                    self.odometry.release(int(j))
+                self._begin("press", t_s)
+                return
         self._start_lift(t_s)
+
+    def own_margin_m(self, p_body_feet: np.ndarray, feet: np.ndarray) -> float:
+        """The static stability margin the gait can see: the body's origin (about its centre
+        of gravity) and `feet` (6,) bool of p_body_feet (6, 3), projected along the vertical
+        of the attitude estimate (robot.support; below 3 feet, negative)."""
+        up = self.odometry.R[2]
+        e1 = np.cross(up, [0.0, 1.0, 0.0])
+        if np.linalg.norm(e1) < 1e-6:  # on its side: any axis across the vertical will do
+            e1 = np.cross(up, [1.0, 0.0, 0.0])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(up, e1)
+        p = np.asarray(p_body_feet, dtype=float)[np.asarray(feet, dtype=bool)]
+        return stability_margin_m(np.zeros(2), np.column_stack([p @ e1, p @ e2])) if len(p) else -math.inf
+
+    def _press(self, t_s: float, u_t: float, fb: Feedback) -> None:
+        """Probe, then settle, in turns: each foot in `pressing` goes PRESS_PROBE_M down at
+        descend_speed, then every foot holds PRESS_SETTLE_S (a leg moving, or just stopped,
+        reads the drive that moves it, not weight); a fresh reading of more than
+        press_loaded_n then ends that foot's press. One that reaches press_depth (or its
+        reach) without goes back to where it was, believed down as before. Then the lift."""
+        c = self.cfg
+        if self.press_lowered < PRESS_PROBE_M - 1e-12:
+            dz = min(c.descend_speed_m_s * self.dt_s, PRESS_PROBE_M - self.press_lowered)
+            self.press_lowered += dz
+            for j in np.flatnonzero(self.pressing):
+                test = self.goal.copy()
+                test[j, 2] -= dz
+                if reachability(self.robot, test)[j] is None:
+                    self.goal[j] = test[j]
+            self.press_t0 = u_t
+            return
+        if u_t - self.press_t0 < PRESS_SETTLE_S - 1e-9:
+            return
+        self.press_lowered = 0.0  # the turn is over: judge each foot, then the next probe
+        force = foot_load_n(self.robot, fb)
+        for j in np.flatnonzero(self.pressing):
+            depth = float(self.press_from_z[j] - self.goal[j, 2])
+            if fb.read_ns[j].min() > self._press_read_ns[j] and force[j] > c.press_loaded_n:
+                self.pressing[j] = False
+                self.contact[j] = True
+                if depth > 0:  # not a leg that had only to settle
+                    self.event(fb.stamp_ns, "pressed", int(j),
+                               f"carried no weight; lowered {depth * 1000:.0f} mm until it did",
+                               depth_m=depth, force_n=float(force[j]))
+            elif depth + PRESS_PROBE_M > c.press_depth_m + 1e-9:
+                # Nothing within reach of a press: the foot goes back where it was and is
+                # believed down as before. Leaving it out of the support instead centres the
+                # next leveling on the others: on stairs:-3 a body shifted 15 cm that way
+                # left three legs out of reach and the robot tumbled.
+                self.pressing[j] = False
+                self.contact[j] = True
+                self.goal[j, 2] = self.press_from_z[j]
+                self.event(fb.stamp_ns, "pressed", int(j),
+                           f"carried no weight down to {depth * 1000:.0f} mm; put back where it was",
+                           depth_m=depth, force_n=float(force[j]))
+        self._press_read_ns = np.maximum(self._press_read_ns, fb.read_ns.min(axis=1).astype(np.int64))
+        if not self.pressing.any():
+            self.odometry.update(fb.p_body_foot_m, self.contact)  # anchors the pressed feet
+            self._say_attitude(fb.stamp_ns)
+            self._start_lift(t_s)
 
     def stride(self) -> tuple[float, float]:
         """(step, yaw) per stance cycle: six leg steps, each one leveling that carries the
@@ -260,7 +363,7 @@ class AdaptiveGait(GaitBase):
             self.step_done(t_s, fb)
 
     def _start_lift(self, t_s: float) -> None:
-        if self._lift_t_s is not None and self.phase == "level":  # one leg step, lift to lift
+        if self._lift_t_s is not None and self.phase in ("level", "press"):  # one leg step, lift to lift
             self.leg_step_s += LEG_STEP_SMOOTHING * (t_s - self._lift_t_s - self.leg_step_s)
         self._lift_t_s = t_s
         i = self.leg
@@ -374,6 +477,16 @@ class AdaptiveGait(GaitBase):
         if math.degrees(math.acos(min(1.0, abs(float(up[2]))))) >= c.level_accel_tilt_deg:
             t = max(t, math.sqrt(6.0 * move_m / c.level_accel_m_s2))
         return t
+
+
+def foot_load_n(robot: Robot, fb: Feedback) -> np.ndarray:
+    """(6,) how hard the ground pushes each foot up (body z, N), from the servos' Present
+    Load and Present Speed through the leg's Jacobian (robot.kinematics.foot_forces). The
+    AX-12A's torque is stall * (duty - speed / no-load speed) and Present Load is the duty,
+    so a leg driven through free air reads no force for its motion. The legs' own weight
+    is left out: a foot in the air reads about -1 N."""
+    torque = (fb.load - fb.speed_rad_s / ax12a.NO_LOAD_SPEED_RAD_S) * ax12a.STALL_TORQUE_NM
+    return foot_forces(robot, fb.q_rad, torque)[:, 2]
 
 
 def plane_rms_m(feet: np.ndarray, plane: np.ndarray, support: np.ndarray) -> float:

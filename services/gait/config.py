@@ -53,6 +53,19 @@ class GaitConfig:
     # stance, most of it while the body levelled, and the walk stalled (README, "slopes").
     level_accel_m_s2: float = 1.0
     level_accel_tilt_deg: float = 5.0
+    # Before a leg lifts, the feet the gait believes down that the ground pushes up with
+    # less than press_unloaded_n (adaptive.foot_load_n: Present Load through the leg's
+    # Jacobian) are lowered, in turns of probe and settle, until they read more than
+    # press_loaded_n, by at most press_depth_m, if the others alone would not hold the
+    # robot up (adaptive.PRESS_MARGIN_M). Measured at the levelings
+    # of a walk on blocks:4:1 (seed 1) without it: a foot believed down and on the ground
+    # read median 2.2 N (5-95 %: -0.4 to 5.7 N), one in the air -0.7 N (-2.0 to 1.4 N);
+    # about 3 % of the feet believed down were in the air, and the robot stood on two or
+    # three points (README, "support"). 0 disables it (the paper's gait: a foot once down is
+    # believed down).
+    press_depth_m: float = 0.02
+    press_unloaded_n: float = 0.3
+    press_loaded_n: float = 1.0
     # The body's offset on each leveling (paper section 4), see parse_body_offset():
     # "off" is the paper's eq. 7 exactly, "manual" shifts the body body_offset_m along the
     # walking direction (the paper's "slightly forward"), "auto" shifts it uphill by
@@ -78,6 +91,12 @@ class GaitConfig:
         if not -BODY_OFFSET_LIMIT_M <= self.body_offset_m <= BODY_OFFSET_LIMIT_M:  # also false for NaN
             raise ValueError(f"GaitConfig.body_offset_m must be within {-BODY_OFFSET_LIMIT_M:g}..{BODY_OFFSET_LIMIT_M:g} m, "
                              f"got {self.body_offset_m!r}")
+        if not 0 <= self.press_depth_m <= self.search_depth_m:  # also false for NaN
+            raise ValueError(f"GaitConfig.press_depth_m must be within 0..search_depth_m ({self.search_depth_m:g} m), "
+                             f"got {self.press_depth_m!r}")
+        if not -5.0 <= self.press_unloaded_n < self.press_loaded_n <= 20.0:
+            raise ValueError("GaitConfig needs -5 <= press_unloaded_n < press_loaded_n <= 20 (newtons), "
+                             f"got {self.press_unloaded_n!r} and {self.press_loaded_n!r}")
         if not 0 <= self.body_offset_max_m <= 0.08:
             raise ValueError(f"GaitConfig.body_offset_max_m must be within 0..0.08 m, got {self.body_offset_max_m!r}")
         if not 0 <= self.step_length_m <= 0.15:
@@ -124,7 +143,7 @@ def body_offset_label(cfg: GaitConfig) -> str:
 
 
 def add_step_args(p: argparse.ArgumentParser) -> None:
-    """--step-length, --step-height, --direction, --body-offset: one definition for the gait
+    """--step-length, --step-height, --direction, --body-offset, --press-depth: one definition for the gait
     service and for the commands that start it (experiment, up). Left out, each takes the
     chosen gait's default (default_config)."""
     d = GaitConfig()
@@ -140,9 +159,13 @@ def add_step_args(p: argparse.ArgumentParser) -> None:
                    help="the body's shift on each leveling (adaptive gait): off = the paper's eq. 7, "
                         "METRES forward (the paper's manual offset), auto = uphill by h*tan(tilt) "
                         "from the legs' attitude estimate (default auto)")
+    p.add_argument("--press-depth", type=float, default=None, metavar="METRES",
+                   help="adaptive gait: before each lift, lower a foot believed down that its servos say "
+                        f"carries no weight, by at most this much (default {d.press_depth_m:g}; 0 = never, "
+                        "the paper's gait, or a robot whose Present Load cannot be trusted)")
 
 
-STEP_FLAGS = ("step_length", "step_height", "direction", "body_offset")
+STEP_FLAGS = ("step_length", "step_height", "direction", "body_offset", "press_depth")
 
 
 def step_flags_given(a: argparse.Namespace) -> list[str]:
@@ -162,6 +185,8 @@ def step_config(a: argparse.Namespace, gait: str | None = None) -> GaitConfig:
         changes["direction_rad"] = math.radians(a.direction)
     if a.body_offset is not None:
         changes["body_offset_mode"], changes["body_offset_m"] = parse_body_offset(a.body_offset)
+    if getattr(a, "press_depth", None) is not None:
+        changes["press_depth_m"] = a.press_depth
     return replace(cfg, **changes)
 
 
@@ -169,13 +194,14 @@ def step_config_only(cfg: GaitConfig, gait: str) -> GaitConfig:
     """The gait's default GaitConfig with cfg's step settings: what step_argv can carry."""
     return replace(default_config(gait), step_length_m=cfg.step_length_m, step_height_m=cfg.step_height_m,
                    direction_rad=cfg.direction_rad, body_offset_mode=cfg.body_offset_mode,
-                   body_offset_m=cfg.body_offset_m)
+                   body_offset_m=cfg.body_offset_m, press_depth_m=cfg.press_depth_m)
 
 
 def step_argv(cfg: GaitConfig) -> list[str]:
     """The gait service's flags for cfg's step settings: what a launcher passes on."""
     return ["--step-length", repr(cfg.step_length_m), "--step-height", repr(cfg.step_height_m),
-            "--direction", repr(math.degrees(cfg.direction_rad)), "--body-offset", body_offset_label(cfg)]
+            "--direction", repr(math.degrees(cfg.direction_rad)), "--body-offset", body_offset_label(cfg),
+            "--press-depth", repr(cfg.press_depth_m)]
 
 
 @dataclass(frozen=True)

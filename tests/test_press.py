@@ -1,0 +1,183 @@
+"""The adaptive gait's press phase: before a leg lifts, a stance foot the ground does not
+push up (from its servos' Present Load) is lowered until it does, or left out of the
+support. Pure: scripted Feedback, no simulator."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from robot import ax12a, load_robot
+from robot.kinematics import ik, jacobian
+from services.gait import AdaptiveGait, GaitConfig
+from services.gait.adaptive import PRESS_PROBE_M, PRESS_SETTLE_S
+from services.gait.servo_io import Feedback
+
+ROBOT = load_robot()
+LOADED, UNLOADED = 2.2, -0.7  # N up on a foot: the medians the simulated robot reads
+# Legs: 0 left front (lifts next), 1 right rear, 2 left middle, 3 right front, 4 left rear,
+# 5 right middle. With the right front and middle feet carrying nothing, the feet that do
+# (left middle, left rear, right rear) leave the body's centre outside their triangle.
+RIGHT_FRONT_AND_MIDDLE_IN_THE_AIR = [LOADED, LOADED, LOADED, UNLOADED, LOADED, UNLOADED]
+
+
+class Script:
+    """A gait standing on all six feet, leg 0 next to lift; the ground pushing each foot up
+    as given (N; the servos' Present Load is what that takes at the present pose), each
+    tick's readings fresh unless told otherwise."""
+
+    def __init__(self, loads: list[float], cfg: GaitConfig | None = None) -> None:
+        cfg = cfg or GaitConfig()
+        self.g = g = AdaptiveGait(ROBOT, cfg)
+        self.feet = ROBOT.stance_feet()
+        g.goal = self.feet.copy()
+        g.contact[:] = True
+        g.leg = 0
+        g.dt_s = cfg.control_period_s
+        g.odometry.start(self.feet)
+        self.t_ns = 0
+        self.read_ns = np.zeros((6, 3), dtype=np.int64)
+        self.loads = np.array(loads, dtype=float)
+
+    def fb(self, fresh: bool = True) -> Feedback:
+        """The next control period's state; fresh=False: every status packet lost (the
+        values and their read times stay as they were)."""
+        self.t_ns += 10_000_000
+        if fresh:
+            self.read_ns[:] = self.t_ns
+        q = ik(ROBOT, self.g.goal)
+        force = np.zeros((6, 3))
+        force[:, 2] = self.loads
+        load = -np.einsum("lij,li->lj", jacobian(ROBOT, q), force) / ax12a.STALL_TORQUE_NM  # torque + J^T F = 0
+        return Feedback(stamp_ns=self.t_ns, q_rad=q, speed_rad_s=np.zeros((6, 3)), load=load,
+                        p_body_foot_m=self.g.goal.copy(), read_ns=self.read_ns.copy())
+
+    def begin(self) -> None:
+        self.g.step_begins(0.0, self.fb())
+
+    def tick(self, fresh: bool = True) -> None:
+        self.g.plan(self.t_ns * 1e-9, self.fb(fresh))
+
+    def events(self) -> list:
+        ev, self.g._events = self.g._events, []
+        return [e for e in ev if e.kind == "pressed"]
+
+
+def test_every_foot_loaded_lifts_at_once():
+    s = Script([UNLOADED] + [LOADED] * 5)  # the leg about to lift may read anything
+    s.begin()
+    assert s.g.phase == "lift" and s.events() == []
+
+
+def test_a_foot_the_others_do_without_is_not_pressed():
+    """Only the right rear foot carries nothing: the other four loaded feet still hold the
+    body's centre well inside their polygon, so the leg lifts at once."""
+    s = Script([LOADED, UNLOADED] + [LOADED] * 4)
+    assert s.g.own_margin_m(s.feet, np.array([False, False, True, True, True, True])) > 0.05
+    s.begin()
+    assert s.g.phase == "lift" and s.g.contact[1:].all()
+
+
+def test_an_unloaded_foot_is_lowered_until_it_carries_weight():
+    """In turns: a probe of PRESS_PROBE_M at descend_speed, a settle of PRESS_SETTLE_S, a
+    look at the load. The right front foot meets the ground 4 mm down (two turns), the right
+    middle one 2 mm down (one)."""
+    s = Script(RIGHT_FRONT_AND_MIDDLE_IN_THE_AIR)
+    assert s.g.own_margin_m(s.feet, np.array([False, True, True, False, True, False])) < 0
+    s.begin()
+    g = s.g
+    assert g.phase == "press" and g.pressing.tolist() == [False, False, False, True, False, True]
+    assert not g.contact[3] and not g.odometry.anchored[3]  # out of the fit while it moves
+    z0 = g.goal[3, 2]
+    depths = []
+    while g.phase == "press":
+        s.tick()
+        depths.append(round((z0 - g.goal[3, 2]) * 1000, 6))
+        if depths[-1] >= 2.0:
+            s.loads[5] = LOADED  # on the ground now
+        if depths[-1] >= 4.0:
+            s.loads[3] = LOADED
+        assert len(depths) < 50
+    settle = round(PRESS_SETTLE_S / g.dt_s)
+    # 1 mm a tick (0.1 m/s), held while it settles, then the next probe.
+    assert depths == [1.0, 2.0] + [2.0] * settle + [3.0, 4.0] + [4.0] * settle
+    assert g.phase == "lift" and g.contact[1:].all() and g.odometry.anchored[3] and g.odometry.anchored[5]
+    assert np.array_equal(g.goal[:3], s.feet[:3]) and np.array_equal(g.goal[4], s.feet[4])  # the others held
+    assert s.feet[5, 2] - g.goal[5, 2] == pytest.approx(0.002)
+    middle, front = s.events()
+    assert middle.leg == ROBOT.legs[5].name and "lowered 2 mm" in middle.detail
+    assert front.leg == ROBOT.legs[3].name and "lowered 4 mm" in front.detail
+    assert front.values["depth_m"] == pytest.approx(0.004)
+
+
+def test_a_stale_reading_does_not_end_the_press():
+    s = Script(RIGHT_FRONT_AND_MIDDLE_IN_THE_AIR)
+    s.begin()
+    s.loads[[3, 5]] = LOADED  # but no status packet gets through to say so
+    while s.g.phase == "press" and s.g.goal[3, 2] > s.feet[3, 2] - 0.004 + 1e-9:
+        s.tick(fresh=False)
+    assert s.g.phase == "press" and s.g.pressing[3]  # the first look found nothing newer
+    while s.g.phase == "press":
+        s.tick()
+    assert s.g.contact[3] and s.feet[3, 2] - s.g.goal[3, 2] == pytest.approx(0.004)
+
+
+def test_a_foot_over_nothing_goes_back_at_the_press_depth():
+    """No weight down to press_depth: the foot goes back where it was, believed down as
+    before (left out, the next leveling would centre the body on the others)."""
+    cfg = GaitConfig()
+    s = Script(RIGHT_FRONT_AND_MIDDLE_IN_THE_AIR, cfg)
+    s.begin()
+    z0 = s.g.goal[:, 2].copy()
+    n, deepest = 0, 0.0
+    while s.g.phase == "press":
+        s.tick()
+        n += 1
+        deepest = max(deepest, float(np.max(z0 - s.g.goal[:, 2])))
+        assert n < 200
+    g = s.g
+    assert g.phase == "lift" and g.contact[1:].all()
+    assert deepest == pytest.approx(cfg.press_depth_m)
+    assert np.array_equal(g.goal, s.feet)  # every foot back where it stood
+    turns = round(cfg.press_depth_m / PRESS_PROBE_M)
+    ticks_per_turn = round(PRESS_PROBE_M / (cfg.descend_speed_m_s * cfg.control_period_s)) \
+        + round(PRESS_SETTLE_S / cfg.control_period_s)
+    assert n == turns * ticks_per_turn
+    ev = s.events()
+    assert [e.leg for e in ev] == [ROBOT.legs[3].name, ROBOT.legs[5].name]
+    assert all("down to 20 mm; put back where it was" in e.detail for e in ev)
+
+
+def test_press_depth_zero_is_the_papers_gait():
+    s = Script(RIGHT_FRONT_AND_MIDDLE_IN_THE_AIR, replace(GaitConfig(), press_depth_m=0.0))
+    s.begin()
+    assert s.g.phase == "lift" and s.g.contact[1:].all()
+
+
+@pytest.mark.parametrize("kw, message", [
+    ({"press_depth_m": -0.01}, "press_depth_m"),
+    ({"press_depth_m": 0.07}, "press_depth_m"),
+    ({"press_loaded_n": 0.2}, "press_unloaded_n < press_loaded_n"),
+    ({"press_unloaded_n": -6.0}, "press_unloaded_n < press_loaded_n"),
+])
+def test_config_refuses(kw, message):
+    with pytest.raises(ValueError, match=message):
+        GaitConfig(**kw)
+
+
+def test_the_foot_load_is_the_force_the_scripted_servos_hold():
+    from services.gait.adaptive import foot_load_n
+    s = Script([2.0, 0.0, -1.0, 5.0, 0.5, 3.0])
+    assert foot_load_n(ROBOT, s.fb()) == pytest.approx([2.0, 0.0, -1.0, 5.0, 0.5, 3.0], abs=1e-9)
+
+
+def test_the_drive_that_moves_a_leg_is_not_weight():
+    """Present Load is the duty; moving at Present Speed takes speed / no-load speed of it."""
+    from services.gait.adaptive import foot_load_n
+    s = Script([LOADED] * 6)
+    fb = s.fb()
+    fb.speed_rad_s[:] = -1.0
+    fb.load[:] += -1.0 / ax12a.NO_LOAD_SPEED_RAD_S
+    assert foot_load_n(ROBOT, fb) == pytest.approx([LOADED] * 6, abs=1e-9)
+    s.g.step_begins(0.0, fb)  # every leg read moving at 1 rad/s a joint: still loaded
+    assert s.g.phase == "lift"
