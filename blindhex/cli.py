@@ -51,7 +51,7 @@ def cmd_experiment(a: argparse.Namespace) -> int:
         try:
             if a.suite in sweep.PARTS:
                 results, wall_s, workers = sweep.run_sweep(a.suite, a.distance, a.jobs, say, a.cluster, a.servo_law)
-                table = sweep.write_outputs(results, Path(out), cmd, wall_s, workers, a.cluster)
+                table = sweep.write_outputs(results, Path(out), cmd, wall_s, workers, a.cluster, a.suite)
             else:
                 frictions = tuple(a.friction) if a.friction else (FRICTION,)
                 runs = run_suite(a.suite, a.distance, a.jobs, progress=say, frictions=frictions,
@@ -68,7 +68,7 @@ def cmd_experiment(a: argparse.Namespace) -> int:
         return 2
     if not a.terrain:
         print("blindhex experiment: give --terrain SPEC (or --suite "
-              f"{'|'.join(SUITES)}|slopes|sweep)", file=sys.stderr)
+              f"{'|'.join(SUITES)}|slopes|sweep|seeds)", file=sys.stderr)
         return 2
     if a.friction and len(a.friction) > 1:
         print("blindhex experiment: one --friction for a single walk", file=sys.stderr)
@@ -173,7 +173,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--view", action="store_true", help="with --distributed: a live Rerun web viewer")
     add_view_port_args(e, "--view")
     e.add_argument("--suite", help="run a scenario table instead: paper | quick | friction, or the limits "
-                   "as curves: slopes (slopes x friction) | sweep (slopes x friction, stairs, blocks)")
+                   "as curves: slopes (slopes x friction) | sweep (slopes x friction, stairs, blocks) | seeds "
+                   "(blocks and stairs over many seeds, the adaptive gait with and without its press)")
     e.add_argument("--out", default=None, help="suite output folder (default docs/results, or docs/results/SUITE)")
     e.add_argument("--jobs", type=int, default=None, help="suite worker processes (default: cores)")
     e.add_argument("--cluster", metavar="ADDRESS", default=None,

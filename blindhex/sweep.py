@@ -1,12 +1,17 @@
 """Limits as curves: every gait over slopes x friction, stairs and block fields, in parallel.
 
 `blindhex experiment --suite sweep` walks all of it, `--suite slopes` the slopes alone.
-Each scenario is one walk per gait variant (blindhex.suite.VARIANTS); the outputs are a
+Each scenario is one walk per gait variant (blindhex.suite.SWEEP_VARIANTS); the outputs are a
 table, the raw results and two figures: each gait's success boundary on slopes against
 the limit of a static foot (atan mu), and how far each gait got against a stair's rise
 and a block field's height. The dimensions swept are ours, not the paper's: it names
 none but a 10 deg incline that stopped its regular gait and one "greater than 20 deg"
 that its adaptive gait climbed.
+
+`--suite seeds` is the other kind of curve: one scenario over many seeds (ten block fields,
+the stairs under five readout-noise seeds), the adaptive gait with and without its press of
+feet that carry no weight, summarised per terrain: a single walk's attitude error and
+stability margin vary too much from seed to seed to compare two gaits on one.
 """
 
 from __future__ import annotations
@@ -18,10 +23,10 @@ import platform
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 from blindhex.experiment import Result
-from blindhex.suite import COLOURS, VARIANTS, Job, default_workers, run_jobs, variant_of, verdict
+from blindhex.suite import COLOURS, SWEEP_VARIANTS, Job, default_workers, run_jobs, variant_of, verdict
 from services.sim.terrain import FRICTION
 
 SLOPES_DEG = tuple(range(-30, 45, 5))        # 0 is `flat`
@@ -29,7 +34,13 @@ FRICTIONS = (0.3, 0.5, 0.7, 0.9)
 STAIR_RISES_CM = tuple(range(1, 8))
 BLOCK_HEIGHTS_CM = tuple(range(2, 9))
 BLOCK_SEED = 1                               # one field per height: the paper suite walks five seeds at 4 cm
-PARTS = {"slopes": ("slopes",), "sweep": ("slopes", "stairs", "blocks")}
+PARTS = {"slopes": ("slopes",), "sweep": ("slopes", "stairs", "blocks"), "seeds": ("seeds",)}
+# The seeds suite: every 4 cm block field of the paper suite and five more, and the stairs
+# of the paper suite under several readout-noise seeds.
+SEED_BLOCK_FIELDS = tuple(range(1, 11))
+SEED_STAIRS = {"stairs:3": 5, "stairs:5": 3, "stairs:-3": 3}
+SEED_VARIANTS = ("adaptive", "adaptive press off")
+LOW_ATTITUDE_ERROR_DEG = 3.0  # the attitude estimate's target at the end of 1 m (issue 10)
 
 
 def slope_spec(deg: int) -> str:
@@ -50,6 +61,9 @@ def scenarios(name: str) -> list[Scenario]:
     for part in PARTS[name]:
         if part == "slopes":
             out += [Scenario(slope_spec(d), mu) for mu in FRICTIONS for d in SLOPES_DEG]
+        elif part == "seeds":
+            out += [Scenario(f"blocks:4:{k}", FRICTION, k) for k in SEED_BLOCK_FIELDS]
+            out += [Scenario(t, FRICTION, k) for t, n in SEED_STAIRS.items() for k in range(n)]
         elif part == "stairs":
             out += [Scenario(f"stairs:{r}", FRICTION) for r in STAIR_RISES_CM]
         else:
@@ -57,8 +71,13 @@ def scenarios(name: str) -> list[Scenario]:
     return out
 
 
+def variants(name: str) -> tuple[str, ...]:
+    return SEED_VARIANTS if name == "seeds" else SWEEP_VARIANTS
+
+
 def sweep_jobs(name: str, distance_m: float = 1.0, servo_law: str = "native") -> list[Job]:
-    return [Job(s.terrain, v, s.seed, distance_m, s.friction, servo_law) for s in scenarios(name) for v in VARIANTS]
+    return [Job(s.terrain, v, s.seed, distance_m, s.friction, servo_law) for s in scenarios(name)
+            for v in variants(name)]
 
 
 def run_sweep(name: str, distance_m: float = 1.0, jobs: int | None = None,
@@ -104,7 +123,7 @@ def static_foot_limit_deg(mu: float) -> float:
 
 
 def markdown(results: list[Result], command: str, wall_s: float, where: str) -> str:
-    names = [v for v in VARIANTS if any(variant_of(r) == v for r in results)]
+    names = [v for v in SWEEP_VARIANTS if any(variant_of(r) == v for r in results)]
     frictions = sorted({r.friction for r in results if slope_deg(r) is not None})
     lines = [f"Made by `{command}`: {len(results)} walks in {wall_s / 60:.1f} min wall on {where}.", ""]
     if frictions:
@@ -137,7 +156,7 @@ def figure(results: list[Result], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    names = [v for v in VARIANTS if any(variant_of(r) == v for r in results)]
+    names = [v for v in SWEEP_VARIANTS if any(variant_of(r) == v for r in results)]
     frictions = sorted({r.friction for r in results if slope_deg(r) is not None})
     fig, axes = plt.subplots(1, 3, figsize=(16, 5))
     ax = axes[0]
@@ -177,14 +196,80 @@ def figure(results: list[Result], path: Path) -> None:
         ax.set_title(kind)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
+    save(fig, path)
+
+
+def save(fig: Any, path: Path) -> None:
+    """Lay out, write and close a figure (its folder made if missing)."""
+    import matplotlib.pyplot as plt
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=90)
     plt.close(fig)
 
 
+def terrain_group(r: Result) -> str:
+    """A seeds-suite row: the terrain without the block field's seed."""
+    return "blocks:4 (fields 1-10)" if r.terrain.startswith("blocks:4:") else r.terrain
+
+
+def seeds_markdown(results: list[Result], command: str, wall_s: float, where: str) -> str:
+    """Per terrain and gait over its seeds: walked, the attitude estimate's error at the end
+    (mean, worst, within LOW_ATTITUDE_ERROR_DEG), the min stability margin (walks that kept
+    it above 0, median) and the time below 1 cm of margin."""
+    names = [v for v in SEED_VARIANTS if any(variant_of(r) == v for r in results)]
+    lines = [f"Made by `{command}`: {len(results)} walks in {wall_s / 60:.1f} min wall on {where}.", "",
+             "| terrain | gait | walked | attitude error: mean / worst | within "
+             f"{LOW_ATTITUDE_ERROR_DEG:g} deg | min margin above 0 | min margin, median | time below 1 cm of margin | "
+             "sim time, mean |", "|---" * 9 + "|"]
+    for group in dict.fromkeys(terrain_group(r) for r in results):
+        for v in names:
+            rs = [r for r in results if terrain_group(r) == group and variant_of(r) == v]
+            if not rs:
+                continue
+            n = len(rs)
+            att = sorted(r.attitude_error_deg for r in rs if r.attitude_error_deg is not None)
+            margins = sorted(r.min_stability_margin_m for r in rs if r.min_stability_margin_m is not None)
+            low = [r.low_margin_fraction for r in rs if r.low_margin_fraction is not None]
+            att_cell = f"{sum(att) / len(att):.1f} / {att[-1]:.1f} deg" if att else "-"
+            lines.append(
+                f"| `{group}` | {v} | {sum(r.success for r in rs)}/{n} | {att_cell} | "
+                f"{sum(a <= LOW_ATTITUDE_ERROR_DEG for a in att)}/{n} | {sum(m > 0 for m in margins)}/{n} | "
+                + (f"{margins[len(margins) // 2] * 100:.1f} cm" if margins else "-") + " | "
+                + (f"{100 * sum(low) / len(low):.2f} %" if low else "-") + " | "
+                f"{sum(r.sim_time_s for r in rs) / n:.0f} s |")
+    return "\n".join(lines)
+
+
+def seeds_figure(results: list[Result], path: Path) -> None:
+    """Each walk's attitude error at the end and its min stability margin, per terrain,
+    the adaptive gait with and without its press."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = list(dict.fromkeys(terrain_group(r) for r in results))
+    fig, axes = plt.subplots(1, 2, figsize=(14, 4.5))
+    for k, v in enumerate(SEED_VARIANTS):
+        rs = [r for r in results if variant_of(r) == v]
+        x = [groups.index(terrain_group(r)) + (k - 0.5) * 0.3 for r in rs]
+        axes[0].scatter(x, [math.nan if r.attitude_error_deg is None else r.attitude_error_deg for r in rs],
+                        color=COLOURS.get(v), s=18, label=v)
+        axes[1].scatter(x, [math.nan if r.min_stability_margin_m is None else r.min_stability_margin_m * 100
+                            for r in rs], color=COLOURS.get(v), s=18, label=v)
+    axes[0].axhline(LOW_ATTITUDE_ERROR_DEG, color="0.4", ls=":", lw=1, label=f"{LOW_ATTITUDE_ERROR_DEG:g} deg")
+    axes[1].axhline(0, color="0.4", ls=":", lw=1)
+    for ax, title in ((axes[0], "attitude estimate against the truth at the end (deg)"),
+                      (axes[1], "min static stability margin over the walk (cm)")):
+        ax.set_xticks(range(len(groups)), groups, fontsize=8)
+        ax.set_title(title, fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    save(fig, path)
+
+
 def write_outputs(results: list[Result], out_dir: Path, command: str, wall_s: float, workers: int,
-                  cluster: str | None = None) -> str:
+                  cluster: str | None = None, name: str = "sweep") -> str:
     """results.json and table.md first, then the figure: a plotting failure loses no run."""
     where = (f"the Dask cluster at {cluster}" if cluster else
              f"{workers} worker processes, {platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}")
@@ -192,7 +277,7 @@ def write_outputs(results: list[Result], out_dir: Path, command: str, wall_s: fl
     (out_dir / "results.json").write_text(json.dumps(
         {"command": command, "wall_time_s": round(wall_s, 1), "workers": workers, "where": where,
          "results": [r.to_json() for r in results]}, indent=0))
-    table = markdown(results, command, wall_s, where)
+    table = (seeds_markdown if name == "seeds" else markdown)(results, command, wall_s, where)
     (out_dir / "table.md").write_text(table + "\n")
-    figure(results, out_dir / "figure.png")
+    (seeds_figure if name == "seeds" else figure)(results, out_dir / "figure.png")
     return table

@@ -31,7 +31,7 @@ def test_scenarios_cover_the_issue_grid():
     assert [x.terrain for x in s if x.terrain.startswith("stairs:")] == [f"stairs:{r}" for r in range(1, 8)]
     assert [x.terrain for x in s if x.terrain.startswith("blocks:")] == [f"blocks:{h}:1" for h in range(2, 9)]
     jobs = sweep.sweep_jobs("sweep")
-    assert len(jobs) == len(s) * 5 and {j.variant for j in jobs} == set(suite.VARIANTS)
+    assert len(jobs) == len(s) * 5 and {j.variant for j in jobs} == set(suite.SWEEP_VARIANTS)
     assert sweep.scenarios("slopes") == slopes
     with pytest.raises(ValueError, match="unknown sweep 'x'"):
         sweep.scenarios("x")
@@ -58,6 +58,26 @@ def test_outputs_table_figure_and_results(tmp_path):
     assert data["wall_time_s"] == 12.0 and len(data["results"]) == len(rs)
     png = (tmp_path / "figure.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
+
+
+def test_the_seeds_suite_walks_each_scenario_over_its_seeds_with_and_without_the_press(tmp_path):
+    s = sweep.scenarios("seeds")
+    assert [(x.terrain, x.seed) for x in s if x.terrain.startswith("blocks:")] == [(f"blocks:4:{k}", k) for k in range(1, 11)]
+    assert [(x.terrain, x.seed) for x in s if x.terrain == "stairs:3"] == [("stairs:3", k) for k in range(5)]
+    jobs = sweep.sweep_jobs("seeds")
+    assert len(jobs) == 2 * len(s) and {j.variant for j in jobs} == {"adaptive", "adaptive press off"}
+    assert suite.VARIANTS["adaptive press off"][1].press_depth_m == 0.0
+    off = replace(BASE, press_depth_m=0.0)
+    assert suite.variant_of(BASE) == "adaptive" and suite.variant_of(off) == "adaptive press off"
+    rs = [replace(BASE, terrain=f"blocks:4:{k}", seed=k, attitude_error_deg=a, min_stability_margin_m=m,
+                  low_margin_fraction=0.01) for k, a, m in ((1, 2.0, 0.01), (2, 4.0, -0.01), (3, 3.0, 0.02))]
+    rs += [replace(off, terrain="blocks:4:1", seed=1, attitude_error_deg=6.0, min_stability_margin_m=-0.02,
+                   low_margin_fraction=0.03, success=False, stuck=True)]
+    table = sweep.write_outputs(rs, tmp_path, "test", 60.0, 2, name="seeds")
+    assert "| `blocks:4 (fields 1-10)` | adaptive | 3/3 | 3.0 / 4.0 deg | 2/3 | 2/3 | 1.0 cm | 1.00 % | 100 s |" in table
+    assert "| `blocks:4 (fields 1-10)` | adaptive press off | 0/1 | 6.0 / 6.0 deg | 0/1 | 0/1 | -2.0 cm | 3.00 % |" in table
+    png = (tmp_path / "figure.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
 
 
 def test_getting_there_by_sliding_is_no_success():
