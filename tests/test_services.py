@@ -146,10 +146,14 @@ def test_gait_rejects_bad_servo_state(gait, payload, message):
 def test_gait_leveling_timeout_is_safe_and_logged(gait):
     """No leveling service: the gait reaches its first level phase (the scripted servo
     reports zero speed, so the descending foot reads as held: a touchdown), waits 0.2 s,
-    reports leveling_failed, keeps every foot where it is and goes on with the next leg."""
+    reports leveling_failed, keeps every foot where it is and goes on with the next leg.
+    (Its Present Load reads 0 too: before the first lift the stance feet are pressed and,
+    finding no weight, put back, each a `pressed` event.)"""
     proc, t, rec = gait
     ticks, stamp = drive_to_first_level(t, rec, STANCE_TICKS.copy())
-    kinds = [e.kind for e in rec.msgs["gait/events"]]
+    pressed = [e for e in rec.msgs["gait/events"] if e.kind == "pressed"]
+    assert pressed and all("put back where it was" in e.detail for e in pressed)
+    kinds = [e.kind for e in rec.msgs["gait/events"] if e.kind != "pressed"]
     assert kinds.index("leveling_failed") > 0 and kinds[0] in ("touchdown", "no_ground")
     failed = next(e for e in rec.msgs["gait/events"] if e.kind == "leveling_failed")
     assert "no service answers" in failed.detail
@@ -164,7 +168,8 @@ def test_gait_leveling_timeout_is_safe_and_logged(gait):
             assert np.array_equal(ticks, held)  # no foot moves
         else:
             break
-    assert st.leg == "right_rear" and st.phase == "lift"  # on to the next leg
+    # On to the next leg: first the press of the stance feet, which all read no weight.
+    assert st.leg == "right_rear" and st.phase == "press"
     code, _, err = stop(proc)
     assert code == 0 and "failed" in err and "feet stay where they are" in err
 
