@@ -39,8 +39,9 @@ def cmd_experiment(a: argparse.Namespace) -> int:
                   file=sys.stderr)
             return 2
         if a.suite in sweep.PARTS and a.friction:
+            mus = sorted({sc.friction for sc in sweep.scenarios(a.suite)})
             print(f"blindhex experiment: the {a.suite} suite walks its own frictions "
-                  f"({', '.join(f'{mu:g}' for mu in sweep.FRICTIONS)}); drop --friction", file=sys.stderr)
+                  f"({', '.join(f'{mu:g}' for mu in mus)}); drop --friction", file=sys.stderr)
             return 2
         out = a.out or ("docs/results" if a.suite == "paper" else f"docs/results/{a.suite}")
         cmd = (f"blindhex experiment --suite {a.suite}" + (f" --distance {a.distance:g}" if a.distance != 1.0 else "")

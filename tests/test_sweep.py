@@ -125,6 +125,8 @@ def blindhex(*args: str) -> subprocess.CompletedProcess:
 def test_sweep_cli_refuses_its_own_parameters():
     r = blindhex("experiment", "--suite", "slopes", "--friction", "0.4")
     assert r.returncode == 2 and "walks its own frictions (0.3, 0.5, 0.7, 0.9); drop --friction" in r.stderr
+    r = blindhex("experiment", "--suite", "seeds", "--friction", "0.4")
+    assert r.returncode == 2 and "the seeds suite walks its own frictions (0.5); drop --friction" in r.stderr
     r = blindhex("experiment", "--suite", "nope")
     assert r.returncode == 2 and "unknown suite 'nope'" in r.stderr and "sweep" in r.stderr
     r = blindhex("experiment", "--terrain", "flat", "--cluster", "tcp://127.0.0.1:9")

@@ -57,12 +57,12 @@ class GaitConfig:
     # less than press_unloaded_n (adaptive.foot_load_n: Present Load through the leg's
     # Jacobian) are lowered, in turns of probe and settle, until they read more than
     # press_loaded_n, by at most press_depth_m, if the others alone would not hold the
-    # robot up (adaptive.PRESS_MARGIN_M). Measured at the levelings
-    # of a walk on blocks:4:1 (seed 1) without it: a foot believed down and on the ground
-    # read median 2.2 N (5-95 %: -0.4 to 5.7 N), one in the air -0.7 N (-2.0 to 1.4 N);
-    # about 3 % of the feet believed down were in the air, and the robot stood on two or
-    # three points (README, "support"). 0 disables it (the paper's gait: a foot once down is
-    # believed down).
+    # robot up (adaptive.PRESS_MARGIN_M). Measured at the levelings of a walk on
+    # blocks:4:1 (seed 1) without it: a foot believed down and on the ground read median
+    # 2.2 N (5-95 %: -0.4 to 5.7 N), one in the air -0.7 N (-2.0 to 1.4 N); about 3 % of
+    # the feet believed down were in the air, and the robot stood on two or three points
+    # (README, "support"). 0 disables it (the paper's gait: a foot once down is believed
+    # down).
     press_depth_m: float = 0.02
     press_unloaded_n: float = 0.3
     press_loaded_n: float = 1.0
