@@ -181,3 +181,26 @@ def test_the_drive_that_moves_a_leg_is_not_weight():
     assert foot_load_n(ROBOT, fb) == pytest.approx([LOADED] * 6, abs=1e-9)
     s.g.step_begins(0.0, fb)  # every leg read moving at 1 rad/s a joint: still loaded
     assert s.g.phase == "lift"
+
+
+def test_in_free_air_every_press_finds_nothing_and_puts_the_foot_back():
+    """The real simulated servos, the body held 0.4 m up: every stance foot reads no weight,
+    each is pressed to the press depth and put back; the drive that moves a leg down and
+    stops it never reads as weight after the settle."""
+    from services.gait import make_gait, tick_inline
+    from services.servo_bridge.sim_backend import SimServoBus
+    from services.sim.terrain import parse_terrain
+    from services.sim.world import SimWorld
+    cfg = GaitConfig()
+    bus = SimServoBus(SimWorld(ROBOT, parse_terrain("flat"), seed=3, fixed_base_z_m=0.4))
+    gait = make_gait("adaptive", ROBOT, cfg)
+    pressed, phases = [], set()
+    for _ in range(int(2.0 / cfg.control_period_s)):
+        out = tick_inline(gait, bus.read())
+        pressed += [e for e in out.events if e.kind == "pressed"]
+        phases.add(out.status.phase)
+        bus.write(out.command)
+        bus.world.advance(cfg.control_period_s)
+    assert "press" in phases and "lift" in phases
+    assert len(pressed) == 5  # every stance foot but the first to lift's
+    assert all("put back where it was" in e.detail and e.values["force_n"] < cfg.press_unloaded_n for e in pressed)

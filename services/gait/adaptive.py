@@ -65,7 +65,8 @@ PLANAR_RMS_M = (0.003, 0.008)
 # then holds this long before its servos' loads are read as weight: at the AX-12A's 32-tick
 # compliance slope a leg settles within a few control periods of its goal stopping (in
 # free air a femur's Present Load read -0.09 to -0.13 three millimetres into a descent at
-# 0.1 m/s, beyond what its Present Speed accounts for).
+# 0.1 m/s, beyond what its Present Speed accounts for; after 30 ms no foot in free air read
+# as loaded, test_press, where with no settle they all did).
 PRESS_PROBE_M = 0.002
 PRESS_SETTLE_S = 0.03
 # Feet that carry no weight are pressed only while the feet that do, without the leg about
@@ -239,10 +240,9 @@ class AdaptiveGait(GaitBase):
             if fb.read_ns[j].min() > self._press_read_ns[j] and force[j] > c.press_loaded_n:
                 self.pressing[j] = False
                 self.contact[j] = True
-                if depth > 0:  # not a leg that had only to settle
-                    self.event(fb.stamp_ns, "pressed", int(j),
-                               f"carried no weight; lowered {depth * 1000:.0f} mm until it did",
-                               depth_m=depth, force_n=float(force[j]))
+                self.event(fb.stamp_ns, "pressed", int(j),
+                           f"carried no weight; lowered {depth * 1000:.0f} mm until it did",
+                           depth_m=depth, force_n=float(force[j]))
             elif depth + PRESS_PROBE_M > c.press_depth_m + 1e-9:
                 # Nothing within reach of a press: the foot goes back where it was and is
                 # believed down as before. Leaving it out of the support instead centres the
