@@ -66,7 +66,7 @@ PLANAR_RMS_M = (0.003, 0.008)
 # compliance slope a leg settles within a few control periods of its goal stopping (in
 # free air a femur's Present Load read -0.09 to -0.13 three millimetres into a descent at
 # 0.1 m/s, beyond what its Present Speed accounts for; after 30 ms no foot in free air read
-# as loaded (test_press; with no settle that test fails).
+# as loaded: test_press, which fails with no settle).
 PRESS_PROBE_M = 0.002
 PRESS_SETTLE_S = 0.03
 # Feet that carry no weight are pressed only while the feet that do, without the leg about
