@@ -93,6 +93,13 @@ RANGE_RAD = math.radians(300.0)
 RAD_PER_TICK = RANGE_RAD / TICKS  # 0.293 deg
 CENTER_TICK = 512
 SPEED_UNIT_RAD_S = 0.111 * 2.0 * math.pi / 60.0  # Moving Speed unit: 0.111 rpm
+
+
+def shaft_torque_nm(duty: np.ndarray | float, speed_rad_s: np.ndarray | float) -> np.ndarray:
+    """The servo's output torque at a drive duty (what Present Load reads, as a signed
+    fraction) and a shaft speed: stall * (duty - speed / no-load speed), the DC motor's
+    law (the simulated servo's: services/sim/ax12a_model.py)."""
+    return STALL_TORQUE_NM * (np.asarray(duty, dtype=float) - np.asarray(speed_rad_s, dtype=float) / NO_LOAD_SPEED_RAD_S)
 LOAD_DIRECTION_BIT = 1 << 10  # Present Load bit 10: set = CW load
 LOAD_MAGNITUDE_MASK = 0x3FF  # bits 0..9: ~0.1 % of max torque each
 

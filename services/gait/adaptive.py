@@ -225,10 +225,9 @@ class AdaptiveGait(GaitBase):
             dz = min(c.descend_speed_m_s * self.dt_s, PRESS_PROBE_M - self.press_lowered)
             self.press_lowered += dz
             for j in np.flatnonzero(self.pressing):
-                test = self.goal.copy()
-                test[j, 2] -= dz
-                if reachability(self.robot, test)[j] is None:
-                    self.goal[j] = test[j]
+                lower = self.goal[j] - np.array([0.0, 0.0, dz])
+                if self._reachable(int(j), lower):
+                    self.goal[j] = lower
             self.press_t0 = u_t
             return
         if u_t - self.press_t0 < PRESS_SETTLE_S - 1e-9:
@@ -481,12 +480,11 @@ class AdaptiveGait(GaitBase):
 
 def foot_load_n(robot: Robot, fb: Feedback) -> np.ndarray:
     """(6,) how hard the ground pushes each foot up (body z, N), from the servos' Present
-    Load and Present Speed through the leg's Jacobian (robot.kinematics.foot_forces). The
-    AX-12A's torque is stall * (duty - speed / no-load speed) and Present Load is the duty,
-    so a leg driven through free air reads no force for its motion. The legs' own weight
-    is left out: a foot in the air reads about -1 N."""
-    torque = (fb.load - fb.speed_rad_s / ax12a.NO_LOAD_SPEED_RAD_S) * ax12a.STALL_TORQUE_NM
-    return foot_forces(robot, fb.q_rad, torque)[:, 2]
+    Load and Present Speed, as torques (robot.ax12a.shaft_torque_nm: Present Load is the
+    duty, and what moving at Present Speed takes of it is no force), through the leg's
+    Jacobian (robot.kinematics.foot_forces). The legs' own weight is left out: a foot in
+    the air reads about -1 N."""
+    return foot_forces(robot, fb.q_rad, ax12a.shaft_torque_nm(fb.load, fb.speed_rad_s))[:, 2]
 
 
 def plane_rms_m(feet: np.ndarray, plane: np.ndarray, support: np.ndarray) -> float:

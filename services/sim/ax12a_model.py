@@ -152,7 +152,8 @@ class ServoLaw:
 
 
 def motor_torque_nm(duty: np.ndarray) -> np.ndarray:
-    """Drive part of the motor torque (the back-EMF part is the joint damping)."""
+    """Drive part of the motor torque (the back-EMF part is the joint damping): together
+    robot.ax12a.shaft_torque_nm."""
     return ax12a.STALL_TORQUE_NM * duty
 
 
