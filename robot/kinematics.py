@@ -137,6 +137,31 @@ def leg_points(robot: Robot, q: np.ndarray) -> np.ndarray:
     return np.stack([m, hip, knee, foot], 1)
 
 
+# Where each part's mass sits, as services/sim/mjcf.py builds the robot from the same
+# description: the body (without servos) at the origin, each coxa servo at its mount, each
+# femur and tibia servo at the joint it drives (hip, knee), a bracket at its link's middle,
+# the tibia's mass from 2 cm below the knee to the foot sphere's centre less its radius
+# (the centre of that span), the foot sphere (FOOT_KG, not in the description's mass table).
+FOOT_KG = 0.002
+TIBIA_MASS_FROM_KNEE_M = 0.02
+
+
+def cog_body(robot: Robot, q: np.ndarray) -> np.ndarray:
+    """The whole robot's centre of gravity in the body frame (3,), m, with its legs at q
+    (6, 3) rad: the parts' masses (robot.mass) at their places (see above). What the robot
+    knows of its own weight's position from its servos alone."""
+    m = robot.mass
+    pts = leg_points(robot, q)                        # (6, 4, 3): mount, hip, knee, foot
+    mount, hip, knee, foot = pts[:, 0], pts[:, 1], pts[:, 2], pts[:, 3]
+    down = (foot - knee) / robot.tibia_m
+    tibia_mid = knee + down * 0.5 * (TIBIA_MASS_FROM_KNEE_M + robot.tibia_m - robot.foot_radius_m)
+    s, kg = m["servo_kg"], [m["coxa_bracket_kg"], m["femur_bracket_kg"], m["tibia_kg"]]
+    moment = (s * (mount + hip + knee) + kg[0] * 0.5 * (mount + hip) + kg[1] * 0.5 * (hip + knee)
+              + kg[2] * tibia_mid + FOOT_KG * foot).sum(axis=0)
+    total = m["body_without_servos_kg"] + len(robot.legs) * (3 * s + sum(kg) + FOOT_KG)
+    return moment / total
+
+
 def quat_to_matrix(q: list[float] | np.ndarray) -> np.ndarray:
     """Unit quaternion (w, x, y, z) -> 3x3 rotation matrix."""
     w, x, y, z = q

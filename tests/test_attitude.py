@@ -6,7 +6,10 @@ import numpy as np
 import pytest
 
 from robot import load_robot
+from robot.kinematics import cog_body, ik
 from services.gait.attitude import LegOdometry, pitch_roll_deg, rigid_fit, up_from_pitch_roll, uphill_offset_m
+
+ROBOT = load_robot()
 
 
 def rot_y(pitch_rad: float) -> np.ndarray:
@@ -113,23 +116,58 @@ def test_fewer_than_three_anchored_feet_keep_the_pose():
     assert after.pitch_deg == before.pitch_deg and odo.feet_used == 2
 
 
-@pytest.mark.parametrize("slope_deg, roll_deg", [(20.0, 0.0), (-10.0, 0.0), (0.0, 15.0), (10.0, -10.0)])
-def test_uphill_offset_recentres_the_centre_of_gravity(slope_deg, roll_deg):
-    """Body parallel to the plane, h above it: the shift puts the COG's vertical through the
-    feet's centre (h*tan(tilt) uphill)."""
+@pytest.mark.parametrize("slope_deg, roll_deg", [(20.0, 0.0), (-10.0, 0.0), (0.0, 15.0), (10.0, -10.0), (30.0, 0.0)])
+def test_uphill_offset_puts_the_centre_of_gravity_over_the_feet(slope_deg, roll_deg):
+    """Body parallel to the feet's plane, h above it: with the body shifted by the offset
+    (the feet by minus it), the robot's centre of gravity, legs and all, lies on the
+    vertical through the feet's centre. The legs stay with the feet, so the body goes
+    further than h*tan(tilt), the shift that would do for a body carrying all the mass."""
     up = up_from_pitch_roll(slope_deg, roll_deg)
-    d = uphill_offset_m(up, 0.1, 1.0)
-    cog = np.array([d[0], d[1], 0.1])  # body (and COG) shifted by d above the feet's centre at the origin
-    # Follow the vertical down from the COG to the plane z = 0 (the feet's plane in the body frame).
-    hit = cog - up * cog[2] / up[2]
-    assert np.allclose(hit[:2], 0.0, atol=1e-12)
+    feet = ROBOT.stance_feet()
+    d = uphill_offset_m(ROBOT, feet, np.ones(6, dtype=bool), up, 1.0)
+    shifted = feet - np.array([d[0], d[1], 0.0])
+    assert_cog_over(shifted, np.ones(6, dtype=bool), up)
+    h_tan = 0.1 * math.tan(math.radians(math.degrees(math.acos(up[2]))))
+    assert np.hypot(*d) > 1.2 * h_tan
     if slope_deg > 0:
         assert d[0] > 0  # uphill is forward when the nose is up
-    if roll_deg == 0:
-        assert d[0] == pytest.approx(0.1 * math.tan(math.radians(slope_deg)), rel=1e-6)
+    if roll_deg > 0:
+        assert d[1] > 0  # and left when the left side is up
+
+
+def assert_cog_over(feet: np.ndarray, on: np.ndarray, up: np.ndarray) -> None:
+    """The robot's centre of gravity (legs reaching `feet`) on the vertical `up` through
+    the centre of the feet `on`, within 0.1 mm."""
+    cog = cog_body(ROBOT, ik(ROBOT, feet))
+    centre = feet[on].mean(axis=0)
+    hit = cog - up * (cog[2] - centre[2]) / up[2]
+    assert np.allclose(hit[:2], centre[:2], atol=1e-4), (hit, centre)
+
+
+@pytest.mark.parametrize("slope_deg", [0.0, 15.0, -20.0])
+def test_uphill_offset_undoes_the_tilt_alone_whatever_the_feet(slope_deg):
+    """Feet off the symmetric stance and one of them left out of the support: the shifted
+    centre of gravity misses the centre of the feet in support, along the vertical, by what
+    it missed it straight down the body's z axis before the shift (the feet's own asymmetry
+    is eq. 7's business); on level ground, then, there is no shift."""
+    rng = np.random.default_rng(3)
+    feet = ROBOT.stance_feet() + rng.normal(0.0, 0.01, (6, 3)) * [1.0, 1.0, 0.0]
+    on = np.array([True, True, False, True, True, True])
+    up = up_from_pitch_roll(slope_deg, 5.0)
+    d = uphill_offset_m(ROBOT, feet, on, up, 1.0)
+    before = cog_body(ROBOT, ik(ROBOT, feet))[:2] - feet[on, :2].mean(axis=0)
+    shifted = feet - np.array([d[0], d[1], 0.0])
+    cog = cog_body(ROBOT, ik(ROBOT, shifted))
+    centre = shifted[on].mean(axis=0)
+    hit = cog - up * (cog[2] - centre[2]) / up[2]
+    assert np.allclose(hit[:2] - centre[:2], before, atol=1e-4)
+    assert np.hypot(*before) > 1e-3  # the feet's asymmetry is there to leave alone
+    level = uphill_offset_m(ROBOT, feet, on, np.array([0.0, 0.0, 1.0]), 1.0)
+    assert np.allclose(level, 0.0, atol=1e-12)
 
 
 def test_uphill_offset_is_clamped():
-    d = uphill_offset_m(up_from_pitch_roll(30.0, 0.0), 0.1, 0.04)
+    feet, on = ROBOT.stance_feet(), np.ones(6, dtype=bool)
+    d = uphill_offset_m(ROBOT, feet, on, up_from_pitch_roll(30.0, 0.0), 0.04)
     assert np.hypot(*d) == pytest.approx(0.04)
-    assert np.allclose(uphill_offset_m(np.array([0.0, 0.0, 1.0]), 0.1, 0.04), 0.0)
+    assert np.allclose(uphill_offset_m(ROBOT, feet, on, up_from_pitch_roll(88.0, 0.0), 0.04), 0.0)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from robot import load_robot
+from robot.kinematics import cog_body, ik
 from services.gait import AdaptiveGait, GaitConfig
 from services.gait.config import parse_body_offset
 from services.gait.servo_io import Feedback
@@ -67,16 +68,24 @@ def test_offset_keeps_the_planes_orientation_and_height(mode, metres):
         assert d == pytest.approx([metres, 0.0])
 
 
-def test_auto_offset_is_uphill_by_h_tan_tilt():
+def test_auto_offset_puts_the_centre_of_gravity_over_the_feet():
     """On level ground the estimate is level, so after leveling onto a 12 deg plane the body
-    is pitched 12 deg: the offset is 0.1 m * tan(12 deg) forward (uphill)."""
-    g, _, _ = leveled_gait("auto", slope_deg=12.0)
-    assert g.offset_xy[0] == pytest.approx(0.1 * math.tan(math.radians(12.0)), rel=1e-6)
-    assert abs(g.offset_xy[1]) < 1e-9
-    g, _, _ = leveled_gait("auto", slope_deg=-12.0)
-    assert g.offset_xy[0] == pytest.approx(-0.1 * math.tan(math.radians(12.0)), rel=1e-6)
-    g, _, _ = leveled_gait("auto", slope_deg=35.0)  # clamped
-    assert g.offset_xy[0] == pytest.approx(GaitConfig().body_offset_max_m)
+    is pitched 12 deg: the offset moves it uphill (forward) until the robot's centre of
+    gravity, legs and all, is on the vertical through the feet's centre: further than
+    0.1 m * tan(12 deg), as the legs stay with the feet. Nose down, backward; on 35 deg,
+    clamped."""
+    for slope in (12.0, -12.0):
+        g, feet, _ = leveled_gait("auto", slope_deg=slope)
+        up = g.odometry.R[2] @ level(feet, 0.1).rotation  # the vertical in the body frame after
+        cog = cog_body(ROBOT, ik(ROBOT, g.feet_to))
+        centre = g.feet_to.mean(axis=0)
+        hit = cog - up * (cog[2] - centre[2]) / up[2]
+        assert np.allclose(hit[:2], centre[:2], atol=2e-4), (hit, centre)
+        assert math.copysign(1.0, g.offset_xy[0]) == math.copysign(1.0, slope)
+        assert abs(g.offset_xy[0]) > 1.2 * 0.1 * math.tan(math.radians(12.0))
+        assert abs(g.offset_xy[1]) < 1e-9
+    g, _, _ = leveled_gait("auto", slope_deg=35.0)  # clamped, or less while a foot is out of reach
+    assert 0.0 < g.offset_xy[0] <= GaitConfig().body_offset_max_m + 1e-12
 
 
 @pytest.mark.parametrize("rms_mm, weight", [(0.0, 1.0), (3.0, 1.0), (5.5, 0.5), (8.0, 0.0), (20.0, 0.0)])
@@ -87,7 +96,8 @@ def test_auto_offset_fades_off_a_plane(rms_mm, weight):
     g, feet, _ = leveled_gait("auto", slope_deg=12.0, steps_m=step)
     assert g.plane_rms_m[-1] == pytest.approx(rms_mm / 1000, abs=1e-4)
     assert g.planar_weight() == pytest.approx(weight, abs=0.02)
-    assert g.offset_xy[0] == pytest.approx(weight * 0.1 * math.tan(math.radians(12.0)), abs=1e-3)
+    full, _, _ = leveled_gait("auto", slope_deg=12.0, steps_m=step * 1e-3)  # the same feet, nearly on a plane
+    assert g.offset_xy[0] == pytest.approx(weight * full.offset_xy[0], abs=1e-3)
     g, _, _ = leveled_gait("manual", 0.02, slope_deg=12.0, steps_m=step)
     assert g.offset_xy == pytest.approx([0.02, 0.0])
 

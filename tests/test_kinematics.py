@@ -120,3 +120,24 @@ def test_foot_forces_from_the_servos_torques_match_mujocos_contacts(robot):
     assert true[:, 2].sum() > 15.0  # the whole robot stands on its feet
     legs_own_weight = true[:, 2] - est[:, 2]  # what the servos hold up of the leg itself
     assert np.all((legs_own_weight > 0.3) & (legs_own_weight < 1.5)), (est[:, 2], true[:, 2])
+
+
+def test_cog_body_matches_mujocos_centre_of_mass(robot):
+    """The robot's own model of where its weight is (the description's masses at their
+    parts, legs at q) against MuJoCo's centre of mass of the same robot, in poses across
+    the workspace; the robot's whole mass is the model's too."""
+    from robot.kinematics import FOOT_KG, cog_body
+    world = SimWorld(robot, parse_terrain("flat"))
+    m, d = world.model, world.data
+    rng = np.random.default_rng(7)
+    moved = []
+    for _ in range(5):
+        q = ik(robot, robot.stance_feet() + rng.normal(0.0, 0.02, (6, 3)))
+        d.qpos[world._qadr] = q.ravel()
+        mujoco.mj_forward(m, d)
+        rot, p = d.xmat[world._body].reshape(3, 3), d.xpos[world._body]
+        truth = rot.T @ (d.subtree_com[world._body] - p)
+        assert np.allclose(cog_body(robot, q), truth, atol=1e-6)
+        moved.append(truth)
+    assert np.ptp(np.array(moved), axis=0).max() > 1e-3  # the legs' poses did move it
+    assert m.body_subtreemass[world._body] == pytest.approx(robot.total_mass_kg + 6 * FOOT_KG, rel=1e-9)

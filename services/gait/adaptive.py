@@ -50,12 +50,15 @@ SWING_TARGET_FRACTION = 7.0 / 12.0
 # No ground: search again at these fractions of the way from the foothold the foot left
 # (ground a moment ago) to its first target: half a step, then the foothold itself.
 SEARCH_AGAIN_FRACTIONS = (0.5, 0.0)
-# An offset that leaves a foot unreachable is shrunk by these factors until none is.
-OFFSET_SHRINK = (1.0, 0.75, 0.5, 0.25, 0.0)
-# The automatic offset, h * tan(tilt), is the shift that puts the centre of gravity over
-# the feet on a plane. It is faded out while the feet are not on one: the largest RMS
-# distance of the stance feet from their fitted plane over the last cycle (one leveling
-# per leg) above PLANAR_RMS_M[0] scales it down, to 0 at PLANAR_RMS_M[1]. Off a plane
+# An offset (or a turn) that leaves a foot unreachable is shrunk to the largest part of it
+# that is not, found to this many halvings (1/64 of it). On 30 deg the offset that centres
+# the centre of gravity leaves the rear legs out of reach; shrinking in quarters gave away
+# up to a quarter of the offset there.
+OFFSET_SHRINK_STEPS = 6
+# The automatic offset (attitude.uphill_offset_m) is the shift that puts the centre of
+# gravity over the feet on a plane. It is faded out while the feet are not on one: the
+# largest RMS distance of the stance feet from their fitted plane over the last cycle (one
+# leveling per leg) above PLANAR_RMS_M[0] scales it down, to 0 at PLANAR_RMS_M[1]. Off a plane
 # (stairs, blocks) the legs' attitude estimate drifts (feet slide off edges: 45 deg off the
 # truth on stairs:5, against 0.5-1.5 deg on slopes), and "uphill" is not defined anyway.
 # Measured at the levelings of one walk each: the median RMS is 0.3-0.5 mm on slopes, 9
@@ -374,17 +377,21 @@ class AdaptiveGait(GaitBase):
         self.p_to = self._lift_target(i, self.p_from)
         self._begin("lift", t_s)
 
-    def body_offset(self, rotation: np.ndarray) -> np.ndarray:
+    def body_offset(self, rotation: np.ndarray, moved: np.ndarray, support: np.ndarray) -> np.ndarray:
         """The body's offset (x, y, body frame, metres) after a leveling that rotates the
-        body by `rotation`: off 0, manual along the walking direction, auto uphill from
-        the attitude estimate composed with that rotation."""
+        body by `rotation` and leaves the feet at `moved` (6, 3): off 0, manual along the
+        walking direction, auto uphill from the attitude estimate composed with that
+        rotation, far enough to put the centre of gravity over the `support` feet."""
         c = self.cfg
         if c.body_offset_mode == "off":
             return np.zeros(2)
         if c.body_offset_mode == "manual":
             return self.heading[:2] * c.body_offset_m
+        weight = self.planar_weight()
+        if weight == 0.0:
+            return np.zeros(2)
         up_after = self.odometry.R[2] @ rotation  # the vertical in the body frame after the move
-        return uphill_offset_m(up_after, c.body_height_m, c.body_offset_max_m) * self.planar_weight()
+        return uphill_offset_m(self.robot, moved, support, up_after, c.body_offset_max_m) * weight
 
     def planar_weight(self) -> float:
         """1 while the feet of the last cycle were on one plane, fading to 0 off it (PLANAR_RMS_M)."""
@@ -442,20 +449,16 @@ class AdaptiveGait(GaitBase):
             support = np.array(req.support, dtype=bool)
             moved = self.goal @ lev.rotation - lev.translation
             self.plane_rms_m.append(plane_rms_m(np.array(req.p_body_foot_m), lev.plane, support))
-            want = self.body_offset(lev.rotation)
-            for k in OFFSET_SHRINK:
-                d = want * k
-                self.feet_to = moved - np.array([d[0], d[1], 0.0])
-                if k == 0.0 or all(r is None for r in reachability(self.robot, self.feet_to)):
-                    break
+            want = self.body_offset(lev.rotation, moved, support)
+            k = self._largest_reachable(lambda k: moved - np.array([want[0] * k, want[1] * k, 0.0]))
+            d = want * k
             self.offset_xy = d
+            shifted = moved - np.array([d[0], d[1], 0.0])
             # The turn: the body yaws by a leg step's worth about its own (new) z axis, so
             # the feet turn the other way; less while that would leave a foot out of reach.
-            shifted, psi = self.feet_to, self.stride()[1] / 6
-            for k in OFFSET_SHRINK:
-                self.feet_to = turned(shifted, -psi * k)
-                if k == 0.0 or all(r is None for r in reachability(self.robot, self.feet_to)):
-                    break
+            psi = self.stride()[1] / 6
+            k = self._largest_reachable(lambda k: turned(shifted, -psi * k))
+            self.feet_to = turned(shifted, -psi * k)
             a, b, _ = lev.plane
             self.event(stamp_ns, "leveled", self.leg, "",
                        pitch_deg=float(np.degrees(np.arctan(a))),
@@ -465,6 +468,19 @@ class AdaptiveGait(GaitBase):
                        support_legs=float(support.sum()))
         self.level_time_s = self.level_time(float(np.max(np.linalg.norm(self.feet_to - self.feet_from, axis=1))))
         self._begin("level", t_s)
+
+    def _largest_reachable(self, feet_at: Callable[[float], np.ndarray]) -> float:
+        """The largest fraction k in [0, 1] of a motion, to OFFSET_SHRINK_STEPS halvings,
+        for which every foot of feet_at(k) is in reach (0: none of it, where the feet are)."""
+        def fits(k: float) -> bool:
+            return all(r is None for r in reachability(self.robot, feet_at(k)))
+        if fits(1.0):
+            return 1.0
+        lo, hi = 0.0, 1.0
+        for _ in range(OFFSET_SHRINK_STEPS):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if fits(mid) else (lo, mid)
+        return lo
 
     def level_time(self, move_m: float) -> float:
         """How long the leveling motion takes for a largest foot displacement of move_m: at

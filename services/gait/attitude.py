@@ -26,7 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from robot.kinematics import tilt_pitch_roll_deg
+from robot import Robot
+from robot.kinematics import cog_body, ik_unchecked, tilt_pitch_roll_deg
 
 # A fit through fewer feet cannot fix a rotation; three not on one line can.
 MIN_FEET = 3
@@ -119,14 +120,44 @@ class LegOdometry:
         return Attitude(roll_deg=roll, pitch_deg=pitch, sigma_deg=math.degrees(math.sqrt(self.var_rad2)))
 
 
-def uphill_offset_m(up_body: np.ndarray, height_m: float, max_m: float) -> np.ndarray:
-    """The body's shift (x, y in the body frame, metres) that puts the centre of gravity's
-    vertical projection back over the centre of the feet, for a body `height_m` above the
-    plane of its feet and parallel to it: h * tan(tilt), uphill (the form OpenSHC uses
-    with an IMU's tilt), clamped to max_m in length."""
+def uphill_offset_m(robot: Robot, p_body_feet: np.ndarray, support: np.ndarray, up_body: np.ndarray,
+                    max_m: float) -> np.ndarray:
+    """The body's shift (x, y in the body frame, metres) within the feet's plane that undoes
+    what the tilt does to the robot's centre of gravity (robot.kinematics.cog_body, its legs
+    reaching the shifted feet): with it, the centre of gravity's vertical `up_body` meets
+    the feet's plane where, untilted, the body's own z axis through it would, relative to
+    the centre of the `support` feet. Level ground: no shift. Clamped to max_m in length.
+    p_body_feet (6, 3): the feet after the leveling, the body parallel to their plane
+    (shifting the body by d moves them by -d).
+
+    OpenSHC's form with an IMU's tilt is h * tan(tilt): right for a body that carries all
+    the mass. The PhantomX's legs carry more than half of it (twelve of its eighteen
+    servos and every bracket), and the parts near the feet stay with the feet when the
+    body moves, so the centre of gravity moves less than the body: on slope:24, h * tan
+    left it about 2 cm downhill of the feet's centre, and a foot across from a lifting rear
+    leg fell to a tenth of its load (README, "slopes"). What the feet's own asymmetry does
+    to it is left to eq. 7, as on level ground: centring that as well moved the body to
+    and fro on stairs (downstairs the attitude estimate then ended 9-11 deg off the truth,
+    against 2-6 deg). Solved by fixed-point iteration: each pass moves the body by the
+    centre of gravity's miss, which shrinks by the fraction of the mass that stays with the
+    feet."""
     u = np.asarray(up_body, dtype=float)
     if u[2] <= 0.1:  # tilted past 84 deg: no meaningful uphill shift
         return np.zeros(2)
-    d = height_m * u[:2] / u[2]
+    feet = np.asarray(p_body_feet, dtype=float)
+    on = np.asarray(support, dtype=bool)
+    level_miss = cog_body(robot, ik_unchecked(robot, feet)[0])[:2] - feet[on, :2].mean(axis=0)
+    d = np.zeros(2)
+    for _ in range(COG_ITERATIONS):
+        shifted = feet - np.array([d[0], d[1], 0.0])
+        cog = cog_body(robot, ik_unchecked(robot, shifted)[0])
+        centre = shifted[on].mean(axis=0)
+        hit = cog - u * (cog[2] - centre[2]) / u[2]  # down the vertical to the feet's height
+        d = d - (hit[:2] - centre[:2] - level_miss)
     n = float(np.hypot(*d))
     return d * (max_m / n) if n > max_m else d
+
+
+# Passes of uphill_offset_m: the miss shrinks by the fraction of the mass that moves with
+# the feet each pass (under a half for the PhantomX); six leave under 1 % of the shift.
+COG_ITERATIONS = 6

@@ -68,14 +68,16 @@ class GaitConfig:
     press_loaded_n: float = 1.0
     # The body's offset on each leveling (paper section 4), see parse_body_offset():
     # "off" is the paper's eq. 7 exactly, "manual" shifts the body body_offset_m along the
-    # walking direction (the paper's "slightly forward"), "auto" shifts it uphill by
-    # h * tan(tilt) from the legs' own attitude estimate (services/gait/attitude.py).
+    # walking direction (the paper's "slightly forward"), "auto" shifts it uphill, from the
+    # legs' own attitude estimate, until the robot's centre of gravity (legs and all) is
+    # over the feet's centre (services/gait/attitude.py, uphill_offset_m).
     body_offset_mode: str = "auto"
     body_offset_m: float = 0.0
-    # The automatic offset's clamp: h * tan(22 deg) = 4 cm. Larger shifts leave the rear
-    # corner legs' stance points near their coxa limit (the adaptive gait also shrinks the
-    # offset until every shifted stance point is reachable).
-    body_offset_max_m: float = 0.04
+    # The automatic offset's clamp: the shift that centres the centre of gravity on 30 deg
+    # (7.6 cm; attitude.uphill_offset_m). Before that the rear corner legs' stance points
+    # near their coxa limit, and the adaptive gait shrinks the offset until every shifted
+    # stance point is reachable.
+    body_offset_max_m: float = 0.08
 
     def __post_init__(self) -> None:
         _require_positive(self, "control_period_s", "step_height_m", "body_height_m", "stand_time_s",
@@ -97,8 +99,8 @@ class GaitConfig:
         if not -5.0 <= self.press_unloaded_n < self.press_loaded_n <= 20.0:
             raise ValueError("GaitConfig needs -5 <= press_unloaded_n < press_loaded_n <= 20 (newtons), "
                              f"got {self.press_unloaded_n!r} and {self.press_loaded_n!r}")
-        if not 0 <= self.body_offset_max_m <= 0.08:
-            raise ValueError(f"GaitConfig.body_offset_max_m must be within 0..0.08 m, got {self.body_offset_max_m!r}")
+        if not 0 <= self.body_offset_max_m <= 0.10:
+            raise ValueError(f"GaitConfig.body_offset_max_m must be within 0..0.1 m, got {self.body_offset_max_m!r}")
         if not 0 <= self.step_length_m <= 0.15:
             raise ValueError(f"GaitConfig.step_length_m must be within 0..0.15 m, got {self.step_length_m!r}")
 
@@ -157,8 +159,8 @@ def add_step_args(p: argparse.ArgumentParser) -> None:
                         "(an experiment still scores progress along +x)")
     p.add_argument("--body-offset", default=None, metavar="off|auto|METRES",
                    help="the body's shift on each leveling (adaptive gait): off = the paper's eq. 7, "
-                        "METRES forward (the paper's manual offset), auto = uphill by h*tan(tilt) "
-                        "from the legs' attitude estimate (default auto)")
+                        "METRES forward (the paper's manual offset), auto = uphill from the legs' attitude "
+                        "estimate until the centre of gravity is over the feet (default auto)")
     p.add_argument("--press-depth", type=float, default=None, metavar="METRES",
                    help="adaptive gait: before each lift, lower a foot believed down that its servos say "
                         f"carries no weight, by at most this much (default {d.press_depth_m:g}; 0 = never, "

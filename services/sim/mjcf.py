@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from robot import Robot
 from robot import ax12a
+from robot.kinematics import FOOT_KG, TIBIA_MASS_FROM_KNEE_M
 from services.sim.ax12a_model import BACK_EMF_DAMPING_NM_S
 from services.sim.terrain import FRICTION, WOOD_RGBA, Terrain
 
@@ -44,8 +45,8 @@ def robot_body_xml(robot: Robot, start_z_m: float, fixed_base: bool = False) -> 
           <geom class="servo" type="box" pos="{_f(robot.femur_m, 0, 0)}" size="{_f(*SERVO_HALF_M)}" mass="{m['servo_kg']}"/>
           <body name="{leg.name}_tibia" pos="{_f(robot.femur_m, 0, 0)}">
             <joint name="{tj}" class="ax12a" axis="0 -1 0" range="{_f(*lo[2])}"/>
-            <geom class="link" type="capsule" fromto="0 0 -0.02 0 0 {-(robot.tibia_m - robot.foot_radius_m):.6g}" size="0.007" mass="{m['tibia_kg']}"/>
-            <geom name="{leg.name}_foot" class="foot" type="sphere" pos="0 0 {-robot.tibia_m:.6g}" size="{robot.foot_radius_m}" mass="0.002"/>
+            <geom class="link" type="capsule" fromto="0 0 {-TIBIA_MASS_FROM_KNEE_M:.6g} 0 0 {-(robot.tibia_m - robot.foot_radius_m):.6g}" size="0.007" mass="{m['tibia_kg']}"/>
+            <geom name="{leg.name}_foot" class="foot" type="sphere" pos="0 0 {-robot.tibia_m:.6g}" size="{robot.foot_radius_m}" mass="{FOOT_KG}"/>
             <site name="{leg.name}_foot" pos="0 0 {-robot.tibia_m:.6g}" size="0.004"/>
           </body>
         </body>
