@@ -35,7 +35,7 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
     cfg = cfg or default_config(gait)
     if step_config_only(cfg, gait) != cfg:
         raise ValueError("the distributed walk passes the gait service its step settings only "
-                         "(step_length_m, step_height_m, direction_rad, body offset, press_depth_m); the rest of this "
+                         "(step_length_m, step_height_m, direction_rad, body offset, press_depth_m, gravity_lean); the rest of this "
                          "GaitConfig differs")
     scorer = Scorer(distance_m, cfg.stand_time_s)
     logs = tempfile.TemporaryDirectory(prefix="blindhex-")

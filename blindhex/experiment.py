@@ -92,6 +92,7 @@ class Result:
     attitude_error_deg: float | None      # the estimate against the truth at the end; None: no estimate
     # The adaptive gait's press of feet that carry no weight (0: none; the regular gait's).
     press_depth_m: float = GaitConfig.press_depth_m
+    gravity_lean: float = GaitConfig.gravity_lean  # the attitude estimate's lean to the weighed vertical
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -201,6 +202,7 @@ class Scorer:
                       real_time_factor=round(sim_t / max(wall_s, 1e-9), 1),
                       step_height_m=cfg.step_height_m,
                       press_depth_m=cfg.press_depth_m if gait == "adaptive" else 0.0,
+                      gravity_lean=cfg.gravity_lean if gait == "adaptive" else 0.0,
                       body_offset=body_offset_label(cfg) if gait == "adaptive" else "off",
                       min_stability_margin_m=None if margin is None else round(max(margin, -1.0), 4),
                       low_margin_fraction=(round(self.low_margin_samples / self.margin_samples, 3)

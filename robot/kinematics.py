@@ -48,12 +48,16 @@ def jacobian(robot: Robot, q: np.ndarray) -> np.ndarray:
     return j
 
 
-def foot_forces(robot: Robot, q: np.ndarray, torque_nm: np.ndarray) -> np.ndarray:
+def foot_forces(robot: Robot, q: np.ndarray, torque_nm: np.ndarray, up_body: np.ndarray | None = None) -> np.ndarray:
     """The force the ground puts on each foot (6, 3), N, body frame, from the joints'
-    motor torques (6, 3), N m, in statics: torque + J^T F = 0, the legs' own weight left
-    out. A leg at a singular pose (stretched straight) gets the least-squares force."""
+    motor torques (6, 3), N m, in statics: torque + gravity's torque on the leg + J^T F = 0.
+    Without `up_body` (the vertical in the body frame) the legs' own weight is left out (a
+    foot in the air then reads about -1 N). A leg at a singular pose (stretched straight)
+    gets the least-squares force."""
     j = jacobian(robot, q)
     tau = np.asarray(torque_nm, dtype=float).reshape(len(robot.legs), 3)
+    if up_body is not None:
+        tau = tau + leg_gravity_torques(robot, q, up_body)
     return -np.stack([np.linalg.lstsq(ji.T, ti, rcond=1e-6)[0] for ji, ti in zip(j, tau, strict=True)])
 
 
@@ -146,20 +150,55 @@ FOOT_KG = 0.002
 TIBIA_MASS_FROM_KNEE_M = 0.02
 
 
-def cog_body(robot: Robot, q: np.ndarray) -> np.ndarray:
-    """The whole robot's centre of gravity in the body frame (3,), m, with its legs at q
-    (6, 3) rad: the parts' masses (robot.mass) at their places (see above). What the robot
-    knows of its own weight's position from its servos alone."""
+def leg_mass_moments(robot: Robot, q: np.ndarray) -> np.ndarray:
+    """(6, 3) kg m: each leg's parts' masses times their places in the body frame (its coxa
+    servo at the mount included), legs at q (6, 3) rad (see above)."""
     m = robot.mass
     pts = leg_points(robot, q)                        # (6, 4, 3): mount, hip, knee, foot
     mount, hip, knee, foot = pts[:, 0], pts[:, 1], pts[:, 2], pts[:, 3]
     down = (foot - knee) / robot.tibia_m
     tibia_mid = knee + down * 0.5 * (TIBIA_MASS_FROM_KNEE_M + robot.tibia_m - robot.foot_radius_m)
-    s, kg = m["servo_kg"], [m["coxa_bracket_kg"], m["femur_bracket_kg"], m["tibia_kg"]]
-    moment = (s * (mount + hip + knee) + kg[0] * 0.5 * (mount + hip) + kg[1] * 0.5 * (hip + knee)
-              + kg[2] * tibia_mid + FOOT_KG * foot).sum(axis=0)
-    total = m["body_without_servos_kg"] + len(robot.legs) * (3 * s + sum(kg) + FOOT_KG)
-    return moment / total
+    s, kg = m["servo_kg"], (m["coxa_bracket_kg"], m["femur_bracket_kg"], m["tibia_kg"])
+    return (s * (mount + hip + knee) + kg[0] * 0.5 * (mount + hip) + kg[1] * 0.5 * (hip + knee)
+            + kg[2] * tibia_mid + FOOT_KG * foot)
+
+
+def leg_mass_kg(robot: Robot) -> float:
+    """One leg's mass, its coxa servo and foot sphere included."""
+    m = robot.mass
+    return 3 * m["servo_kg"] + m["coxa_bracket_kg"] + m["femur_bracket_kg"] + m["tibia_kg"] + FOOT_KG
+
+
+def total_mass_kg(robot: Robot) -> float:
+    """The whole robot's mass as cog_body weighs it (the description's, and the feet)."""
+    return robot.mass["body_without_servos_kg"] + len(robot.legs) * leg_mass_kg(robot)
+
+
+def cog_body(robot: Robot, q: np.ndarray) -> np.ndarray:
+    """The whole robot's centre of gravity in the body frame (3,), m, with its legs at q
+    (6, 3) rad: the parts' masses (robot.mass) at their places (see above). What the robot
+    knows of its own weight's position from its servos alone."""
+    return leg_mass_moments(robot, q).sum(axis=0) / total_mass_kg(robot)
+
+
+GRAVITY_M_S2 = 9.81
+_DQ_RAD = 1e-6  # the step of leg_gravity_torques' derivative
+
+
+def leg_gravity_torques(robot: Robot, q: np.ndarray, up_body: np.ndarray) -> np.ndarray:
+    """(6, 3) N m: the torque gravity puts on each joint through its leg's own parts, the
+    vertical being `up_body` (body frame): the derivative of the parts' potential energy
+    with respect to each joint angle, negated. A motor holds its leg still against it
+    with the opposite torque."""
+    q = np.asarray(q, dtype=float).reshape(len(robot.legs), 3)
+    g = -GRAVITY_M_S2 * np.asarray(up_body, dtype=float) / np.linalg.norm(up_body)
+    base = leg_mass_moments(robot, q) @ g
+    out = np.empty_like(q)
+    for j in range(3):
+        dq = q.copy()
+        dq[:, j] += _DQ_RAD
+        out[:, j] = (leg_mass_moments(robot, dq) @ g - base) / _DQ_RAD
+    return out
 
 
 def quat_to_matrix(q: list[float] | np.ndarray) -> np.ndarray:

@@ -116,6 +116,31 @@ def test_fewer_than_three_anchored_feet_keep_the_pose():
     assert after.pitch_deg == before.pitch_deg and odo.feet_used == 2
 
 
+@pytest.mark.parametrize("gain", [1.0, 0.25])
+def test_lean_turns_the_estimate_toward_a_measured_vertical_and_it_stays(gain):
+    """The odometry believes the body level; the servos weigh a vertical 6 deg nose-up and
+    2 deg left-up. Leaning turns the estimate that part of the way (gain 1: all of it),
+    yaw untouched; the anchored feet turn with it, so the next fit of the same feet keeps
+    the correction instead of undoing it."""
+    feet = ROBOT.stance_feet()
+    odo = LegOdometry()
+    odo.start(feet)
+    measured = up_from_pitch_roll(6.0, 2.0)
+    angle = odo.lean(measured, gain, math.radians(1.5))
+    assert math.degrees(angle) == pytest.approx(math.hypot(6.0, 2.0), abs=0.02)
+    v = odo.R @ measured                         # the measured vertical, in the estimate's world
+    left = math.degrees(math.acos(min(1.0, v[2])))
+    assert left == pytest.approx((1.0 - gain) * math.degrees(angle), abs=1e-6)
+    if gain == 1.0:
+        assert odo.attitude().pitch_deg == pytest.approx(6.0, abs=1e-6)
+        assert odo.attitude().roll_deg == pytest.approx(2.0, abs=1e-6)
+    assert odo.R[1, 0] == pytest.approx(odo.R[0, 1], abs=1e-12)   # about a level axis: no yaw
+    before = odo.attitude()
+    after = odo.update(feet, np.ones(6, dtype=bool))
+    assert after.pitch_deg == pytest.approx(before.pitch_deg, abs=1e-9)
+    assert after.roll_deg == pytest.approx(before.roll_deg, abs=1e-9)
+
+
 @pytest.mark.parametrize("slope_deg, roll_deg", [(20.0, 0.0), (-10.0, 0.0), (0.0, 15.0), (10.0, -10.0), (30.0, 0.0)])
 def test_uphill_offset_puts_the_centre_of_gravity_over_the_feet(slope_deg, roll_deg):
     """Body parallel to the feet's plane, h above it: with the body shifted by the offset

@@ -1,5 +1,7 @@
 """Leg IK/FK: round trip, reachability reasons, and agreement with MuJoCo's own model."""
 
+import math
+
 import mujoco
 import numpy as np
 import pytest
@@ -120,6 +122,31 @@ def test_foot_forces_from_the_servos_torques_match_mujocos_contacts(robot):
     assert true[:, 2].sum() > 15.0  # the whole robot stands on its feet
     legs_own_weight = true[:, 2] - est[:, 2]  # what the servos hold up of the leg itself
     assert np.all((legs_own_weight > 0.3) & (legs_own_weight < 1.5)), (est[:, 2], true[:, 2])
+    # Given the vertical, the legs' own weight is accounted for (leg_gravity_torques): what
+    # is left, about 0.1 N a foot, is the gears' friction holding part of the load.
+    up = rot.T @ np.array([0.0, 0.0, 1.0])
+    weighed = foot_forces(robot, world.joint_positions().reshape(6, 3),
+                          d.qfrc_actuator[world._dadr].reshape(6, 3), up)
+    assert np.abs(weighed - true).max() < 0.2, weighed - true
+
+
+def test_leg_gravity_torques_are_the_legs_weight_about_each_joint(robot):
+    """Against MuJoCo's own gravity force on the legs' joints (qfrc_bias with the robot
+    at rest), in a pose away from the stance and with the body tilted."""
+    from robot.kinematics import leg_gravity_torques
+    world = SimWorld(robot, parse_terrain("flat"))
+    m, d = world.model, world.data
+    q = ik(robot, robot.stance_feet() + np.array([0.02, -0.01, 0.03]))
+    d.qpos[world._qadr] = q.ravel()
+    root = m.jnt_qposadr[m.joint("root").id]
+    half = 0.5 * math.radians(25.0)
+    d.qpos[root + 3:root + 7] = [math.cos(half), math.sin(half) * 0.6, math.sin(half) * 0.8, 0.0]  # tilted 25 deg
+    d.qvel[:] = 0.0
+    mujoco.mj_forward(m, d)
+    up = world.body_rotation().T @ np.array([0.0, 0.0, 1.0])
+    assert up[2] < math.cos(math.radians(20.0))
+    # qfrc_bias is what the joints need against gravity (at rest): minus gravity's torque.
+    assert np.allclose(leg_gravity_torques(robot, q, up), -d.qfrc_bias[world._dadr].reshape(6, 3), atol=1e-5)
 
 
 def test_cog_body_matches_mujocos_centre_of_mass(robot):

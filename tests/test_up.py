@@ -133,8 +133,9 @@ def test_step_flags_round_trip_and_a_suite_refuses_them():
     add_step_args(p)
     for cfg in (GaitConfig(step_length_m=0.045, step_height_m=0.03, direction_rad=math.radians(30)),
                 GaitConfig(body_offset_mode="manual", body_offset_m=0.015),
-                GaitConfig(body_offset_mode="off")):
+                GaitConfig(body_offset_mode="off"), GaitConfig(press_depth_m=0.0, gravity_lean=0.0)):
         back = step_config(p.parse_args(step_argv(cfg)))
+        assert (back.press_depth_m, back.gravity_lean) == (cfg.press_depth_m, cfg.gravity_lean)
         assert (back.step_length_m, back.step_height_m) == (cfg.step_length_m, cfg.step_height_m)
         assert (back.body_offset_mode, back.body_offset_m) == (cfg.body_offset_mode, cfg.body_offset_m)
         assert math.isclose(back.direction_rad, cfg.direction_rad)

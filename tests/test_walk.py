@@ -141,6 +141,11 @@ def test_cli_gait_parameters():
     assert json.loads(r.stdout.strip().splitlines()[-1])["press_depth_m"] == 0.0
     r = blindhex("experiment", "--terrain", "flat", "--press-depth", "0.2")
     assert r.returncode == 2 and "press_depth_m" in r.stderr
+    r = blindhex("experiment", "--terrain", "flat", "--distance", "0.01", "--gravity-lean", "0", "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout.strip().splitlines()[-1])["gravity_lean"] == 0.0
+    r = blindhex("experiment", "--terrain", "flat", "--gravity-lean", "2")
+    assert r.returncode == 2 and "gravity_lean" in r.stderr
 
 
 def test_the_adaptive_gait_climbs_22_degrees_at_friction_half_only_levelling_gently():

@@ -13,7 +13,9 @@ the plane fit.
 Beyond the paper, before each lift (phase press): a foot believed down that the ground
 does not push up (Present Load through the leg's Jacobian, foot_load_n) is lowered in
 small probes until it does, when the feet that carry weight would not hold the robot up
-without it, so the next leg does not lift off a body that would tip.
+without it, so the next leg does not lift off a body that would tip. While a leg swings,
+the stance legs' loads weigh the vertical (_weigh), and each touchdown leans the attitude
+estimate toward it (_lean; attitude.py says why).
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from typing import Callable
 import numpy as np
 
 from robot import Robot, ax12a
-from robot.kinematics import foot_forces, reachability
+from robot.kinematics import GRAVITY_M_S2, foot_forces, reachability, total_mass_kg
 from robot.support import stability_margin_m
 from schemas import AttitudeEstimate, LevelingRequest, TouchdownSignals
 from schemas.messages import Phase
@@ -71,6 +73,14 @@ PLANAR_RMS_M = (0.003, 0.008)
 # 0.1 m/s, beyond what its Present Speed accounts for; after 30 ms no foot in free air read
 # as loaded: test_press, which fails with no settle).
 PRESS_PROBE_M = 0.002
+# The vertical from the servos (_weigh, _lean): a sample counts when the stance feet's
+# forces add up to the robot's weight within this fraction; a swing's mean counts with at
+# least this many samples, its uncertainty no less than WEIGH_BIAS_DEG (measured over
+# walks on flat, slope:20, stairs:3 and blocks:4:1, the legs' weight taken out: each
+# sample 1.5-2.2 deg off the true vertical (median), their mean 0.4-2.1 deg).
+WEIGH_TOLERANCE = 0.3
+WEIGH_MIN_SAMPLES = 10
+WEIGH_BIAS_DEG = 1.5
 PRESS_SETTLE_S = 0.03
 # Feet that carry no weight are pressed only while the feet that do, without the leg about
 # to lift, would leave the gait's own stability margin (own_margin_m) below this: the body
@@ -124,6 +134,9 @@ class AdaptiveGait(GaitBase):
         self.press_lowered = 0.0  # how far this turn's probe has lowered the feet
         self.press_t0 = 0.0  # the time in phase press at which it stopped (the settle began)
         self._odometry_started = False
+        self._weighed: list[np.ndarray] = []   # verticals weighed in this swing (_weigh)
+        self._weigh_read_ns = -1
+        self.weight_n = total_mass_kg(robot) * GRAVITY_M_S2
         # Stand up into the ripple's steady state: leg k last swung 6 - k levelings ago,
         # so it starts (6 - k) * step/6 behind its swing target. Starting from the plain
         # stance instead leaves every later swing short: the stagger is a neutral mode.
@@ -282,6 +295,7 @@ class AdaptiveGait(GaitBase):
         i = self.leg
         u = u_t / self.cfg.swing_time_s
         self.goal[i] = lerp(self.p_from, self.p_to, ease(u))
+        self._weigh(fb)
         if u >= 1.0:
             self.detector.reset()
             self._femur_read_ns = int(fb.read_ns[i, 1])  # the first sample must be newer too
@@ -291,6 +305,7 @@ class AdaptiveGait(GaitBase):
         i = self.leg
         if self._felt_ground(fb):
             self.touchdowns += 1
+            self._lean()
             self.contact[i] = True
             self.odometry.update(fb.p_body_foot_m, self.contact)  # anchors the new foothold
             self._say_attitude(fb.stamp_ns)
@@ -310,6 +325,35 @@ class AdaptiveGait(GaitBase):
             self._no_ground(t_s, fb, why or f"no touchdown down to the search depth z={self.floor_z:.3f} m")
             return
         self.goal[i] = nxt
+
+    def _weigh(self, fb: Feedback) -> None:
+        """One sample of the vertical from the servos (phase swing, the stance legs still):
+        the sum of the stance feet's forces (foot_load_n's, the legs' own weight taken out
+        about the estimate's vertical) is the robot's weight pushed back up. A sum far from
+        that weight (a leg moving, a foot slipping) is no sample. Fresh readings only."""
+        if self.cfg.gravity_lean <= 0.0:
+            return
+        stance = self.contact.copy()
+        stance[self.leg] = False
+        fresh = fb.read_ns[stance].min(initial=np.iinfo(np.int64).max)
+        if stance.sum() < 3 or fresh <= self._weigh_read_ns:
+            return
+        self._weigh_read_ns = int(fb.read_ns.max())
+        total = foot_forces_n(self.robot, fb, self.odometry.R[2])[stance].sum(axis=0)
+        n = float(np.linalg.norm(total))
+        if abs(n / self.weight_n - 1.0) <= WEIGH_TOLERANCE:
+            self._weighed.append(total / n)
+
+    def _lean(self) -> None:
+        """At a touchdown: the mean vertical the last swing weighed turns the attitude
+        estimate a gravity_lean part of the way to it (LegOdometry.lean)."""
+        got, self._weighed = self._weighed, []
+        if self.cfg.gravity_lean <= 0.0 or len(got) < WEIGH_MIN_SAMPLES:
+            return
+        ups = np.array(got)
+        mean = ups.mean(axis=0)
+        spread = float(np.sqrt(np.mean(np.sum((ups - mean) ** 2, axis=1)) / len(ups)))
+        self.odometry.lean(mean, self.cfg.gravity_lean, math.hypot(spread, math.radians(WEIGH_BIAS_DEG)))
 
     def _felt_ground(self, fb: Feedback) -> bool:
         """Feed the moving femur's reading to the detector; True on a touchdown. A reading no
@@ -494,13 +538,21 @@ class AdaptiveGait(GaitBase):
         return t
 
 
+def foot_forces_n(robot: Robot, fb: Feedback, up_body: np.ndarray | None = None) -> np.ndarray:
+    """(6, 3) the force the ground puts on each foot (body frame, N), from the servos'
+    Present Load and Present Speed as torques (robot.ax12a.shaft_torque_nm) through the
+    legs' Jacobians (robot.kinematics.foot_forces); given the vertical, the legs' own
+    weight is taken out."""
+    return foot_forces(robot, fb.q_rad, ax12a.shaft_torque_nm(fb.load, fb.speed_rad_s), up_body)
+
+
 def foot_load_n(robot: Robot, fb: Feedback) -> np.ndarray:
     """(6,) how hard the ground pushes each foot up (body z, N), from the servos' Present
     Load and Present Speed, as torques (robot.ax12a.shaft_torque_nm: Present Load is the
     duty, and what moving at Present Speed takes of it is no force), through the leg's
     Jacobian (robot.kinematics.foot_forces). The legs' own weight is left out: a foot in
     the air reads about -1 N."""
-    return foot_forces(robot, fb.q_rad, ax12a.shaft_torque_nm(fb.load, fb.speed_rad_s))[:, 2]
+    return foot_forces_n(robot, fb)[:, 2]
 
 
 def plane_rms_m(feet: np.ndarray, plane: np.ndarray, support: np.ndarray) -> float:

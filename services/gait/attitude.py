@@ -12,11 +12,15 @@ sum of the leveling rotations drifts).
 What it cannot see: a foot that slides, and the quantum of the servos' readout. The
 uncertainty grows with each update by the fit's own residual over the feet's spread.
 
-Servo loads as a gravity reference were measured and left out: on the simulated robot
-the direction of the sum of the stance feet's forces from Present Load (through each
-leg's Jacobian) was off by 10-35 deg (standard deviation over a walk up slope:20, at
-touchdowns and after levelings), as the stance legs' internal forces and the gears'
-friction hide the weight.
+What bounds that drift: the vertical the servos weigh. While a leg swings the stance legs
+stand still, and their feet's forces (Present Load through each leg's Jacobian, the legs'
+own weight taken out: robot.kinematics.foot_forces) add up to the robot's weight pushed
+back up; at each touchdown the estimate leans part of the way toward the last swing's
+mean (LegOdometry.lean, the gait's gravity_lean). Measured on walks over flat, slope:20,
+stairs:3 and blocks:4:1: each such sample 1.5-2.2 deg off the true vertical (median),
+their mean 0.4-2.1 deg. Sessions before measured the loads at touchdowns and levelings,
+with the legs' weight left in, and found them 10-35 deg off: the moments a leg moves are
+not the moments to weigh.
 """
 
 from __future__ import annotations
@@ -114,6 +118,26 @@ class LegOdometry:
         self.world_feet[new] = p[new] @ self.R.T + self.t
         self.anchored = down.copy()
         return self.attitude()
+
+    def lean(self, up_body: np.ndarray, gain: float, sigma_rad: float) -> float:
+        """Tilt the world frame a `gain` part of the way to making `up_body` (a measured
+        vertical, body frame, e.g. weigh's) its z axis, about the body's place: the pose and
+        the anchored feet turn together, so later fits keep the correction. The variance
+        blends with the measurement's (sigma_rad). Returns the tilt between the two, rad."""
+        v = self.R @ (np.asarray(up_body, dtype=float) / np.linalg.norm(up_body))  # in the world
+        axis = np.cross(v, [0.0, 0.0, 1.0])
+        s, c = float(np.linalg.norm(axis)), float(v[2])
+        angle = math.atan2(s, c)
+        if s < 1e-12:
+            return angle
+        k = axis / s
+        a = gain * angle
+        kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+        turn = np.eye(3) + math.sin(a) * kx + (1.0 - math.cos(a)) * (kx @ kx)  # Rodrigues
+        self.R = turn @ self.R
+        self.world_feet = (self.world_feet - self.t) @ turn.T + self.t
+        self.var_rad2 = (1.0 - gain) ** 2 * self.var_rad2 + gain ** 2 * sigma_rad ** 2
+        return angle
 
     def attitude(self) -> Attitude:
         pitch, roll = pitch_roll_deg(self.R)

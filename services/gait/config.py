@@ -78,6 +78,10 @@ class GaitConfig:
     # near their coxa limit, and the adaptive gait shrinks the offset until every shifted
     # stance point is reachable.
     body_offset_max_m: float = 0.08
+    # The attitude estimate's pull toward the vertical the servos weigh (adaptive._weigh):
+    # at each touchdown it turns this part of the way to the last swing's mean. 0 is leg
+    # odometry alone (services/gait/attitude.py), which drifts as feet slide off edges.
+    gravity_lean: float = 0.2
 
     def __post_init__(self) -> None:
         _require_positive(self, "control_period_s", "step_height_m", "body_height_m", "stand_time_s",
@@ -101,6 +105,8 @@ class GaitConfig:
                              f"got {self.press_unloaded_n!r} and {self.press_loaded_n!r}")
         if not 0 <= self.body_offset_max_m <= 0.10:
             raise ValueError(f"GaitConfig.body_offset_max_m must be within 0..0.1 m, got {self.body_offset_max_m!r}")
+        if not 0 <= self.gravity_lean <= 1:  # also false for NaN
+            raise ValueError(f"GaitConfig.gravity_lean must be within 0..1, got {self.gravity_lean!r}")
         if not 0 <= self.step_length_m <= 0.15:
             raise ValueError(f"GaitConfig.step_length_m must be within 0..0.15 m, got {self.step_length_m!r}")
 
@@ -145,7 +151,7 @@ def body_offset_label(cfg: GaitConfig) -> str:
 
 
 def add_step_args(p: argparse.ArgumentParser) -> None:
-    """--step-length, --step-height, --direction, --body-offset, --press-depth: one definition for the gait
+    """--step-length, --step-height, --direction, --body-offset, --press-depth, --gravity-lean: one definition for the gait
     service and for the commands that start it (experiment, up). Left out, each takes the
     chosen gait's default (default_config)."""
     d = GaitConfig()
@@ -165,9 +171,13 @@ def add_step_args(p: argparse.ArgumentParser) -> None:
                    help="adaptive gait: before each lift, lower a foot believed down that its servos say "
                         f"carries no weight, by at most this much (default {d.press_depth_m:g}; 0 = never, "
                         "the paper's gait, or a robot whose Present Load cannot be trusted)")
+    p.add_argument("--gravity-lean", type=float, default=None, metavar="PART",
+                   help="adaptive gait: at each touchdown, turn the attitude estimate this part of the way "
+                        "to the vertical its servos' loads weighed in the swing (default "
+                        f"{d.gravity_lean:g}; 0 = leg odometry alone, for a robot whose Present Load cannot be trusted)")
 
 
-STEP_FLAGS = ("step_length", "step_height", "direction", "body_offset", "press_depth")
+STEP_FLAGS = ("step_length", "step_height", "direction", "body_offset", "press_depth", "gravity_lean")
 
 
 def step_flags_given(a: argparse.Namespace) -> list[str]:
@@ -189,6 +199,8 @@ def step_config(a: argparse.Namespace, gait: str | None = None) -> GaitConfig:
         changes["body_offset_mode"], changes["body_offset_m"] = parse_body_offset(a.body_offset)
     if getattr(a, "press_depth", None) is not None:
         changes["press_depth_m"] = a.press_depth
+    if getattr(a, "gravity_lean", None) is not None:
+        changes["gravity_lean"] = a.gravity_lean
     return replace(cfg, **changes)
 
 
@@ -196,14 +208,15 @@ def step_config_only(cfg: GaitConfig, gait: str) -> GaitConfig:
     """The gait's default GaitConfig with cfg's step settings: what step_argv can carry."""
     return replace(default_config(gait), step_length_m=cfg.step_length_m, step_height_m=cfg.step_height_m,
                    direction_rad=cfg.direction_rad, body_offset_mode=cfg.body_offset_mode,
-                   body_offset_m=cfg.body_offset_m, press_depth_m=cfg.press_depth_m)
+                   body_offset_m=cfg.body_offset_m, press_depth_m=cfg.press_depth_m,
+                   gravity_lean=cfg.gravity_lean)
 
 
 def step_argv(cfg: GaitConfig) -> list[str]:
     """The gait service's flags for cfg's step settings: what a launcher passes on."""
     return ["--step-length", repr(cfg.step_length_m), "--step-height", repr(cfg.step_height_m),
             "--direction", repr(math.degrees(cfg.direction_rad)), "--body-offset", body_offset_label(cfg),
-            "--press-depth", repr(cfg.press_depth_m)]
+            "--press-depth", repr(cfg.press_depth_m), "--gravity-lean", repr(cfg.gravity_lean)]
 
 
 @dataclass(frozen=True)
