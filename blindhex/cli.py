@@ -175,7 +175,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_view_port_args(e, "--view")
     e.add_argument("--suite", help="run a scenario table instead: paper | quick | friction, or the limits "
                    "as curves: slopes (slopes x friction) | sweep (slopes x friction, stairs, blocks) | seeds "
-                   "(blocks and stairs over many seeds, the adaptive gait with and without its press)")
+                   "(blocks and stairs over many seeds, the adaptive gait with and without its press and its lean)")
     e.add_argument("--out", default=None, help="suite output folder (default docs/results, or docs/results/SUITE)")
     e.add_argument("--jobs", type=int, default=None, help="suite worker processes (default: cores)")
     e.add_argument("--cluster", metavar="ADDRESS", default=None,

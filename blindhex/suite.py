@@ -19,7 +19,8 @@ from services.sim.terrain import FRICTION
 MANUAL_OFFSET_M = 0.02
 # The gaits a suite walks: the adaptive gait at its defaults (auto offset), with the
 # paper's eq. 7 alone (offset off), with the paper's fixed forward offset and without the
-# press of feet that carry no weight (GaitConfig.press_depth_m); the paper's baseline
+# press of feet that carry no weight (GaitConfig.press_depth_m) or without the lean of its
+# attitude estimate (GaitConfig.gravity_lean); the paper's baseline
 # (minimal lift) and the same baseline with the adaptive gait's 5 cm lift.
 VARIANTS: dict[str, tuple[str, GaitConfig]] = {
     "adaptive": ("adaptive", default_config("adaptive")),
@@ -27,13 +28,16 @@ VARIANTS: dict[str, tuple[str, GaitConfig]] = {
     f"adaptive offset {MANUAL_OFFSET_M:g}": ("adaptive", replace(default_config("adaptive"), body_offset_mode="manual",
                                                                 body_offset_m=MANUAL_OFFSET_M)),
     "adaptive press off": ("adaptive", replace(default_config("adaptive"), press_depth_m=0.0)),
+    "adaptive lean off": ("adaptive", replace(default_config("adaptive"), gravity_lean=0.0)),
     "regular": ("regular", default_config("regular")),
     "regular 5 cm lift": ("regular", replace(default_config("regular"), step_height_m=0.05)),
 }
 COLOURS = {"adaptive": "tab:blue", "adaptive offset off": "tab:cyan", f"adaptive offset {MANUAL_OFFSET_M:g}": "tab:purple",
-           "adaptive press off": "tab:green", "regular": "tab:red", "regular 5 cm lift": "tab:orange"}
+           "adaptive press off": "tab:green", "adaptive lean off": "tab:olive", "regular": "tab:red",
+           "regular 5 cm lift": "tab:orange"}
 # The paper table walks four of them; the sweeps walk the offsets and baselines (SWEEP_VARIANTS);
-# the seeds suite (blindhex.sweep) the adaptive gait with and without its press.
+# the seeds suite (blindhex.sweep) the adaptive gait, without its press, and with its attitude
+# estimate from leg odometry alone (no lean toward the vertical its servos weigh).
 PAPER_VARIANTS = ("adaptive", "adaptive offset off", "regular", "regular 5 cm lift")
 SWEEP_VARIANTS = ("adaptive", "adaptive offset off", f"adaptive offset {MANUAL_OFFSET_M:g}", "regular",
                   "regular 5 cm lift")
@@ -73,7 +77,8 @@ def variant_of(r: Result) -> str:
     """The name a result's gait and settings go by in the tables."""
     if r.gait == "adaptive":
         name = "adaptive" if r.body_offset == "auto" else f"adaptive offset {r.body_offset}"
-        return name if r.press_depth_m > 0 else f"{name} press off"
+        name = name if r.press_depth_m > 0 else f"{name} press off"
+        return name if r.gravity_lean > 0 else f"{name} lean off"
     return "regular" if r.step_height_m == REGULAR_STEP_HEIGHT_M else f"regular {r.step_height_m * 100:g} cm lift"
 
 

@@ -39,7 +39,7 @@ PARTS = {"slopes": ("slopes",), "sweep": ("slopes", "stairs", "blocks"), "seeds"
 # of the paper suite under several readout-noise seeds.
 SEED_BLOCK_FIELDS = tuple(range(1, 11))
 SEED_STAIRS = {"stairs:3": 5, "stairs:5": 3, "stairs:-3": 3}
-SEED_VARIANTS = ("adaptive", "adaptive press off")
+SEED_VARIANTS = ("adaptive", "adaptive press off", "adaptive lean off")
 LOW_ATTITUDE_ERROR_DEG = 3.0  # the attitude estimate's target at the end of 1 m (issue 10)
 
 
@@ -243,7 +243,7 @@ def seeds_markdown(results: list[Result], command: str, wall_s: float, where: st
 
 def seeds_figure(results: list[Result], path: Path) -> None:
     """Each walk's attitude error at the end and its min stability margin, per terrain,
-    the adaptive gait with and without its press."""
+    the adaptive gait with and without its press, and without its lean."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -252,7 +252,7 @@ def seeds_figure(results: list[Result], path: Path) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(14, 4.5))
     for k, v in enumerate(SEED_VARIANTS):
         rs = [r for r in results if variant_of(r) == v]
-        x = [groups.index(terrain_group(r)) + (k - 0.5) * 0.3 for r in rs]
+        x = [groups.index(terrain_group(r)) + (k - (len(SEED_VARIANTS) - 1) / 2) * 0.25 for r in rs]
         axes[0].scatter(x, [math.nan if r.attitude_error_deg is None else r.attitude_error_deg for r in rs],
                         color=COLOURS.get(v), s=18, label=v)
         axes[1].scatter(x, [math.nan if r.min_stability_margin_m is None else r.min_stability_margin_m * 100

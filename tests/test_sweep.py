@@ -60,15 +60,18 @@ def test_outputs_table_figure_and_results(tmp_path):
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
 
 
-def test_the_seeds_suite_walks_each_scenario_over_its_seeds_with_and_without_the_press(tmp_path):
+def test_the_seeds_suite_walks_each_scenario_over_its_seeds_with_and_without_the_press_and_the_lean(tmp_path):
     s = sweep.scenarios("seeds")
     assert [(x.terrain, x.seed) for x in s if x.terrain.startswith("blocks:")] == [(f"blocks:4:{k}", k) for k in range(1, 11)]
     assert [(x.terrain, x.seed) for x in s if x.terrain == "stairs:3"] == [("stairs:3", k) for k in range(5)]
     jobs = sweep.sweep_jobs("seeds")
-    assert len(jobs) == 2 * len(s) and {j.variant for j in jobs} == {"adaptive", "adaptive press off"}
+    assert len(jobs) == 3 * len(s)
+    assert {j.variant for j in jobs} == {"adaptive", "adaptive press off", "adaptive lean off"}
     assert suite.VARIANTS["adaptive press off"][1].press_depth_m == 0.0
+    assert suite.VARIANTS["adaptive lean off"][1].gravity_lean == 0.0
     off = replace(BASE, press_depth_m=0.0)
     assert suite.variant_of(BASE) == "adaptive" and suite.variant_of(off) == "adaptive press off"
+    assert suite.variant_of(replace(BASE, gravity_lean=0.0)) == "adaptive lean off"
     rs = [replace(BASE, terrain=f"blocks:4:{k}", seed=k, attitude_error_deg=a, min_stability_margin_m=m,
                   low_margin_fraction=0.01) for k, a, m in ((1, 2.0, 0.01), (2, 4.0, -0.01), (3, 3.0, 0.02))]
     rs += [replace(off, terrain="blocks:4:1", seed=1, attitude_error_deg=6.0, min_stability_margin_m=-0.02,
