@@ -15,7 +15,7 @@ from services.gait.config import GaitConfig, REGULAR_STEP_HEIGHT_M, default_conf
 from services.sim.terrain import FRICTION
 
 # The paper's forward body offset "slightly forward" (section 4) gives no figure; 2 cm is
-# ours: a fifth of the body height, half the automatic offset's clamp.
+# ours: a fifth of the body height.
 MANUAL_OFFSET_M = 0.02
 # The gaits a suite walks: the adaptive gait at its defaults (auto offset), with the
 # paper's eq. 7 alone (offset off), with the paper's fixed forward offset and without the

@@ -73,14 +73,6 @@ PLANAR_RMS_M = (0.003, 0.008)
 # 0.1 m/s, beyond what its Present Speed accounts for; after 30 ms no foot in free air read
 # as loaded: test_press, which fails with no settle).
 PRESS_PROBE_M = 0.002
-# The vertical from the servos (_weigh, _lean): a sample counts when the stance feet's
-# forces add up to the robot's weight within this fraction; a swing's mean counts with at
-# least this many samples, its uncertainty no less than WEIGH_BIAS_DEG (measured over
-# walks on flat, slope:20, stairs:3 and blocks:4:1, the legs' weight taken out: each
-# sample 1.5-2.2 deg off the true vertical (median), their mean 0.4-2.1 deg).
-WEIGH_TOLERANCE = 0.3
-WEIGH_MIN_SAMPLES = 10
-WEIGH_BIAS_DEG = 1.5
 PRESS_SETTLE_S = 0.03
 # Feet that carry no weight are pressed only while the feet that do, without the leg about
 # to lift, would leave the gait's own stability margin (own_margin_m) below this: the body
@@ -89,6 +81,14 @@ PRESS_SETTLE_S = 0.03
 # 2 % longer there (106 s against 104 s to the metre, two seeds); at 0 the flat walk is as
 # fast as without the press.
 PRESS_MARGIN_M = 0.0
+# The vertical from the servos (_weigh, _lean): a sample counts when the stance feet's
+# forces add up to the robot's weight within this fraction; a swing's mean counts with at
+# least this many samples, its uncertainty no less than WEIGH_BIAS_DEG (measured over
+# walks on flat, slope:20, stairs:3 and blocks:4:1, the legs' weight taken out: each
+# sample 1.5-2.2 deg off the true vertical (median), their mean 0.4-2.1 deg).
+WEIGH_TOLERANCE = 0.3
+WEIGH_MIN_SAMPLES = 10
+WEIGH_BIAS_DEG = 1.5
 # The leg step's duration is averaged with this weight for the newest (about the last
 # cycle of six steps).
 LEG_STEP_SMOOTHING = 0.2
@@ -328,7 +328,7 @@ class AdaptiveGait(GaitBase):
 
     def _weigh(self, fb: Feedback) -> None:
         """One sample of the vertical from the servos (phase swing, the stance legs still):
-        the sum of the stance feet's forces (foot_load_n's, the legs' own weight taken out
+        the sum of the stance feet's forces (foot_forces_n, the legs' own weight taken out
         about the estimate's vertical) is the robot's weight pushed back up. A sum far from
         that weight (a leg moving, a foot slipping) is no sample. Fresh readings only."""
         if self.cfg.gravity_lean <= 0.0:
