@@ -160,13 +160,19 @@ def test_uphill_offset_puts_the_centre_of_gravity_over_the_feet(slope_deg, roll_
         assert d[1] > 0  # and left when the left side is up
 
 
-def assert_cog_over(feet: np.ndarray, on: np.ndarray, up: np.ndarray) -> None:
-    """The robot's centre of gravity (legs reaching `feet`) on the vertical `up` through
-    the centre of the feet `on`, within 0.1 mm."""
+def cog_miss(feet: np.ndarray, on: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """Where the vertical `up` through the robot's centre of gravity (legs reaching `feet`)
+    meets the height of the centre of the feet `on`, less that centre (x, y), worked out
+    here on its own."""
     cog = cog_body(ROBOT, ik(ROBOT, feet))
     centre = feet[on].mean(axis=0)
     hit = cog - up * (cog[2] - centre[2]) / up[2]
-    assert np.allclose(hit[:2], centre[:2], atol=1e-4), (hit, centre)
+    return hit[:2] - centre[:2]
+
+
+def assert_cog_over(feet: np.ndarray, on: np.ndarray, up: np.ndarray) -> None:
+    """The robot's centre of gravity on the vertical through the feet's centre, within 0.1 mm."""
+    assert np.allclose(cog_miss(feet, on, up), 0.0, atol=1e-4), cog_miss(feet, on, up)
 
 
 @pytest.mark.parametrize("slope_deg", [0.0, 15.0, -20.0])
@@ -181,11 +187,7 @@ def test_uphill_offset_undoes_the_tilt_alone_whatever_the_feet(slope_deg):
     up = up_from_pitch_roll(slope_deg, 5.0)
     d = uphill_offset_m(ROBOT, feet, on, up, 1.0)
     before = cog_body(ROBOT, ik(ROBOT, feet))[:2] - feet[on, :2].mean(axis=0)
-    shifted = feet - np.array([d[0], d[1], 0.0])
-    cog = cog_body(ROBOT, ik(ROBOT, shifted))
-    centre = shifted[on].mean(axis=0)
-    hit = cog - up * (cog[2] - centre[2]) / up[2]
-    assert np.allclose(hit[:2] - centre[:2], before, atol=1e-4)
+    assert np.allclose(cog_miss(feet - np.array([d[0], d[1], 0.0]), on, up), before, atol=1e-4)
     assert np.hypot(*before) > 1e-3  # the feet's asymmetry is there to leave alone
     level = uphill_offset_m(ROBOT, feet, on, np.array([0.0, 0.0, 1.0]), 1.0)
     assert np.allclose(level, 0.0, atol=1e-12)

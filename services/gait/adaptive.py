@@ -85,7 +85,7 @@ PRESS_MARGIN_M = 0.0
 # forces add up to the robot's weight within this fraction; a swing's mean counts with at
 # least this many samples, its uncertainty no less than WEIGH_BIAS_DEG (measured over
 # walks on flat, slope:20, stairs:3 and blocks:4:1, the legs' weight taken out: each
-# sample 1.5-2.2 deg off the true vertical (median), their mean 0.4-2.1 deg).
+# sample 1.5-2.2 deg off the true vertical (median), their mean over a walk 0.4-2.1 deg).
 WEIGH_TOLERANCE = 0.3
 WEIGH_MIN_SAMPLES = 10
 WEIGH_BIAS_DEG = 1.5
@@ -335,8 +335,7 @@ class AdaptiveGait(GaitBase):
             return
         stance = self.contact.copy()
         stance[self.leg] = False
-        fresh = fb.read_ns[stance].min(initial=np.iinfo(np.int64).max)
-        if stance.sum() < 3 or fresh <= self._weigh_read_ns:
+        if stance.sum() < 3 or fb.read_ns[stance].min() <= self._weigh_read_ns:
             return
         self._weigh_read_ns = int(fb.read_ns.max())
         total = foot_forces_n(self.robot, fb, self.odometry.R[2])[stance].sum(axis=0)

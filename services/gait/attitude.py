@@ -18,7 +18,7 @@ own weight taken out: robot.kinematics.foot_forces) add up to the robot's weight
 back up; at each touchdown the estimate leans part of the way toward the last swing's
 mean (LegOdometry.lean, the gait's gravity_lean). Measured on walks over flat, slope:20,
 stairs:3 and blocks:4:1: each such sample 1.5-2.2 deg off the true vertical (median),
-their mean 0.4-2.1 deg. Sessions before measured the loads at touchdowns and levelings,
+their mean over a walk 0.4-2.1 deg. Sessions before measured the loads at touchdowns and levelings,
 with the legs' weight left in, and found them 10-35 deg off: the moments a leg moves are
 not the moments to weigh.
 """
@@ -170,16 +170,23 @@ def uphill_offset_m(robot: Robot, p_body_feet: np.ndarray, support: np.ndarray, 
         return np.zeros(2)
     feet = np.asarray(p_body_feet, dtype=float)
     on = np.asarray(support, dtype=bool)
-    level_miss = cog_body(robot, ik_unchecked(robot, feet)[0])[:2] - feet[on, :2].mean(axis=0)
+    level_miss = cog_miss_m(robot, feet, on, np.array([0.0, 0.0, 1.0]))
     d = np.zeros(2)
     for _ in range(COG_ITERATIONS):
-        shifted = feet - np.array([d[0], d[1], 0.0])
-        cog = cog_body(robot, ik_unchecked(robot, shifted)[0])
-        centre = shifted[on].mean(axis=0)
-        hit = cog - u * (cog[2] - centre[2]) / u[2]  # down the vertical to the feet's height
-        d = d - (hit[:2] - centre[:2] - level_miss)
+        d = d - (cog_miss_m(robot, feet - np.array([d[0], d[1], 0.0]), on, u) - level_miss)
     n = float(np.hypot(*d))
     return d * (max_m / n) if n > max_m else d
+
+
+def cog_miss_m(robot: Robot, p_body_feet: np.ndarray, support: np.ndarray, up_body: np.ndarray) -> np.ndarray:
+    """(2,) body frame, m: where the vertical `up_body` through the robot's centre of
+    gravity (robot.kinematics.cog_body, its legs reaching p_body_feet) meets the height of
+    the `support` feet's centre, less that centre."""
+    u = np.asarray(up_body, dtype=float)
+    cog = cog_body(robot, ik_unchecked(robot, p_body_feet)[0])
+    centre = p_body_feet[support].mean(axis=0)
+    hit = cog - u * (cog[2] - centre[2]) / u[2]  # down the vertical to the feet's height
+    return hit[:2] - centre[:2]
 
 
 # Passes of uphill_offset_m: the miss shrinks by the fraction of the mass that moves with
