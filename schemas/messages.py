@@ -31,9 +31,9 @@ GaitName = Literal["adaptive", "regular"]
 # stand: standing up (or back up from sitting); hold: standing still, no step to take;
 # sit: lowering the body to the ground, or sat; press: stance feet found carrying no weight
 # lowered until they do, before the next leg lifts (adaptive).
-Phase = Literal["stand", "lift", "swing", "depress", "level", "hold", "sit", "press"]
+Phase = Literal["stand", "lift", "swing", "depress", "level", "hold", "sit", "press", "replant"]
 EventKind = Literal["touchdown", "no_ground", "search_again", "leveled", "leveling_failed", "unreachable",
-                    "mode", "command_timeout", "pressed"]
+                    "mode", "command_timeout", "pressed", "lift_aborted"]
 # What a WalkCommand asks: walk (at its speeds and turn rate), stop (finish the step and
 # hold), stand (stop, and stand up if sat), sit (stop, then lower the body to the ground).
 WalkMode = Literal["walk", "stop", "stand", "sit"]

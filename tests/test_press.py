@@ -145,13 +145,95 @@ def test_a_foot_over_nothing_goes_back_at_the_press_depth():
     assert n == turns * ticks_per_turn
     ev = s.events()
     assert [e.leg for e in ev] == [ROBOT.legs[3].name, ROBOT.legs[5].name]
-    assert all("down to 20 mm; put back where it was" in e.detail for e in ev)
+    assert all(f"down to {cfg.press_depth_m * 1000:.0f} mm; put back where it was" in e.detail for e in ev)
+
+
+# The robot tips off its feet as the left front leg lifts: the right rear and right front
+# feet carry it all (a foot slid off an edge), the others lost their load.
+TIPPED_ONTO_TWO = [UNLOADED, 10.0, UNLOADED, 10.0, UNLOADED, UNLOADED]
+
+
+def lifting(loads: list[float], cfg: GaitConfig | None = None) -> Script:
+    """A Script on six loaded feet, its leg 0 two ticks into the lift, then loaded as given."""
+    s = Script([LOADED] * 6, cfg)
+    s.begin()
+    s.tick()
+    s.tick()
+    assert s.g.phase == "lift" and s.g.goal[0, 2] > s.feet[0, 2]
+    s.loads = np.array(loads, dtype=float)
+    return s
+
+
+def aborts(s: Script) -> list:
+    return [e for e in s.g._events if e.kind == "lift_aborted"]
+
+
+def test_a_lift_the_robot_tips_from_goes_back_down_and_presses_the_feet_that_lost_load():
+    s = lifting(TIPPED_ONTO_TWO)
+    g = s.g
+    s.tick()
+    assert g.phase == "replant"
+    (ev,) = aborts(s)
+    assert ev.leg == ROBOT.legs[0].name and ev.values["loaded_feet"] == 2.0 and ev.values["height_m"] > 0
+    assert all(ROBOT.legs[j].name in ev.detail for j in (2, 4, 5))
+    assert g.tipped.tolist() == [False, False, True, False, True, True]
+    while g.phase == "replant":
+        s.tick()
+        assert s.g.goal[0, 2] >= s.feet[0, 2] - 1e-12
+    # Back on its foothold, believed down and anchored again; the three feet pressed.
+    assert np.array_equal(g.goal[0], s.feet[0]) and g.contact[0] and g.odometry.anchored[0]
+    assert g.phase == "press" and g.pressing.tolist() == [False, False, True, False, True, True]
+    s.loads[:] = LOADED
+    while g.phase == "press":
+        s.tick()
+    assert g.phase == "lift" and not g.contact[0]
+    s.loads = np.array(TIPPED_ONTO_TWO)  # tried once more, unguarded: the lift goes on
+    while g.phase == "lift":
+        s.tick()
+    assert g.phase == "swing" and len(aborts(s)) == 1
+
+
+def test_a_lift_on_four_loaded_feet_goes_on():
+    """The right rear foot carries nothing as the left front lifts: four loaded feet still
+    hold the body's centre inside them."""
+    s = lifting([UNLOADED, UNLOADED, LOADED, LOADED, LOADED, LOADED])
+    while s.g.phase == "lift":
+        s.tick()
+    assert s.g.phase == "swing" and aborts(s) == []
+
+
+def test_three_loaded_feet_around_the_centre_are_enough_but_a_line_is_not():
+    """Three feet loaded: the right front, left middle and right rear hold the body's centre
+    inside their triangle; the left front's lift over the left middle and right middle
+    alone (a line across the body) does not."""
+    s = lifting([UNLOADED, LOADED, LOADED, LOADED, UNLOADED, UNLOADED])
+    assert s.g.own_margin_m(s.feet, np.array([False, True, True, True, False, False])) > -0.02
+    while s.g.phase == "lift":
+        s.tick()
+    assert aborts(s) == []
+    s = lifting([UNLOADED, UNLOADED, LOADED, UNLOADED, UNLOADED, LOADED])
+    s.tick()
+    assert s.g.phase == "replant"
+
+
+def test_the_guard_waits_for_readings_newer_than_the_lift():
+    s = Script([LOADED] * 6)
+    s.begin()
+    s.loads = np.array(TIPPED_ONTO_TWO)
+    s.tick(fresh=False)  # what the servos said before the lift began
+    assert s.g.phase == "lift" and aborts(s) == []
+    s.tick()
+    assert s.g.phase == "replant"
 
 
 def test_press_depth_zero_is_the_papers_gait():
     s = Script(RIGHT_FRONT_AND_MIDDLE_IN_THE_AIR, replace(GaitConfig(), press_depth_m=0.0))
     s.begin()
     assert s.g.phase == "lift" and s.g.contact[1:].all()
+    s = lifting(TIPPED_ONTO_TWO, replace(GaitConfig(), press_depth_m=0.0))  # nor a lift guard
+    while s.g.phase == "lift":
+        s.tick()
+    assert s.g.phase == "swing" and aborts(s) == []
 
 
 @pytest.mark.parametrize("kw, message", [
@@ -186,7 +268,8 @@ def test_the_drive_that_moves_a_leg_is_not_weight():
 def test_in_free_air_every_press_finds_nothing_and_puts_the_foot_back():
     """The real simulated servos, the body held 0.4 m up: every stance foot reads no weight,
     each is pressed to the press depth and put back; the drive that moves a leg down and
-    stops it never reads as weight after the settle."""
+    stops it never reads as weight after the settle. The lift then finds no foot loaded:
+    the guard sends it back down once, the five are pressed again, and the leg swings."""
     from services.gait import make_gait, tick_inline
     from services.servo_bridge.sim_backend import SimServoBus
     from services.sim.terrain import parse_terrain
@@ -194,13 +277,21 @@ def test_in_free_air_every_press_finds_nothing_and_puts_the_foot_back():
     cfg = GaitConfig()
     bus = SimServoBus(SimWorld(ROBOT, parse_terrain("flat"), seed=3, fixed_base_z_m=0.4))
     gait = make_gait("adaptive", ROBOT, cfg)
-    pressed, phases = [], set()
-    for _ in range(int(2.0 / cfg.control_period_s)):
+    pressed, aborted, phases = [], [], []
+    for _ in range(int(6.0 / cfg.control_period_s)):
         out = tick_inline(gait, bus.read())
-        pressed += [e for e in out.events if e.kind == "pressed"]
-        phases.add(out.status.phase)
+        pressed += [(len(phases), e) for e in out.events if e.kind == "pressed"]
+        aborted += [(len(phases), e) for e in out.events if e.kind == "lift_aborted"]
+        phases.append(out.status.phase)
         bus.write(out.command)
         bus.world.advance(cfg.control_period_s)
-    assert "press" in phases and "lift" in phases
-    assert len(pressed) == 5  # every stance foot but the first to lift's
-    assert all("put back where it was" in e.detail and e.values["force_n"] < cfg.press_unloaded_n for e in pressed)
+        if phases[-1] == "swing":
+            break
+    assert phases[-1] == "swing"
+    first_lift = phases.index("lift")
+    before = [e for k, e in pressed if k <= first_lift]  # the tick that ends the press lifts
+    assert len(before) == 5 and len(pressed) == 10  # every stance foot but the first to lift's, twice
+    assert all("put back where it was" in e.detail and e.values["force_n"] < cfg.press_unloaded_n for _, e in pressed)
+    ((k, ev),) = aborted
+    assert k > first_lift and ev.values["loaded_feet"] == 0.0 and ev.leg == ROBOT.legs[0].name
+    assert "replant" in phases

@@ -75,12 +75,25 @@ PLANAR_RMS_M = (0.003, 0.008)
 PRESS_PROBE_M = 0.002
 PRESS_SETTLE_S = 0.03
 # Feet that carry no weight are pressed only while the feet that do, without the leg about
-# to lift, would leave the gait's own stability margin (own_margin_m) below this: the body
-# would tip off them. On flat ground a stance foot or two often carries little (the
-# compliant legs share the weight unevenly): pressing every such foot (this at 1 m) took
-# 2 % longer there (106 s against 104 s to the metre, two seeds); at 0 the flat walk is as
-# fast as without the press.
-PRESS_MARGIN_M = 0.0
+# to lift, would leave the gait's own stability margin (own_margin_m) below this off a
+# plane (press_margin_m; 0 on one, planar_weight between): the body would tip off them.
+# own_margin_m takes the body's origin for the centre of gravity, a centimetre or two off
+# it; at 0 the block fields' and stairs:5's feet, perched on edges, let the body tip onto
+# two feet (stairs:5 seed 1: -11 cm). On a plane a stance foot or two often carries
+# little (the compliant legs share the weight unevenly) and stands firm: this much there
+# too took 1 % longer on flat ground (106.4 s against 105.3 s to the metre).
+PRESS_MARGIN_M = 0.03
+# The lift guard (with the press; both trust Present Load): while a leg lifts, the stance
+# feet that carry more than press_loaded_n, read fresh since the lift began, must number
+# three and leave the gait's own margin (own_margin_m) above LIFT_GUARD_MARGIN_M. Else the
+# robot is tipping off them (a foot slid off the edge of a block or a stair under the load
+# the lifting leg handed it): the leg goes back to its foothold (phase replant), the feet
+# that lost their load are pressed, and the lift is tried once more, unguarded. On flat
+# ground, lifting a middle leg leaves the rear foot on its side lightly loaded, and the
+# loaded feet's margin about the body's origin reads about -1.3 cm with the robot standing
+# firm: at 0 the guard stopped 19 of 96 lifts there (109.8 s to the metre against 105.3),
+# at -2 cm one. On blocks:4:1 it stops 6, on stairs:5 7.
+LIFT_GUARD_MARGIN_M = -0.02
 # The vertical from the servos (_weigh, _lean): a sample counts when the stance feet's
 # forces add up to the robot's weight within this fraction; a swing's mean counts with at
 # least this many samples, its uncertainty no less than WEIGH_BIAS_DEG (measured over
@@ -106,7 +119,7 @@ class AdaptiveGait(GaitBase):
         # The phase machine: phase -> handler(t_s, time in phase, feedback).
         self._phases: dict[Phase, Callable[[float, float, Feedback], None]] = {
             "stand": self._stand, "lift": self._lift, "swing": self._swing, "depress": self._depress,
-            "level": self._level, "press": self._press, "hold": lambda t, u, fb: self.hold(t, fb), "sit": lambda t, u, fb: self.sit(t, fb)}
+            "level": self._level, "press": self._press, "replant": self._replant, "hold": lambda t, u, fb: self.hold(t, fb), "sit": lambda t, u, fb: self.sit(t, fb)}
         self.detector = TouchdownDetector(touchdown)
         self._femur_read_ns = -1                # the read time of the last femur sample fed to it
         self.stale_samples = 0                   # femur readings skipped as not newer
@@ -128,6 +141,9 @@ class AdaptiveGait(GaitBase):
         self.leg_step_s = cfg.lift_time_s + cfg.swing_time_s + cfg.step_height_m / cfg.descend_speed_m_s \
             + cfg.level_min_time_s
         self._lift_t_s: float | None = None
+        self._lift_read_ns = np.zeros(len(robot.legs), dtype=np.int64)  # per leg, at the lift's start
+        self._guarded = False  # the lift guard stopped a lift this leg step
+        self.tipped = np.zeros(len(robot.legs), dtype=bool)  # the feet it saw lose their load
         self.pressing = np.zeros(len(robot.legs), dtype=bool)  # feet lowered in phase press
         self.press_from_z = np.zeros(len(robot.legs))
         self._press_read_ns = np.zeros(len(robot.legs), dtype=np.int64)  # per leg, its oldest joint's
@@ -201,21 +217,30 @@ class AdaptiveGait(GaitBase):
         not hold the robot up (PRESS_MARGIN_M), those that carry none are pressed until they
         do (phase press); then the lift."""
         c = self.cfg
+        self._guarded = False
         if c.press_depth_m > 0:
             others = self.contact.copy()
             others[self.leg] = False
             unloaded = others & (foot_load_n(self.robot, fb) < c.press_unloaded_n)
-            if unloaded.any() and self.own_margin_m(fb.p_body_foot_m, others & ~unloaded) < PRESS_MARGIN_M:
-                self.pressing = unloaded
-                self.press_from_z = self.goal[:, 2].copy()
-                self._press_read_ns = fb.read_ns.min(axis=1).astype(np.int64)
-                self.press_lowered = 0.0
-                for j in np.flatnonzero(unloaded):
-                    self.contact[j] = False
-                    self.odometry.release(int(j))
-                self._begin("press", t_s)
+            if unloaded.any() and self.own_margin_m(fb.p_body_foot_m, others & ~unloaded) < self.press_margin_m():
+                self._start_press(t_s, fb, unloaded)
                 return
-        self._start_lift(t_s)
+        self._start_lift(t_s, fb)
+
+    def _start_press(self, t_s: float, fb: Feedback, feet: np.ndarray) -> None:
+        """Phase press for `feet` (6,) bool: out of the support and the fit while lowered."""
+        self.pressing = feet.copy()
+        self.press_from_z = self.goal[:, 2].copy()
+        self._press_read_ns = fb.read_ns.min(axis=1).astype(np.int64)
+        self.press_lowered = 0.0
+        for j in np.flatnonzero(feet):
+            self.contact[j] = False
+            self.odometry.release(int(j))
+        self._begin("press", t_s)
+
+    def press_margin_m(self) -> float:
+        """PRESS_MARGIN_M off a plane, 0 on one (planar_weight between)."""
+        return PRESS_MARGIN_M * (1.0 - self.planar_weight())
 
     def own_margin_m(self, p_body_feet: np.ndarray, feet: np.ndarray) -> float:
         """The static stability margin the gait can see: the body's origin (about its centre
@@ -273,7 +298,7 @@ class AdaptiveGait(GaitBase):
         if not self.pressing.any():
             self.odometry.update(fb.p_body_foot_m, self.contact)  # anchors the pressed feet
             self._say_attitude(fb.stamp_ns)
-            self._start_lift(t_s)
+            self._start_lift(t_s, fb)
 
     def stride(self) -> tuple[float, float]:
         """(step, yaw) per stance cycle: six leg steps, each one leveling that carries the
@@ -282,6 +307,8 @@ class AdaptiveGait(GaitBase):
 
     def _lift(self, t_s: float, u_t: float, fb: Feedback) -> None:
         i = self.leg
+        if self._guard_lift(t_s, fb):
+            return
         u = u_t / self.cfg.lift_time_s
         self.goal[i] = lerp(self.p_from, self.p_to, ease(u))
         if u >= 1.0:
@@ -290,6 +317,46 @@ class AdaptiveGait(GaitBase):
             if not self.searches:
                 self.first_target = self.p_to.copy()
             self._begin("swing", t_s)
+
+    def _guard_lift(self, t_s: float, fb: Feedback) -> bool:
+        """The lift guard (LIFT_GUARD_MARGIN_M): True when it stopped this lift, once a leg
+        step, and sent the leg back down (phase replant)."""
+        c = self.cfg
+        if c.press_depth_m <= 0 or self.searches or self._guarded:
+            return False
+        stance = self.contact.copy()
+        if not (fb.read_ns[stance].min(axis=1) > self._lift_read_ns[stance]).all():
+            return False  # not every stance leg read since the lift began
+        loaded = stance & (foot_load_n(self.robot, fb) > c.press_loaded_n)
+        margin = self.own_margin_m(fb.p_body_foot_m, loaded)
+        if loaded.sum() >= 3 and margin >= LIFT_GUARD_MARGIN_M:
+            return False
+        i = self.leg
+        self._guarded = True
+        self.tipped = stance & ~loaded
+        names = ", ".join(self.robot.legs[j].name for j in np.flatnonzero(self.tipped))
+        self.event(fb.stamp_ns, "lift_aborted", i,
+                   f"the robot tipped off {names or 'its feet'} as the leg lifted; back to its foothold",
+                   margin_m=max(margin, -1.0), loaded_feet=int(loaded.sum()),
+                   height_m=float(self.goal[i, 2] - self.foothold[2]))
+        self.p_from = self.goal[i].copy()
+        self.p_to = self.foothold.copy()
+        self._begin("replant", t_s)
+        return True
+
+    def _replant(self, t_s: float, u_t: float, fb: Feedback) -> None:
+        """The guarded leg back to its foothold in a lift's time, believed down again; then
+        the feet that lost their load are pressed (phase press), and the lift again."""
+        i = self.leg
+        u = u_t / self.cfg.lift_time_s
+        self.goal[i] = lerp(self.p_from, self.p_to, ease(u))
+        if u >= 1.0:
+            self.contact[i] = True
+            self.odometry.update(fb.p_body_foot_m, self.contact)  # anchors it again
+            if self.tipped.any():
+                self._start_press(t_s, fb, self.tipped)
+            else:
+                self._start_lift(t_s, fb)
 
     def _swing(self, t_s: float, u_t: float, fb: Feedback) -> None:
         i = self.leg
@@ -407,10 +474,12 @@ class AdaptiveGait(GaitBase):
             self.leg = (self.leg + 1) % 6
             self.step_done(t_s, fb)
 
-    def _start_lift(self, t_s: float) -> None:
-        if self._lift_t_s is not None and self.phase in ("level", "press"):  # one leg step, lift to lift
+    def _start_lift(self, t_s: float, fb: Feedback) -> None:
+        # One leg step, lift to lift; a lift tried again after the guard is not a new step.
+        if self._lift_t_s is not None and self.phase in ("level", "press") and not self._guarded:
             self.leg_step_s += LEG_STEP_SMOOTHING * (t_s - self._lift_t_s - self.leg_step_s)
         self._lift_t_s = t_s
+        self._lift_read_ns = fb.read_ns.min(axis=1).astype(np.int64)
         i = self.leg
         self.contact[i] = False
         self.odometry.release(i)

@@ -61,9 +61,12 @@ class GaitConfig:
     # blocks:4:1 (seed 1) without it: a foot believed down and on the ground read median
     # 2.2 N (5-95 %: -0.4 to 5.7 N), one in the air -0.7 N (-2.0 to 1.4 N); about 3 % of
     # the feet believed down were in the air, and the robot stood on two or three points
-    # (README, "support"). 0 disables it (the paper's gait: a foot once down is believed
-    # down).
-    press_depth_m: float = 0.02
+    # (README, "support"). The depth, in whole probes of 2 mm, reaches past a 4 cm block:
+    # a foot that slid off a block's edge as the weight shifted finds the ground below
+    # instead of being put back (at 2 cm the block fields' margin fell below 0 that way). 0 disables it and the lift
+    # guard (adaptive.LIFT_GUARD_MARGIN_M), both of which trust Present Load: the paper's
+    # gait, where a foot once down is believed down.
+    press_depth_m: float = 0.044
     press_unloaded_n: float = 0.3
     press_loaded_n: float = 1.0
     # The body's offset on each leveling (paper section 4), see parse_body_offset():
@@ -169,8 +172,9 @@ def add_step_args(p: argparse.ArgumentParser) -> None:
                         "estimate until the centre of gravity is over the feet (default auto)")
     p.add_argument("--press-depth", type=float, default=None, metavar="METRES",
                    help="adaptive gait: before each lift, lower a foot believed down that its servos say "
-                        f"carries no weight, by at most this much (default {d.press_depth_m:g}; 0 = never, "
-                        "the paper's gait, or a robot whose Present Load cannot be trusted)")
+                        f"carries no weight, by at most this much, and put a lifting leg back down when the "
+                        f"robot tips off the others (default {d.press_depth_m:g}; 0 = neither: the paper's "
+                        "gait, or a robot whose Present Load cannot be trusted)")
     p.add_argument("--gravity-lean", type=float, default=None, metavar="PART",
                    help="adaptive gait: at each touchdown, turn the attitude estimate this part of the way "
                         "to the vertical its servos' loads weighed in the swing (default "
