@@ -57,7 +57,8 @@ def test_importing_the_gait_and_its_service_loads_no_simulator():
 def test_gait_runs_on_wire_messages_alone(robot):
     """Drive the gait with ServoState decoded from JSON bytes (what zenoh will carry) and
     nothing else: it stands, presses the feet its servos say carry no weight (every Present
-    Load here reads 0) and puts them back, and starts lifting the first leg."""
+    Load here reads 0) and puts them back, starts lifting the first leg, is sent back down
+    by its lift guard (no foot loaded), presses again, and swings."""
     from robot import ax12a
     from robot.kinematics import ik
     from services.gait import AdaptiveGait
@@ -66,7 +67,7 @@ def test_gait_runs_on_wire_messages_alone(robot):
     q = ik(robot, robot.stance_feet()).reshape(-1)
     ticks = ax12a.angle_to_ticks(q, robot.directions, robot.zero_offsets_rad)
     phases = []
-    for k in range(260):
+    for k in range(600):
         t = k * 10_000_000
         msg = ServoState(robot="phantomx", stamp_ns=t, ids=robot.servo_ids.tolist(),
                          position_ticks=ticks.tolist(), speed_raw=[0] * 18, load_raw=[0] * 18,
@@ -75,4 +76,5 @@ def test_gait_runs_on_wire_messages_alone(robot):
         ticks = np.array(out.command.goal_ticks)  # a perfect servo: present = goal
         phases.append(out.status.phase)
     assert phases[0] == "stand" and "lift" in phases and "swing" in phases
-    assert phases.index("stand") < phases.index("press") < phases.index("lift") < phases.index("swing")
+    assert phases.index("stand") < phases.index("press") < phases.index("lift") < phases.index("replant") \
+        < phases.index("swing")

@@ -148,13 +148,16 @@ def test_gait_leveling_timeout_is_safe_and_logged(gait):
     reports zero speed, so the descending foot reads as held: a touchdown), waits 0.2 s,
     reports leveling_failed, keeps every foot where it is and goes on with the next leg.
     (Its Present Load reads 0 too: before the first lift the stance feet are pressed and,
-    finding no weight, put back, each a `pressed` event.)"""
+    finding no weight, put back, each a `pressed` event; the lift guard, finding no foot
+    loaded, sends the lifting leg back down once, a `lift_aborted` event, and they are
+    pressed again.)"""
     proc, t, rec = gait
     ticks, stamp = drive_to_first_level(t, rec, STANCE_TICKS.copy())
     pressed = [e for e in rec.msgs["gait/events"] if e.kind == "pressed"]
     assert pressed and all("put back where it was" in e.detail for e in pressed)
     kinds = [e.kind for e in rec.msgs["gait/events"] if e.kind != "pressed"]
-    assert kinds.index("leveling_failed") > 0 and kinds[0] in ("touchdown", "no_ground")
+    assert kinds[0] == "lift_aborted" and kinds.count("lift_aborted") == 1
+    assert kinds.index("leveling_failed") > 1 and kinds[1] in ("touchdown", "no_ground")
     failed = next(e for e in rec.msgs["gait/events"] if e.kind == "leveling_failed")
     assert "no service answers" in failed.detail
     held = ticks.copy()
