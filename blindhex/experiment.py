@@ -90,7 +90,8 @@ class Result:
     low_margin_fraction: float | None     # of the time after the stand, margin below LOW_MARGIN_M
     max_foot_slip_m: float
     attitude_error_deg: float | None      # the estimate against the truth at the end; None: no estimate
-    # The adaptive gait's press of feet that carry no weight (0: none; the regular gait's).
+    # The adaptive gait's press of feet that carry no weight, and with it the lift guard
+    # (0: neither; the regular gait's).
     press_depth_m: float = GaitConfig.press_depth_m
     gravity_lean: float = GaitConfig.gravity_lean  # the attitude estimate's lean to the weighed vertical
 

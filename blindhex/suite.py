@@ -19,7 +19,8 @@ from services.sim.terrain import FRICTION
 MANUAL_OFFSET_M = 0.02
 # The gaits a suite walks: the adaptive gait at its defaults (auto offset), with the
 # paper's eq. 7 alone (offset off), with the paper's fixed forward offset and without the
-# press of feet that carry no weight (GaitConfig.press_depth_m) or without the lean of its
+# press of feet that carry no weight and the lift guard (GaitConfig.press_depth_m: both
+# go with it) or without the lean of its
 # attitude estimate (GaitConfig.gravity_lean); the paper's baseline
 # (minimal lift) and the same baseline with the adaptive gait's 5 cm lift.
 VARIANTS: dict[str, tuple[str, GaitConfig]] = {
@@ -36,7 +37,7 @@ COLOURS = {"adaptive": "tab:blue", "adaptive offset off": "tab:cyan", f"adaptive
            "adaptive press off": "tab:green", "adaptive lean off": "tab:olive", "regular": "tab:red",
            "regular 5 cm lift": "tab:orange"}
 # The paper table walks four of them; the sweeps walk the offsets and baselines (SWEEP_VARIANTS);
-# the seeds suite (blindhex.sweep) the adaptive gait, without its press, and with its attitude
+# the seeds suite (blindhex.sweep) the adaptive gait, without its press (and guard), and with its attitude
 # estimate from leg odometry alone (no lean toward the vertical its servos weigh).
 PAPER_VARIANTS = ("adaptive", "adaptive offset off", "regular", "regular 5 cm lift")
 SWEEP_VARIANTS = ("adaptive", "adaptive offset off", f"adaptive offset {MANUAL_OFFSET_M:g}", "regular",

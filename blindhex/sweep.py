@@ -10,7 +10,7 @@ that its adaptive gait climbed.
 
 `--suite seeds` is the other kind of curve: one scenario over many seeds (ten block fields,
 the stairs under three to five readout-noise seeds), the adaptive gait with and without its press of
-feet that carry no weight, summarised per terrain: a single walk's attitude error and
+feet that carry no weight (and the lift guard that goes with it), summarised per terrain: a single walk's attitude error and
 stability margin vary too much from seed to seed to compare two gaits on one.
 """
 

@@ -30,7 +30,8 @@ LegName = Annotated[str, Meta(pattern=r"^[a-z][a-z0-9_]{0,31}$")]
 GaitName = Literal["adaptive", "regular"]
 # stand: standing up (or back up from sitting); hold: standing still, no step to take;
 # sit: lowering the body to the ground, or sat; press: stance feet found carrying no weight
-# lowered until they do, before the next leg lifts (adaptive).
+# lowered until they do, before the next leg lifts (adaptive); replant: a lifting leg sent
+# back to its foothold by the lift guard, the robot tipping off its other feet (adaptive).
 Phase = Literal["stand", "lift", "swing", "depress", "level", "hold", "sit", "press", "replant"]
 EventKind = Literal["touchdown", "no_ground", "search_again", "leveled", "leveling_failed", "unreachable",
                     "mode", "command_timeout", "pressed", "lift_aborted"]

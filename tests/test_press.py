@@ -10,7 +10,7 @@ import pytest
 from robot import ax12a, load_robot
 from robot.kinematics import ik, jacobian
 from services.gait import AdaptiveGait, GaitConfig
-from services.gait.adaptive import PRESS_PROBE_M, PRESS_SETTLE_S
+from services.gait.adaptive import LIFT_GUARD_MARGIN_M, PLANAR_RMS_M, PRESS_MARGIN_M, PRESS_PROBE_M, PRESS_SETTLE_S
 from services.gait.servo_io import Feedback
 
 ROBOT = load_robot()
@@ -224,6 +224,86 @@ def test_the_guard_waits_for_readings_newer_than_the_lift():
     assert s.g.phase == "lift" and aborts(s) == []
     s.tick()
     assert s.g.phase == "replant"
+
+
+def test_three_loaded_feet_on_one_side_are_not_enough():
+    """The right rear, front and middle feet carry the robot as the left front lifts: three
+    feet, but the body's centre is far outside their triangle (the margin's test, not the
+    count's)."""
+    s = lifting([UNLOADED, LOADED, UNLOADED, LOADED, UNLOADED, LOADED])
+    assert s.g.own_margin_m(s.feet, np.array([False, True, False, True, False, True])) < LIFT_GUARD_MARGIN_M
+    s.tick()
+    assert s.g.phase == "replant" and aborts(s)[0].values["loaded_feet"] == 3.0
+
+
+def test_the_guard_watches_every_leg_step_once():
+    """Once a leg step: the retried lift goes on; the next step's lift is guarded again."""
+    s = lifting(TIPPED_ONTO_TWO)
+    g = s.g
+    s.tick()
+    while g.phase == "replant":
+        s.tick()
+    s.loads[:] = LOADED
+    while g.phase == "press":
+        s.tick()
+    s.loads = np.array(TIPPED_ONTO_TWO)
+    s.tick()
+    s.tick()
+    assert g.phase == "lift" and len(aborts(s)) == 1
+    g.goal[0] = s.feet[0]  # as if that step were done and the same leg lifted next
+    g.contact[0] = True
+    s.loads[:] = LOADED
+    g.step_begins(s.t_ns * 1e-9, s.fb())
+    s.loads = np.array(TIPPED_ONTO_TWO)
+    s.tick()
+    assert g.phase == "replant" and len(aborts(s)) == 2
+
+
+def test_a_leg_that_stood_on_nothing_lifts_unguarded():
+    """A leg left out after finding no ground hands no load on as it lifts: no guard."""
+    s = Script([LOADED] * 6)
+    s.g.contact[0] = False
+    s.begin()
+    s.loads = np.array(TIPPED_ONTO_TWO)
+    while s.g.phase == "lift":
+        s.tick()
+    assert s.g.phase == "swing" and aborts(s) == []
+
+
+def test_a_foot_the_leg_cannot_lower_further_goes_back():
+    """The right front leg reaches no more than 2.5 mm below its foothold: its press ends
+    there, put back, instead of probing for ever."""
+    s = Script(RIGHT_FRONT_AND_MIDDLE_IN_THE_AIR)
+    reach = s.g._reachable
+    s.g._reachable = lambda leg, p: reach(leg, p) and not (leg == 3 and p[2] < s.feet[3, 2] - 0.0025)
+    s.begin()
+    n = 0
+    while s.g.phase == "press" and s.g.pressing[3]:
+        s.tick()
+        n += 1
+        assert n < 100
+    (front,) = [e for e in s.events() if e.leg == ROBOT.legs[3].name]
+    assert "down to 2 mm (as far as the leg reaches); put back where it was" in front.detail
+    assert front.values["depth_m"] == pytest.approx(0.002) and s.g.goal[3, 2] == s.feet[3, 2]
+
+
+def test_off_a_plane_the_press_keeps_a_margin():
+    """The feet a little forward of the body: the right rear, left middle and right middle
+    feet, loaded, hold the body's centre 1.5 cm inside their triangle. On a plane that is
+    enough to lift; off one (the last cycle's feet far from their fitted plane) the press
+    asks PRESS_MARGIN_M and lowers the unloaded right front and left rear feet."""
+    loads = [LOADED, LOADED, LOADED, UNLOADED, UNLOADED, LOADED]
+    for rms, phase in ((0.0, "lift"), (PLANAR_RMS_M[1] + 0.001, "press")):
+        s = Script(loads)
+        s.feet = s.feet + np.array([0.015, 0.0, 0.0])
+        s.g.goal = s.feet.copy()
+        s.g.odometry.start(s.feet)
+        s.g.plane_rms_m.extend([rms] * 6)
+        margin = s.g.own_margin_m(s.feet, np.array([False, True, True, False, False, True]))
+        assert 0.0 < margin < PRESS_MARGIN_M
+        s.begin()
+        assert s.g.phase == phase
+    assert s.g.pressing.tolist() == [False, False, False, True, True, False]
 
 
 def test_press_depth_zero_is_the_papers_gait():

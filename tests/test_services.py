@@ -177,7 +177,7 @@ def test_gait_leveling_timeout_is_safe_and_logged(gait):
     assert code == 0 and "failed" in err and "feet stay where they are" in err
 
 
-def drive_to_first_level(t, rec, ticks, n=400):
+def drive_to_first_level(t, rec, ticks, n=1000):
     """Play a perfect servo to the gait until its first leveling attempt has ended."""
     for k in range(n):
         stamp = k * 10_000_000
@@ -222,7 +222,7 @@ def test_gait_ticks_on_while_the_leveling_service_thinks():
             q.reply(q.key_expr, encode(solve(req)))
         t._keep.append(t.session.declare_queryable(LEVELING.key("phantomx"), slow))
         ticks, stamp = STANCE_TICKS.copy(), 0
-        for k in range(400):  # to the question
+        for k in range(1000):  # to the question
             stamp = k * 10_000_000
             t.publish(SERVO_STATE, state_msg(stamp, ticks))
             cmd = rec.wait("servo/command", lambda m, s=stamp: m.stamp_ns == s)

@@ -12,8 +12,11 @@ the plane fit.
 
 Beyond the paper, before each lift (phase press): a foot believed down that the ground
 does not push up (Present Load through the leg's Jacobian, foot_load_n) is lowered in
-small probes until it does, when the feet that carry weight would not hold the robot up
-without it, so the next leg does not lift off a body that would tip. While a leg swings,
+small probes until it does, when the feet that carry weight would leave too little margin
+without it (press_margin_m), so the next leg does not lift off a body that would tip. While
+the leg lifts, the lift guard (_guard_lift) watches the same loads: a robot tipping off its
+feet sends the leg back to its foothold (phase replant), and the feet that lost their load
+are pressed before the lift is tried again. While a leg swings,
 the stance legs' loads weigh the vertical (_weigh), and each touchdown leans the attitude
 estimate toward it (_lean; attitude.py says why).
 """
@@ -141,10 +144,12 @@ class AdaptiveGait(GaitBase):
         self.leg_step_s = cfg.lift_time_s + cfg.swing_time_s + cfg.step_height_m / cfg.descend_speed_m_s \
             + cfg.level_min_time_s
         self._lift_t_s: float | None = None
-        self._lift_read_ns = np.zeros(len(robot.legs), dtype=np.int64)  # per leg, at the lift's start
+        self._lift_read_ns = np.zeros((len(robot.legs), 3), dtype=np.int64)  # per joint, at the lift's start
+        self._lift_grounded = False  # the lifting leg was believed down when it lifted
         self._guarded = False  # the lift guard stopped a lift this leg step
         self.tipped = np.zeros(len(robot.legs), dtype=bool)  # the feet it saw lose their load
         self.pressing = np.zeros(len(robot.legs), dtype=bool)  # feet lowered in phase press
+        self.press_blocked = np.zeros(len(robot.legs), dtype=bool)  # those a probe could not lower
         self.press_from_z = np.zeros(len(robot.legs))
         self._press_read_ns = np.zeros(len(robot.legs), dtype=np.int64)  # per leg, its oldest joint's
         self.press_lowered = 0.0  # how far this turn's probe has lowered the feet
@@ -197,7 +202,8 @@ class AdaptiveGait(GaitBase):
     def plan(self, t_s: float, fb: Feedback) -> None:
         """One tick of the phase machine: each phase's handler sets the goals and, when
         its phase is done, begins the next (stand -> lift -> swing -> depress -> level ->
-        lift of the next leg; depress may go back to lift to search again)."""
+        press, when the stance asks for it, -> lift of the next leg; depress may go back to
+        lift to search again, and the lift guard sends a lift to replant -> press -> lift)."""
         handler = self._phases.get(self.phase)
         if handler is None:
             raise RuntimeError(f"adaptive gait in unknown phase {self.phase!r}")
@@ -214,10 +220,11 @@ class AdaptiveGait(GaitBase):
 
     def step_begins(self, t_s: float, fb: Feedback) -> None:
         """Before the next leg lifts: if the other feet believed down that carry weight would
-        not hold the robot up (PRESS_MARGIN_M), those that carry none are pressed until they
-        do (phase press); then the lift."""
+        leave the gait's own margin below press_margin_m, those that carry none are pressed
+        until they do (phase press); then the lift."""
         c = self.cfg
         self._guarded = False
+        self.tipped[:] = False
         if c.press_depth_m > 0:
             others = self.contact.copy()
             others[self.leg] = False
@@ -230,6 +237,7 @@ class AdaptiveGait(GaitBase):
     def _start_press(self, t_s: float, fb: Feedback, feet: np.ndarray) -> None:
         """Phase press for `feet` (6,) bool: out of the support and the fit while lowered."""
         self.pressing = feet.copy()
+        self.press_blocked = np.zeros(len(self.robot.legs), dtype=bool)
         self.press_from_z = self.goal[:, 2].copy()
         self._press_read_ns = fb.read_ns.min(axis=1).astype(np.int64)
         self.press_lowered = 0.0
@@ -259,8 +267,9 @@ class AdaptiveGait(GaitBase):
         """Probe, then settle, in turns: each foot in `pressing` goes PRESS_PROBE_M down at
         descend_speed, then every foot holds PRESS_SETTLE_S (a leg moving, or just stopped,
         reads the drive that moves it, not weight); a fresh reading of more than
-        press_loaded_n then ends that foot's press. One that reaches press_depth (or its
-        reach) without goes back to where it was, believed down as before. Then the lift."""
+        press_loaded_n then ends that foot's press. One that reaches press_depth, or the end
+        of its leg's reach, without goes back to where it was, believed down as before. Then
+        the lift."""
         c = self.cfg
         if self.press_lowered < PRESS_PROBE_M - 1e-12:
             dz = min(c.descend_speed_m_s * self.dt_s, PRESS_PROBE_M - self.press_lowered)
@@ -269,6 +278,8 @@ class AdaptiveGait(GaitBase):
                 lower = self.goal[j] - np.array([0.0, 0.0, dz])
                 if self._reachable(int(j), lower):
                     self.goal[j] = lower
+                else:
+                    self.press_blocked[j] = True
             self.press_t0 = u_t
             return
         if u_t - self.press_t0 < PRESS_SETTLE_S - 1e-9:
@@ -283,7 +294,7 @@ class AdaptiveGait(GaitBase):
                 self.event(fb.stamp_ns, "pressed", int(j),
                            f"carried no weight; lowered {depth * 1000:.0f} mm until it did",
                            depth_m=depth, force_n=float(force[j]))
-            elif depth + PRESS_PROBE_M > c.press_depth_m + 1e-9:
+            elif self.press_blocked[j] or depth + PRESS_PROBE_M > c.press_depth_m + 1e-9:
                 # Nothing within reach of a press: the foot goes back where it was and is
                 # believed down as before. Leaving it out of the support instead centres the
                 # next leveling on the others: on stairs:-3 a body shifted 15 cm that way
@@ -291,8 +302,9 @@ class AdaptiveGait(GaitBase):
                 self.pressing[j] = False
                 self.contact[j] = True
                 self.goal[j, 2] = self.press_from_z[j]
+                reach = " (as far as the leg reaches)" if self.press_blocked[j] else ""
                 self.event(fb.stamp_ns, "pressed", int(j),
-                           f"carried no weight down to {depth * 1000:.0f} mm; put back where it was",
+                           f"carried no weight down to {depth * 1000:.0f} mm{reach}; put back where it was",
                            depth_m=depth, force_n=float(force[j]))
         self._press_read_ns = np.maximum(self._press_read_ns, fb.read_ns.min(axis=1).astype(np.int64))
         if not self.pressing.any():
@@ -322,11 +334,11 @@ class AdaptiveGait(GaitBase):
         """The lift guard (LIFT_GUARD_MARGIN_M): True when it stopped this lift, once a leg
         step, and sent the leg back down (phase replant)."""
         c = self.cfg
-        if c.press_depth_m <= 0 or self.searches or self._guarded:
-            return False
+        if c.press_depth_m <= 0 or self.searches or self._guarded or not self._lift_grounded:
+            return False  # a leg that stood on nothing hands no load on
         stance = self.contact.copy()
-        if not (fb.read_ns[stance].min(axis=1) > self._lift_read_ns[stance]).all():
-            return False  # not every stance leg read since the lift began
+        if not (fb.read_ns[stance] > self._lift_read_ns[stance]).all():
+            return False  # not every stance joint read since the lift began
         loaded = stance & (foot_load_n(self.robot, fb) > c.press_loaded_n)
         margin = self.own_margin_m(fb.p_body_foot_m, loaded)
         if loaded.sum() >= 3 and margin >= LIFT_GUARD_MARGIN_M:
@@ -478,9 +490,11 @@ class AdaptiveGait(GaitBase):
         # One leg step, lift to lift; a lift tried again after the guard is not a new step.
         if self._lift_t_s is not None and self.phase in ("level", "press") and not self._guarded:
             self.leg_step_s += LEG_STEP_SMOOTHING * (t_s - self._lift_t_s - self.leg_step_s)
-        self._lift_t_s = t_s
-        self._lift_read_ns = fb.read_ns.min(axis=1).astype(np.int64)
+        if not self._guarded:
+            self._lift_t_s = t_s
+        self._lift_read_ns = np.asarray(fb.read_ns, dtype=np.int64).copy()
         i = self.leg
+        self._lift_grounded = bool(self.contact[i])
         self.contact[i] = False
         self.odometry.release(i)
         self.searches = 0

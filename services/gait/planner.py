@@ -18,8 +18,9 @@ from services.gait.motion import Motion, configured
 from services.gait.servo_io import Feedback, ServoMap
 from services.gait.trajectory import ease, lerp
 
-# The phases in which one leg moves on its own: the bus is asked to read its femur and
-# tibia every cycle (ServoCommand.watch_ids), touchdown is detected from them.
+# The phases in which one leg moves on its own and touchdown is detected from it: the bus
+# is asked to read its femur and tibia every cycle (ServoCommand.watch_ids). Not replant,
+# which goes back to a foothold known, and watches the stance legs' loads instead.
 MOVING_PHASES: tuple[Phase, ...] = ("lift", "swing", "depress")
 # Sitting down (SIT_SPREAD_M, SIT_CLEARANCE_M): at the stance's reach the femur folds to its
 # limit before the foot comes above -2 cm; 2 cm further out it reaches the belly's height.

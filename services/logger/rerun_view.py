@@ -268,7 +268,7 @@ class RerunView:
         m = decode(GaitEvent, payload)
         self._time(m.stamp_ns)
         vals = " ".join(f"{k}={v:.4g}" for k, v in m.values.items())
-        level = rr.TextLogLevel.WARN if m.kind in ("no_ground", "leveling_failed", "unreachable") \
+        level = rr.TextLogLevel.WARN if m.kind in ("no_ground", "leveling_failed", "unreachable", "lift_aborted") \
             else rr.TextLogLevel.INFO
         self.rec.log("events", rr.TextLog(f"{m.kind} {m.leg or ''} {m.detail} {vals}".strip(), level=level))
         if m.kind == "touchdown" and m.leg is not None and self.feet is not None and self.pose is not None:
