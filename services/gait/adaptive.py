@@ -81,8 +81,8 @@ PRESS_SETTLE_S = 0.03
 # to lift, would leave the gait's own stability margin (own_margin_m) below this off a
 # plane (press_margin_m; 0 on one, planar_weight between): the body would tip off them.
 # own_margin_m takes the body's origin for the centre of gravity, a centimetre or two off
-# it; at 0 the block fields' and stairs:5's feet, perched on edges, let the body tip onto
-# two feet (stairs:5 seed 1: -11 cm). On a plane a stance foot or two often carries
+# it; at 0, even with the lift guard, feet perched on edges let the body tip onto two
+# feet while a leg swung (stairs:5 seed 1: -11 cm). On a plane a stance foot or two often carries
 # little (the compliant legs share the weight unevenly) and stands firm: this much there
 # too took 1 % longer on flat ground (106.4 s against 105.3 s to the metre).
 PRESS_MARGIN_M = 0.03
