@@ -207,7 +207,7 @@ def test_three_loaded_feet_around_the_centre_are_enough_but_a_line_is_not():
     inside their triangle; the left front's lift over the left middle and right middle
     alone (a line across the body) does not."""
     s = lifting([UNLOADED, LOADED, LOADED, LOADED, UNLOADED, UNLOADED])
-    assert s.g.own_margin_m(s.feet, np.array([False, True, True, True, False, False])) > -0.02
+    assert s.g.own_margin_m(s.feet, np.array([False, True, True, True, False, False])) > LIFT_GUARD_MARGIN_M
     while s.g.phase == "lift":
         s.tick()
     assert aborts(s) == []

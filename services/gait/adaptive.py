@@ -82,9 +82,9 @@ PRESS_SETTLE_S = 0.03
 # plane (press_margin_m; 0 on one, planar_weight between): the body would tip off them.
 # own_margin_m takes the body's origin for the centre of gravity, a centimetre or two off
 # it; at 0, even with the lift guard, feet perched on edges let the body tip onto two
-# feet while a leg swung (stairs:5 seed 1: -11 cm). On a plane a stance foot or two often carries
-# little (the compliant legs share the weight unevenly) and stands firm: this much there
-# too took 1 % longer on flat ground (106.4 s against 105.3 s to the metre).
+# feet while a leg swung (stairs:5 seed 1: -11 cm). On a plane a stance foot or two often
+# carries little (the compliant legs share the weight unevenly) and stands firm: this
+# much there too took 1 % longer on flat ground (106.4 s against 105.3 s to the metre).
 PRESS_MARGIN_M = 0.03
 # The lift guard (with the press; both trust Present Load): while a leg lifts, the stance
 # feet that carry more than press_loaded_n, read fresh since the lift began, must number
@@ -224,7 +224,6 @@ class AdaptiveGait(GaitBase):
         until they do (phase press); then the lift."""
         c = self.cfg
         self._guarded = False
-        self.tipped[:] = False
         if c.press_depth_m > 0:
             others = self.contact.copy()
             others[self.leg] = False
@@ -334,8 +333,10 @@ class AdaptiveGait(GaitBase):
         """The lift guard (LIFT_GUARD_MARGIN_M): True when it stopped this lift, once a leg
         step, and sent the leg back down (phase replant)."""
         c = self.cfg
+        # Off with the press; not for a search again, a retried lift, or a leg that stood
+        # on nothing (it hands no load on).
         if c.press_depth_m <= 0 or self.searches or self._guarded or not self._lift_grounded:
-            return False  # a leg that stood on nothing hands no load on
+            return False
         stance = self.contact.copy()
         if not (fb.read_ns[stance] > self._lift_read_ns[stance]).all():
             return False  # not every stance joint read since the lift began
@@ -487,10 +488,9 @@ class AdaptiveGait(GaitBase):
             self.step_done(t_s, fb)
 
     def _start_lift(self, t_s: float, fb: Feedback) -> None:
-        # One leg step, lift to lift; a lift tried again after the guard is not a new step.
-        if self._lift_t_s is not None and self.phase in ("level", "press") and not self._guarded:
-            self.leg_step_s += LEG_STEP_SMOOTHING * (t_s - self._lift_t_s - self.leg_step_s)
-        if not self._guarded:
+        if not self._guarded:  # one leg step, lift to lift; a lift tried again after the guard is none
+            if self._lift_t_s is not None and self.phase in ("level", "press"):
+                self.leg_step_s += LEG_STEP_SMOOTHING * (t_s - self._lift_t_s - self.leg_step_s)
             self._lift_t_s = t_s
         self._lift_read_ns = np.asarray(fb.read_ns, dtype=np.int64).copy()
         i = self.leg

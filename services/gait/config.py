@@ -63,9 +63,9 @@ class GaitConfig:
     # the feet believed down were in the air, and the robot stood on two or three points
     # (README, "support"). The depth, in whole probes of 2 mm, reaches past a 4 cm block:
     # a foot that slid off a block's edge as the weight shifted finds the ground below
-    # instead of being put back (at 2 cm the block fields' margin fell below 0 that way). 0 disables it and the lift
-    # guard (adaptive.LIFT_GUARD_MARGIN_M), both of which trust Present Load: the paper's
-    # gait, where a foot once down is believed down.
+    # instead of being put back (at 2 cm the block fields' margin fell below 0 that way).
+    # 0 disables it and the lift guard (adaptive.LIFT_GUARD_MARGIN_M), both of which trust
+    # Present Load: the paper's gait, where a foot once down is believed down.
     press_depth_m: float = 0.044
     press_unloaded_n: float = 0.3
     press_loaded_n: float = 1.0
