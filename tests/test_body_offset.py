@@ -145,8 +145,8 @@ def test_body_offset_flag_refuses(text, message):
 @pytest.mark.parametrize("slope_deg, move_m, want_s", [
     (0.0, 0.01, 0.10),                          # level: level_min_time (1 cm at 0.15 m/s is less)
     (0.0, 0.03, 0.20),                          # level: 3 cm at level_speed
-    (20.0, 0.01, math.sqrt(6 * 0.01 / 1.0)),    # tilted: peak acceleration 1 m/s^2 (smoothstep: 6 d / T^2)
-    (20.0, 0.03, math.sqrt(6 * 0.03 / 1.0)),
+    (12.0, 0.01, math.sqrt(6 * 0.01 / 1.0)),    # tilted: peak acceleration 1 m/s^2 (smoothstep: 6 d / T^2)
+    (12.0, 0.03, math.sqrt(6 * 0.03 / 1.0)),    # (steeper, less: test_steep)
 ])
 def test_on_a_tilt_the_leveling_is_held_to_a_tenth_of_g(slope_deg, move_m, want_s):
     g, _, _ = leveled_gait("off", slope_deg=slope_deg)

@@ -38,7 +38,7 @@ from schemas.messages import Phase
 from services.gait.attitude import LegOdometry, uphill_offset_m
 from services.gait.config import GaitConfig, TouchdownConfig
 from services.gait.motion import turned
-from services.gait.planner import GaitBase
+from services.gait.planner import MOVING_PHASES, GaitBase
 from services.gait.servo_io import Feedback
 from services.gait.touchdown import TouchdownDetector, femur_signals
 from services.gait.trajectory import ease, lerp
@@ -161,6 +161,8 @@ class AdaptiveGait(GaitBase):
         # Stand up into the ripple's steady state: leg k last swung 6 - k levelings ago,
         # so it starts (6 - k) * step/6 behind its swing target. Starting from the plain
         # stance instead leaves every later swing short: the stagger is a neutral mode.
+        # Each leg's stance direction in the body's plane (outward): the squeeze's (commanded_feet).
+        self._outward = self.home[:, :2] / np.linalg.norm(self.home[:, :2], axis=1, keepdims=True)
         k = np.arange(6)[:, None]
         self.home_start = self.home + self.heading * cfg.step_length_m * (
             SWING_TARGET_FRACTION - (6 - k) / 6.0)
@@ -611,13 +613,40 @@ class AdaptiveGait(GaitBase):
     def level_time(self, move_m: float) -> float:
         """How long the leveling motion takes for a largest foot displacement of move_m: at
         least level_min_time, at level_speed on average, and on a tilt (the attitude
-        estimate's) at a peak acceleration of at most level_accel (smoothstep: 6 d / T^2)."""
+        estimate's) at a peak acceleration of at most level_accel (smoothstep: 6 d / T^2),
+        falling to steep_level_accel on steep ground (steep_weight)."""
         c = self.cfg
         t = max(c.level_min_time_s, move_m / c.level_speed_m_s)
-        up = self.odometry.R[2]
-        if math.degrees(math.acos(min(1.0, abs(float(up[2]))))) >= c.level_accel_tilt_deg:
-            t = max(t, math.sqrt(6.0 * move_m / c.level_accel_m_s2))
+        if self.tilt_deg() >= c.level_accel_tilt_deg:
+            accel = c.level_accel_m_s2 + (c.steep_level_accel_m_s2 - c.level_accel_m_s2) * self.steep_weight()
+            t = max(t, math.sqrt(6.0 * move_m / accel))
         return t
+
+    def tilt_deg(self) -> float:
+        """The body's tilt from the vertical, the attitude estimate's, degrees."""
+        return math.degrees(math.acos(min(1.0, abs(float(self.odometry.R[2, 2])))))
+
+    def steep_weight(self) -> float:
+        """0 below a tilt of steep_from_deg (the attitude estimate's), rising linearly to 1
+        at steep_full_deg: how much of the steep-ground stance applies (GaitConfig)."""
+        c = self.cfg
+        return float(np.clip((self.tilt_deg() - c.steep_from_deg) / (c.steep_full_deg - c.steep_from_deg), 0.0, 1.0))
+
+    def commanded_feet(self) -> np.ndarray:
+        """The goal, with each stance foot drawn toward the body's centre on steep ground
+        (stance_squeeze_m times steep_weight, along its leg's stance direction): the foot
+        stays where it stands, its leg pulls inward on it (GaitConfig says what that
+        measured). Not the leg that moves on its own (lift, swing, depress, replant), and not while the
+        robot stands up or sits."""
+        squeeze = self.cfg.stance_squeeze_m * self.steep_weight()
+        if squeeze == 0.0 or self.phase in ("stand", "sit"):
+            return self.goal
+        on = self.contact.copy()
+        if self.phase in MOVING_PHASES or self.phase == "replant":
+            on[self.leg] = False
+        feet = self.goal.copy()
+        feet[on, :2] -= squeeze * self._outward[on]
+        return feet
 
 
 def foot_forces_n(robot: Robot, fb: Feedback, up_body: np.ndarray | None = None) -> np.ndarray:

@@ -53,6 +53,23 @@ class GaitConfig:
     # stance, most of it while the body levelled, and the walk stalled (README, "slopes").
     level_accel_m_s2: float = 1.0
     level_accel_tilt_deg: float = 5.0
+    # Steep ground (adaptive gait): from a tilt of steep_from_deg (the legs' own estimate)
+    # to steep_full_deg, fading in, the stance feet are drawn stance_squeeze_m toward the
+    # body's centre and the leveling's peak acceleration falls to steep_level_accel_m_s2.
+    # There the feet's friction is nearly all spent holding the robot on the slope
+    # (tan 22 deg is 81 % of a friction of 0.5). Measured on slope:24 at friction 0.5 over
+    # 60 s of the climb, summed over the six feet: they slid 104 cm while the body
+    # levelled, 54 while a leg lifted and 49 while it swung, and the body gained 3 cm (at
+    # 1 m/s2 the leveling asked twice the 0.05 g friction had to spare). Gentler only:
+    # 84, 45 and 37 cm; drawn in only: 97, 46 and 33; both: 53, 43 and 29, the body
+    # gained 16 cm, and the walk climbs the metre, where either alone reached 0.72-0.82 m
+    # in the 280 s (README, "slopes"). Why the squeeze helps is not pinned down: the
+    # ground's inward push on each foot (0.07-0.15 of its load, the splayed legs' spring)
+    # is the same with it. Below steep_from_deg nothing changes.
+    stance_squeeze_m: float = 0.002
+    steep_level_accel_m_s2: float = 0.3
+    steep_from_deg: float = 17.0
+    steep_full_deg: float = 22.0
     # Before a leg lifts, the feet the gait believes down that the ground pushes up with
     # less than press_unloaded_n (adaptive.foot_load_n: Present Load through the leg's
     # Jacobian) are lowered, in turns of probe and settle, until they read more than
@@ -89,9 +106,14 @@ class GaitConfig:
     def __post_init__(self) -> None:
         _require_positive(self, "control_period_s", "step_height_m", "body_height_m", "stand_time_s",
                           "lift_time_s", "swing_time_s", "descend_speed_m_s", "search_depth_m",
-                          "level_min_time_s", "level_speed_m_s", "level_accel_m_s2")
+                          "level_min_time_s", "level_speed_m_s", "level_accel_m_s2", "steep_level_accel_m_s2")
         if not 0 <= self.level_accel_tilt_deg <= 90:
             raise ValueError(f"GaitConfig.level_accel_tilt_deg must be within 0..90, got {self.level_accel_tilt_deg!r}")
+        if not 0 <= self.steep_from_deg < self.steep_full_deg <= 90:  # also false for NaN
+            raise ValueError("GaitConfig needs 0 <= steep_from_deg < steep_full_deg <= 90 (degrees), "
+                             f"got {self.steep_from_deg!r} and {self.steep_full_deg!r}")
+        if not 0 <= self.stance_squeeze_m <= 0.01:
+            raise ValueError(f"GaitConfig.stance_squeeze_m must be within 0..0.01 m, got {self.stance_squeeze_m!r}")
         if not math.isfinite(self.direction_rad):
             raise ValueError(f"GaitConfig.direction_rad must be finite, got {self.direction_rad!r}")
         if self.body_offset_mode not in BODY_OFFSET_MODES:

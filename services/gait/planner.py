@@ -93,6 +93,11 @@ class GaitBase:
         its clock on)."""
         raise NotImplementedError
 
+    def commanded_feet(self) -> np.ndarray:
+        """(6, 3) the feet the servos are sent to this tick: the goal (a gait may add to it
+        what is not its plan, such as the adaptive gait's squeeze on steep ground)."""
+        return self.goal
+
     @property
     def heading(self) -> np.ndarray:
         return self.motion.heading
@@ -191,7 +196,7 @@ class GaitBase:
         self._say_motion(fb.stamp_ns)
         self.plan(t_s, fb)
         assert self.goal_q is not None
-        q, reasons = self.map.solve(self.goal, self.goal_q)
+        q, reasons = self.map.solve(self.commanded_feet(), self.goal_q)
         for i, r in enumerate(reasons):
             if r is not None and i not in self._unreachable_said:
                 self._unreachable_said.add(i)  # once per episode: until it is reachable again

@@ -1,0 +1,120 @@
+"""The adaptive gait on steep ground (GaitConfig's steep_* and stance_squeeze_m): from the
+legs' own tilt estimate, the stance feet are drawn in and the leveling is gentler; and the
+climb of slope:24 at friction 0.5 that this makes. Pure gait tests with a scripted estimate,
+then the simulated walks."""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from robot import ax12a, load_robot
+from robot.kinematics import ik
+from schemas import ServoState
+from services.gait import AdaptiveGait, GaitConfig
+
+ROBOT = load_robot()
+SQUEEZE_M = GaitConfig().stance_squeeze_m
+
+
+def tilted_gait(tilt_deg: float, cfg: GaitConfig | None = None) -> AdaptiveGait:
+    """A gait walking (phase swing of leg 2), its attitude estimate pitched tilt_deg."""
+    g = AdaptiveGait(ROBOT, cfg or GaitConfig())
+    c, s = math.cos(math.radians(tilt_deg)), math.sin(math.radians(tilt_deg))
+    g.odometry.R = np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])
+    g.goal = ROBOT.stance_feet()
+    g.phase, g.leg = "swing", 2
+    g.contact[:] = True
+    g.contact[2] = False
+    return g
+
+
+@pytest.mark.parametrize("tilt_deg, weight", [(0.0, 0.0), (10.0, 0.0), (17.0, 0.0), (19.5, 0.5), (22.0, 1.0),
+                                              (30.0, 1.0), (-24.0, 1.0)])
+def test_steep_ground_fades_in_from_17_to_22_degrees_of_estimated_tilt(tilt_deg, weight):
+    assert tilted_gait(tilt_deg).steep_weight() == pytest.approx(weight)
+
+
+@pytest.mark.parametrize("tilt_deg, part", [(24.0, 1.0), (19.5, 0.5)])
+def test_stance_feet_are_drawn_toward_the_body_on_steep_ground(tilt_deg, part):
+    g = tilted_gait(tilt_deg)
+    feet = g.commanded_feet()
+    moved = g.goal - feet
+    assert np.array_equal(g.goal, ROBOT.stance_feet())  # the plan itself is untouched
+    for i in range(6):
+        if i == 2:  # the swinging leg goes where it is sent
+            assert np.array_equal(feet[i], g.goal[i])
+            continue
+        outward = g.goal[i, :2] / np.linalg.norm(g.goal[i, :2])
+        assert moved[i, 2] == 0.0
+        assert np.linalg.norm(moved[i, :2]) == pytest.approx(part * SQUEEZE_M)
+        assert moved[i, :2] @ outward == pytest.approx(part * SQUEEZE_M)  # straight in, not sideways
+
+
+def test_nothing_is_squeezed_below_the_steep_tilt_standing_up_or_for_a_leg_going_back_down():
+    g = tilted_gait(15.0)
+    assert g.commanded_feet() is g.goal
+    g = tilted_gait(24.0)
+    g.phase = "stand"
+    assert g.commanded_feet() is g.goal
+    g = tilted_gait(24.0)
+    g.phase, g.leg = "replant", 3  # believed down again, but still moving on its own
+    g.contact[:] = True
+    feet = g.commanded_feet()
+    assert np.array_equal(feet[3], g.goal[3]) and not np.array_equal(feet[0], g.goal[0])
+    g = tilted_gait(24.0, replace(GaitConfig(), stance_squeeze_m=0.0))
+    assert g.commanded_feet() is g.goal
+
+
+def test_the_servos_are_sent_the_squeezed_feet():
+    """Through tick(): the command's goal ticks are the squeezed feet's, not the plan's."""
+    g = tilted_gait(24.0)
+    q = ik(ROBOT, ROBOT.stance_feet()).reshape(-1)
+    ticks = ax12a.angle_to_ticks(q, ROBOT.directions, ROBOT.zero_offsets_rad)
+    state = ServoState(robot="phantomx", stamp_ns=0, ids=ROBOT.servo_ids.tolist(), position_ticks=ticks.tolist(),
+                       speed_raw=[0] * 18, load_raw=[0] * 18, voltage_dv=[111] * 18, temperature_c=[38] * 18,
+                       read_ns=[0] * 18)
+    g.phase = "hold"  # holds its goal: the plan does not move this tick
+    g.motion = replace(g.motion, mode="stand")
+    out = g.tick(state)
+    want = ax12a.angle_to_ticks(ik(ROBOT, g.commanded_feet()).reshape(-1), ROBOT.directions, ROBOT.zero_offsets_rad)
+    plan = ax12a.angle_to_ticks(ik(ROBOT, g.goal).reshape(-1), ROBOT.directions, ROBOT.zero_offsets_rad)
+    assert out.command.goal_ticks == np.clip(want, 0, 1023).tolist()
+    assert out.command.goal_ticks != np.clip(plan, 0, 1023).tolist()
+
+
+@pytest.mark.parametrize("tilt_deg, accel", [(12.0, 1.0), (19.5, 0.65), (24.0, 0.3)])
+def test_the_leveling_grows_gentler_on_steep_ground(tilt_deg, accel):
+    """Peak acceleration (smoothstep: 6 d / T^2) 1 m/s^2 on a tilt, falling to 0.3 m/s^2 from
+    17 to 22 degrees."""
+    g = tilted_gait(tilt_deg)
+    for move_m in (0.01, 0.03):
+        assert g.level_time(move_m) == pytest.approx(math.sqrt(6 * move_m / accel))
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"steep_from_deg": 22.0}, "steep_from_deg < steep_full_deg"),
+    ({"steep_full_deg": 95.0}, "steep_full_deg <= 90"),
+    ({"steep_from_deg": math.nan}, "steep_from_deg"),
+    ({"stance_squeeze_m": 0.02}, "stance_squeeze_m"),
+    ({"stance_squeeze_m": -0.001}, "stance_squeeze_m"),
+    ({"steep_level_accel_m_s2": 0.0}, "steep_level_accel_m_s2"),
+])
+def test_steep_settings_refuse_nonsense(changes, message):
+    with pytest.raises(ValueError, match=message):
+        replace(GaitConfig(), **changes)
+
+
+def test_the_adaptive_gait_climbs_24_degrees_at_friction_half_only_with_the_steep_stance():
+    """slope:24 at friction 0.5 needs 89 % of the feet's friction to hold the robot still.
+    Measured before: every foot slid down in every phase, and the walk stalled at 0.54 m.
+    With the stance drawn in and the leveling gentler it climbs the metre (about 260 s of
+    the 280 s budget); without them it does not."""
+    from blindhex.experiment import default_config, run_walk
+    steep, _ = run_walk("slope:24", "adaptive", friction=0.5)
+    plain, _ = run_walk("slope:24", "adaptive", friction=0.5,
+                        cfg=replace(default_config("adaptive"), stance_squeeze_m=0.0, steep_level_accel_m_s2=1.0))
+    assert steep.success, steep
+    assert steep.min_stability_margin_m > 0.0 and steep.min_support_legs >= 3, steep
+    assert not plain.success and plain.distance_m < 0.7, plain
