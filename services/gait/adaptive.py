@@ -158,11 +158,11 @@ class AdaptiveGait(GaitBase):
         self._weighed: list[np.ndarray] = []   # verticals weighed in this swing (_weigh)
         self._weigh_read_ns = -1
         self.weight_n = total_mass_kg(robot) * GRAVITY_M_S2
+        # Each leg's stance direction in the body's plane, outward: the squeeze's (commanded_feet).
+        self._outward = self.home[:, :2] / np.linalg.norm(self.home[:, :2], axis=1, keepdims=True)
         # Stand up into the ripple's steady state: leg k last swung 6 - k levelings ago,
         # so it starts (6 - k) * step/6 behind its swing target. Starting from the plain
         # stance instead leaves every later swing short: the stagger is a neutral mode.
-        # Each leg's stance direction in the body's plane (outward): the squeeze's (commanded_feet).
-        self._outward = self.home[:, :2] / np.linalg.norm(self.home[:, :2], axis=1, keepdims=True)
         k = np.arange(6)[:, None]
         self.home_start = self.home + self.heading * cfg.step_length_m * (
             SWING_TARGET_FRACTION - (6 - k) / 6.0)
@@ -636,8 +636,8 @@ class AdaptiveGait(GaitBase):
         """The goal, with each stance foot drawn toward the body's centre on steep ground
         (stance_squeeze_m times steep_weight, along its leg's stance direction): the foot
         stays where it stands, its leg pulls inward on it (GaitConfig says what that
-        measured). Not the leg that moves on its own (lift, swing, depress, replant), and not while the
-        robot stands up or sits."""
+        measured). Not the leg that moves on its own (lift, swing, depress, replant), and
+        not while the robot stands up or sits. The plan (goal, FootState) stays as it is."""
         squeeze = self.cfg.stance_squeeze_m * self.steep_weight()
         if squeeze == 0.0 or self.phase in ("stand", "sit"):
             return self.goal
