@@ -78,12 +78,14 @@ def test_the_papers_baseline_is_stuck_on_stairs_and_walks_flat():
 
 def test_no_ground_is_searched_again_then_left_out():
     """A trench deeper than the search: the foot over it searches again nearer its last
-    foothold, and a foot that finds nothing is reported as no ground."""
+    foothold, and a foot that finds nothing is reported as no ground. (The first search
+    comes at 49 s: the body pitching toward the trench engages the steep-ground stance,
+    whose gentler leveling slows the approach; at 27 s without it.)"""
     from blindhex.experiment import InProcessWalk
     from schemas.topics import GAIT_EVENTS
 
     kinds: dict[str, int] = {}
-    walk = InProcessWalk("gap:20:40", "adaptive", 1.0, 0, budget_s=40.0)
+    walk = InProcessWalk("gap:20:40", "adaptive", 1.0, 0, budget_s=60.0)
     walk.bus.subscribe(GAIT_EVENTS, lambda e: kinds.__setitem__(e.kind, kinds.get(e.kind, 0) + 1))
     res, _ = walk.run()
     assert kinds.get("search_again", 0) >= 1
@@ -151,12 +153,14 @@ def test_cli_gait_parameters():
 def test_the_adaptive_gait_climbs_22_degrees_at_friction_half_only_levelling_gently():
     """On slope:22 at friction 0.5 (a static foot holds up to 26.6 deg) the feet slid back
     while the body levelled at flat-ground speed, a few cm each stance, and the walk
-    stalled at 0.52 m. Held to a tenth of g on the tilt, it climbs the metre."""
+    stalled at 0.52 m. Held to a tenth of g on the tilt, it climbs the metre. (Brisk here
+    is also without the steep-ground stance's squeeze, which alone takes it to 0.9 m.)"""
     from dataclasses import replace
 
     from blindhex.experiment import default_config, run_walk
     gentle, _ = run_walk("slope:22", "adaptive", friction=0.5)
     brisk, _ = run_walk("slope:22", "adaptive", friction=0.5,
-                        cfg=replace(default_config("adaptive"), level_accel_tilt_deg=90.0))
+                        cfg=replace(default_config("adaptive"), level_accel_tilt_deg=90.0,
+                                    stance_squeeze_m=0.0))
     assert gentle.success and not gentle.slid, gentle
     assert not brisk.success and brisk.distance_m < 0.7, brisk
