@@ -31,9 +31,14 @@ def tilted_gait(tilt_deg: float, cfg: GaitConfig | None = None) -> AdaptiveGait:
 
 
 @pytest.mark.parametrize("tilt_deg, weight", [(0.0, 0.0), (10.0, 0.0), (17.0, 0.0), (19.5, 0.5), (22.0, 1.0),
-                                              (30.0, 1.0), (-24.0, 1.0)])
+                                              (30.0, 1.0)])
 def test_steep_ground_fades_in_from_17_to_22_degrees_of_estimated_tilt(tilt_deg, weight):
     assert tilted_gait(tilt_deg).steep_weight() == pytest.approx(weight)
+    g = tilted_gait(0.0)  # the same tilt as a roll, either way
+    for sign in (1.0, -1.0):
+        c, s = math.cos(math.radians(tilt_deg)), sign * math.sin(math.radians(tilt_deg))
+        g.odometry.R = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+        assert g.steep_weight() == pytest.approx(weight)
 
 
 @pytest.mark.parametrize("tilt_deg, part", [(24.0, 1.0), (19.5, 0.5)])
@@ -52,36 +57,81 @@ def test_stance_feet_are_drawn_toward_the_body_on_steep_ground(tilt_deg, part):
         assert moved[i, :2] @ outward == pytest.approx(part * SQUEEZE_M)  # straight in, not sideways
 
 
-def test_nothing_is_squeezed_below_the_steep_tilt_standing_up_or_for_a_leg_going_back_down():
+def test_nothing_is_squeezed_below_the_steep_tilt_standing_up_sitting_or_switched_off():
     g = tilted_gait(15.0)
     assert g.commanded_feet() is g.goal
-    g = tilted_gait(24.0)
-    g.phase = "stand"
-    assert g.commanded_feet() is g.goal
-    g = tilted_gait(24.0)
-    g.phase, g.leg = "replant", 3  # believed down again, but still moving on its own
-    g.contact[:] = True
-    feet = g.commanded_feet()
-    assert np.array_equal(feet[3], g.goal[3]) and not np.array_equal(feet[0], g.goal[0])
+    for phase in ("stand", "sit"):
+        g = tilted_gait(24.0)
+        g.phase = phase
+        assert g.commanded_feet() is g.goal
     g = tilted_gait(24.0, replace(GaitConfig(), stance_squeeze_m=0.0))
     assert g.commanded_feet() is g.goal
+
+
+@pytest.mark.parametrize("phase", ["lift", "swing", "depress", "replant"])
+def test_the_leg_that_moves_on_its_own_is_never_squeezed_even_if_believed_down(phase):
+    """The gait clears the moving leg's contact as it lifts; this holds without that."""
+    g = tilted_gait(24.0)
+    g.phase, g.leg = phase, 3
+    g.contact[:] = True
+    feet = g.commanded_feet()
+    assert np.array_equal(feet[3], g.goal[3])
+    assert all(not np.array_equal(feet[i], g.goal[i]) for i in (0, 1, 2, 4, 5))
+
+
+def test_a_foot_believed_in_the_air_or_being_pressed_is_not_squeezed():
+    g = tilted_gait(24.0)
+    g.phase = "press"
+    g.contact[4] = False  # pressed feet are not believed down until their load reads
+    feet = g.commanded_feet()
+    assert np.array_equal(feet[4], g.goal[4]) and not np.array_equal(feet[0], g.goal[0])
+
+
+class _FarSqueeze(AdaptiveGait):
+    """A gait whose additions put leg 0 out of reach (the seam GaitBase.tick guards)."""
+
+    def commanded_feet(self) -> np.ndarray:
+        feet = self.goal.copy()
+        feet[0, :2] *= 3.0
+        feet[1, :2] -= 0.001 * feet[1, :2] / np.linalg.norm(feet[1, :2])
+        return feet
+
+
+def test_a_squeezed_foot_out_of_reach_goes_where_the_plan_says():
+    g = _FarSqueeze(ROBOT)
+    g.tick(_state())
+    g.phase = "hold"  # holds its goal: the plan does not move this tick
+    g.motion = replace(g.motion, mode="stand")
+    g.goal[0, 0] += 0.01  # the plan moved leg 0 since the last command
+    out = g.tick(_state())
+    sent = g.commanded_feet()
+    sent[0] = g.goal[0]  # leg 0 at the plan's target, the others (leg 1 moved) as added
+    assert out.command.goal_ticks == _ticks(ik(ROBOT, sent))
+    assert out.command.goal_ticks[3:6] != _ticks(ik(ROBOT, g.goal))[3:6]
+    assert not [e for e in out.events if e.kind == "unreachable"]  # the plan asked for nothing out of reach
+
+
+def _ticks(q: np.ndarray) -> list[int]:
+    return np.clip(ax12a.angle_to_ticks(np.asarray(q).reshape(-1), ROBOT.directions, ROBOT.zero_offsets_rad),
+                   0, 1023).tolist()
+
+
+def _state() -> ServoState:
+    """The robot standing in its stance, as its servos would report it."""
+    ticks = _ticks(ik(ROBOT, ROBOT.stance_feet()))
+    return ServoState(robot="phantomx", stamp_ns=0, ids=ROBOT.servo_ids.tolist(), position_ticks=ticks,
+                      speed_raw=[0] * 18, load_raw=[0] * 18, voltage_dv=[111] * 18, temperature_c=[38] * 18,
+                      read_ns=[0] * 18)
 
 
 def test_the_servos_are_sent_the_squeezed_feet():
     """Through tick(): the command's goal ticks are the squeezed feet's, not the plan's."""
     g = tilted_gait(24.0)
-    q = ik(ROBOT, ROBOT.stance_feet()).reshape(-1)
-    ticks = ax12a.angle_to_ticks(q, ROBOT.directions, ROBOT.zero_offsets_rad)
-    state = ServoState(robot="phantomx", stamp_ns=0, ids=ROBOT.servo_ids.tolist(), position_ticks=ticks.tolist(),
-                       speed_raw=[0] * 18, load_raw=[0] * 18, voltage_dv=[111] * 18, temperature_c=[38] * 18,
-                       read_ns=[0] * 18)
     g.phase = "hold"  # holds its goal: the plan does not move this tick
     g.motion = replace(g.motion, mode="stand")
-    out = g.tick(state)
-    want = ax12a.angle_to_ticks(ik(ROBOT, g.commanded_feet()).reshape(-1), ROBOT.directions, ROBOT.zero_offsets_rad)
-    plan = ax12a.angle_to_ticks(ik(ROBOT, g.goal).reshape(-1), ROBOT.directions, ROBOT.zero_offsets_rad)
-    assert out.command.goal_ticks == np.clip(want, 0, 1023).tolist()
-    assert out.command.goal_ticks != np.clip(plan, 0, 1023).tolist()
+    out = g.tick(_state())
+    assert out.command.goal_ticks == _ticks(ik(ROBOT, g.commanded_feet()))
+    assert out.command.goal_ticks != _ticks(ik(ROBOT, g.goal))
 
 
 @pytest.mark.parametrize("tilt_deg, accel", [(12.0, 1.0), (19.5, 0.65), (24.0, 0.3)])
@@ -94,9 +144,9 @@ def test_the_leveling_grows_gentler_on_steep_ground(tilt_deg, accel):
 
 
 @pytest.mark.parametrize("changes, message", [
-    ({"steep_from_deg": 22.0}, "steep_from_deg < steep_full_deg"),
-    ({"steep_full_deg": 95.0}, "steep_full_deg <= 90"),
-    ({"steep_from_deg": math.nan}, "steep_from_deg"),
+    ({"steep_from_deg": 22.0}, "got 22.0 and 22.0"),
+    ({"steep_full_deg": 95.0}, "got 17.0 and 95.0"),
+    ({"steep_from_deg": math.nan}, "got nan and 22.0"),
     ({"stance_squeeze_m": 0.02}, "stance_squeeze_m"),
     ({"stance_squeeze_m": -0.001}, "stance_squeeze_m"),
     ({"steep_level_accel_m_s2": 0.0}, "steep_level_accel_m_s2"),

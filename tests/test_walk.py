@@ -153,8 +153,9 @@ def test_cli_gait_parameters():
 def test_the_adaptive_gait_climbs_22_degrees_at_friction_half_only_levelling_gently():
     """On slope:22 at friction 0.5 (a static foot holds up to 26.6 deg) the feet slid back
     while the body levelled at flat-ground speed, a few cm each stance, and the walk
-    stalled at 0.52 m. Held to a tenth of g on the tilt, it climbs the metre. (Brisk here
-    is also without the steep-ground stance's squeeze, which alone takes it to 0.9 m.)"""
+    stalled at 0.52 m. At the defaults (held to a tenth of g on a tilt, and 22 deg is in
+    the steep-ground stance's band: gentler still, feet drawn in) it climbs the metre;
+    brisk, with neither, it stalls as before (the squeeze alone takes it to 0.9 m)."""
     from dataclasses import replace
 
     from blindhex.experiment import default_config, run_walk

@@ -633,11 +633,14 @@ class AdaptiveGait(GaitBase):
         return float(np.clip((self.tilt_deg() - c.steep_from_deg) / (c.steep_full_deg - c.steep_from_deg), 0.0, 1.0))
 
     def commanded_feet(self) -> np.ndarray:
-        """The goal, with each stance foot drawn toward the body's centre on steep ground
-        (stance_squeeze_m times steep_weight, along its leg's stance direction): the foot
-        stays where it stands, its leg pulls inward on it (GaitConfig says what that
-        measured). Not the leg that moves on its own (lift, swing, depress, replant), and
-        not while the robot stands up or sits. The plan (goal, FootState) stays as it is."""
+        """The goal, with each foot believed down drawn toward the body's centre on steep
+        ground (stance_squeeze_m times steep_weight, along its leg's stance direction): a
+        foot that carries weight stays where it stands and its leg pulls inward on it
+        (GaitConfig says what that measured); one in the air moves in. Not the leg that
+        moves on its own (lift, swing, depress, replant), not a foot being pressed (not
+        believed down), and not while the robot stands up or sits. It steps on and off
+        with the foot's contact (2 mm at once). The plan (goal, FootState) stays as it is;
+        a squeezed foot out of reach goes where the plan says (GaitBase.tick)."""
         squeeze = self.cfg.stance_squeeze_m * self.steep_weight()
         if squeeze == 0.0 or self.phase in ("stand", "sit"):
             return self.goal

@@ -55,7 +55,8 @@ class GaitConfig:
     level_accel_tilt_deg: float = 5.0
     # Steep ground (adaptive gait): from a tilt of steep_from_deg (the legs' own estimate)
     # to steep_full_deg, fading in, the stance feet are drawn stance_squeeze_m toward the
-    # body's centre and the leveling's peak acceleration falls to steep_level_accel_m_s2.
+    # body's centre and the leveling's peak acceleration (held on a tilt past
+    # level_accel_tilt_deg, above) falls to steep_level_accel_m_s2.
     # There the feet's friction is nearly all spent holding the robot on the slope
     # (tan 22 deg is 81 % of a friction of 0.5). Measured on slope:24 at friction 0.5 over
     # 60 s of the climb, summed over the six feet: they slid 104 cm while the body

@@ -196,7 +196,15 @@ class GaitBase:
         self._say_motion(fb.stamp_ns)
         self.plan(t_s, fb)
         assert self.goal_q is not None
-        q, reasons = self.map.solve(self.commanded_feet(), self.goal_q)
+        feet = self.commanded_feet()
+        q, reasons = self.map.solve(feet, self.goal_q)
+        if feet is not self.goal and any(r is not None for r in reasons):
+            # What the gait added is not its plan: a leg it puts out of reach goes to its
+            # planned foot instead (and an unreachable event names the plan's target).
+            q_plan, why_plan = self.map.solve(self.goal, self.goal_q)
+            for i, r in enumerate(reasons):
+                if r is not None:
+                    q[i], reasons[i] = q_plan[i], why_plan[i]
         for i, r in enumerate(reasons):
             if r is not None and i not in self._unreachable_said:
                 self._unreachable_said.add(i)  # once per episode: until it is reachable again
