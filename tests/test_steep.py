@@ -18,11 +18,13 @@ ROBOT = load_robot()
 SQUEEZE_M = GaitConfig().stance_squeeze_m
 
 
-def tilted_gait(tilt_deg: float, cfg: GaitConfig | None = None) -> AdaptiveGait:
-    """A gait walking (phase swing of leg 2), its attitude estimate pitched tilt_deg."""
+def tilted_gait(tilt_deg: float, cfg: GaitConfig | None = None, roll: bool = False) -> AdaptiveGait:
+    """A gait walking (phase swing of leg 2), its attitude estimate pitched (or rolled)
+    tilt_deg."""
     g = AdaptiveGait(ROBOT, cfg or GaitConfig())
     c, s = math.cos(math.radians(tilt_deg)), math.sin(math.radians(tilt_deg))
-    g.odometry.R = np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])
+    g.odometry.R = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]]) if roll else \
+        np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])
     g.goal = ROBOT.stance_feet()
     g.phase, g.leg = "swing", 2
     g.contact[:] = True
@@ -33,12 +35,9 @@ def tilted_gait(tilt_deg: float, cfg: GaitConfig | None = None) -> AdaptiveGait:
 @pytest.mark.parametrize("tilt_deg, weight", [(0.0, 0.0), (10.0, 0.0), (17.0, 0.0), (19.5, 0.5), (22.0, 1.0),
                                               (30.0, 1.0)])
 def test_steep_ground_fades_in_from_17_to_22_degrees_of_estimated_tilt(tilt_deg, weight):
-    assert tilted_gait(tilt_deg).steep_weight() == pytest.approx(weight)
-    g = tilted_gait(0.0)  # the same tilt as a roll, either way
-    for sign in (1.0, -1.0):
-        c, s = math.cos(math.radians(tilt_deg)), sign * math.sin(math.radians(tilt_deg))
-        g.odometry.R = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-        assert g.steep_weight() == pytest.approx(weight)
+    for t in (tilt_deg, -tilt_deg):  # nose up or down, and the same as a roll either way
+        assert tilted_gait(t).steep_weight() == pytest.approx(weight)
+        assert tilted_gait(t, roll=True).steep_weight() == pytest.approx(weight)
 
 
 @pytest.mark.parametrize("tilt_deg, part", [(24.0, 1.0), (19.5, 0.5)])

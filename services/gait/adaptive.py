@@ -31,7 +31,7 @@ from typing import Callable
 import numpy as np
 
 from robot import Robot, ax12a
-from robot.kinematics import GRAVITY_M_S2, foot_forces, reachability, total_mass_kg
+from robot.kinematics import GRAVITY_M_S2, foot_forces, reachability, tilt_pitch_roll_deg, total_mass_kg
 from robot.support import stability_margin_m
 from schemas import AttitudeEstimate, LevelingRequest, TouchdownSignals
 from schemas.messages import Phase
@@ -624,7 +624,7 @@ class AdaptiveGait(GaitBase):
 
     def tilt_deg(self) -> float:
         """The body's tilt from the vertical, the attitude estimate's, degrees."""
-        return math.degrees(math.acos(min(1.0, abs(float(self.odometry.R[2, 2])))))
+        return tilt_pitch_roll_deg(self.odometry.R)[0]
 
     def steep_weight(self) -> float:
         """0 below a tilt of steep_from_deg (the attitude estimate's), rising linearly to 1
