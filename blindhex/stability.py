@@ -6,6 +6,8 @@ here with the true centre of gravity and the feet in contact.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from robot.support import convex_hull, stability_margin_m
@@ -14,17 +16,22 @@ __all__ = ["SlipMeter", "convex_hull", "stability_margin_m"]
 
 
 class SlipMeter:
-    """The largest horizontal motion of a foot while it stays in contact (ground truth)."""
+    """The largest horizontal motion of a foot while it stays in contact (ground truth).
+    Plain floats: it runs every control tick, on six feet."""
 
     def __init__(self, n: int = 6) -> None:
-        self.anchor = np.full((n, 2), np.nan)  # where each foot in contact touched down
+        self.anchor: list[tuple[float, float] | None] = [None] * n  # where each foot in contact touched down
         self.max_m = 0.0
 
     def observe(self, feet_xy: np.ndarray, contact: np.ndarray) -> None:
-        xy = np.asarray(feet_xy, dtype=float)[:, :2]
-        on = np.asarray(contact, dtype=bool)
-        new = on & np.isnan(self.anchor[:, 0])
-        self.anchor[new] = xy[new]
-        self.anchor[~on] = np.nan
-        if on.any():
-            self.max_m = max(self.max_m, float(np.max(np.hypot(*(xy[on] - self.anchor[on]).T))))
+        xy = np.asarray(feet_xy, dtype=float)[:, :2].tolist()
+        anchor, worst = self.anchor, self.max_m
+        for i, on in enumerate(np.asarray(contact, dtype=bool).tolist()):
+            if not on:
+                anchor[i] = None
+                continue
+            a = anchor[i]
+            if a is None:
+                a = anchor[i] = (xy[i][0], xy[i][1])
+            worst = max(worst, math.hypot(xy[i][0] - a[0], xy[i][1] - a[1]))
+        self.max_m = worst

@@ -54,15 +54,43 @@ def foot_forces(robot: Robot, q: np.ndarray, torque_nm: np.ndarray, up_body: np.
     Without `up_body` (the vertical in the body frame) the legs' own weight is left out (a
     foot in the air then reads about -1 N). A leg at a singular pose (stretched straight)
     gets the least-squares force."""
-    j = jacobian(robot, q)
+    jt = jacobian(robot, q).transpose(0, 2, 1)
     tau = np.asarray(torque_nm, dtype=float).reshape(len(robot.legs), 3)
     if up_body is not None:
         tau = tau + leg_gravity_torques(robot, q, up_body)
-    return -np.stack([np.linalg.lstsq(ji.T, ti, rcond=1e-6)[0] for ji, ti in zip(j, tau, strict=True)])
+    return -_lstsq3(jt, tau)
 
 
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2 * np.pi) - np.pi
+def _lstsq3(a: np.ndarray, b: np.ndarray, rcond: float = 1e-6) -> np.ndarray:
+    """x (n, 3) minimising |a[i] x[i] - b[i]| for each of n 3x3 systems at once, as
+    np.linalg.lstsq(a[i], b[i], rcond) solves one: singular values below rcond times the
+    largest count as zero, so a leg stretched straight gets the least-squares answer.
+    Where |det| > 1e-4 |a|_F^3 the smallest singular value is above 1e-4 of the largest
+    (|det| = s1 s2 s3 <= s_max^2 s_min, s_max <= |a|_F): the system is solved as it is."""
+    det = np.linalg.det(a)
+    plain = np.abs(det) > 1e-4 * np.einsum("nij,nij->n", a, a) ** 1.5
+    if plain.all():
+        return np.linalg.solve(a, b[..., None])[..., 0]
+    x = np.empty_like(b)
+    if plain.any():
+        x[plain] = np.linalg.solve(a[plain], b[plain][..., None])[..., 0]
+    u, s, vt = np.linalg.svd(a[~plain])
+    inv = np.divide(1.0, s, out=np.zeros_like(s), where=s > rcond * s[:, :1])
+    x[~plain] = np.einsum("nji,nj->ni", vt, inv * np.einsum("nji,nj->ni", u, b[~plain]))
+    return x
+
+
+def _leg_constants(robot: Robot) -> tuple[list[list[float]], list[float], list[list[float]]]:
+    """Mounts, mount yaws and joint limits as plain floats, once per robot (ik_unchecked
+    runs a few times a tick, and on six legs Python's math beats numpy's calls)."""
+    hit = _CONSTANTS.get(id(robot))
+    if hit is None or hit[0] is not robot:
+        hit = _CONSTANTS[id(robot)] = (robot, (robot.mounts.tolist(), robot.mount_yaws_rad.tolist(),
+                                               robot.limits_rad.tolist()))
+    return hit[1]
+
+
+_CONSTANTS: dict[int, tuple[Robot, tuple[list[list[float]], list[float], list[list[float]]]]] = {}
 
 
 def ik_unchecked(robot: Robot, p_body_foot: np.ndarray) -> tuple[np.ndarray, list[str | None]]:
@@ -70,27 +98,27 @@ def ik_unchecked(robot: Robot, p_body_foot: np.ndarray) -> tuple[np.ndarray, lis
     its target within its joint limits, else a sentence saying why not (q[i] is then the
     nearest-extension solution and must not be sent to a servo)."""
     p = np.asarray(p_body_foot, dtype=float).reshape(len(robot.legs), 3)
-    d = p - robot.mounts
-    psi = np.arctan2(d[:, 1], d[:, 0])
-    qc = _wrap(psi - robot.mount_yaws_rad)
-    u = np.hypot(d[:, 0], d[:, 1]) - robot.coxa_m
-    z = d[:, 2]
-    lf, lt = robot.femur_m, robot.tibia_m
-    dist = np.hypot(u, z)
-    # np.minimum(np.maximum()) is np.clip without its wrapper: this runs several times a tick.
-    dc = np.minimum(np.maximum(dist, abs(lt - lf) + 1e-9), lf + lt - 1e-9)
-    gamma = np.arccos(np.minimum(np.maximum((lf**2 + lt**2 - dc**2) / (2 * lf * lt), -1.0), 1.0))
-    beta = np.arccos(np.minimum(np.maximum((lf**2 + dc**2 - lt**2) / (2 * lf * dc), -1.0), 1.0))
-    q = np.empty((len(p), 3))
-    q[:, 0], q[:, 1], q[:, 2] = qc, np.arctan2(z, u) + beta, gamma - np.pi / 2
-    lim = robot.limits_rad
-    finite = np.isfinite(p).all(axis=1)
-    in_reach = (dist <= lf + lt) & (dist >= abs(lt - lf))
-    in_limits = ((q >= lim[:, 0]) & (q <= lim[:, 1])).all(axis=1)
-    reasons: list[str | None] = [None] * len(robot.legs)
-    for i in np.nonzero(~(finite & in_reach & in_limits))[0]:
-        reasons[i] = _why(robot, int(i), p[i], float(dist[i]), q[i])
-    return q, reasons
+    mounts, yaws, lim = _leg_constants(robot)
+    lf, lt, lc = robot.femur_m, robot.tibia_m, robot.coxa_m
+    shortest, longest = abs(lt - lf), lf + lt
+    pi, two_pi = math.pi, 2 * math.pi
+    q: list[tuple[float, float, float]] = []
+    reasons: list[str | None] = []
+    for i, (x, y, z) in enumerate(p.tolist()):
+        mx, my, mz = mounts[i]
+        dx, dy, dz = x - mx, y - my, z - mz
+        qc = (math.atan2(dy, dx) - yaws[i] + pi) % two_pi - pi
+        u = math.hypot(dx, dy) - lc
+        dist = math.hypot(u, dz)
+        dc = min(max(dist, shortest + 1e-9), longest - 1e-9)
+        gamma = math.acos(min(max((lf * lf + lt * lt - dc * dc) / (2 * lf * lt), -1.0), 1.0))
+        beta = math.acos(min(max((lf * lf + dc * dc - lt * lt) / (2 * lf * dc), -1.0), 1.0))
+        qi = (qc, math.atan2(dz, u) + beta, gamma - pi / 2)
+        q.append(qi)
+        ok = (math.isfinite(x) and math.isfinite(y) and math.isfinite(z) and shortest <= dist <= longest
+              and all(lo <= v <= hi for v, (lo, hi) in zip(qi, lim, strict=True)))
+        reasons.append(None if ok else _why(robot, i, p[i], dist, np.array(qi)))
+    return np.array(q).reshape(len(robot.legs), 3), reasons
 
 
 def _why(robot: Robot, i: int, p: np.ndarray, dist: float, q: np.ndarray) -> str:
@@ -182,22 +210,36 @@ def cog_body(robot: Robot, q: np.ndarray) -> np.ndarray:
 
 
 GRAVITY_M_S2 = 9.81
-_DQ_RAD = 1e-6  # the step of leg_gravity_torques' derivative
 
 
 def leg_gravity_torques(robot: Robot, q: np.ndarray, up_body: np.ndarray) -> np.ndarray:
     """(6, 3) N m: the torque gravity puts on each joint through its leg's own parts, the
     vertical being `up_body` (body frame): the derivative of the parts' potential energy
     with respect to each joint angle, negated. A motor holds its leg still against it
-    with the opposite torque."""
+    with the opposite torque.
+
+    In closed form: leg_mass_moments is a constant plus rho * radial + zeta * up, radial the
+    leg's horizontal direction (psi), rho and zeta the mass-weighted reach and height
+    along the femur (angle a) and the tibia (a + t); each torque is gravity dotted with
+    that sum's derivative by one joint angle."""
     q = np.asarray(q, dtype=float).reshape(len(robot.legs), 3)
     g = -GRAVITY_M_S2 * np.asarray(up_body, dtype=float) / np.linalg.norm(up_body)
-    base = leg_mass_moments(robot, q) @ g
+    m = robot.mass
+    s = m["servo_kg"]
+    hip_kg = s + 0.5 * (m["coxa_bracket_kg"] + m["femur_bracket_kg"])         # weights of hip, knee and
+    knee_kg = s + 0.5 * m["femur_bracket_kg"] + m["tibia_kg"] + FOOT_KG        # the tibia's direction
+    tibia_kg_m = (m["tibia_kg"] * 0.5 * (TIBIA_MASS_FROM_KNEE_M + robot.tibia_m - robot.foot_radius_m)
+                  + FOOT_KG * robot.tibia_m)                                   # in leg_mass_moments
+    psi = robot.mount_yaws_rad + q[:, 0]
+    a, at = q[:, 1], q[:, 1] + q[:, 2]
+    cp, sp, ca, sa, cat, sat = np.cos(psi), np.sin(psi), np.cos(a), np.sin(a), np.cos(at), np.sin(at)
+    kf = knee_kg * robot.femur_m
+    rho = (hip_kg + knee_kg) * robot.coxa_m + kf * ca + tibia_kg_m * sat
+    g_radial, g_across = g[0] * cp + g[1] * sp, g[1] * cp - g[0] * sp  # gravity along radial, d radial/d psi
     out = np.empty_like(q)
-    for j in range(3):
-        dq = q.copy()
-        dq[:, j] += _DQ_RAD
-        out[:, j] = (leg_mass_moments(robot, dq) @ g - base) / _DQ_RAD
+    out[:, 0] = rho * g_across
+    out[:, 1] = (tibia_kg_m * cat - kf * sa) * g_radial + (kf * ca + tibia_kg_m * sat) * g[2]
+    out[:, 2] = tibia_kg_m * (cat * g_radial + sat * g[2])
     return out
 
 

@@ -168,3 +168,55 @@ def test_cog_body_matches_mujocos_centre_of_mass(robot):
         moved.append(truth)
     assert np.ptp(np.array(moved), axis=0).max() > 1e-3  # the legs' poses did move it
     assert m.body_subtreemass[world._body] == pytest.approx(robot.total_mass_kg + 6 * FOOT_KG, rel=1e-9)
+
+
+def test_leg_gravity_torques_are_the_derivative_of_the_legs_potential(robot):
+    """The closed form against a central difference of leg_mass_moments' potential energy
+    (what the torques are by definition), over random poses and verticals."""
+    from robot.kinematics import GRAVITY_M_S2, leg_gravity_torques, leg_mass_moments
+    rng = np.random.default_rng(3)
+    h = 1e-6
+    for q in random_q(robot, rng, 50):
+        up = rng.normal(size=3)
+        g = -GRAVITY_M_S2 * up / np.linalg.norm(up)
+        fd = np.empty((6, 3))
+        for j in range(3):
+            dq = np.zeros((6, 3))
+            dq[:, j] = h
+            fd[:, j] = (leg_mass_moments(robot, q + dq) @ g - leg_mass_moments(robot, q - dq) @ g) / (2 * h)
+        assert np.allclose(leg_gravity_torques(robot, q, up), fd, atol=1e-8), (q, up)
+
+
+def test_the_batched_solve_is_lstsq_leg_by_leg():
+    """foot_forces solves six 3x3 systems at once; each answer is np.linalg.lstsq's, also for a
+    leg stretched straight (rank 2: the least-squares answer), nearly so (below rcond) and
+    ill-conditioned but above it."""
+    from robot.kinematics import _lstsq3
+    rng = np.random.default_rng(4)
+    for k in range(300):
+        a = rng.normal(size=(6, 3, 3)) * rng.uniform(0.01, 1.0)
+        b = rng.normal(size=(6, 3))
+        if k % 3:
+            a[0, :, 2] = 2 * a[0, :, 0] + a[0, :, 1]      # singular
+            a[1, :, 1] = a[1, :, 0] * (1 + 1e-9)           # singular below rcond 1e-6
+            a[2, :, 1] = a[2, :, 0] * (1 + 1e-4)           # ill-conditioned, above it
+        want = np.stack([np.linalg.lstsq(ai, bi, rcond=1e-6)[0] for ai, bi in zip(a, b, strict=True)])
+        assert np.allclose(_lstsq3(a, b), want, rtol=1e-9, atol=1e-9 * np.abs(want).max()), k
+
+
+def test_ik_is_the_same_leg_by_leg_and_names_each_bad_leg(robot):
+    """ik_unchecked works leg by leg in plain floats: each leg's answer does not depend on
+    the others, and every bad leg gets its own reason."""
+    rng = np.random.default_rng(5)
+    p = robot.stance_feet() + rng.normal(0, 0.01, (6, 3))
+    q, reasons = ik_unchecked(robot, p)
+    assert q.shape == (6, 3) and reasons == [None] * 6
+    bad = p.copy()
+    yaw = robot.mount_yaws_rad[1]
+    bad[1] += 0.3 * np.array([np.cos(yaw), np.sin(yaw), 0.0])  # straight out, beyond reach
+    bad[4, 2] = np.inf
+    q2, reasons2 = ik_unchecked(robot, bad)
+    assert "beyond full extension" in reasons2[1] and "not finite" in reasons2[4]
+    assert [r is None for r in reasons2] == [True, False, True, True, False, True]
+    keep = [0, 2, 3, 5]
+    assert np.array_equal(q2[keep], q[keep])

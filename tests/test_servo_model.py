@@ -163,3 +163,34 @@ def test_a_moving_speed_or_a_compliance_write_reconfigures_the_native_law(robot)
     w.set_goals(ticks, np.zeros(18))
     w.advance(0.01)
     assert w._native
+
+
+@pytest.mark.parametrize("noise", [ReadoutNoise(), ReadoutNoise(0.0, 4.0, 3.0), ReadoutNoise(0.5, 0.0, 3.0),
+                                   ReadoutNoise(2.0, 4.0, 0.0), ReadoutNoise(0.0, 0.0, 0.0)],
+                         ids=["default", "no-position", "no-load", "no-speed", "none"])
+def test_readout_noise_is_one_normal_draw_per_reading_in_order(noise):
+    """read_registers draws its noise at once; the numbers are what rng.normal(0, sigma, 18)
+    gives for position, speed and load in turn (those with sigma > 0), so a seed's walk
+    reads what it always read."""
+    from services.sim.ax12a_model import read_registers
+    rng, mine = np.random.default_rng(9), np.random.default_rng(9)
+    dirs = np.resize([1, -1, 1], 18)
+    offs = np.linspace(-0.1, 0.1, 18)
+    for _ in range(50):
+        q, qdot, duty = rng.uniform(-2, 2, 18), rng.normal(0, 3, 18), rng.uniform(-1, 1, 18)
+        ref = np.random.default_rng()
+        ref.bit_generator.state = mine.bit_generator.state  # the same stream from here
+        pos = ax12a.angle_to_ticks(q, dirs, offs).astype(float)
+        w, d = qdot * dirs, duty * dirs
+        if noise.position_ticks_sigma > 0:
+            pos = pos + np.rint(ref.normal(0.0, noise.position_ticks_sigma, 18))
+        if noise.speed_sigma > 0:
+            w = w + ref.normal(0.0, noise.speed_sigma * ax12a.SPEED_UNIT_RAD_S, 18)
+        if noise.load_sigma > 0:
+            d = d + ref.normal(0.0, noise.load_sigma / 1023.0, 18)
+        got_pos, got_spd, got_load = read_registers(q, qdot, duty, dirs, offs, noise, mine)
+        assert np.array_equal(got_pos, np.clip(pos, 0, 1023).astype(np.int64))
+        spd = np.minimum(np.rint(np.abs(w) / ax12a.SPEED_UNIT_RAD_S), 1023).astype(np.int64)
+        assert np.array_equal(got_spd, np.where(w < 0, spd | ax12a.LOAD_DIRECTION_BIT, spd))
+        assert np.array_equal(got_load, ax12a.encode_load(d))
+        assert mine.bit_generator.state == ref.bit_generator.state  # as many numbers drawn

@@ -39,12 +39,14 @@ class ServoMap:
         if state.robot != self.robot.name:
             raise ValueError(f"servo state from robot {state.robot!r}, expected {self.robot.name!r}")
         idx = self.order(state.ids)
-        ticks = np.asarray(state.position_ticks)[idx]
+        # The four registers' lists as one array, put in joint order at once.
+        ticks, load_raw, speed_raw, read_ns = np.array(
+            [state.position_ticks, state.load_raw, state.speed_raw, state.read_ns], dtype=np.int64)[:, idx]
         q = ax12a.ticks_to_angle(ticks, self.dirs, self.offs).reshape(-1, 3)
-        load = (ax12a.decode_load(np.asarray(state.load_raw)[idx]) * self.dirs).reshape(-1, 3)
-        speed = (ax12a.decode_speed(np.asarray(state.speed_raw)[idx]) * self.dirs).reshape(-1, 3)
+        load = (ax12a.decode_load(load_raw) * self.dirs).reshape(-1, 3)
+        speed = (ax12a.decode_speed(speed_raw) * self.dirs).reshape(-1, 3)
         return Feedback(stamp_ns=state.stamp_ns, q_rad=q, speed_rad_s=speed, load=load,
-                        p_body_foot_m=fk(self.robot, q), read_ns=np.asarray(state.read_ns)[idx].reshape(-1, 3))
+                        p_body_foot_m=fk(self.robot, q), read_ns=read_ns.reshape(-1, 3))
 
     def goal_ticks(self, q_rad: np.ndarray) -> np.ndarray:
         return ax12a.angle_to_ticks(np.asarray(q_rad).reshape(-1), self.dirs, self.offs)

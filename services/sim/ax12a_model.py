@@ -175,16 +175,21 @@ def read_registers(q: np.ndarray, qdot: np.ndarray, duty: np.ndarray, directions
                    rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Joint state -> (Present Position, Present Speed, Present Load) register values."""
     n = len(q)
+    # One draw for the three readings' noise: the same numbers, in the same order, as
+    # rng.normal(0, sigma, n) for each reading whose sigma is above 0.
+    sigmas = [s for s in (noise.position_ticks_sigma, noise.speed_sigma * ax12a.SPEED_UNIT_RAD_S,
+                          noise.load_sigma / 1023.0) if s > 0]
+    z = iter(rng.standard_normal((len(sigmas), n)) * np.array(sigmas).reshape(-1, 1))
     pos = ax12a.angle_to_ticks(q, directions, zero_offsets_rad).astype(float)
     if noise.position_ticks_sigma > 0:
-        pos = pos + np.rint(rng.normal(0.0, noise.position_ticks_sigma, n))
+        pos = pos + np.rint(next(z))
     pos = np.minimum(np.maximum(pos, 0), 1023).astype(np.int64)
     servo_w = qdot * directions
     if noise.speed_sigma > 0:
-        servo_w = servo_w + rng.normal(0.0, noise.speed_sigma * ax12a.SPEED_UNIT_RAD_S, n)
+        servo_w = servo_w + next(z)
     spd = np.minimum(np.rint(np.abs(servo_w) / ax12a.SPEED_UNIT_RAD_S), 1023).astype(np.int64)
     spd = np.where(servo_w < 0, spd | ax12a.LOAD_DIRECTION_BIT, spd)
     servo_duty = duty * directions
     if noise.load_sigma > 0:
-        servo_duty = servo_duty + rng.normal(0.0, noise.load_sigma / 1023.0, n)
+        servo_duty = servo_duty + next(z)
     return pos, spd, ax12a.encode_load(servo_duty)
