@@ -8,11 +8,12 @@ import os
 import platform
 import time
 from pathlib import Path
+from typing import Any
 
 import mujoco
 import numpy as np
 
-from blindhex.experiment import run_walk
+from blindhex.experiment import InProcessWalk
 from robot import load_robot
 from services.leveling import fit_plane, level
 from services.sim.terrain import parse_terrain
@@ -33,16 +34,79 @@ def machine() -> str:
             f"mujoco {mujoco.__version__}" + (f"; env {blas}" if blas else ""))
 
 
-def bench_walk(terrain: str, sim_s: float) -> dict[str, float]:
-    """The lockstep walk, then bare mj_step on the same model, standing."""
-    robot = load_robot()
-    # A walk of fixed sim time: the budget ends it; the distance is never reached.
-    t0 = time.perf_counter()
-    res, _ = run_walk(terrain, "adaptive", distance_m=100.0, seed=0, budget_s=sim_s)
-    wall_walk = time.perf_counter() - t0
-    # The baseline: the same model standing, its servos (native law) holding the stance:
-    # six feet in contact as in the walk, not the body on its belly.
-    world = SimWorld(robot, parse_terrain(terrain))
+class PhysicsLog:
+    """What a walk asked of MuJoCo, to replay it as bare mj_step: the physics state at the
+    start, then per SimWorld.advance its steps, its ctrl and (when they changed) the
+    actuators' parameters. Wraps `world.advance` (the native law sets ctrl once per call)."""
+
+    def __init__(self, world: SimWorld) -> None:
+        if world.law_name != "native":
+            raise ValueError("the physics replay needs the native servo law (ctrl set once per advance)")
+        self.world, m, d = world, world.model, world.data
+        self.spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        self.start = np.empty(mujoco.mj_stateSize(m, self.spec))
+        mujoco.mj_getState(m, d, self.start, self.spec)
+        self.start_params = self._params()
+        self.calls: list[tuple[int, np.ndarray, tuple[np.ndarray, ...] | None]] = []
+        inner, h, last = world.advance, m.opt.timestep, [self.start_params]
+
+        def advance(dt_s: float) -> None:
+            inner(dt_s)
+            now = self._params()
+            changed = not all(np.array_equal(a, b) for a, b in zip(now, last[0], strict=True))
+            if changed:
+                last[0] = now
+            self.calls.append((max(1, int(round(dt_s / h))), d.ctrl.copy(), now if changed else None))
+
+        world.advance = advance  # type: ignore[method-assign]
+
+    def _params(self) -> tuple[np.ndarray, ...]:
+        m = self.world.model
+        return m.actuator_gainprm.copy(), m.actuator_biasprm.copy(), m.actuator_forcerange.copy()
+
+    def _set_params(self, params: tuple[np.ndarray, ...]) -> None:
+        m = self.world.model
+        m.actuator_gainprm[:], m.actuator_biasprm[:], m.actuator_forcerange[:] = params
+
+    def replay(self) -> tuple[float, bool]:
+        """The walk's physics again, on fresh MjData, as bare mj_step: (wall seconds, whether
+        it ended in the walk's own state bit for bit: the same contacts all the way)."""
+        world = self.world
+        m, end = world.model, world.data
+        d = mujoco.MjData(m)
+        self._set_params(self.start_params)
+        mujoco.mj_setState(m, d, self.start, self.spec)
+        t0 = time.perf_counter()
+        for n, ctrl, params in self.calls:
+            if params is not None:
+                self._set_params(params)
+            d.ctrl[:] = ctrl
+            mujoco.mj_step(m, d, nstep=n)
+        wall = time.perf_counter() - t0
+        same = bool(np.array_equal(d.qpos, end.qpos) and np.array_equal(d.qvel, end.qvel))
+        return wall, same
+
+
+def bench_walk(terrain: str, sim_s: float, rounds: int = 3) -> dict[str, Any]:
+    """Rounds of: the lockstep walk, then its own physics replayed as bare mj_step (the
+    same model, the same contacts, step for step). The cost ratio is each round's walk
+    over its replay, the median of the rounds (a shared VM's speed drifts between them);
+    bare mj_step on the same model standing is for reference."""
+    walls, replays, ratios, identical = [], [], [], True
+    for _ in range(rounds):
+        # A walk of fixed sim time: the budget ends it; the distance is never reached.
+        walk = InProcessWalk(terrain, "adaptive", distance_m=100.0, seed=0, budget_s=sim_s)
+        log = PhysicsLog(walk.world)
+        t0 = time.perf_counter()
+        res, _ = walk.run()
+        walls.append(time.perf_counter() - t0)
+        wall_replay, same = log.replay()
+        replays.append(wall_replay)
+        ratios.append(walls[-1] / wall_replay)
+        identical &= same
+    # For reference: the same model standing, its servos (native law) holding the stance:
+    # six feet in contact, nothing moving.
+    world = SimWorld(walk.world.robot, parse_terrain(terrain))
     world.advance(0.5)
     m, d = world.model, world.data
     n = int(round(res.sim_time_s / m.opt.timestep))
@@ -50,10 +114,14 @@ def bench_walk(terrain: str, sim_s: float) -> dict[str, float]:
     for _ in range(n):
         mujoco.mj_step(m, d)
     wall_bare = time.perf_counter() - t0
-    return {"sim_s": res.sim_time_s, "physics_hz": 1.0 / m.opt.timestep, "steps": n,
-            "wall_walk_s": wall_walk, "wall_bare_s": wall_bare,
-            "rtf_walk": res.sim_time_s / wall_walk, "rtf_bare": res.sim_time_s / wall_bare,
-            "cost_ratio": wall_walk / wall_bare, "distance_m": res.distance_m}
+    wall_walk, wall_replay = float(np.median(walls)), float(np.median(replays))
+    return {"sim_s": res.sim_time_s, "physics_hz": 1.0 / m.opt.timestep, "steps": n, "rounds": rounds,
+            "wall_walk_s": wall_walk, "wall_replay_s": wall_replay, "replay_identical": identical,
+            "wall_bare_s": wall_bare,
+            "rtf_walk": res.sim_time_s / wall_walk, "rtf_replay": res.sim_time_s / wall_replay,
+            "rtf_bare": res.sim_time_s / wall_bare,
+            "cost_ratio": float(np.median(ratios)), "round_ratios": ratios,
+            "standing_ratio": wall_walk / wall_bare, "distance_m": res.distance_m}
 
 
 def _lstsq_plane(feet: np.ndarray) -> np.ndarray:
@@ -85,20 +153,31 @@ def bench_leveling(n: int) -> dict[str, float]:
 
 def main(out: str | None = None, quick: bool = False) -> int:
     sim_s = 10.0 if quick else 60.0
+    rounds = 1 if quick else 3
     lines = ["# blindhex benchmarks", "", f"Machine: {machine()}", "",
              "Made by `blindhex bench`" + (" --quick" if quick else "") + ". Ratios are measured "
-             "in one run; absolute times are this machine's. The bare `mj_step` baseline steps the same "
-             "model with the robot standing, its servos (the native law) holding the stance: six feet in "
-             "contact, as in the walk.", "",
+             "in one run; absolute times are this machine's.", "",
              "## In-process lockstep walk (adaptive gait, control 100 Hz)", "",
-             "| terrain | sim time | physics | walk: real-time factor | bare mj_step: real-time factor | walk cost / bare mj_step |",
-             "|---|---|---|---|---|---|"]
+             "The baseline is the walk's own physics: every `mj_step` the walk made, replayed on "
+             "fresh MjData with the same ctrl and actuator settings and nothing else (the same "
+             "model, the same contacts, step for step; it ends in the walk's state bit for bit). "
+             f"{rounds} round{'s' if rounds > 1 else ''} of walk then replay; the cost is each "
+             "round's walk over its replay, the median. Bare `mj_step` of the robot standing still "
+             "(six feet down, nothing moving) is for reference: standing costs less than walking.", "",
+             "| terrain | sim time | physics | walk: real-time factor | its physics replayed: real-time factor "
+             "| replay identical | walk cost / its physics (rounds) | standing: real-time factor | walk cost / standing |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for terrain in ("flat", "blocks:4:1"):
-        r = bench_walk(terrain, sim_s)
-        print(f"walk {terrain}: {r['rtf_walk']:.1f}x real time; bare mj_step {r['rtf_bare']:.1f}x; "
-              f"cost ratio {r['cost_ratio']:.2f}", flush=True)
+        r = bench_walk(terrain, sim_s, rounds)
+        print(f"walk {terrain}: {r['rtf_walk']:.1f}x real time; its physics replayed {r['rtf_replay']:.1f}x "
+              f"(identical: {r['replay_identical']}); cost ratio {r['cost_ratio']:.2f}; "
+              f"standing {r['rtf_bare']:.1f}x", flush=True)
+        per = ", ".join(f"{x:.2f}" for x in r["round_ratios"])
         lines.append(f"| `{terrain}` | {r['sim_s']:.0f} s | {r['physics_hz']:.0f} Hz | {r['rtf_walk']:.1f}x | "
-                     f"{r['rtf_bare']:.1f}x | {r['cost_ratio']:.2f} |")
+                     f"{r['rtf_replay']:.1f}x | {'yes' if r['replay_identical'] else '**no**'} | "
+                     f"**{r['cost_ratio']:.2f}** ({per}) | {r['rtf_bare']:.1f}x | {r['standing_ratio']:.2f} |")
+    from blindhex.bench.walk_profile import report as profile_report
+    lines += profile_report("flat", sim_s, Path(out).parent / "bench_walk.png" if out else None)
     lv = bench_leveling(20000 if quick else 100000)
     print(f"leveling: level() {lv['level_us']:.1f} us, lstsq plane fit alone {lv['lstsq_us']:.1f} us", flush=True)
     lines += ["", "## Leveling solve", "",

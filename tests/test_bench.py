@@ -1,0 +1,62 @@
+"""The bench's walk baseline: the walk's own physics replayed as bare mj_step."""
+
+import numpy as np
+import pytest
+
+from blindhex.bench import PhysicsLog
+from blindhex.experiment import InProcessWalk
+
+
+def _walk(seconds: float) -> tuple[InProcessWalk, PhysicsLog]:
+    walk = InProcessWalk("blocks:4:1", "adaptive", distance_m=100.0, seed=0, budget_s=seconds)
+    log = PhysicsLog(walk.world)
+    walk.run()
+    return walk, log
+
+
+def test_the_replay_is_the_walks_physics_bit_for_bit():
+    """Every mj_step of a walk (standing up, then stepping on blocks) replayed with its
+    ctrl and nothing else ends where the walk ended: the baseline has the walk's contacts."""
+    walk, log = _walk(4.0)
+    assert len(log.calls) == pytest.approx(400, abs=2)  # one advance per 10 ms control period
+    wall, same = log.replay()
+    assert same and wall > 0
+    # ...and the check can fail: one servo's ctrl a hair off halfway diverges.
+    n, ctrl, params = log.calls[200]
+    nudged = ctrl.copy()
+    nudged[4] += 1e-6
+    log.calls[200] = (n, nudged, params)
+    assert not log.replay()[1]
+
+
+def test_the_replay_needs_the_native_law():
+    walk = InProcessWalk("flat", "adaptive", budget_s=1.0, servo_law="python")
+    with pytest.raises(ValueError, match="native servo law"):
+        PhysicsLog(walk.world)
+
+
+def test_the_replay_restores_the_actuators_it_started_with():
+    """The replay starts from the actuators the walk started with, whatever the model holds
+    by then (here: every torque limit halved after the walk)."""
+    walk, log = _walk(1.0)
+    m = walk.world.model
+    m.actuator_forcerange[:] *= 0.5  # as if changed after the walk
+    assert log.replay()[1]
+    assert np.array_equal(m.actuator_forcerange, log.start_params[2])
+
+
+def test_the_tick_profile_sums_to_its_total_and_draws_the_two_bars(tmp_path):
+    """A short walk under cProfile: physics and the gait are there, the parts add up to
+    the total, and the figure is written."""
+    from blindhex.bench.walk_profile import OTHER, PHYSICS, area_of, profile_walk, report
+    assert area_of("~", "<built-in method mujoco._functions.mj_step>") == PHYSICS
+    assert area_of("/x/services/gait/adaptive.py", "plan").startswith("gait")
+    assert area_of("/usr/lib/python3.11/dataclasses.py", "__init__") == OTHER
+    prof = profile_walk("flat", 2.0)
+    areas = dict(prof["areas"])
+    assert prof["ticks"] == 200 and areas[PHYSICS] > 0
+    assert any(a.startswith("gait") and us > 0 for a, us in areas.items())
+    assert sum(areas.values()) == pytest.approx(prof["total_us"])
+    lines = report("flat", 2.0, tmp_path / "bench_walk.png")
+    assert (tmp_path / "bench_walk.png").stat().st_size > 10_000
+    assert any(line.startswith(f"| {PHYSICS} |") for line in lines)
