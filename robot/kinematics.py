@@ -99,6 +99,7 @@ def ik_unchecked(robot: Robot, p_body_foot: np.ndarray) -> tuple[np.ndarray, lis
     nearest-extension solution and must not be sent to a servo)."""
     p = np.asarray(p_body_foot, dtype=float).reshape(len(robot.legs), 3)
     mounts, yaws, lim = _leg_constants(robot)
+    (c_lo, c_hi), (f_lo, f_hi), (t_lo, t_hi) = lim
     lf, lt, lc = robot.femur_m, robot.tibia_m, robot.coxa_m
     shortest, longest = abs(lt - lf), lf + lt
     pi, two_pi = math.pi, 2 * math.pi
@@ -113,10 +114,11 @@ def ik_unchecked(robot: Robot, p_body_foot: np.ndarray) -> tuple[np.ndarray, lis
         dc = min(max(dist, shortest + 1e-9), longest - 1e-9)
         gamma = math.acos(min(max((lf * lf + lt * lt - dc * dc) / (2 * lf * lt), -1.0), 1.0))
         beta = math.acos(min(max((lf * lf + dc * dc - lt * lt) / (2 * lf * dc), -1.0), 1.0))
-        qi = (qc, math.atan2(dz, u) + beta, gamma - pi / 2)
+        qf, qt = math.atan2(dz, u) + beta, gamma - pi / 2
+        qi = (qc, qf, qt)
         q.append(qi)
         ok = (math.isfinite(x) and math.isfinite(y) and math.isfinite(z) and shortest <= dist <= longest
-              and all(lo <= v <= hi for v, (lo, hi) in zip(qi, lim, strict=True)))
+              and c_lo <= qc <= c_hi and f_lo <= qf <= f_hi and t_lo <= qt <= t_hi)
         reasons.append(None if ok else _why(robot, i, p[i], dist, np.array(qi)))
     return np.array(q).reshape(len(robot.legs), 3), reasons
 
