@@ -223,15 +223,18 @@ def leg_gravity_torques(robot: Robot, q: np.ndarray, up_body: np.ndarray) -> np.
     In closed form: leg_mass_moments is a constant plus rho * radial + zeta * up, radial the
     leg's horizontal direction (psi), rho and zeta the mass-weighted reach and height
     along the femur (angle a) and the tibia (a + t); each torque is gravity dotted with
-    that sum's derivative by one joint angle."""
+    that sum's derivative by one joint angle (tests/test_kinematics checks it against a
+    central difference of leg_mass_moments)."""
     q = np.asarray(q, dtype=float).reshape(len(robot.legs), 3)
     g = -GRAVITY_M_S2 * np.asarray(up_body, dtype=float) / np.linalg.norm(up_body)
+    # leg_mass_moments regrouped: hip_kg * hip + knee_kg * knee + tibia_kg_m * (the tibia's
+    # unit direction), plus what does not move (the mount).
     m = robot.mass
     s = m["servo_kg"]
-    hip_kg = s + 0.5 * (m["coxa_bracket_kg"] + m["femur_bracket_kg"])         # weights of hip, knee and
-    knee_kg = s + 0.5 * m["femur_bracket_kg"] + m["tibia_kg"] + FOOT_KG        # the tibia's direction
+    hip_kg = s + 0.5 * (m["coxa_bracket_kg"] + m["femur_bracket_kg"])
+    knee_kg = s + 0.5 * m["femur_bracket_kg"] + m["tibia_kg"] + FOOT_KG
     tibia_kg_m = (m["tibia_kg"] * 0.5 * (TIBIA_MASS_FROM_KNEE_M + robot.tibia_m - robot.foot_radius_m)
-                  + FOOT_KG * robot.tibia_m)                                   # in leg_mass_moments
+                  + FOOT_KG * robot.tibia_m)
     psi = robot.mount_yaws_rad + q[:, 0]
     a, at = q[:, 1], q[:, 1] + q[:, 2]
     cp, sp, ca, sa, cat, sat = np.cos(psi), np.sin(psi), np.cos(a), np.sin(a), np.cos(at), np.sin(at)
