@@ -580,3 +580,20 @@ def test_safety_changes_and_walk_modes_are_lines_in_the_event_log():
     assert view.count == 8 and view.bad == 0
     assert lines == ["bridge estop: d2", "bridge ok: d4", "walk command from laptop: walk",
                      "walk command from laptop: stop"]
+
+
+def test_a_channels_sequence_wraps_at_2_to_the_32(tmp_path):
+    """An MCAP sequence number is a uint32: past 4294967295 messages on one key (16 months
+    of a key at 100 Hz) it wraps to 0, and the recording goes on."""
+    rec = McapRecorder(tmp_path / "wrap.mcap", {"robot": "phantomx"})
+    key = GAIT_STATUS.key("phantomx")
+    cid = rec.channel(key, GAIT_STATUS)
+    rec._seq[cid] = (1 << 32) - 2  # as if after that many messages
+    payloads = [encode(msgspec.structs.replace(SAMPLES["GaitStatus"], stamp_ns=k)) for k in range(4)]
+    for k, p in enumerate(payloads):
+        rec.write(key, GAIT_STATUS, p, 10**9 + k)
+    rec.close()
+    with (tmp_path / "wrap.mcap").open("rb") as f:
+        seqs = [m.sequence for _, _, m in make_reader(f).iter_messages()]
+    assert seqs == [(1 << 32) - 2, (1 << 32) - 1, 0, 1]
+    assert [m.data for m in read(tmp_path / "wrap.mcap")] == payloads

@@ -139,7 +139,7 @@ class McapRecorder:
         """publish_time_ns: the payload's stamp_of, when the caller has it already."""
         cid = self.channel(key, topic)
         seq = self._seq.get(cid, 0)
-        self._seq[cid] = seq + 1
+        self._seq[cid] = (seq + 1) & U32_MAX  # a uint32 in MCAP: it wraps, as the writer process's do
         self._w.add_message(cid, log_time=log_time_ns, data=payload, sequence=seq,
                             publish_time=stamp_of(payload) if publish_time_ns is None else publish_time_ns)
         self.count += 1
