@@ -110,6 +110,16 @@ def cmd_bench(a: argparse.Namespace) -> int:
     if a.out:  # minutes of benchmarks must not end on a file that cannot be written
         from services.runloop import check_output
         check_output(a.out, "--out")
+    if a.against is not None:
+        from blindhex.bench.against import compare, report
+        text = "\n".join(report(compare(a.against, sim_s=10.0 if a.quick else 60.0,
+                                         rounds=a.rounds or (1 if a.quick else 3))))
+        print(text)
+        if a.out:
+            Path(a.out).write_text(text)
+        return 0
+    if a.rounds is not None:
+        raise ValueError("--rounds goes with --against")
     return bench_main(a.out, a.quick)
 
 
@@ -186,6 +196,10 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="real-time factor, cost beside bare mj_step, leveling beside lstsq")
     b.add_argument("--out", default=None, help="also write the Markdown results here")
     b.add_argument("--quick", action="store_true", help="shorter runs (for CI)")
+    b.add_argument("--against", metavar="REF", default=None,
+                   help="only the in-process walk, this working tree against git revision REF (a temporary "
+                        "worktree), the two alternating; CPU time and whether the walk changed")
+    b.add_argument("--rounds", type=int, default=None, help="with --against: rounds of the two (default 3)")
     b.set_defaults(func=cmd_bench)
 
     from services.transport import add_zenoh_args

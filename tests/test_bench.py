@@ -60,3 +60,25 @@ def test_the_tick_profile_sums_to_its_total_and_draws_the_two_bars(tmp_path):
     lines = report("flat", 2.0, tmp_path / "bench_walk.png")
     assert (tmp_path / "bench_walk.png").stat().st_size > 10_000
     assert any(line.startswith(f"| {PHYSICS} |") for line in lines)
+
+
+def test_against_a_revision_runs_both_sides_and_cleans_up():
+    """`bench --against HEAD`: both walks run, each side's CPU time is there, a clean
+    checkout walks the same walk at HEAD bit for bit, and the temporary worktree is gone."""
+    import subprocess
+
+    from blindhex.bench.against import REPO, compare, report
+    r = compare("HEAD", sim_s=1.0, rounds=1, progress=False)
+    assert len(r["ref_cpu_s"]) == len(r["here_cpu_s"]) == 1 and r["ratio"] > 0
+    assert r["same_walk"] or r["dirty"]
+    trees = subprocess.run(["git", "-C", str(REPO), "worktree", "list"], capture_output=True, text=True).stdout
+    assert "blindhex-against-" not in trees
+    assert any("bit for bit" in line or "**different**" in line for line in report(r))
+
+
+def test_against_names_a_revision_git_does_not_know():
+    from blindhex.bench.against import compare
+    with pytest.raises(ValueError, match="'no-such-ref-xyz': not a commit"):
+        compare("no-such-ref-xyz", sim_s=1.0, rounds=1, progress=False)
+    with pytest.raises(ValueError, match="rounds must be at least 1"):
+        compare("HEAD", rounds=0)
