@@ -62,6 +62,19 @@ def test_the_tick_profile_sums_to_its_total_and_draws_the_two_bars(tmp_path):
     assert any(line.startswith(f"| {PHYSICS} |") for line in lines)
 
 
+def _git_checkout() -> bool:
+    import shutil
+    import subprocess
+
+    from blindhex.bench.against import REPO
+    return shutil.which("git") is not None and subprocess.run(
+        ["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True).returncode == 0
+
+
+needs_git = pytest.mark.skipif(not _git_checkout(), reason="--against needs git and a git checkout")
+
+
+@needs_git
 def test_against_a_revision_runs_both_sides_and_cleans_up():
     """`bench --against HEAD`: both walks run, each side's CPU time is there, a clean
     checkout walks the same walk at HEAD bit for bit, and the temporary worktree is gone."""
@@ -76,6 +89,7 @@ def test_against_a_revision_runs_both_sides_and_cleans_up():
     assert any("bit for bit" in line or "**different**" in line for line in report(r))
 
 
+@needs_git
 def test_against_names_a_revision_git_does_not_know():
     from blindhex.bench.against import compare
     with pytest.raises(ValueError, match="'no-such-ref-xyz': not a commit"):

@@ -27,7 +27,7 @@ CASES: dict[tuple[str, ...], list[tuple[tuple[str, ...], str]]] = {
                       (("--terrain", "flat", "--gait", "crawl"), "invalid choice: 'crawl'")],
     ("bench",): [(("--out", "{nodir}"), "does not exist"), (("--bogus",), "unrecognized arguments: --bogus"),
                  (("--rounds", "2"), "--rounds goes with --against"),
-                 (("--against", "no-such-ref-xyz"), "not a commit")],
+                 (("--against", "no-such-ref-xyz"), "not a commit of the git checkout")],
     ("up",): [(("--view", "--web-port", "{busyport}", "--duration", "1"), "is in use"),
               (("--terrain", "nope"), "unknown kind 'nope'"), (("--record", "{nodir}"), "does not exist"),
               (("--robot", "nope"), "nope"), (("--step-length", "1"), "step_length_m must be within"),

@@ -34,7 +34,10 @@ print(cpu, hashlib.sha1(d.qpos.tobytes() + d.qvel.tobytes()).hexdigest()[:12])
 
 
 def _git(*args: str) -> str:
-    out = subprocess.run(["git", "-C", str(REPO), *args], capture_output=True, text=True)
+    try:
+        out = subprocess.run(["git", "-C", str(REPO), *args], capture_output=True, text=True)
+    except FileNotFoundError:
+        raise ValueError("--against needs git, and no git command was found") from None
     if out.returncode != 0:
         raise ValueError(f"git {' '.join(args)}: {out.stderr.strip() or 'failed'}")
     return out.stdout.strip()
