@@ -11,6 +11,7 @@ hash of its final physics state, so the table says whether a change moved the wa
 
 from __future__ import annotations
 
+import shutil
 import statistics
 import subprocess
 import sys
@@ -34,10 +35,7 @@ print(cpu, hashlib.sha1(d.qpos.tobytes() + d.qvel.tobytes()).hexdigest()[:12])
 
 
 def _git(*args: str) -> str:
-    try:
-        out = subprocess.run(["git", "-C", str(REPO), *args], capture_output=True, text=True)
-    except FileNotFoundError:
-        raise ValueError("--against needs git, and no git command was found") from None
+    out = subprocess.run(["git", "-C", str(REPO), *args], capture_output=True, text=True)
     if out.returncode != 0:
         raise ValueError(f"git {' '.join(args)}: {out.stderr.strip() or 'failed'}")
     return out.stdout.strip()
@@ -49,7 +47,7 @@ def _walk(tree: Path, terrain: str, sim_s: float) -> tuple[float, str]:
     if out.returncode != 0:
         tail = "\n".join(out.stderr.strip().splitlines()[-3:])
         raise RuntimeError(f"the walk at {tree} failed (an older revision may lack InProcessWalk):\n{tail}")
-    cpu, digest = out.stdout.split()
+    cpu, digest = out.stdout.strip().splitlines()[-1].split()  # the last line: the walk's own
     return float(cpu), digest
 
 
@@ -59,6 +57,8 @@ def compare(ref: str, terrain: str = "flat", sim_s: float = 60.0, rounds: int = 
     know it (or this is not a git checkout)."""
     if rounds < 1:
         raise ValueError(f"rounds must be at least 1, got {rounds}")
+    if shutil.which("git") is None:
+        raise ValueError("--against needs git, and no git command was found")
     try:
         commit = _git("rev-parse", "--verify", "--quiet", f"{ref}^{{commit}}")
     except ValueError:
