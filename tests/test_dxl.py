@@ -666,3 +666,23 @@ def test_a_usb_adapters_latency_timer_holds_each_status_packet(latency_ms):
 def test_the_usb_latency_timer_has_the_adapters_range():
     with pytest.raises(ValueError, match="within 0..255 ms"):
         Ax12Bus([1], usb_latency_s=0.3)
+
+
+def test_start_up_pings_a_servo_again_before_it_counts_as_missing(emu):
+    """A status packet lost at start-up (noise on the wire, a busy host) is asked for again,
+    START_PING_TRIES in all; a servo lost every time is reported missing by its id."""
+    from services.servo_bridge.dynamixel_backend import START_PING_TRIES, DynamixelServoBus
+    emu.lose_status(18, START_PING_TRIES - 1)
+    hw = DynamixelServoBus(ROBOT, emu.path, latency_ms=1, reads_per_cycle=18)
+    try:
+        hw.start()
+        assert hw.read().position_ticks
+    finally:
+        hw.close()
+    emu.lose_status(11, START_PING_TRIES)
+    hw = DynamixelServoBus(ROBOT, emu.path, latency_ms=1, reads_per_cycle=18)
+    try:
+        with pytest.raises(ConnectionError, match=r"no answer from servo ids \[11\]"):
+            hw.start()
+    finally:
+        hw.close()

@@ -59,6 +59,7 @@ SYNC_LEN = 6                 # 36..41 in one SYNC_READ: position, speed, load
 WORDS = struct.Struct("<HHH")  # 36..41 as they read: position, speed, load
 GOAL_ADDR = ax12a.CONTROL_TABLE["Goal_Position"][0]    # 30..33 with Moving Speed
 MAX_MISSED_READS = 3         # one servo's READs unanswered in a row before the bridge stops
+START_PING_TRIES = 3         # PINGs of a servo at start-up before it counts as missing
 SIT_SPEED = 60               # Moving Speed units (~6.7 rpm) for the sit-down on shutdown
 # 2 watched + 4 in turn: the moving leg fresh every cycle, every other servo every 4th;
 # 206 bytes a cycle with the health READ (2 ms at 1 Mbps): 100 Hz fits with room for USB latency.
@@ -110,6 +111,9 @@ class DynamixelServoBus:
 
     def start(self) -> None:
         models = {i: self.bus.ping(i) for i in self.ids}
+        for _ in range(START_PING_TRIES - 1):  # one lost status packet must not stop the bring-up
+            for i in [i for i, m in models.items() if m is None]:
+                models[i] = self.bus.ping(i)
         missing = [i for i, m in models.items() if m is None]
         if missing:
             raise ConnectionError(self._missing_message(missing))
