@@ -40,6 +40,7 @@ from __future__ import annotations
 import logging
 import struct
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -59,7 +60,7 @@ SYNC_LEN = 6                 # 36..41 in one SYNC_READ: position, speed, load
 WORDS = struct.Struct("<HHH")  # 36..41 as they read: position, speed, load
 GOAL_ADDR = ax12a.CONTROL_TABLE["Goal_Position"][0]    # 30..33 with Moving Speed
 MAX_MISSED_READS = 3         # one servo's READs unanswered in a row before the bridge stops
-START_PING_TRIES = 3         # PINGs of a servo at start-up before it counts as missing
+START_PING_TRIES = 3         # tries of a start-up PING, READ or WRITE whose status packet is lost
 SIT_SPEED = 60               # Moving Speed units (~6.7 rpm) for the sit-down on shutdown
 # 2 watched + 4 in turn: the moving leg fresh every cycle, every other servo every 4th;
 # 206 bytes a cycle with the health READ (2 ms at 1 Mbps): 100 Hz fits with room for USB latency.
@@ -124,22 +125,34 @@ class DynamixelServoBus:
         # Every servo answers every instruction from here on (a status packet for WRITEs too).
         self.bus.sync_write("Status_Return_Level", {i: 2 for i in self.ids})
         for k in range(len(self.ids)):  # voltage, temperature, error bits: all checked before torque on
-            self._read_one(k)
+            self._again_if_lost(self._read_one, k)
         if self.adapter != "plain":
             self._check_sync_read()
         for i in self.ids:
-            self.bus.write(i, "Return_Delay_Time", 0)
+            self._again_if_lost(self.bus.write, i, "Return_Delay_Time", 0)
             for reg, v in (("CW_Compliance_Margin", ax12a.DEFAULT_COMPLIANCE_MARGIN_TICKS),
                            ("CCW_Compliance_Margin", ax12a.DEFAULT_COMPLIANCE_MARGIN_TICKS),
                            ("CW_Compliance_Slope", ax12a.DEFAULT_COMPLIANCE_SLOPE_TICKS),
                            ("CCW_Compliance_Slope", ax12a.DEFAULT_COMPLIANCE_SLOPE_TICKS),
                            ("Torque_Limit", ax12a.DEFAULT_TORQUE_LIMIT)):
-                self.bus.write(i, reg, v)
+                self._again_if_lost(self.bus.write, i, reg, v)
         present = dict(zip(self.ids, self._regs[:, 0].tolist(), strict=True))
         self.bus.sync_write("Goal_Position", present)  # hold where it is: no jump at torque on
         self.bus.sync_write("Torque_Enable", {i: 1 for i in self.ids})
         self.started = True  # from here on, close() sits down and turns torque off
         log.info("started %d servos on %s", len(self.ids), self.bus.name)
+
+    @staticmethod
+    def _again_if_lost(op: Callable[..., object], *args: object) -> None:
+        """A start-up READ or WRITE (each the same if done twice) whose status packet was lost
+        is done again, START_PING_TRIES in all; the last loss raises."""
+        for attempt in range(START_PING_TRIES):
+            try:
+                op(*args)
+                return
+            except LostStatus:
+                if attempt == START_PING_TRIES - 1:
+                    raise
 
     def _check_sync_read(self) -> None:
         """One SYNC_READ before torque on: the adapter answers it, with every servo."""
