@@ -22,13 +22,18 @@ from pathlib import Path
 from typing import IO, TYPE_CHECKING
 
 from services.runloop import DIE_WITH_ENV, GRPC_PORT, WEB_PORT
+from services.runloop import STOP_GRACE_S as SERVICE_STOP_GRACE_S
 from services.transport import Transport, ZenohOptions
 
 if TYPE_CHECKING:  # imported when asked for (--record, --view): rerun and mcap load only then
     from services.logger.live import LiveView
     from services.logger.recorder import Recorder
 
-STOP_GRACE_S = 3.0
+# A stopped child gets past its own watchdog (services.runloop.STOP_GRACE_S: it ends itself
+# then, its threads' stacks in its log) before it is killed: the servo bridge sits the
+# robot down on its way out (1.5 s of it a fixed wait), and on a loaded machine 3 s was
+# not always enough; killed mid-sit-down, a real robot drops.
+STOP_GRACE_S = SERVICE_STOP_GRACE_S + 2.0
 EMULATOR_START_S = 30.0
 EMULATOR_PORT = "<the emulator's pty>"  # in the bridge's argv until the emulator has said it
 
