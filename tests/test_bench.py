@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
-from blindhex.bench import PhysicsLog
+from blindhex.bench import PhysicsLog, fixed_time_walk
 from blindhex.experiment import InProcessWalk
 
 
 def _walk(seconds: float) -> tuple[InProcessWalk, PhysicsLog]:
-    walk = InProcessWalk("blocks:4:1", "adaptive", distance_m=100.0, seed=0, budget_s=seconds)
+    walk = fixed_time_walk("blocks:4:1", seconds)
     log = PhysicsLog(walk.world)
     walk.run()
     return walk, log
@@ -53,10 +53,10 @@ def test_the_tick_profile_sums_to_its_total_and_draws_the_two_bars(tmp_path):
     assert area_of("/x/services/gait/adaptive.py", "plan").startswith("gait")
     assert area_of("/usr/lib/python3.11/dataclasses.py", "__init__") == OTHER
     prof = profile_walk("flat", 2.0)
-    areas = dict(prof["areas"])
-    assert prof["ticks"] == 200 and areas[PHYSICS] > 0
+    areas = dict(prof.areas)
+    assert prof.ticks == 200 and areas[PHYSICS] > 0
     assert any(a.startswith("gait") and us > 0 for a, us in areas.items())
-    assert sum(areas.values()) == pytest.approx(prof["total_us"])
+    assert sum(areas.values()) == pytest.approx(prof.total_us)
     lines = report("flat", 2.0, tmp_path / "bench_walk.png")
     assert (tmp_path / "bench_walk.png").stat().st_size > 10_000
     assert any(line.startswith(f"| {PHYSICS} |") for line in lines)
@@ -96,3 +96,22 @@ def test_against_names_a_revision_git_does_not_know():
         compare("no-such-ref-xyz", sim_s=1.0, rounds=1, progress=False)
     with pytest.raises(ValueError, match="rounds must be at least 1"):
         compare("HEAD", rounds=0)
+
+
+def test_the_replay_applies_an_actuator_change_where_it_came():
+    """A torque limit written halfway (SimWorld reconfigures its actuators) is replayed at
+    that step; without it the replay ends elsewhere."""
+    from services.sim.terrain import parse_terrain
+    from services.sim.world import SimWorld
+    from robot import load_robot
+    world = SimWorld(load_robot(), parse_terrain("flat"))
+    log = PhysicsLog(world)
+    for k in range(60):
+        if k == 30:
+            world.settings.torque_limit[:] = 300.0
+        world.advance(0.01)
+    assert [k for k, (_, _, params) in enumerate(log.calls) if params is not None] == [30]
+    assert log.replay()[1]
+    n, ctrl, _ = log.calls[30]
+    log.calls[30] = (n, ctrl, None)
+    assert not log.replay()[1]

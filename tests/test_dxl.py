@@ -670,9 +670,9 @@ def test_the_usb_latency_timer_has_the_adapters_range():
 
 def test_start_up_pings_a_servo_again_before_it_counts_as_missing(emu):
     """A status packet lost at start-up (noise on the wire, a busy host) is asked for again,
-    START_PING_TRIES in all, for the PINGs and for the READs and WRITEs after them; a servo
+    START_TRIES in all, for the PINGs and for the READs and WRITEs after them; a servo
     lost every time is reported missing by its id."""
-    from services.servo_bridge.dynamixel_backend import START_PING_TRIES, DynamixelServoBus
+    from services.servo_bridge.dynamixel_backend import START_TRIES, DynamixelServoBus
 
     def losing_after(hw, op):
         """Servo 18's next status packet lost right after its `op` (PING: its READ's;
@@ -690,7 +690,7 @@ def test_start_up_pings_a_servo_again_before_it_counts_as_missing(emu):
     for case in ("ping", "read_block", None):
         hw = DynamixelServoBus(ROBOT, emu.path, latency_ms=1, reads_per_cycle=18)
         if case is None:
-            emu.lose_status(18, START_PING_TRIES - 1)  # its first PINGs
+            emu.lose_status(18, START_TRIES - 1)  # its first PINGs
         else:
             losing_after(hw, case)
         try:
@@ -698,7 +698,7 @@ def test_start_up_pings_a_servo_again_before_it_counts_as_missing(emu):
             assert hw.read().position_ticks and emu.lose.get(18, 0) == 0, case
         finally:
             hw.close()
-    emu.lose_status(11, START_PING_TRIES)
+    emu.lose_status(11, START_TRIES)
     hw = DynamixelServoBus(ROBOT, emu.path, latency_ms=1, reads_per_cycle=18)
     try:
         with pytest.raises(ConnectionError, match=r"no answer from servo ids \[11\]"):

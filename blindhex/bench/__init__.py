@@ -34,10 +34,18 @@ def machine() -> str:
             f"mujoco {mujoco.__version__}" + (f"; env {blas}" if blas else ""))
 
 
+def fixed_time_walk(terrain: str, sim_s: float) -> InProcessWalk:
+    """The bench's walk: the adaptive gait, seed 0, for sim_s of sim time (the budget ends
+    it; its 100 m are never reached)."""
+    return InProcessWalk(terrain, "adaptive", distance_m=100.0, seed=0, budget_s=sim_s)
+
+
 class PhysicsLog:
     """What a walk asked of MuJoCo, to replay it as bare mj_step: the physics state at the
-    start, then per SimWorld.advance its steps, its ctrl and (when they changed) the
-    actuators' parameters. Wraps `world.advance` (the native law sets ctrl once per call)."""
+    start, then per SimWorld.advance its steps, its ctrl and (when SimWorld reconfigured
+    its actuators in that call) the actuators' parameters. Wraps `world.advance` (the
+    native law sets ctrl once per call) and `world._configure_actuators`, so the walk pays
+    one ctrl copy a control period and nothing else."""
 
     def __init__(self, world: SimWorld) -> None:
         if world.law_name != "native":
@@ -48,17 +56,20 @@ class PhysicsLog:
         mujoco.mj_getState(m, d, self.start, self.spec)
         self.start_params = self._params()
         self.calls: list[tuple[int, np.ndarray, tuple[np.ndarray, ...] | None]] = []
-        inner, h, last = world.advance, m.opt.timestep, [self.start_params]
+        advance, configure, h = world.advance, world._configure_actuators, m.opt.timestep
+        changed: list[tuple[np.ndarray, ...] | None] = [None]  # set in this advance, if any
 
-        def advance(dt_s: float) -> None:
-            inner(dt_s)
-            now = self._params()
-            changed = not all(np.array_equal(a, b) for a, b in zip(now, last[0], strict=True))
-            if changed:
-                last[0] = now
-            self.calls.append((max(1, int(round(dt_s / h))), d.ctrl.copy(), now if changed else None))
+        def configured() -> None:
+            configure()
+            changed[0] = self._params()
 
-        world.advance = advance  # type: ignore[method-assign]
+        def advanced(dt_s: float) -> None:
+            advance(dt_s)
+            self.calls.append((max(1, int(round(dt_s / h))), d.ctrl.copy(), changed[0]))
+            changed[0] = None
+
+        world._configure_actuators = configured  # type: ignore[method-assign]
+        world.advance = advanced  # type: ignore[method-assign]
 
     def _params(self) -> tuple[np.ndarray, ...]:
         m = self.world.model
@@ -94,8 +105,7 @@ def bench_walk(terrain: str, sim_s: float, rounds: int = 3) -> dict[str, Any]:
     bare mj_step on the same model standing is for reference."""
     walls, replays, ratios, identical = [], [], [], True
     for _ in range(rounds):
-        # A walk of fixed sim time: the budget ends it; the distance is never reached.
-        walk = InProcessWalk(terrain, "adaptive", distance_m=100.0, seed=0, budget_s=sim_s)
+        walk = fixed_time_walk(terrain, sim_s)
         log = PhysicsLog(walk.world)
         t0 = time.perf_counter()
         res, _ = walk.run()

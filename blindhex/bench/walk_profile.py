@@ -11,9 +11,10 @@ from __future__ import annotations
 import cProfile
 import pstats
 from collections import Counter
+from dataclasses import dataclass
 from pathlib import Path
 
-from blindhex.experiment import InProcessWalk
+from blindhex.bench import fixed_time_walk
 
 PHYSICS = "physics: mj_step"
 # (what a file's path or a built-in's name contains, the part it belongs to), first match.
@@ -41,10 +42,23 @@ def area_of(file: str, func: str) -> str:
     return next((area for key, area in AREAS if key in where), OTHER)
 
 
-def profile_walk(terrain: str, sim_s: float) -> dict[str, object]:
-    """One walk of sim_s under cProfile: {"ticks", "total_us", "areas": [(area, us per tick)]}
-    largest first."""
-    walk = InProcessWalk(terrain, "adaptive", distance_m=100.0, seed=0, budget_s=sim_s)
+@dataclass(frozen=True)
+class TickProfile:
+    ticks: int
+    areas: list[tuple[str, float]]  # (part, us per tick), largest first
+
+    @property
+    def total_us(self) -> float:
+        return sum(us for _, us in self.areas)
+
+    @property
+    def physics_us(self) -> float:
+        return dict(self.areas).get(PHYSICS, 0.0)
+
+
+def profile_walk(terrain: str, sim_s: float) -> TickProfile:
+    """One walk of sim_s under cProfile, its time per tick by part."""
+    walk = fixed_time_walk(terrain, sim_s)
     prof = cProfile.Profile()
     prof.enable()
     res, _ = walk.run()
@@ -53,19 +67,17 @@ def profile_walk(terrain: str, sim_s: float) -> dict[str, object]:
     by_area: Counter[str] = Counter()
     for (file, _line, func), row in pstats.Stats(prof).stats.items():  # type: ignore[attr-defined]
         by_area[area_of(file, func)] += row[2]  # tottime: the function's own
-    areas = [(a, t / ticks * 1e6) for a, t in by_area.most_common()]
-    return {"ticks": ticks, "total_us": sum(us for _, us in areas), "areas": areas}
+    return TickProfile(ticks, [(a, t / ticks * 1e6) for a, t in by_area.most_common()])
 
 
-def plot(prof: dict[str, object], path: Path, title: str) -> None:
+def plot(prof: TickProfile, path: Path, title: str) -> None:
     """Two stacked bars: a tick of the walk, part by part, and a tick of a walk at 1.5x
     its physics (the physics and half of it again for everything else)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    areas: list[tuple[str, float]] = prof["areas"]  # type: ignore[assignment]
-    physics = dict(areas).get(PHYSICS, 0.0)
-    rest = [(a, us) for a, us in areas if a != PHYSICS]
+    physics = prof.physics_us
+    rest = [(a, us) for a, us in prof.areas if a != PHYSICS]
     fig, ax = plt.subplots(figsize=(12, 4.2))
     tab20 = plt.get_cmap("tab20")
     colours = [tab20(i) for i in range(20) if i not in (2, 3)]  # orange is physics
@@ -86,16 +98,14 @@ def plot(prof: dict[str, object], path: Path, title: str) -> None:
 
 def report(terrain: str, sim_s: float, figure: Path | None) -> list[str]:
     prof = profile_walk(terrain, sim_s)
-    areas: list[tuple[str, float]] = prof["areas"]  # type: ignore[assignment]
-    total: float = prof["total_us"]  # type: ignore[assignment]
-    physics = dict(areas).get(PHYSICS, 0.0)
+    total, physics = prof.total_us, prof.physics_us
     lines = ["", f"### Where a tick goes (`{terrain}`, {sim_s:.0f} s, one walk under cProfile)", "",
              "Each function's own time, summed by the part it belongs to. The profiler slows Python "
              "more than C, so Python's share is overstated a little. For a walk within 1.5x of its "
              f"physics, everything but physics would have to fit in {0.5 * physics:.0f} us a tick "
              "(half the physics' own, as profiled).", "",
              "| part | us per tick | share |", "|---|---|---|"]
-    lines += [f"| {a} | {us:.0f} | {us / total:.0%} |" for a, us in areas]
+    lines += [f"| {a} | {us:.0f} | {us / total:.0%} |" for a, us in prof.areas]
     lines.append(f"| all | {total:.0f} | 100% |")
     if figure is not None:
         plot(prof, figure, f"In-process walk on {terrain}: where a control tick goes")

@@ -60,7 +60,7 @@ SYNC_LEN = 6                 # 36..41 in one SYNC_READ: position, speed, load
 WORDS = struct.Struct("<HHH")  # 36..41 as they read: position, speed, load
 GOAL_ADDR = ax12a.CONTROL_TABLE["Goal_Position"][0]    # 30..33 with Moving Speed
 MAX_MISSED_READS = 3         # one servo's READs unanswered in a row before the bridge stops
-START_PING_TRIES = 3         # tries of a start-up PING, READ or WRITE whose status packet is lost
+START_TRIES = 3              # tries of a start-up PING, READ or WRITE whose status packet is lost
 SIT_SPEED = 60               # Moving Speed units (~6.7 rpm) for the sit-down on shutdown
 # 2 watched + 4 in turn: the moving leg fresh every cycle, every other servo every 4th;
 # 206 bytes a cycle with the health READ (2 ms at 1 Mbps): 100 Hz fits with room for USB latency.
@@ -111,10 +111,7 @@ class DynamixelServoBus:
         return time.monotonic_ns() - self._t0
 
     def start(self) -> None:
-        models = {i: self.bus.ping(i) for i in self.ids}
-        for _ in range(START_PING_TRIES - 1):  # one lost status packet must not stop the bring-up
-            for i in [i for i, m in models.items() if m is None]:
-                models[i] = self.bus.ping(i)
+        models = {i: self._ping(i) for i in self.ids}
         missing = [i for i, m in models.items() if m is None]
         if missing:
             raise ConnectionError(self._missing_message(missing))
@@ -142,16 +139,21 @@ class DynamixelServoBus:
         self.started = True  # from here on, close() sits down and turns torque off
         log.info("started %d servos on %s", len(self.ids), self.bus.name)
 
+    # Start-up: one lost status packet must not stop the bring-up. Each PING, READ and WRITE
+    # is the same if done twice, so it is done again, START_TRIES in all.
+    def _ping(self, servo_id: int) -> int | None:
+        """The model number, or None when START_TRIES PINGs went unanswered."""
+        return next((m for _ in range(START_TRIES) if (m := self.bus.ping(servo_id)) is not None), None)
+
     @staticmethod
     def _again_if_lost(op: Callable[..., object], *args: object) -> None:
-        """A start-up READ or WRITE (each the same if done twice) whose status packet was lost
-        is done again, START_PING_TRIES in all; the last loss raises."""
-        for attempt in range(START_PING_TRIES):
+        """A READ or WRITE whose status packet was lost, done again; the last loss raises."""
+        for attempt in range(START_TRIES):
             try:
                 op(*args)
                 return
             except LostStatus:
-                if attempt == START_PING_TRIES - 1:
+                if attempt == START_TRIES - 1:
                     raise
 
     def _check_sync_read(self) -> None:
