@@ -113,7 +113,7 @@ def cmd_bench(a: argparse.Namespace) -> int:
     if a.against is not None:
         from blindhex.bench.against import compare, report
         text = "\n".join(report(compare(a.against, sim_s=10.0 if a.quick else 60.0,
-                                         rounds=a.rounds or (1 if a.quick else 3))))
+                                         rounds=(1 if a.quick else 3) if a.rounds is None else a.rounds)))
         print(text)
         if a.out:
             Path(a.out).write_text(text)
