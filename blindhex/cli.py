@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from robot.ax12a import ADAPTERS
-from services.errors import Unreachable
+from services.errors import MissingExtra, Unreachable, missing_extra, require
 
 
 def _progress_printer(label: str):
@@ -23,6 +23,9 @@ def _progress_printer(label: str):
 
 
 def cmd_experiment(a: argparse.Namespace) -> int:
+    # Said before minutes of walking, not after them: a suite ends on its figure.
+    require("mujoco", *(("matplotlib",) if a.suite else ()), *(("distributed",) if a.cluster else ()),
+            *(("rerun",) if a.view else ()))
     from services.gait.config import step_config, step_flags_given
     from blindhex.experiment import run_walk
     from blindhex.suite import SUITES, cm, run_suite, verdict, write_outputs
@@ -106,6 +109,7 @@ def cmd_experiment(a: argparse.Namespace) -> int:
 
 
 def cmd_bench(a: argparse.Namespace) -> int:
+    require("mujoco", "matplotlib", "psutil")
     from blindhex.bench import main as bench_main
     if a.out:  # minutes of benchmarks must not end on a file that cannot be written
         from services.runloop import check_output
@@ -126,13 +130,12 @@ def cmd_bench(a: argparse.Namespace) -> int:
 def cmd_demo(a: argparse.Namespace) -> int:
     """The services (servo bridge on the sim, gait, leveling) walk the robot over stairs
     through zenoh, recorded to MCAP; then the recording becomes an .rrd and a figure."""
+    require("mujoco", "rerun", "matplotlib")
     from blindhex.distributed import run_distributed
     from blindhex.suite import write_outputs
     from services.logger.service import main as logger_main
     from services.sim.terrain import parse_terrain
     parse_terrain(a.terrain)  # before any service starts
-    if not a.distance > 0:
-        raise ValueError(f"--distance must be a positive number of metres, got {a.distance!r}")
     out = Path(a.out)
     mcap, rrd = out / "run.mcap", out / "run.rrd"
     terrain = a.terrain
@@ -159,7 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
     # this, and should not pay for importing the gait package.
     from services.gait import GAIT_NAMES
     from services.gait.config import add_step_args
-    from services.runloop import add_view_port_args
+    from services.runloop import RATE_HZ, add_view_port_args, positive, within
     from services.sim.terrain import KINDS
     p = argparse.ArgumentParser(prog="blindhex", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -167,7 +170,7 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("experiment", help="one walk in simulation (in-process, lockstep), scored by ground truth")
     e.add_argument("--terrain", help=KINDS)
     e.add_argument("--gait", choices=GAIT_NAMES, default="adaptive")
-    e.add_argument("--distance", type=float, default=1.0, help="metres forward for success (default 1.0)")
+    e.add_argument("--distance", type=positive("metres"), default=1.0, help="metres forward for success (default 1.0)")
     e.add_argument("--seed", type=int, default=0, help="readout-noise seed (default 0)")
     e.add_argument("--robot", default="phantomx")
     add_step_args(e)
@@ -217,22 +220,32 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--gait", choices=GAIT_NAMES, default="adaptive")
     u.add_argument("--seed", type=int, default=0)
     add_step_args(u)
-    u.add_argument("--backend", choices=("sim", "emulated"), default="sim",
-                   help="emulated: the sim behind an emulated AX-12A bus (`dxl emulate --sim`, its own "
-                        "process), driven by a servo bridge through dynamixel-sdk as real hardware")
-    u.add_argument("--rate-hz", type=float, default=100.0, help="emulated: control rate over the emulated bus")
+    u.add_argument("--backend", choices=("sim", "emulated", "dynamixel"), default="sim",
+                   help="sim: MuJoCo (default); dynamixel: the real AX-12As on --port; emulated: the sim behind an "
+                        "emulated AX-12A bus (`dxl emulate --sim`, its own process), driven by a servo bridge "
+                        "through dynamixel-sdk as real hardware")
+    u.add_argument("--port", help="dynamixel: the serial port (best a /dev/serial/by-id/... path)")
+    u.add_argument("--latency-ms", type=float, default=None,
+                   help="dynamixel: the USB adapter's latency timer (default 16, the FTDI default; set it to 1)")
+    u.add_argument("--rate-hz", type=RATE_HZ, default=100.0, help="dynamixel, emulated: control rate over the bus")
     u.add_argument("--adapter", choices=ADAPTERS, default="plain",
-                   help="emulated: the adapter emulated between the bridge and the servos (usb2ax, arbotix: "
-                        "SYNC_READ of every servo every cycle)")
+                   help="dynamixel, emulated: the adapter between the bridge and the servos (usb2ax, arbotix: "
+                        "SYNC_READ of every servo every cycle; `blindhex dxl scan` says which you have)")
+    u.add_argument("--boot", action="store_true",
+                   help="dynamixel, emulated: as at boot, the robot stays where it lies, every servo's torque off, "
+                        "until an operator stands it (blindhex drive: x, or --mode stand); the gait then "
+                        "stands up from there and holds")
     clock = u.add_mutually_exclusive_group()
     clock.add_argument("--lockstep", dest="realtime", action="store_false", default=False)
     clock.add_argument("--realtime", dest="realtime", action="store_true")
-    u.add_argument("--duration", type=float, default=0.0, help="wall seconds, then stop (0: until Ctrl-C)")
-    u.add_argument("--distance", type=float, default=0.0, help="stop once the body has walked this far (m, sim only)")
+    u.add_argument("--duration", type=within(0.0, 1e9, "s"), default=0.0, help="wall seconds, then stop (0: until Ctrl-C)")
+    u.add_argument("--distance", type=within(0.0, 1e3, "m"), default=0.0,
+                   help="stop once the body has walked this far (m, sim only)")
     u.add_argument("--record", metavar="FILE.mcap", help="record every key into an MCAP file")
     u.add_argument("--view", action="store_true", help="serve a live Rerun web viewer")
     add_view_port_args(u, "--view")
-    u.add_argument("--log-dir", help="children's logs (default: a new temp folder)")
+    u.add_argument("--log-dir", help="children's logs (default: a new temp folder; -: into this command's stderr, "
+                                     "as under systemd, whose journal keeps them)")
     add_zenoh_args(u, router=True)
     u.set_defaults(func=lambda a: __import__("blindhex.services_cli", fromlist=["cmd_up"]).cmd_up(a))
 
@@ -258,7 +271,7 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("demo", help="the services walk the robot over stairs; MCAP, .rrd and a figure")
     d.add_argument("--out", default="out/demo")
     d.add_argument("--terrain", default="stairs:3")
-    d.add_argument("--distance", type=float, default=1.0)
+    d.add_argument("--distance", type=positive("metres"), default=1.0)
     d.set_defaults(func=cmd_demo)
     return p
 
@@ -276,11 +289,12 @@ SERVICES = {
 def _guarded(name: str, run, verbose: bool = False) -> int:
     """The error contract of every command: bad input or a missing resource (a file, a
     serial port, a zenoh endpoint) is one line naming it, exit 2; the wire or the device
-    failing mid-run is one line, exit 1; anything else is a bug: one line, exit 1, and
-    the traceback with BLINDHEX_TRACEBACK=1 or --verbose."""
+    failing mid-run is one line, exit 1; a package an extra installs, missing, is one line
+    naming the extra, exit 2; anything else is a bug: one line, exit 1, and the traceback
+    with BLINDHEX_TRACEBACK=1 or --verbose."""
     try:
         return run()
-    except (ValueError, Unreachable) as e:  # Unreachable before ConnectionError, its base
+    except (ValueError, Unreachable, MissingExtra) as e:  # Unreachable before ConnectionError, its base
         print(f"blindhex {name}: error: {e}", file=sys.stderr)
         return 2
     except (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError) as e:
@@ -293,6 +307,10 @@ def _guarded(name: str, run, verbose: bool = False) -> int:
     except KeyboardInterrupt:
         return 130
     except Exception as e:
+        extra = missing_extra(e) if isinstance(e, ModuleNotFoundError) else None
+        if extra is not None:
+            print(f"blindhex {name}: error: {extra}", file=sys.stderr)
+            return 2
         if verbose or os.environ.get("BLINDHEX_TRACEBACK"):
             raise
         print(f"blindhex {name}: internal error (a bug, please report it): {type(e).__name__}: {e} "
@@ -327,8 +345,7 @@ def main(argv: list[str] | None = None) -> int:
     verbose = "--verbose" in argv
     if argv and argv[0] in SERVICES:
         import importlib
-        module = importlib.import_module(SERVICES[argv[0]][0])
-        return _guarded(argv[0], lambda: module.main(argv[1:]), verbose)
+        return _guarded(argv[0], lambda: importlib.import_module(SERVICES[argv[0]][0]).main(argv[1:]), verbose)
     a = build_parser().parse_args(argv)
     return _guarded(a.command, lambda: a.func(a), verbose)
 

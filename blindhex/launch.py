@@ -53,7 +53,7 @@ def free_endpoint(host: str = "127.0.0.1") -> str:
 class Child:
     name: str
     argv: list[str]
-    log_path: Path
+    log_path: Path | None  # None: the child writes to the supervisor's stderr (the journal under systemd)
     stop_last: bool = False  # stopped after the others (the emulator: the bridge sits down through it)
     proc: subprocess.Popen | None = None
     _log: IO[bytes] | None = None
@@ -66,13 +66,15 @@ class Child:
     def start(self, env: dict[str, str]) -> None:
         """In a process group of its own: a Ctrl-C at the terminal reaches the supervisor
         only, which stops the children in order (the emulator after the bridge)."""
-        self._log = self.log_path.open("ab")
+        self._log = self.log_path.open("ab") if self.log_path is not None else None
         # The child dies with its supervisor, even one SIGKILLed (blindhex.cli: PDEATHSIG).
         env = {**env, DIE_WITH_ENV: str(os.getpid())}
-        self.proc = subprocess.Popen(self.argv, stdout=self._log, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL, env=env, process_group=0)
+        self.proc = subprocess.Popen(self.argv, stdout=self._log if self._log is not None else sys.stderr,
+                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env, process_group=0)
 
     def tail(self, n: int = 15) -> str:
+        if self.log_path is None:
+            return f"(its lines are in this command's own output, each starting with its time and {self.name})\n"
         try:
             return "".join(deque(self.log_path.read_text(errors="replace").splitlines(True), n))
         except OSError:
@@ -81,7 +83,8 @@ class Child:
 
 @dataclass
 class ServiceSet:
-    """servo-bridge (sim), gait and leveling, all connected as clients to one router."""
+    """servo-bridge (sim, emulated or the real AX-12As), gait and leveling, all connected as
+    clients to one router."""
 
     robot: str = "phantomx"
     terrain: str = "flat"
@@ -93,8 +96,10 @@ class ServiceSet:
     scouting: bool = False
     config_file: str | None = None  # the router's zenoh JSON5 config (flags override it)
     log_dir: Path | None = None
+    logs_to_stderr: bool = False      # the children's logs in this process's stderr, not log_dir's files
     backend: str = "sim"
-    adapter: str = "plain"            # backend "emulated": the adapter emulated between bridge and servos
+    adapter: str = "plain"            # backends "dynamixel", "emulated": the adapter between bridge and servos
+    port: str | None = None           # backend "dynamixel": the serial port
     bridge_args: tuple[str, ...] = ()
     gait_args: tuple[str, ...] = ()  # e.g. step_argv(cfg): the gait service's step flags
     record: str | Path | None = None  # an MCAP of every key, recorded at the router
@@ -130,34 +135,45 @@ class ServiceSet:
             self.log_dir = Path(tempfile.mkdtemp(prefix="blindhex-"))
         self.log_dir.mkdir(parents=True, exist_ok=True)
         py = [sys.executable, "-m", "blindhex.cli"]
+
+        def log(name: str) -> Path | None:
+            assert self.log_dir is not None
+            return None if self.logs_to_stderr else self.log_dir / f"{name}.log"
+
         common = ["--robot", self.robot, *self.client_args()]
         world = ["--terrain", self.terrain, "--seed", str(self.seed),
                  *(("--friction", str(self.friction)) if self.friction is not None else ())]
         # A lockstep sim: the gait takes each leveling answer a tick after asking (the same
         # walk as in one process); on a paced bridge it never waits for one.
         lockstep_gait = ("--lockstep",) if self.backend == "sim" and not self.realtime else ()
-        children = [Child("leveling", [*py, "leveling", *common], self.log_dir / "leveling.log"),
+        children = [Child("leveling", [*py, "leveling", *common], log("leveling")),
                     Child("gait", [*py, "gait", "--gait", self.gait, *self.gait_args, *lockstep_gait, *common],
-                          self.log_dir / "gait.log")]
+                          log("gait"))]
         if self.backend == "emulated":
             adapter = ("--adapter", self.adapter)
             children.append(Child("emulator", [*py, "dxl", "emulate", "--sim", "--wire-timing", "--hot-poll-us", "0",
                                                "--port-file", str(self.port_file), *adapter, *world, *common],
-                                  self.log_dir / "emulator.log", stop_last=True))
+                                  log("emulator"), stop_last=True))
             bridge = [*py, "servo-bridge", "--backend", "dynamixel", "--port", EMULATOR_PORT, "--latency-ms", "2",
                       *adapter, *self.bridge_args, *common]
+        elif self.backend == "dynamixel":
+            if not self.port:
+                raise ValueError("the dynamixel backend needs a serial port")
+            bridge = [*py, "servo-bridge", "--backend", "dynamixel", "--port", self.port, "--adapter", self.adapter,
+                      *self.bridge_args, *common]
         else:
             bridge = [*py, "servo-bridge", "--backend", self.backend, *world,
                       *(("--realtime" if self.realtime else "--lockstep",) if self.backend == "sim" else ()),
                       *self.bridge_args, *common]
-        children.append(Child("servo_bridge", bridge, self.log_dir / "servo_bridge.log"))
+        children.append(Child("servo_bridge", bridge, log("servo_bridge")))
         return children
 
     def run_metadata(self) -> dict[str, str]:
         """What a recording of this run says about it (the recorder adds robot, keys and
         the software revision)."""
-        meta = {"terrain": self.terrain, "gait": self.gait, "seed": str(self.seed), "backend": self.backend,
-                "mode": "realtime" if self.realtime else "lockstep"}
+        meta = {"gait": self.gait, "backend": self.backend, "mode": "realtime" if self.realtime else "lockstep"}
+        if self.backend != "dynamixel":  # the real robot's ground is not known
+            meta.update(terrain=self.terrain, seed=str(self.seed))
         if self.friction is not None:
             meta["friction"] = str(self.friction)
         return meta
@@ -196,7 +212,8 @@ class ServiceSet:
                 self.recorder = Recorder(self.router, self.record, metadata=self.run_metadata())
             if self.view:
                 from services.logger.live import LiveView
-                self.live = LiveView(self.router, self.terrain, web_port=self.view_ports[0],
+                self.live = LiveView(self.router, None if self.backend == "dynamixel" else self.terrain,
+                                     web_port=self.view_ports[0],
                                      grpc_port=self.view_ports[1])
         except BaseException:
             self.finish()

@@ -6,14 +6,15 @@ import threading
 import time
 from collections import defaultdict, deque
 
-from schemas import DecodeError, GaitStatus, SimTruth, decode
-from schemas.topics import GAIT_STATUS, ROOT, SIM_TRUTH
+from schemas import BridgeSafety, DecodeError, GaitStatus, SimTruth, decode
+from schemas.topics import BRIDGE_SAFETY, GAIT_STATUS, ROOT, SIM_TRUTH
 from services.transport import Received, Transport
 
 
 class Monitor:
-    """Counts every message on zenoh's receive thread (a deque append); the gait status
-    and the truth are kept raw there and decoded only when `line()` or `walked()` asks."""
+    """Counts every message on zenoh's receive thread (a deque append); the gait status,
+    the bridge's safety state and the truth are kept raw there and decoded only when
+    `line()` or `walked()` asks."""
 
     def __init__(self, transport: Transport, window_s: float = 2.0) -> None:
         self.transport = transport
@@ -25,6 +26,8 @@ class Monitor:
         self._lock = threading.Lock()
         robot = transport.robot
         self._status_key, self._truth_key = GAIT_STATUS.key(robot), SIM_TRUTH.key(robot)
+        self._safety_key = BRIDGE_SAFETY.key(robot)
+        self._kept = (self._status_key, self._truth_key, self._safety_key)
         transport.subscribe_raw(f"{ROOT}/{robot}/**", self._on)
 
     def _on(self, r: Received) -> None:
@@ -35,7 +38,7 @@ class Monitor:
                 q.popleft()
             if r.key not in self.encodings:
                 self.encodings[r.key] = r.encoding
-            if r.key == self._status_key or r.key == self._truth_key:
+            if r.key in self._kept:
                 self._raw[r.key] = r.payload
                 if r.key == self._truth_key and self._first_truth is None:
                     self._first_truth = r.payload
@@ -51,6 +54,10 @@ class Monitor:
     @property
     def status(self) -> GaitStatus | None:
         return self._latest(self._status_key, GaitStatus)
+
+    @property
+    def safety(self) -> BridgeSafety | None:
+        return self._latest(self._safety_key, BridgeSafety)
 
     @property
     def truth(self) -> SimTruth | None:
@@ -81,6 +88,9 @@ class Monitor:
         s = self.status
         if s is not None:
             parts.append(f"{s.gait} {s.leg}:{s.phase} steps={s.leg_steps} touchdowns={s.touchdowns}")
+        safety = self.safety
+        if safety is not None and safety.state != "ok":  # the servos held, or limp
+            parts.append(f"bridge {safety.state}")
         rates = self.rates()
         prefix = f"{ROOT}/{self.transport.robot}/"
         short = {"servo/state": "state", "servo/command": "cmd", "sim/truth": "truth", "gait/status": "status"}

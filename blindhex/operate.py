@@ -6,7 +6,6 @@ bridge's latched e-stop and prints the bridge's safety state as it answers."""
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import select
 import sys
@@ -17,6 +16,7 @@ from typing import Callable
 from schemas import BridgeSafety, EStop, WalkCommand
 from schemas.messages import MAX_TURN_DEG_S, MAX_WALK_SPEED_M_S, WALK_MODES, WalkMode
 from schemas.topics import BRIDGE_SAFETY, ESTOP, ESTOP_RELEASE, WALK_COMMAND
+from services.runloop import positive, within
 from services.transport import Transport, add_zenoh_args, options_from_args
 
 RATE_HZ = 10.0
@@ -25,37 +25,18 @@ STOP_REPEATS = 5  # a stop is sent this many times (0.5 s) at the end: a lost pa
 SPEED_STEP_M_S = 0.005
 TURN_STEP_DEG_S = 1.0
 SENDER = f"drive@{os.uname().nodename}"
-
-
-def _speed(v: str) -> float:
-    x = float(v)
-    if not -MAX_WALK_SPEED_M_S <= x <= MAX_WALK_SPEED_M_S:  # also false for NaN
-        raise argparse.ArgumentTypeError(f"must be within +-{MAX_WALK_SPEED_M_S:g} m/s, got {v}")
-    return x
-
-
-def _turn(v: str) -> float:
-    x = float(v)
-    if not -MAX_TURN_DEG_S <= x <= MAX_TURN_DEG_S:
-        raise argparse.ArgumentTypeError(f"must be within +-{MAX_TURN_DEG_S:g} deg/s, got {v}")
-    return x
-
-
-def _seconds(v: str) -> float:
-    x = float(v)
-    if not (x > 0 and math.isfinite(x)):
-        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {v}")
-    return x
+SPEED = within(-MAX_WALK_SPEED_M_S, MAX_WALK_SPEED_M_S, "m/s")
+TURN = within(-MAX_TURN_DEG_S, MAX_TURN_DEG_S, "deg/s")
 
 
 def add_drive_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", default="phantomx")
-    p.add_argument("--speed-m-s", type=_speed, default=None, help="forward speed (scripted: with --for)")
-    p.add_argument("--sideways-m-s", type=_speed, default=0.0, help="leftward speed (scripted)")
-    p.add_argument("--turn-deg-s", type=_turn, default=0.0, help="turn rate, + = left (scripted)")
+    p.add_argument("--speed-m-s", type=SPEED, default=None, help="forward speed (scripted: with --for)")
+    p.add_argument("--sideways-m-s", type=SPEED, default=0.0, help="leftward speed (scripted)")
+    p.add_argument("--turn-deg-s", type=TURN, default=0.0, help="turn rate, + = left (scripted)")
     p.add_argument("--mode", choices=WALK_MODES, default="walk",
                    help="scripted: what to send for --for seconds (default walk)")
-    p.add_argument("--for", dest="for_s", type=_seconds, default=None, metavar="S",
+    p.add_argument("--for", dest="for_s", type=positive("seconds"), default=None, metavar="S",
                    help="scripted: send for S seconds of wall clock, then stop; without it, keyboard teleop")
     add_zenoh_args(p)
 
@@ -63,7 +44,7 @@ def add_drive_args(p: argparse.ArgumentParser) -> None:
 def add_estop_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", default="phantomx")
     p.add_argument("--release", action="store_true", help="release the latched e-stop (an operator's right)")
-    p.add_argument("--wait", type=_seconds, default=2.0, help="seconds to wait for the bridge to confirm")
+    p.add_argument("--wait", type=positive("seconds"), default=2.0, help="seconds to wait for the bridge to confirm")
     add_zenoh_args(p)
 
 
@@ -215,7 +196,7 @@ def cmd_estop(a: argparse.Namespace) -> int:
         transport.publish(ESTOP if engage else ESTOP_RELEASE,
                           EStop(robot=a.robot, stamp_ns=time.time_ns(), engage=engage,
                                 sender=SENDER.replace("drive@", "estop@")))
-        want = ("estop",) if engage else ("ok", "deadman")
+        want = ("estop",) if engage else ("ok", "deadman", "limp")
         t_end = time.monotonic() + a.wait
         while time.monotonic() < t_end:
             if got and got[-1].state in want:

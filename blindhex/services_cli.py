@@ -30,23 +30,31 @@ def config_listen(path: str) -> tuple[str, ...]:
 def check_up_args(a: argparse.Namespace) -> None:
     """Everything `up` hands its children, checked before any of them starts: ValueError
     (or FileNotFoundError) naming what is wrong, as the child would have said it later."""
-    import math
-
     from robot import load_robot
+    from services.errors import require
     from services.sim.terrain import parse_terrain
+    if a.backend in ("sim", "emulated"):  # on the robot computer: --backend dynamixel
+        require("mujoco", hint=f"--backend {a.backend}{' (the default)' if a.backend == 'sim' else ''}")
+    if a.view:
+        require("rerun", hint="--view")
     load_robot(a.robot)
     parse_terrain(a.terrain)
     step_config(a)
-    for flag, v in (("--duration", a.duration), ("--distance", a.distance)):
-        if not (math.isfinite(v) and v >= 0):
-            raise ValueError(f"{flag} must be a number >= 0, got {v!r}")
-    if not 1.0 <= a.rate_hz <= 500.0:  # the servo bridge's own range
-        raise ValueError(f"--rate-hz must be within 1..500, got {a.rate_hz:g}")
-    if a.adapter != "plain" and a.backend != "emulated":
-        raise ValueError(f"--adapter {a.adapter} is the emulated bus's adapter: it needs --backend emulated")
+    if a.backend == "sim":
+        for flag, given in (("--adapter", a.adapter != "plain"), ("--boot", a.boot), ("--port", a.port),
+                            ("--latency-ms", a.latency_ms is not None)):
+            if given:
+                raise ValueError(f"{flag} is for an AX-12A bus: it needs --backend dynamixel or emulated")
+    elif a.backend == "dynamixel":
+        if not a.port:
+            raise ValueError("--backend dynamixel needs --port (e.g. /dev/serial/by-id/usb-FTDI_...-if00-port0)")
+        if a.distance:
+            raise ValueError("--distance is measured by the simulator's ground truth: not on the real robot")
+    elif a.port or a.latency_ms is not None:
+        raise ValueError("--port and --latency-ms are the real bus's: the emulated bus makes its own port")
     if a.record:
         check_output(a.record, "--record")
-    if a.log_dir and Path(a.log_dir).exists() and not Path(a.log_dir).is_dir():
+    if a.log_dir and a.log_dir != "-" and Path(a.log_dir).exists() and not Path(a.log_dir).is_dir():
         raise ValueError(f"--log-dir {a.log_dir}: is a file, not a folder")
 
 
@@ -57,14 +65,17 @@ def cmd_up(a: argparse.Namespace) -> int:
         or (DEFAULT_ENDPOINT,)
     realtime = a.realtime or a.backend != "sim"
     if realtime and not a.realtime:
-        print("up: --backend emulated runs in real time (a serial bus has no lockstep): --realtime implied",
+        print(f"up: --backend {a.backend} runs in real time (a serial bus has no lockstep): --realtime implied",
               file=sys.stderr)
+    bridge_args = ("--rate-hz", str(a.rate_hz), *(("--start-limp",) if a.boot else ()),
+                   *(("--latency-ms", str(a.latency_ms)) if a.latency_ms is not None else ()))
     services = ServiceSet(robot=a.robot, terrain=a.terrain, gait=a.gait, realtime=realtime,
-                          seed=a.seed, backend=a.backend, adapter=a.adapter,
-                          bridge_args=("--rate-hz", str(a.rate_hz)) if a.backend != "sim" else (),
+                          seed=a.seed, backend=a.backend, adapter=a.adapter, port=a.port,
+                          bridge_args=bridge_args if a.backend != "sim" else (),
                           gait_args=tuple(step_argv(step_config(a))),
                           endpoints=endpoints, scouting=not a.no_scouting, config_file=a.zenoh_config,
-                          log_dir=Path(a.log_dir) if a.log_dir else None,
+                          log_dir=Path(a.log_dir) if a.log_dir and a.log_dir != "-" else None,
+                          logs_to_stderr=a.log_dir == "-",
                           record=a.record, view=a.view, view_ports=(a.web_port, a.grpc_port))
     router = services.open_router()
     recorder = services.recorder
@@ -76,8 +87,11 @@ def cmd_up(a: argparse.Namespace) -> int:
         if services.live is not None:
             print(f"up: rerun web viewer at {services.live.url}", file=sys.stderr, flush=True)
         services.start(stop)
-        print(f"up: router on {', '.join(endpoints)}; servo_bridge ({a.backend}, {a.terrain}, "
-              f"{'real time' if realtime else 'lockstep'}), gait ({a.gait}), leveling; logs in {services.log_dir}",
+        where = a.port if a.backend == "dynamixel" else a.terrain
+        logs = "here" if services.logs_to_stderr else f"in {services.log_dir}"
+        print(f"up: router on {', '.join(endpoints)}; servo_bridge ({a.backend}, {where}, "
+              f"{'real time' if realtime else 'lockstep'}), gait ({a.gait}), leveling; logs {logs}"
+              + ("; torque off until an operator stands the robot" if a.boot else ""),
               file=sys.stderr, flush=True)
         while not stop.wait(0.5 if tty else 1.0):
             dead = services.dead()

@@ -39,8 +39,9 @@ EventKind = Literal["touchdown", "no_ground", "search_again", "leveled", "leveli
 # hold), stand (stop, and stand up if sat), sit (stop, then lower the body to the ground).
 WalkMode = Literal["walk", "stop", "stand", "sit"]
 # The servo bridge's safety state: ok (applying commands), estop (latched: holding, until
-# released), deadman (no valid command stream: holding, until a fresh one).
-SafetyState = Literal["ok", "estop", "deadman"]
+# released), deadman (no valid command stream: holding, until a fresh one), limp (started
+# at boot: every servo's torque off, the robot where it lies, until an operator stands it).
+SafetyState = Literal["ok", "estop", "deadman", "limp"]
 GAIT_NAMES: tuple[GaitName, ...] = get_args(GaitName)
 PHASES: tuple[Phase, ...] = get_args(Phase)
 EVENT_KINDS: tuple[EventKind, ...] = get_args(EventKind)

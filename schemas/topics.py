@@ -44,11 +44,12 @@ LEVELING = Topic("leveling", LevelingRequest, 0.0, "queryable: LevelingRequest -
 LEVELING_REQUEST_LOG = Topic("leveling/request", LevelingRequest, 0.0, "copy of each leveling request answered")
 LEVELING_RESULT_LOG = Topic("leveling/result", LevelingResult, 0.0, "copy of each leveling reply")
 
-WALK_COMMAND = Topic("cmd/walk", WalkCommand, 10.0, "speeds, turn rate and mode for the gait, from drive")
+WALK_COMMAND = Topic("cmd/walk", WalkCommand, 10.0,
+                     "speeds, turn rate and mode for the gait, from drive (a stand also ends a bridge's limp start)")
 ESTOP = Topic("cmd/estop", EStop, 0.0, "engage the servo bridge's e-stop (engage=true), from estop")
 # Its own key, so that an ACL can let anyone stop the robot and only an operator release it.
 ESTOP_RELEASE = Topic("cmd/release", EStop, 0.0, "release the servo bridge's e-stop (engage=false), from estop --release")
-BRIDGE_SAFETY = Topic("bridge/safety", BridgeSafety, 1.0, "the servo bridge's safety state: ok, estop, deadman")
+BRIDGE_SAFETY = Topic("bridge/safety", BridgeSafety, 1.0, "the servo bridge's safety state: ok, estop, deadman, limp")
 
 TOPICS = (SERVO_STATE, SERVO_COMMAND, SIM_TRUTH, GAIT_STATUS, GAIT_FEET, GAIT_EVENTS, GAIT_ATTITUDE, GAIT_TOUCHDOWN,
           LEVELING, LEVELING_REQUEST_LOG, LEVELING_RESULT_LOG, WALK_COMMAND, ESTOP, ESTOP_RELEASE, BRIDGE_SAFETY)

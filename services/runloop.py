@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import os
 import signal
 import sys
 import threading
 from pathlib import Path
+from typing import Callable
 
 
 # After a stop signal a service has this long to finish (the AX-12A bridge's sit-down takes
@@ -68,6 +70,37 @@ def setup_logging(service: str, verbose: bool = False) -> logging.Logger:
     logging.basicConfig(stream=sys.stderr, level=logging.DEBUG if verbose else logging.INFO,
                         format=f"%(asctime)s {service} %(levelname)s %(message)s", datefmt="%H:%M:%S")
     return logging.getLogger(f"blindhex.{service}")
+
+
+def within(lo: float, hi: float, unit: str = "") -> Callable[[str], float]:
+    """An argparse type: a number within lo..hi (NaN and inf refused); the error names the
+    range, and argparse the flag."""
+    def parse(text: str) -> float:
+        try:
+            x = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+        if not lo <= x <= hi:  # also false for NaN
+            raise argparse.ArgumentTypeError(f"must be within {lo:g}..{hi:g}{' ' + unit if unit else ''}, got {text}")
+        return x
+    return parse
+
+
+def positive(unit: str) -> Callable[[str], float]:
+    """An argparse type: a positive finite number of `unit` (seconds, metres)."""
+    def parse(text: str) -> float:
+        try:
+            x = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+        if not (x > 0 and math.isfinite(x)):
+            raise argparse.ArgumentTypeError(f"must be a positive number of {unit}, got {text}")
+        return x
+    return parse
+
+
+# A servo bridge's control rate (its own flag, and up's, which passes it on).
+RATE_HZ = within(1.0, 500.0, "Hz")
 
 
 def add_common_args(p: argparse.ArgumentParser) -> None:

@@ -46,6 +46,7 @@ def dxl(*args):
                           timeout=60)
 
 
+@pytest.mark.slow
 def test_scan_json_finds_every_servo(emu):
     r = dxl("scan", "--port", emu.path, "--baud", "1000000", "--json", "--last", "25", "--latency-ms", "4")
     assert r.returncode == 0, r.stderr
@@ -53,6 +54,7 @@ def test_scan_json_finds_every_servo(emu):
     assert [s["id"] for s in servos] == IDS and {s["model"] for s in servos} == {12}
 
 
+@pytest.mark.slow
 def test_scan_skips_a_silent_servo_and_reading_it_names_it(emu):
     emu.silent.add(7)
     r = dxl("scan", "--port", emu.path, "--json", "--last", "20", "--latency-ms", "4")
@@ -72,6 +74,7 @@ def test_read_and_write_by_register_name(bus, emu):
     assert bus.read(3, "Present_Position") == 600
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("args, code, message", [
     (("write", "3", "Goal_Position", "70000"), 2, "Goal_Position takes 2 byte"),
     (("write", "3", "Goal_Position", "2000"), 1, "error bits 0x08 (range)"),
@@ -91,6 +94,7 @@ def test_goal_outside_the_angle_limits_sets_the_angle_bit(bus):
         bus.write(4, "Goal_Position", 900)
 
 
+@pytest.mark.slow
 def test_set_id(emu):
     r = dxl("set-id", "--port", emu.path, "3", "30")
     assert r.returncode == 0 and "id 3 -> 30" in r.stdout, r.stderr
@@ -273,6 +277,7 @@ def test_wire_timing_never_answers_before_the_bytes_could_arrive():
         emu.close()
 
 
+@pytest.mark.slow
 def test_emulate_command_serves_a_bus_until_sigterm(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "blindhex.cli", "dxl", "emulate", "--ids", "1-3,7",
                              "--wire-timing", "--port-file", str(tmp_path / "port")],
@@ -288,6 +293,7 @@ def test_emulate_command_serves_a_bus_until_sigterm(tmp_path):
     assert proc.returncode == 0 and "instructions" in err and "bytes on the wire" in err
 
 
+@pytest.mark.slow
 def test_emulate_rejects_bad_ids():
     r = subprocess.run([sys.executable, "-m", "blindhex.cli", "dxl", "emulate", "--ids", "1-x"],
                        capture_output=True, text=True, timeout=30)
@@ -337,6 +343,7 @@ def bridge_states(emu):
             proc.wait()
 
 
+@pytest.mark.slow
 def test_bridge_drives_a_real_bus_and_shuts_down_safely(emu):
     with bridge_states(emu) as (proc, t, states):
         wait_for(lambda: len(states) >= 3, 20, "servo states from the bus")
@@ -359,6 +366,7 @@ def test_bridge_drives_a_real_bus_and_shuts_down_safely(emu):
     assert "0 status packets lost" in err
 
 
+@pytest.mark.slow
 def test_bridge_start_up_names_a_missing_servo(emu):
     emu.silent.add(13)
     proc, _ = bridge(emu)
@@ -424,6 +432,7 @@ def test_two_servos_on_one_id_collide():
         emu.close()
 
 
+@pytest.mark.slow
 def test_bridge_start_up_recognises_a_servo_reset_to_id_1(emu):
     emu.servos[7].position = 300.0
     emu.factory_reset(7)
@@ -434,6 +443,7 @@ def test_bridge_start_up_recognises_a_servo_reset_to_id_1(emu):
     assert "blindhex dxl set-id 1 7" in err and "Traceback" not in err
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fault, message", [
     (lambda e: e.set_voltage(5, 9.5), "low voltage: id 5 reads 9.5 V"),
     (lambda e: e.set_overload(7), r"id 7: servo reports error bits 0x20 (overload)"),
@@ -450,6 +460,7 @@ def test_bridge_stops_safely_on_a_fault(emu, fault, message):
     assert sum(emu.servos[i].table[24] for i in IDS) <= 1  # torque off (an overloaded one may refuse)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("adapter", ["plain", "usb2ax"])
 def test_a_short_walk_through_the_emulated_bus(adapter):
     """`up --backend emulated`: the MuJoCo robot behind the emulated AX-12A bus in its own
@@ -498,6 +509,7 @@ def test_a_short_walk_through_the_emulated_bus(adapter):
     assert truth[-1].p_world_body_m[0] > truth[0].p_world_body_m[0]
 
 
+@pytest.mark.slow
 def test_monitor_table(emu):
     emu.silent.add(12)
     emu.set_voltage(2, 10.4)
@@ -510,6 +522,7 @@ def test_monitor_table(emu):
     assert "no status packet" in rows[12]  # right_rear_tibia, silent: said in its row
 
 
+@pytest.mark.slow
 def test_calibrate_writes_the_measured_offsets(emu, tmp_path):
     from robot import ax12a, load_robot
     robot = load_robot()
@@ -529,6 +542,7 @@ def test_calibrate_writes_the_measured_offsets(emu, tmp_path):
     assert torque_off and all(p[8:-1:2] == b"\x00" * 18 for p in torque_off)  # off, to pose the legs
 
 
+@pytest.mark.slow
 def test_calibrate_refuses_a_leg_out_of_pose(emu, tmp_path):
     set_ticks(emu, 9, 768)  # 75 deg off
     r = subprocess.run([sys.executable, "-m", "blindhex.cli", "calibrate", "--port", emu.path, "--yes",
@@ -587,13 +601,14 @@ def test_calibrate_names_a_joint_not_turned_in_the_second_pose(emu, tmp_path, mo
     assert not (tmp_path / "x.toml").exists()
 
 
+@pytest.mark.slow
 def test_bad_bus_settings_are_named(emu):
     from services.servo_bridge.dynamixel_backend import DynamixelServoBus
     with pytest.raises(ValueError, match="reads per cycle must be 1..18, got 0"):
         DynamixelServoBus(ROBOT, emu.path, reads_per_cycle=0)
     r = subprocess.run([sys.executable, "-m", "blindhex.cli", "servo-bridge", "--backend", "dynamixel", "--port",
                         emu.path, "--spin-us", "-1"], capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2 and "--spin-us must be within 0..5000" in r.stderr
+    assert r.returncode == 2 and "argument --spin-us: must be within 0..5000 us" in r.stderr
 
 
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")  # the thread's traceback
@@ -614,6 +629,7 @@ def test_an_emulator_whose_bus_thread_fails_says_so():
         emu.close()
 
 
+@pytest.mark.slow
 def test_ctrl_c_at_the_terminal_sits_the_emulated_robot_down_before_the_emulator_stops():
     """A Ctrl-C at a terminal signals the whole foreground process group. The children are
     in groups of their own, so only `up` gets it and stops them in order: the bridge
@@ -668,6 +684,7 @@ def test_the_usb_latency_timer_has_the_adapters_range():
         Ax12Bus([1], usb_latency_s=0.3)
 
 
+@pytest.mark.slow
 def test_start_up_pings_a_servo_again_before_it_counts_as_missing(emu):
     """A status packet lost at start-up (noise on the wire, a busy host) is asked for again,
     START_TRIES in all, for the PINGs and for the READs and WRITEs after them; a servo

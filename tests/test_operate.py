@@ -1,4 +1,4 @@
-"""Operating the robot from a laptop (issue 12): `blindhex drive` and `blindhex estop`
+"""Operating the robot from a laptop: `blindhex drive` and `blindhex estop`
 against `blindhex up` over real zenoh, the bridge's safety gate (e-stop, deadman) as a
 pure state machine and in the bridge itself, on the in-memory bus."""
 
@@ -183,6 +183,7 @@ def up_running(gait: str, clock: str) -> Iterator[tuple[str, Transport]]:
         proc.wait(15)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("gait, turn, seconds", [("regular", 3.0, 6.0), ("adaptive", 1.5, 12.0)])
 @pytest.mark.parametrize("clock", ["--lockstep", "--realtime"])
 def test_drive_turns_the_robot_then_stops_it(clock, gait, turn, seconds):
@@ -202,6 +203,7 @@ def test_drive_turns_the_robot_then_stops_it(clock, gait, turn, seconds):
         assert abs(truths.yaw_rate(settled - 1.0, settled)) < 0.1 * turn  # stopped
 
 
+@pytest.mark.slow
 def test_estop_and_release_from_the_command_line():
     with up_running("adaptive", "--realtime") as (ep, t):
         safety: list[BridgeSafety] = []
@@ -224,13 +226,15 @@ def test_estop_and_release_from_the_command_line():
         assert [changes[k] for k in sorted(changes)][-2:] == ["estop", "ok"]
 
 
+@pytest.mark.slow
 def test_drive_refuses_what_it_cannot_do():
     r = run_cli("drive", "--turn-deg-s", "500", "--for", "1")
-    assert r.returncode == 2 and "within +-90 deg/s" in r.stderr
+    assert r.returncode == 2 and "argument --turn-deg-s: must be within -90..90 deg/s, got 500" in r.stderr
     r = run_cli("drive", "--turn-deg-s", "3")
     assert r.returncode == 2 and "give --for S" in r.stderr
 
 
+@pytest.mark.slow
 def test_a_killed_gait_leaves_the_robot_held_by_the_deadman():
     """The gait on a laptop (or its link) gone mid-walk: the real-time bridge holds every
     servo within its command timeout and says so; the body stays where it was."""
@@ -268,6 +272,7 @@ def test_a_killed_gait_leaves_the_robot_held_by_the_deadman():
         bridge.wait(10)
 
 
+@pytest.mark.slow
 def test_a_killed_drive_stops_the_walk_at_its_deadline():
     with up_running("regular", "--realtime") as (ep, t):
         events: list[tuple[float, GaitEvent]] = []
@@ -285,6 +290,7 @@ def test_a_killed_drive_stops_the_walk_at_its_deadline():
         wait_for(lambda: any(e.kind == "mode" and e.detail == "stop" for _, e in events), 3, "the stop")
 
 
+@pytest.mark.slow
 def test_keyboard_teleop_in_a_terminal():
     """drive on a pseudo-terminal, as a person types: each key changes what it sends at
     10 Hz, shown on one line; Esc stops and quits."""

@@ -140,6 +140,12 @@ class GaitBase:
         u = (t_s - self.phase_t0) / self.cfg.stand_time_s
         self.goal = lerp(self.pose_from, self.pose_to, ease(u))
 
+    def start_over(self) -> None:
+        """Forget the start: the servos never followed it (their torque was off), so the
+        next tick takes the pose it measures as the start and stands up from there."""
+        self.t0_ns = None
+        self._begin("stand", 0.0)
+
     def resume(self, stamp_ns: int) -> None:
         """Carry on after a pause (the bridge held the servos: e-stop or deadman) as if no
         time had passed: every phase picks up where it stopped, nothing jumps ahead."""

@@ -24,7 +24,7 @@ from services.gait.motion import STOP, from_command
 from services.gait.planner import GaitBase
 from services.gait import GAIT_NAMES, LevelingReply, make_gait
 from services.leveling.plane import Leveling
-from services.runloop import STOP_GRACE_S, add_common_args, setup_logging, stop_on_signals
+from services.runloop import STOP_GRACE_S, add_common_args, positive, setup_logging, stop_on_signals
 from services.messaging import Closed, MessageBus
 from services.transport import Transport, add_zenoh_args, options_from_args
 
@@ -67,7 +67,9 @@ class GaitService:
     Walk commands (cmd/walk) go to the gait before each tick, or a stop once the latest is
     older than its deadline. While the servo bridge holds the servos (bridge/safety: e-stop
     or deadman) the gait pauses: each state is answered with its last goals, and it carries
-    on from where it was when the bridge applies commands again.
+    on from where it was when the bridge applies commands again. While the bridge keeps
+    torque off (limp, as at boot) the gait sends nothing, and stands up from the pose
+    measured once torque is on.
 
     run() serves from a worker thread; the main thread only waits for the stop signal."""
 
@@ -205,6 +207,16 @@ class GaitService:
             if self.last_command is not None:
                 self.transport.publish(SERVO_COMMAND, self.last_command)
             return
+        if self.bridge_state == "limp":
+            # Torque off, the robot where it lies: nothing to command. The gait stands up
+            # from the pose measured once the bridge turns torque on, not from one before.
+            if not self._paused:
+                self._paused = True
+                log.info("the servo bridge keeps torque off until an operator stands the robot: the gait waits")
+            self.gait.start_over()
+            self.last_stamp = state.stamp_ns
+            self.last_command = None
+            return
         if self.bridge_state != "ok":
             # Held by the bridge: the gait's plan waits (the same command again answers the
             # state), and carries on from where it was once the bridge applies commands again.
@@ -246,7 +258,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_common_args(p)
     p.add_argument("--gait", choices=GAIT_NAMES, default="adaptive")
     add_step_args(p)
-    p.add_argument("--leveling-timeout", type=float, default=1.0,
+    p.add_argument("--leveling-timeout", type=positive("seconds"), default=1.0,
                    help="s to wait for the leveling service's answer (the feet hold meanwhile)")
     p.add_argument("--lockstep", action="store_true",
                    help="the bridge runs lockstep: take each leveling answer one tick after asking, waiting "
@@ -259,8 +271,6 @@ def main(argv: list[str] | None = None) -> int:
     p = build_parser()
     a = p.parse_args(argv)
     setup_logging("gait", a.verbose)
-    if not (math.isfinite(a.leveling_timeout) and a.leveling_timeout > 0):
-        raise ValueError(f"--leveling-timeout must be a positive number of seconds, got {a.leveling_timeout!r}")
     robot = load_robot(a.robot)
     cfg = step_config(a)
     stop = stop_on_signals(STOP_GRACE_S)

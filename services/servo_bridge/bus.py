@@ -1,10 +1,10 @@
-"""The servo-bus seam: write goals, read state. Real AX-12A bus (issue 5) and MuJoCo
-backends implement it; `checked_command` guards it, so no malformed command reaches a servo."""
+"""The servo-bus seam: write goals, read state. The real AX-12A bus and MuJoCo backends
+implement it; `checked_command` guards it, so no malformed command reaches a servo."""
 
 from __future__ import annotations
 
 from functools import lru_cache
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -21,6 +21,14 @@ class ServoBus(Protocol):
 
     def close(self) -> None:
         """Release the bus (the real backend sits the robot down and turns torque off)."""
+
+
+@runtime_checkable
+class LimpBus(ServoBus, Protocol):
+    """A bus that can start with every servo's torque off (the AX-12A backends)."""
+
+    def torque_on(self) -> None:
+        """Goal Position := Present Position, then torque on: the robot held where it lies."""
 
 
 class World(Protocol):

@@ -1,4 +1,4 @@
-"""The real AX-12A backend of the servo bus: dynamixel-sdk, Protocol 1.0 (DESIGN.md §3).
+"""The real AX-12A backend of the servo bus: dynamixel-sdk, Protocol 1.0 (docs/design.md, "The AX-12A").
 
 Per cycle: one SYNC_WRITE for all 18 servos, of Goal Position and Moving Speed (30..33)
 when a speed changed, else of Goal Position alone (30..31); then READs of 36..43 (8
@@ -10,7 +10,7 @@ message carries each value's read time, so the gait sees how old it is. One READ
 Start-up: ping all (models checked), status return level 2, read every servo (voltage,
 temperature and error bits checked before any torque), return delay 0, compliance and
 torque limit, goals := present positions, torque on (no jump; the gait's stand phase
-ramps to the stance). Shutdown: lower the body slowly, then torque off. Safety stops:
+ramps to the stance); or, started limp (as at boot), torque off until torque_on. Shutdown: lower the body slowly, then torque off. Safety stops:
 low voltage (under 10 V, PhantomX firmware's threshold), over-temperature, and the
 overload / overheating error bits raise RuntimeError after a safe shutdown attempt.
 A status packet lost on the wire (nothing, or a corrupt one, within the timeout) is not a
@@ -110,7 +110,9 @@ class DynamixelServoBus:
     def now_ns(self) -> int:
         return time.monotonic_ns() - self._t0
 
-    def start(self) -> None:
+    def start(self, torque: bool = True) -> None:
+        """Bring the bus up and, with `torque`, hold every servo where it is (torque_on);
+        without, every servo stays limp until torque_on."""
         models = {i: self._ping(i) for i in self.ids}
         missing = [i for i, m in models.items() if m is None]
         if missing:
@@ -133,11 +135,23 @@ class DynamixelServoBus:
                            ("CCW_Compliance_Slope", ax12a.DEFAULT_COMPLIANCE_SLOPE_TICKS),
                            ("Torque_Limit", ax12a.DEFAULT_TORQUE_LIMIT)):
                 self._again_if_lost(self.bus.write, i, reg, v)
+        if torque:
+            self.torque_on(fresh=True)
+        else:
+            self.bus.sync_write("Torque_Enable", {i: 0 for i in self.ids})
+        log.info("started %d servos on %s, torque %s", len(self.ids), self.bus.name, "on" if torque else "off")
+
+    def torque_on(self, fresh: bool = False) -> None:
+        """Goal Position := Present Position, then torque on: no jump. `fresh`: every
+        servo was just read (start-up); else each is read again now, the robot having lain
+        limp meanwhile."""
+        if not fresh:
+            for k in range(len(self.ids)):
+                self._again_if_lost(self._read_one, k)
         present = dict(zip(self.ids, self._regs[:, 0].tolist(), strict=True))
-        self.bus.sync_write("Goal_Position", present)  # hold where it is: no jump at torque on
+        self.bus.sync_write("Goal_Position", present)
         self.bus.sync_write("Torque_Enable", {i: 1 for i in self.ids})
         self.started = True  # from here on, close() sits down and turns torque off
-        log.info("started %d servos on %s", len(self.ids), self.bus.name)
 
     # Start-up: one lost status packet must not stop the bring-up. Each PING, READ and WRITE
     # is the same if done twice, so it is done again, START_TRIES in all.
@@ -210,7 +224,7 @@ class DynamixelServoBus:
     def _take_health(self, k: int, h: bytes) -> None:
         """24..43 of servo k: Torque Enable (a reset servo's is off), then 36..43."""
         d = h[READ_ADDR - HEALTH_ADDR:]
-        if h[0] == 0:
+        if h[0] == 0 and self.started:  # torque off when it was turned on
             raise RuntimeError(f"brown-out: id {self.ids[k]} ({self.robot.joint_names[k]}) has reset, its torque off "
                                f"(reading {d[6] / 10:.1f} V now): the battery sagged under load, or a loose "
                                "power lead; check both, then restart")

@@ -10,6 +10,11 @@ States (schemas.messages.SafetyState):
   timeout (a gait, laptop or link gone). Left only on a fresh stream: FRESH_COMMANDS in a
   row, each within the timeout of the one before, so one stray packet does not restart
   the robot.
+- limp (a bridge started limp, as at boot): every servo's torque off, the robot where it
+  lies (sat), commands not applied. Left only on a stand or walk command on cmd/walk (an
+  operator's, where the ACL is on): the bridge turns torque on holding the present
+  positions, then applies commands sent from then on. An e-stop engaged while limp is
+  released back to limp.
 
 The safe state is to hold: an AX-12A holds its last Goal Position by itself, so the bridge
 stops writing goals and the servos stay where the last command put them, under torque.
@@ -25,6 +30,8 @@ from dataclasses import dataclass
 from schemas.messages import SafetyState
 
 FRESH_COMMANDS = 3  # in a row, each within the timeout of the last, to leave deadman
+LIMP_DETAIL = "torque off, the robot where it lies: waiting for an operator to stand it (blindhex drive, x)"
+STAND_MODES = ("stand", "walk")  # the walk commands that leave limp
 
 
 @dataclass(frozen=True)
@@ -36,14 +43,15 @@ class Change:
 
 
 class SafetyGate:
-    def __init__(self, command_timeout_s: float | None) -> None:
+    def __init__(self, command_timeout_s: float | None, limp: bool = False) -> None:
         """command_timeout_s: the deadman's timeout (None: no deadman, as in lockstep, where
-        simulated time waits for the gait)."""
+        simulated time waits for the gait). limp: start limp (torque off) until a stand."""
         if command_timeout_s is not None and not command_timeout_s > 0:
             raise ValueError(f"the command timeout must be positive, got {command_timeout_s!r}")
         self.timeout_s = command_timeout_s
-        self.state: SafetyState = "ok"
-        self.detail = "no command yet"
+        self.limp = limp  # torque off: until the bridge has turned it on (torque_is_on)
+        self.state: SafetyState = "limp" if limp else "ok"
+        self.detail = LIMP_DETAIL if limp else "no command yet"
         self.changes = 0
         self._last_command_s: float | None = None
         self._streak = 0
@@ -66,7 +74,22 @@ class SafetyGate:
             return None
         self._released_at = self._arrivals
         self._streak = 0
+        if self.limp:
+            return self._go("limp", f"e-stop released by {who}; {LIMP_DETAIL}")
         return self._go("ok", f"e-stop released by {who}: applying commands sent from now on")
+
+    def walk(self, mode: str, sender: str) -> Change | None:
+        """A walk command: a stand or walk leaves limp (the bridge then turns torque on)."""
+        if self.state != "limp" or mode not in STAND_MODES:
+            return None
+        self._released_at = self._arrivals
+        self._last_command_s = None  # the deadman arms on the first command from here
+        return self._go("ok", f"{mode} command from {sender or 'an unnamed peer'}: torque on, "
+                              "holding where the servos are; applying commands sent from now on")
+
+    def torque_is_on(self) -> None:
+        """The bridge has turned torque on: an e-stop is released to ok from now on."""
+        self.limp = False
 
     def command(self, now_s: float) -> Change | None:
         """A valid command arrived at now_s."""
@@ -95,4 +118,4 @@ class SafetyGate:
 
     def may_apply(self) -> bool:
         """Whether the newest command may reach the bus."""
-        return self.state == "ok" and self._latest_arrival > self._released_at
+        return self.state == "ok" and not self.limp and self._latest_arrival > self._released_at

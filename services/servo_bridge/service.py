@@ -21,13 +21,13 @@ import time
 
 from robot import Robot, load_robot
 from robot.ax12a import ADAPTERS
-from schemas import BridgeSafety, EStop, ServoCommand, ServoState
-from schemas.topics import BRIDGE_SAFETY, ESTOP, ESTOP_RELEASE, SERVO_COMMAND, SERVO_STATE, SIM_TRUTH
+from schemas import BridgeSafety, EStop, ServoCommand, ServoState, WalkCommand
+from schemas.topics import BRIDGE_SAFETY, ESTOP, ESTOP_RELEASE, SERVO_COMMAND, SERVO_STATE, SIM_TRUTH, WALK_COMMAND
+from services.errors import require
 from services.messaging import BurstLog, MessageBus
-from services.runloop import STOP_GRACE_S, add_common_args, collect_young, realtime_process, setup_logging, stop_on_signals
-from services.servo_bridge.bus import ServoBus, World, checked_command
+from services.runloop import RATE_HZ, STOP_GRACE_S, add_common_args, within, collect_young, realtime_process, setup_logging, stop_on_signals
+from services.servo_bridge.bus import LimpBus, ServoBus, World, checked_command
 from services.servo_bridge.safety import Change, SafetyGate
-from services.servo_bridge.sim_backend import SimServoBus
 from services.sim.terrain import add_world_args
 from services.transport import Transport, add_zenoh_args, options_from_args
 
@@ -52,12 +52,16 @@ class ServoBridgeService:
     through dynamixel-sdk); `world` is the simulated world behind it when there is one:
     lockstep and the paced sim advance its clock, and its truth is published (an emulated
     bus has a world whose clock the emulator keeps). `fifo`: paced loops ask for
-    SCHED_FIFO."""
+    SCHED_FIFO. `limp` (an AX-12A bus started with its torque off, as at boot): the
+    robot stays where it lies until a stand or walk command comes on cmd/walk; then the
+    bridge turns torque on, holding the present positions, and applies commands."""
 
     def __init__(self, transport: MessageBus, robot: Robot, bus: ServoBus, period_s: float = 0.01,
                  world: World | None = None, fifo: bool = True,
-                 command_timeout_s: float | None = COMMAND_TIMEOUT_MS * 1e-3) -> None:
+                 command_timeout_s: float | None = COMMAND_TIMEOUT_MS * 1e-3, limp: bool = False) -> None:
         """command_timeout_s: the deadman's (paced loops only; None: no deadman)."""
+        if limp and not isinstance(bus, LimpBus):
+            raise ValueError("a limp start needs an AX-12A bus (--backend dynamixel or emulated)")
         self.transport = transport
         self.robot = robot
         self.bus = bus
@@ -71,7 +75,7 @@ class ServoBridgeService:
         self.cycles = 0
         self.max_overrun_s = 0.0
         self.fifo = fifo
-        self.safety = SafetyGate(command_timeout_s)
+        self.safety = SafetyGate(command_timeout_s, limp=limp)
         self.held = 0  # commands not applied: e-stop or deadman
         self.stale = 0  # commands older than one already received: never applied
         self._stale_log = transport.rejected.setdefault("servo/command (stale)",
@@ -84,7 +88,14 @@ class ServoBridgeService:
                                                                                    "(a release goes on cmd/release)"))
         transport.subscribe(ESTOP_RELEASE, self._on_estop,
                             check=lambda m: _must(not m.engage, "cmd/release carries releases (engage=false)"))
+        if limp:
+            transport.subscribe(WALK_COMMAND, self._on_walk)
         transport.announce("servo_bridge")
+
+    def _on_walk(self, cmd: WalkCommand) -> None:
+        with self._cv:
+            change = self.safety.walk(cmd.mode, cmd.sender)
+        self._say(change)
 
     def _on_command(self, cmd: ServoCommand) -> None:
         with self._cv:
@@ -215,7 +226,14 @@ class ServoBridgeService:
             with self._cv:
                 cmd = self._cmd
                 change = self.safety.check(time.monotonic())
+                torque_on = self.safety.limp and self.safety.state == "ok"
             self._say(change)
+            if torque_on:  # on this thread, the bus's only one
+                assert isinstance(self.bus, LimpBus)
+                self.bus.torque_on()
+                with self._cv:
+                    self.safety.torque_is_on()
+                log.info("torque on: the robot is the operator's")
             if cmd is not None and cmd.seq != applied_seq and self._may_apply():
                 self.bus.write(cmd)
                 applied_seq = cmd.seq
@@ -257,7 +275,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "USB2Dynamixel, a native UART: a READ per servo), usb2ax or arbotix (they answer SYNC_READ: "
                         "every servo read every cycle). `blindhex dxl scan` says which you have")
     p.add_argument("--latency-ms", type=float, default=16.0, help="dynamixel: the USB adapter's latency timer")
-    p.add_argument("--spin-us", type=float, default=0.0,
+    p.add_argument("--spin-us", type=within(0.0, 5000.0, "us (a status packet is due within ~1 ms)"), default=0.0,
                    help="dynamixel: poll without sleeping this long for each status packet (0: never; "
                         "~300 for a native UART at 1 Mbps, useless behind a USB adapter's latency timer)")
     p.add_argument("--reads-per-cycle", type=int, default=None,
@@ -268,10 +286,13 @@ def build_parser() -> argparse.ArgumentParser:
     clock.add_argument("--lockstep", dest="realtime", action="store_false", default=False,
                        help="advance only when the gait has answered (default)")
     clock.add_argument("--realtime", dest="realtime", action="store_true", help="pace to the wall clock")
-    p.add_argument("--rate-hz", type=float, default=100.0, help="control rate (default 100)")
-    p.add_argument("--command-timeout-ms", type=float, default=COMMAND_TIMEOUT_MS,
+    p.add_argument("--rate-hz", type=RATE_HZ, default=100.0, help="control rate (default 100)")
+    p.add_argument("--command-timeout-ms", type=within(20.0, 10_000.0, "ms"), default=COMMAND_TIMEOUT_MS,
                    help=f"deadman (real time and AX-12A backends): hold every servo when no valid command has "
                         f"come for this long, until a fresh stream (default {COMMAND_TIMEOUT_MS:g})")
+    p.add_argument("--start-limp", action="store_true",
+                   help="dynamixel/emulated: start with every servo's torque off, the robot where it lies (as at "
+                        "boot), until an operator's stand or walk command on cmd/walk (blindhex drive: x)")
     p.add_argument("--sched", choices=("fifo", "normal"), default=None,
                    help="paced loops: SCHED_FIFO or normal priority (default: fifo for the sim, normal for "
                         "the AX-12A backends, whose serial I/O a FIFO loop slows: see docs/bench.md)")
@@ -283,12 +304,6 @@ def main(argv: list[str] | None = None) -> int:
     p = build_parser()
     a = p.parse_args(argv)
     log_ = setup_logging("servo_bridge", a.verbose)
-    if not 1.0 <= a.rate_hz <= 500.0:
-        raise ValueError(f"--rate-hz must be within 1..500, got {a.rate_hz:g}")
-    if not 20.0 <= a.command_timeout_ms <= 10_000.0:  # also false for NaN
-        raise ValueError(f"--command-timeout-ms must be within 20..10000, got {a.command_timeout_ms:g}")
-    if not 0.0 <= a.spin_us <= 5000.0:
-        raise ValueError(f"--spin-us must be within 0..5000 (a status packet is due within ~1 ms), got {a.spin_us:g}")
     robot = load_robot(a.robot)
     stop = stop_on_signals(STOP_GRACE_S)
     # Closed in reverse order on the way out, errors and signals included: the bus first
@@ -296,6 +311,10 @@ def main(argv: list[str] | None = None) -> int:
     # threads keep the process alive), then an emulator. Each runs even if one before failed.
     if a.adapter != "plain" and a.backend == "sim":
         raise ValueError(f"--adapter {a.adapter} is for an AX-12A bus: --backend dynamixel or emulated")
+    if a.backend in ("sim", "emulated"):  # on the robot computer: --backend dynamixel
+        require("mujoco", hint=f"--backend {a.backend}{' (the default)' if a.backend == 'sim' else ''}")
+    if a.start_limp and a.backend == "sim":
+        raise ValueError("--start-limp is for an AX-12A bus: --backend dynamixel or emulated")
     if a.backend == "dynamixel" and not a.port:
         raise ValueError("--backend dynamixel needs --port (e.g. /dev/ttyUSB0)")
     with contextlib.ExitStack() as closing:
@@ -316,6 +335,7 @@ def main(argv: list[str] | None = None) -> int:
             hw = DynamixelServoBus(robot, port, a.baud, a.latency_ms, a.reads_per_cycle, a.spin_us, a.adapter)
             bus, fifo, where = hw, a.sched == "fifo", f"on {port}"
         else:
+            from services.servo_bridge.sim_backend import SimServoBus  # MuJoCo: the sim extra
             world = sim = sim_world(robot, a)
             transport = Transport(options_from_args(a), robot.name)
             closing.callback(transport.close)
@@ -323,13 +343,14 @@ def main(argv: list[str] | None = None) -> int:
             where = f"on {a.terrain}, {'real time' if a.realtime else 'lockstep'}"
         closing.callback(bus.close)
         svc = ServoBridgeService(transport, robot, bus, 1.0 / a.rate_hz, world=world, fifo=fifo,
-                                 command_timeout_s=a.command_timeout_ms * 1e-3)
+                                 command_timeout_s=a.command_timeout_ms * 1e-3, limp=a.start_limp)
         if a.backend == "sim":
             log_.info("sim backend %s, %s", where, SERVO_STATE.key(robot.name))
             (svc.run_realtime if a.realtime else svc.run_lockstep)(stop)
         else:
-            hw.start()
-            log_.info("%s backend %s, %g Hz", a.backend, where, a.rate_hz)
+            hw.start(torque=not a.start_limp)
+            log_.info("%s backend %s, %g Hz%s", a.backend, where, a.rate_hz,
+                      ", limp until an operator stands the robot" if a.start_limp else "")
             svc.run_hardware(stop)
         lost = f", {hw.missed_reads} status packets lost" if a.backend != "sim" else ""
         log_.info("stopping after %d cycles (%d commands applied, %d bad, %d missed cycles, max overrun %.1f ms%s)",
