@@ -1,10 +1,11 @@
 # The two commands: `make demo` and `make test`. Each builds .venv from nothing when missing.
+# `make check` is the fast tier for while you work: lint, types, and the tests not marked slow.
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench suite clean
+.PHONY: demo test check bench suite clean
 
 $(STAMP): requirements.lock pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -21,6 +22,11 @@ test: $(STAMP)
 	$(BIN)/ruff check $(LINTED)
 	$(BIN)/mypy
 	$(BIN)/python -m pytest -q
+
+check: $(STAMP)
+	$(BIN)/ruff check $(LINTED)
+	$(BIN)/mypy
+	$(BIN)/python -m pytest -q -m "not slow" --hypothesis-profile=check
 
 bench: $(STAMP)
 	$(BIN)/blindhex bench --out docs/bench.md

@@ -1,4 +1,4 @@
-"""Only authorised peers in command (issue 12): `blindhex auth init` writes a PKI and a
+"""Only authorised peers in command: `blindhex auth init` writes a PKI and a
 zenoh config per role; a servo bridge (lockstep: it advances only when a command is
 applied) routes with the robot's config. Real zenoh sessions over mutual TLS on loopback."""
 
@@ -16,6 +16,8 @@ from schemas.topics import BRIDGE_SAFETY, ESTOP, ESTOP_RELEASE, GAIT_EVENTS, GAI
 from services.errors import Unreachable
 from services.transport import Transport, ZenohOptions
 from services_helpers import accepts, free_endpoint, wait_for
+
+pytestmark = pytest.mark.slow  # every test here starts processes
 
 
 def cli(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:

@@ -74,6 +74,7 @@ def _git_checkout() -> bool:
 needs_git = pytest.mark.skipif(not _git_checkout(), reason="--against needs git and a git checkout")
 
 
+@pytest.mark.slow
 @needs_git
 def test_against_a_revision_runs_both_sides_and_cleans_up():
     """`bench --against HEAD`: both walks run, each side's CPU time is there, a clean
@@ -89,6 +90,7 @@ def test_against_a_revision_runs_both_sides_and_cleans_up():
     assert any("bit for bit" in line or "**different**" in line for line in report(r))
 
 
+@pytest.mark.slow
 @needs_git
 def test_against_names_a_revision_git_does_not_know():
     from blindhex.bench.against import compare

@@ -1,4 +1,4 @@
-"""Walk commands (issue 12): the gait follows speeds, turn rates and modes from
+"""Walk commands: the gait follows speeds, turn rates and modes from
 hexapod/<robot>/cmd/walk, and stops when they stop coming. In-process walks (the real
 services on the in-memory bus), commands published at 10 Hz of simulated time, the body
 measured from ground truth."""
@@ -77,6 +77,7 @@ def walk_cmd(forward=0.0, sideways=0.0, turn=0.0, mode="walk") -> dict:
     return {"mode": mode, "forward_m_s": forward, "sideways_m_s": sideways, "turn_deg_s": turn}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("gait, turn_deg_s", [("adaptive", 1.5), ("regular", 3.0)])
 def test_the_robot_turns_in_place_at_the_rate_asked(gait, turn_deg_s):
     d = Driven(gait, [(0.0, walk_cmd(turn=turn_deg_s))], seconds=40.0).run()
@@ -85,6 +86,7 @@ def test_the_robot_turns_in_place_at_the_rate_asked(gait, turn_deg_s):
     assert np.linalg.norm(d.velocity_m_s(5.0, 40.0)) < 0.002  # on the spot
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("gait, speed", [("adaptive", 0.006), ("regular", 0.012)])
 def test_the_robot_walks_forward_sideways_and_right_turning(gait, speed):
     d = Driven(gait, [(0.0, walk_cmd(forward=speed)), (20.0, walk_cmd(sideways=speed)),

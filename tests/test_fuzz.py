@@ -1,4 +1,4 @@
-"""Fuzzing every key a service subscribes to (issue 12), with property-based generation
+"""Fuzzing every key a service subscribes to, with property-based generation
 (hypothesis): malformed JSON, wrong types, wrong lengths, NaN and inf, out-of-limit goals,
 other robots' names, huge payloads, valid-but-stale stamps, and valid messages among
 them. The services are the real ones on the in-memory bus (the same codec and checks as
@@ -37,7 +37,9 @@ ROBOT = load_robot()
 TICKS = [int(t) for t in ax12a.angle_to_ticks(ik(ROBOT, ROBOT.stance_feet()).reshape(-1), ROBOT.directions,
                                               ROBOT.zero_offsets_rad)]
 IDS = ROBOT.servo_ids.tolist()
-EXAMPLES = 2000  # per test: 6 tests over 7 keys (e-stop and release share one), 12,000 inputs in all
+# Per test: 6 tests over 7 keys (e-stop and release share one), 12,000 inputs in all; a
+# fifth of that under make check's hypothesis profile (tests/conftest.py).
+EXAMPLES = 20 * settings.default.max_examples
 TRIED: Counter[str] = Counter()
 ACCEPTED: Counter[str] = Counter()
 COUNTS_FILE = Path(__file__).resolve().parent.parent / "out" / "fuzz-counts.json"
@@ -283,5 +285,5 @@ def counts():
     COUNTS_FILE.parent.mkdir(exist_ok=True)
     COUNTS_FILE.write_text(json.dumps(report, indent=1) + "\n")
     print("\nfuzz inputs per key:", {k: TRIED[k] for k in sorted(TRIED)}, "total", total)
-    if len(TRIED) == 7:  # the whole file ran
-        assert total >= 10_000
+    if len(TRIED) == 7:  # the whole file ran: most of 6 x EXAMPLES drawn inputs
+        assert total >= 6 * EXAMPLES * 5 // 6

@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 import services.gait
 from schemas import ServoState, decode, encode
@@ -46,6 +47,7 @@ def test_gait_imports_no_simulator_and_names_no_ground_truth():
                     f"{f.name}:{node.lineno} names {node.value!r}"
 
 
+@pytest.mark.slow
 def test_importing_the_gait_and_its_service_loads_no_simulator():
     code = ("import sys, services.gait, services.gait.service, services.leveling; "
             "bad = [m for m in sys.modules if m == 'mujoco' or m.startswith('services.sim')]; "

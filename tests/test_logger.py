@@ -56,6 +56,7 @@ def routed(pub: Transport, rec: Recorder) -> int:
     return rec.received
 
 
+@pytest.mark.slow
 def test_every_message_type_recorded_byte_exact(tmp_path):
     ep, pub, sub = pair()
     path = tmp_path / "all.mcap"
@@ -94,6 +95,7 @@ def test_every_message_type_recorded_byte_exact(tmp_path):
     assert got == sent
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("keys", ["hexapod/phantomx/gait/status", "hexapod/phantomx/*/status"])
 def test_a_recorder_of_one_key_records_it_and_stops(tmp_path, keys):
     """--keys naming one key (or a one-level wildcard) records that key alone and closes:
@@ -114,6 +116,7 @@ def test_a_recorder_of_one_key_records_it_and_stops(tmp_path, keys):
     sub.close()
 
 
+@pytest.mark.slow
 def test_bad_input_is_recorded_as_it_came(tmp_path):
     """Payloads that are not valid messages (not JSON, a stamp out of uint64 range, a
     negative one) are recorded byte-exact, with publish time 0, and do not stop the recorder."""
@@ -157,6 +160,7 @@ def record_then_kill(path, kill) -> int:
     return n
 
 
+@pytest.mark.slow
 def test_killed_recorder_and_writer_lose_at_most_the_last_second(tmp_path):
     """Both processes killed at once (as by a power cut): every completed chunk recovered."""
     path = tmp_path / "killed.mcap"
@@ -172,6 +176,7 @@ def test_killed_recorder_and_writer_lose_at_most_the_last_second(tmp_path):
     assert counts["messages"] == len(stamps) and counts["chunks"] >= 1
 
 
+@pytest.mark.slow
 def test_killed_recorder_leaves_its_writer_to_finish_the_file(tmp_path):
     """The recorder alone killed: the writer process sees the pipe close and finishes the
     file (summary and index), with everything the recorder had passed on."""
@@ -186,6 +191,7 @@ def test_killed_recorder_leaves_its_writer_to_finish_the_file(tmp_path):
         assert make_reader(f).get_summary().statistics.message_count == len(stamps)
 
 
+@pytest.mark.slow
 def test_recorder_stops_with_a_clear_error_when_its_writer_dies(tmp_path):
     ep = free_endpoint()
     path = tmp_path / "w.mcap"
@@ -206,6 +212,7 @@ def test_recorder_stops_with_a_clear_error_when_its_writer_dies(tmp_path):
     assert re.search(r"MCAP writer .*w\.mcap", err), err
 
 
+@pytest.mark.slow
 def test_recorder_names_a_file_it_cannot_write(tmp_path):
     ep, pub, sub = pair()
     (tmp_path / "runs").write_text("a file where the recording's folder should be")
@@ -216,6 +223,7 @@ def test_recorder_names_a_file_it_cannot_write(tmp_path):
     sub.close()
 
 
+@pytest.mark.slow
 def test_a_recording_at_full_speed_is_complete_and_exact(tmp_path):
     """The bench's own load, smaller: 20000 GaitStatus from another process as fast as
     zenoh takes them (many batches through the pipe). Every one is in the file, byte for
@@ -308,6 +316,7 @@ def messages_frame(batch: bytes) -> bytes:
     return HEADER.pack(MESSAGES, len(batch)) + batch
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("bad, why", [
     (messages_frame(packed([(1, 2, 30, b'{"stamp_ns": 3}'), (1, 3, 40, b"{}")])[:-1]), "add up to"),
     (messages_frame(packed([(2, 0, 30, b"{}")])), "channel 2"),
@@ -357,6 +366,7 @@ def test_repairing_a_complete_file_keeps_it_as_it_was(tmp_path):
     assert metadata(fixed) == metadata(path)
 
 
+@pytest.mark.slow
 def test_viewing_a_truncated_recording_says_to_repair_it(tmp_path):
     path = tmp_path / "cut.mcap"
     make_recording(path, [0.01] * 50)
@@ -417,6 +427,7 @@ def test_distributed_record_holds_every_key(walk_recording):
     assert {f"hexapod/phantomx/{t.suffix}" for t in PUBLISHED if not t.suffix.startswith("cmd/")} <= keys
 
 
+@pytest.mark.slow
 def test_replayed_leveling_requests_get_the_recorded_replies(walk_recording):
     ep = free_endpoint()
     lev = start("leveling", endpoint=ep)  # a fresh leveling service
@@ -439,6 +450,7 @@ def rrd_stats(path) -> dict[str, int]:
     return {m.group(1): int(m.group(2)) for m in re.finditer(r"^(/\S+): (\d+)", section, re.M)}
 
 
+@pytest.mark.slow
 def test_rerun_recording_holds_the_dashboard(walk_recording, tmp_path):
     rrd = tmp_path / "walk.rrd"
     r = subprocess.run([sys.executable, "-m", "blindhex.cli", "logger", "view", str(walk_recording), "--save", str(rrd)],
@@ -458,6 +470,7 @@ def test_rerun_recording_holds_the_dashboard(walk_recording, tmp_path):
     assert sum(1 for m in read(walk_recording) if m.key.endswith("servo/state")) > 300
 
 
+@pytest.mark.slow
 def test_bad_payloads_in_a_recording_become_warnings_not_the_end_of_the_view(tmp_path):
     """Recordings keep bad input as it came; viewing one warns about each bad payload in
     the event log and draws everything else."""
@@ -503,6 +516,7 @@ def test_web_viewer_renders_in_headless_chromium(walk_recording, tmp_path):
     assert len(np.unique((img // 16).reshape(-1, 3), axis=0)) > 50
 
 
+@pytest.mark.slow
 def test_live_view_from_zenoh_saves_a_valid_rrd(tmp_path):
     """A live view of running services, into an .rrd: entities that only messages make
     (servo states' femur loads, ground truth's height) are there; with --keys naming the
@@ -533,6 +547,7 @@ def test_live_view_from_zenoh_saves_a_valid_rrd(tmp_path):
     assert "/plots/height/truth" in truth_only and "/plots/femur_load/left_front" not in truth_only
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("busy", ["grpc", "web"])
 def test_a_viewer_port_in_use_is_named_before_anything_starts(busy):
     """Rerun only logs a data-server port it cannot take (the viewer would then show

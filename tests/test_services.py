@@ -50,6 +50,7 @@ def feet_request(feet, rid=1, robot="phantomx") -> LevelingRequest:
     return LevelingRequest(robot=robot, stamp_ns=5, request_id=rid, p_body_foot_m=np.asarray(feet).tolist())
 
 
+@pytest.mark.slow
 def test_leveling_answers_with_the_solver(leveling):
     _, client = leveling
     feet = ROBOT.stance_feet()
@@ -60,6 +61,7 @@ def test_leveling_answers_with_the_solver(leveling):
     assert np.allclose(res.rotation, ref.rotation.reshape(-1)) and np.allclose(res.p_body_foot_m, ref.feet)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("payload, message", [
     (b"{nope", "malformed JSON"),
     (b'{"robot":"phantomx","stamp_ns":1,"request_id":1,"p_body_foot_m":[[0,0,0]]}', "p_body_foot_m"),
@@ -116,6 +118,7 @@ def lockstep_gait():
         yield proc, t, Recorder(t, SERVO_COMMAND, GAIT_STATUS, GAIT_EVENTS)
 
 
+@pytest.mark.slow
 def test_gait_answers_each_state_with_a_command_of_the_same_stamp(gait):
     proc, t, rec = gait
     for k in range(5):
@@ -126,6 +129,7 @@ def test_gait_answers_each_state_with_a_command_of_the_same_stamp(gait):
     assert st.phase == "stand" and st.gait == "adaptive"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("payload, message", [
     (b"not json", "malformed JSON"),
     (json.dumps({**json.loads(encode(state_msg(1))), "position_ticks": [512] * 17}).encode(), "lengths differ"),
@@ -143,6 +147,7 @@ def test_gait_rejects_bad_servo_state(gait, payload, message):
     assert code == 0 and took < 2.0 and "rejected" in err and message in err
 
 
+@pytest.mark.slow
 def test_gait_leveling_timeout_is_safe_and_logged(gait):
     """No leveling service: the gait reaches its first level phase (the scripted servo
     reports zero speed, so the descending foot reads as held: a touchdown), waits 0.2 s,
@@ -189,6 +194,7 @@ def drive_to_first_level(t, rec, ticks, n=1000):
     raise AssertionError("no leveling attempt")
 
 
+@pytest.mark.slow
 def test_gait_slow_leveling_service_times_out(lockstep_gait):
     """A leveling service that answers after the gait's 0.2 s timeout: in lockstep the
     tick after the question waits for the answer, and gets the timeout, not a hang."""
@@ -206,6 +212,7 @@ def test_gait_slow_leveling_service_times_out(lockstep_gait):
     assert code == 0 and "no reply within" in err
 
 
+@pytest.mark.slow
 def test_gait_ticks_on_while_the_leveling_service_thinks():
     """A real-time gait never waits on the leveling query: a service that takes 0.4 s
     to answer sees the gait answer every 100 Hz servo state meanwhile with every foot
@@ -247,6 +254,7 @@ def test_gait_ticks_on_while_the_leveling_service_thinks():
     assert code == 0
 
 
+@pytest.mark.slow
 def test_gait_rejects_a_state_naming_the_wrong_servos(gait):
     proc, t, rec = gait
     bad = ServoState(robot="phantomx", stamp_ns=0, ids=list(range(2, 20)), position_ticks=[512] * 18,
@@ -260,6 +268,7 @@ def test_gait_rejects_a_state_naming_the_wrong_servos(gait):
     assert code == 0 and "missing [1], unknown [19]" in err
 
 
+@pytest.mark.slow
 def test_gait_ignores_a_stale_state_but_stops_when_time_runs_backwards(gait):
     """One state older than the last is a stray (rejected, the gait goes on); fifty in a
     row are a restarted bridge: the gait stops, saying so."""
@@ -286,6 +295,7 @@ def bridge():
         yield proc, t, Recorder(t, SERVO_STATE, SIM_TRUTH)
 
 
+@pytest.mark.slow
 def test_bridge_lockstep_advances_one_period_per_command(bridge):
     proc, t, rec = bridge
     first = rec.wait("servo/state", lambda m: True)  # repeated until answered
@@ -301,6 +311,7 @@ def test_bridge_lockstep_advances_one_period_per_command(bridge):
     assert max(m.stamp_ns for m in rec.msgs["servo/state"]) == 30_000_000
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("bad, message", [
     (lambda c: c.replace(b'"robot":"phantomx"', b'"robot":"otherbot"'), "robot 'otherbot'"),
     (lambda c: c.replace(b'"ids":[1,', b'"ids":[99,'), "ids must name each"),
@@ -321,6 +332,7 @@ def test_bridge_rejects_bad_commands(bridge, bad, message):
     assert code == 0 and took < 2.0 and "rejected" in err and message in err
 
 
+@pytest.mark.slow
 def test_bridge_rejects_goals_beyond_joint_limits(bridge):
     proc, t, rec = bridge
     rec.wait("servo/state", lambda m: True)
@@ -334,6 +346,7 @@ def test_bridge_rejects_goals_beyond_joint_limits(bridge):
     assert code == 0 and "left_front_femur" in err and "outside its joint limits" in err
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 @pytest.mark.parametrize("service", ["servo-bridge", "gait", "leveling"])
 def test_every_service_stops_cleanly_within_2s(service, sig):
@@ -465,6 +478,7 @@ def test_lockstep_without_a_world_is_a_clear_error():
         t.close()
 
 
+@pytest.mark.slow
 def test_a_service_stuck_after_a_stop_signal_ends_after_its_grace():
     """The stop watchdog: a process that does not finish within its grace after SIGTERM
     (here: asleep; in life, a zenoh close stuck in a futex) dumps its threads and exits 1,

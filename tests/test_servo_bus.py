@@ -71,6 +71,7 @@ def test_sim_bus_contract(robot):
     bus.close()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fifo", [True, False])
 def test_paced_loop_scheduling_is_asked_for_only_when_wanted(fifo):
     """realtime_process: automatic GC off either way; SCHED_FIFO only when asked (the

@@ -155,6 +155,7 @@ def test_steep_settings_refuse_nonsense(changes, message):
         replace(GaitConfig(), **changes)
 
 
+@pytest.mark.slow
 def test_the_adaptive_gait_climbs_24_degrees_at_friction_half_only_with_the_steep_stance():
     """slope:24 at friction 0.5 needs 89 % of the feet's friction to hold the robot still.
     Measured before: every foot slid down in every phase, and the walk stalled at 0.54 m.

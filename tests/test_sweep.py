@@ -99,6 +99,7 @@ def test_getting_there_by_sliding_is_no_success():
     assert walked.success and not walked.slid
 
 
+@pytest.mark.slow
 def test_a_dask_cluster_walks_what_local_workers_walk():
     """Two short walks on a real local Dask cluster (two worker processes) and on this
     machine's process pool: the same results, deterministic for a seed."""
@@ -125,6 +126,7 @@ def blindhex(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "blindhex.cli", *args], capture_output=True, text=True, timeout=120)
 
 
+@pytest.mark.slow
 def test_sweep_cli_refuses_its_own_parameters():
     r = blindhex("experiment", "--suite", "slopes", "--friction", "0.4")
     assert r.returncode == 2 and "walks its own frictions (0.3, 0.5, 0.7, 0.9); drop --friction" in r.stderr

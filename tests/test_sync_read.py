@@ -171,6 +171,7 @@ def test_no_sync_read_reply_is_a_lost_status():
         emu.close()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("adapter, said", [
     ("usb2ax", "a USB2AX (firmware v05) at id 0xfd"),
     ("arbotix", "an ArbotiX-M (ROS firmware) at id 0xfd"),
@@ -234,6 +235,7 @@ def test_reads_per_cycle_are_for_a_plain_bus_and_a_missing_adapter_is_named():
         emu.close()
 
 
+@pytest.mark.slow
 def test_the_bridge_service_through_a_usb2ax_publishes_every_servo_fresh():
     """`blindhex servo-bridge --backend dynamixel --adapter usb2ax --port PORT --rate-hz 100`:
     every state message has every servo read since the one before."""

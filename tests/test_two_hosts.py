@@ -34,7 +34,8 @@ def netns_available() -> bool:
     return r.returncode == 0
 
 
-pytestmark = pytest.mark.skipif(not netns_available(), reason="needs root and ip netns")
+pytestmark = [pytest.mark.slow,  # every test here starts processes
+              pytest.mark.skipif(not netns_available(), reason="needs root and ip netns")]
 
 
 @pytest.fixture

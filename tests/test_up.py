@@ -19,6 +19,7 @@ def up(*extra: str, endpoint: str) -> subprocess.Popen:
     return start("up", "--terrain", "flat", "--gait", "adaptive", "--lockstep", *extra, endpoint=endpoint)
 
 
+@pytest.mark.slow
 def test_up_publishes_to_any_peer_and_stops_on_sigterm():
     ep = free_endpoint()
     proc = up(endpoint=ep)
@@ -50,6 +51,7 @@ def test_up_publishes_to_any_peer_and_stops_on_sigterm():
     t.close()
 
 
+@pytest.mark.slow
 def test_up_stops_everything_when_a_child_dies():
     ep = free_endpoint()
     proc = up(endpoint=ep)
@@ -70,6 +72,7 @@ def test_up_stops_everything_when_a_child_dies():
     assert all(not c.is_running() or c.status() == psutil.STATUS_ZOMBIE for c in others)
 
 
+@pytest.mark.slow
 def test_distributed_matches_in_process():
     """Same seed, lockstep, the same step settings (not the defaults: the gait service
     must get them): the same walk, through three processes and a router."""
@@ -82,6 +85,7 @@ def test_distributed_matches_in_process():
     assert (a.sim_time_s, a.max_tilt_deg, a.min_support_legs) == (b.sim_time_s, b.max_tilt_deg, b.min_support_legs)
 
 
+@pytest.mark.slow
 def test_cli_distributed_json():
     r = subprocess.run([sys.executable, "-m", "blindhex.cli", "experiment", "--terrain", "flat", "--gait", "regular",
                         "--distance", "0.03", "--distributed", "--json"], capture_output=True, text=True, timeout=120)
@@ -105,6 +109,7 @@ def test_example_configs_keep_their_mode(path, mode):
         assert config_listen(str(root / path)) == ("tcp/0.0.0.0:7447",)
 
 
+@pytest.mark.slow
 def test_port_in_use_is_a_clear_error():
     ep = free_endpoint()
     first = subprocess.Popen([sys.executable, "-m", "blindhex.cli", "leveling", "--zenoh-listen", ep, "--no-scouting"],
@@ -123,6 +128,7 @@ def test_port_in_use_is_a_clear_error():
     assert "Traceback" not in r.stderr
 
 
+@pytest.mark.slow
 def test_step_flags_round_trip_and_a_suite_refuses_them():
     import argparse
     import math
@@ -151,6 +157,7 @@ def test_step_flags_round_trip_and_a_suite_refuses_them():
     assert r.returncode == 2 and "a suite walks each gait's defaults; drop --step-length" in r.stderr
 
 
+@pytest.mark.slow
 def test_a_sigkilled_up_takes_its_children_with_it():
     """No orphans: `up` SIGKILLed (no chance to stop anyone) and every service it started
     stops within its own stop time (PR_SET_PDEATHSIG: each gets a SIGTERM)."""

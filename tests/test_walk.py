@@ -40,6 +40,7 @@ def blindhex(*args):
                           timeout=300)
 
 
+@pytest.mark.slow
 def test_cli_json_contract():
     r = blindhex("experiment", "--terrain", "flat", "--gait", "adaptive", "--distance", "0.03",
                  "--seed", "2", "--json")
@@ -54,6 +55,7 @@ def test_cli_json_contract():
     assert 0 <= out["attitude_error_deg"] < 2.0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("args, message", [
     (("--terrain", "stairs:x"), "RISE_CM must be a number"),
     (("--terrain", "flat", "--distance", "-1"), "distance"),
@@ -66,6 +68,7 @@ def test_cli_bad_input_is_a_clear_error(args, message):
     assert message in r.stderr and "Traceback" not in r.stderr
 
 
+@pytest.mark.slow
 def test_the_papers_baseline_is_stuck_on_stairs_and_walks_flat():
     """--gait regular with no other flags: the minimal lift (2 cm) strikes a 3 cm riser, as
     the paper's default gait did; the same gait walks flat ground."""
@@ -76,6 +79,7 @@ def test_the_papers_baseline_is_stuck_on_stairs_and_walks_flat():
     assert flat.success and not flat.fell
 
 
+@pytest.mark.slow
 def test_no_ground_is_searched_again_then_left_out():
     """A trench deeper than the search: the foot over it searches again nearer its last
     foothold, and a foot that finds nothing is reported as no ground. (The first search
@@ -108,6 +112,7 @@ def test_suite_outputs_table_figure_and_results(tmp_path):
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("direction_deg", [90.0, 180.0])
 def test_walking_direction_is_a_parameter(direction_deg):
     """Walk left, then backwards: the ground-truth body moves that way."""
@@ -131,6 +136,7 @@ def test_walking_direction_is_a_parameter(direction_deg):
     assert abs(sideways) < 0.05 * np.linalg.norm(moved) + 0.01
 
 
+@pytest.mark.slow
 def test_cli_gait_parameters():
     r = blindhex("experiment", "--terrain", "flat", "--distance", "0.03", "--step-length", "0.04",
                  "--step-height", "0.03", "--json")
@@ -150,6 +156,7 @@ def test_cli_gait_parameters():
     assert r.returncode == 2 and "gravity_lean" in r.stderr
 
 
+@pytest.mark.slow
 def test_the_adaptive_gait_climbs_22_degrees_at_friction_half_only_levelling_gently():
     """On slope:22 at friction 0.5 (a static foot holds up to 26.6 deg) the feet slid back
     while the body levelled at flat-ground speed, a few cm each stance, and the walk
