@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, TYPE_CHECKING
 
+from robot import load_robot
 from services.runloop import DIE_WITH_ENV, GRPC_PORT, WEB_PORT
 from services.runloop import STOP_GRACE_S as SERVICE_STOP_GRACE_S
 from services.transport import Transport, ZenohOptions
@@ -86,7 +87,7 @@ class ServiceSet:
     """servo-bridge (sim, emulated or the real AX-12As), gait and leveling, all connected as
     clients to one router."""
 
-    robot: str = "phantomx"
+    robot: str = "phantomx"           # a robot name, or the path of a robot file (as --robot takes)
     terrain: str = "flat"
     gait: str = "adaptive"
     realtime: bool = False
@@ -204,7 +205,7 @@ class ServiceSet:
         """The router, and on it the recorder and viewer asked for (a file that cannot be
         written fails here, before any service starts)."""
         self.router = Transport(ZenohOptions(mode="router", listen=self.endpoints, scouting=self.scouting,
-                                             config_file=self.config_file), self.robot)
+                                             config_file=self.config_file), load_robot(self.robot).name)
         try:
             self.router.announce("up")
             if self.record is not None:

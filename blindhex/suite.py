@@ -12,6 +12,7 @@ from typing import Callable, Iterator
 
 from blindhex.experiment import Result, Trace, run_walk
 from services.gait.config import GaitConfig, REGULAR_STEP_HEIGHT_M, default_config
+from services.errors import MissingExtra
 from services.sim.terrain import FRICTION
 
 # The paper's forward body offset "slightly forward" (section 4) gives no figure; 2 cm is
@@ -110,7 +111,7 @@ def executor(jobs: int | None, n_todo: int, cluster: str | None) -> Iterator[Exe
     try:
         from distributed import Client
     except ImportError:
-        raise ValueError("--cluster needs Dask's distributed scheduler: pip install 'blindhex[cluster]'") from None
+        raise MissingExtra("distributed", "--cluster") from None
     try:
         client = Client(cluster, timeout=CLUSTER_CONNECT_TIMEOUT_S)
     except (OSError, TimeoutError) as e:

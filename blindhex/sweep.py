@@ -40,7 +40,7 @@ PARTS = {"slopes": ("slopes",), "sweep": ("slopes", "stairs", "blocks"), "seeds"
 SEED_BLOCK_FIELDS = tuple(range(1, 11))
 SEED_STAIRS = {"stairs:3": 5, "stairs:5": 3, "stairs:-3": 3}
 SEED_VARIANTS = ("adaptive", "adaptive press off", "adaptive lean off")
-LOW_ATTITUDE_ERROR_DEG = 3.0  # the attitude estimate's target at the end of 1 m (issue 10)
+LOW_ATTITUDE_ERROR_DEG = 3.0  # the attitude estimate's target at the end of 1 m
 
 
 def slope_spec(deg: int) -> str:

@@ -109,7 +109,7 @@ DEFAULT_COMPLIANCE_SLOPE_TICKS = REG["CW_Compliance_Slope"].default
 DEFAULT_TORQUE_LIMIT = REG["Torque_Limit"].default
 DEFAULT_PUNCH = REG["Punch"].default
 
-# Bus timing at 1 Mbps: 10 us per byte (8N1). DESIGN.md §3.
+# Bus timing at 1 Mbps: 10 us per byte (8N1); docs/design.md, "Bus timing".
 BYTE_TIME_S = 10e-6
 
 # The host adapters (dynamixel_port, the emulator). Two of them answer SYNC_READ (0x84, not

@@ -1,1 +1,1 @@
-"""The blindhex services: servo_bridge, sim, gait, leveling (logger: issue 4)."""
+"""The blindhex services: servo_bridge, sim, gait, leveling, logger."""

@@ -32,7 +32,8 @@ class MissingExtra(Exception):
     def __init__(self, module: str, hint: str = "") -> None:
         extra, what = EXTRAS[module]
         self.module, self.extra = module, extra
-        super().__init__(f"{hint or 'this'} needs {what}, which is not installed: pip install 'blindhex[{extra}]'")
+        super().__init__(f"{hint or 'this'} needs {what}, which is not installed: add the {extra} extra "
+                         f"(pip install -e '.[{extra}]' in a clone of blindhex)")
 
 
 def missing_extra(e: ModuleNotFoundError) -> MissingExtra | None:

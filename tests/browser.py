@@ -1,5 +1,5 @@
 """Headless Chromium over the DevTools protocol: open a page, wait, take a screenshot.
-Used by the web-viewer test and to make the README's dashboard picture."""
+Used by the web-viewer test and to make the dashboard picture (docs/dashboard.png)."""
 
 from __future__ import annotations
 

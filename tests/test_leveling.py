@@ -1,4 +1,4 @@
-"""The paper's leveling solver: the properties of DESIGN.md section 1 on random feet."""
+"""The paper's leveling solver: the properties of docs/design.md ("The method") on random feet."""
 
 import numpy as np
 import pytest

@@ -73,7 +73,7 @@ def test_what_needs_an_extra_names_it(robot_venv, argv, extra, tmp_path):
     r = run(robot_venv / "blindhex", *argv, timeout=60, cwd=tmp_path)
     assert r.returncode == 2, r.stdout + r.stderr
     lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and f"pip install 'blindhex[{extra}]'" in lines[0], r.stderr
+    assert len(lines) == 1 and f"add the {extra} extra (pip install -e '.[{extra}]'" in lines[0], r.stderr
 
 
 def test_the_robot_side_runs_on_a_plain_bus_with_no_physics(robot_venv, tmp_path):
@@ -122,3 +122,39 @@ def test_the_robot_side_runs_on_a_plain_bus_with_no_physics(robot_venv, tmp_path
             if p is not None and p.poll() is None:
                 p.send_signal(signal.SIGKILL if p is bridge else signal.SIGINT)
                 p.wait(10)
+
+
+def test_up_on_hardware_with_the_operator_commands_and_a_recording(robot_venv, tmp_path):
+    """The robot computer's whole side, from the core install: `up --backend dynamixel
+    --boot --record` on the emulated bus (no physics), `status` from another process,
+    `drive` standing the robot up, `estop` and its release; the recording read back."""
+    port_file, record = tmp_path / "port", tmp_path / "run.mcap"
+    bh = robot_venv / "blindhex"
+    emu = subprocess.Popen([bh, "dxl", "emulate", "--port-file", str(port_file)], stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True)
+    up = None
+    try:
+        wait_for(lambda: port_file.exists() and port_file.read_text().endswith("\n"), 30, "the emulator's port")
+        ep = free_endpoint()
+        up = subprocess.Popen([bh, "up", "--backend", "dynamixel", "--port", port_file.read_text().strip(),
+                               "--latency-ms", "2", "--boot", "--log-dir", "-", "--record", str(record), "--zenoh-listen", ep,
+                               "--no-scouting"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        wait_for(lambda: up.poll() is not None or accepts(ep), 30, "up's router")
+        client = ("--zenoh-connect", ep, "--no-scouting")
+        wait_for(lambda: all(s in run(bh, "status", *client, "--duration", "0.5", timeout=60).stdout
+                             for s in ("gait", "leveling", "servo_bridge")), 60, "every service up")
+        for argv in (("drive", "--mode", "stand", "--for", "1"), ("estop",), ("estop", "--release")):
+            r = run(bh, *argv, *client, timeout=60)
+            assert r.returncode == 0, (argv, r.stdout + r.stderr)
+        up.send_signal(signal.SIGTERM)
+        out, err = up.communicate(timeout=60)
+        assert up.returncode == 0, err
+    finally:
+        for p in (up, emu):
+            if p is not None and p.poll() is None:
+                p.send_signal(signal.SIGKILL if p is up else signal.SIGINT)
+                p.wait(10)
+    assert "sat down, torque off" in err
+    from services.logger.mcap_io import read
+    keys = {m.key.removeprefix("hexapod/phantomx/") for m in read(record)}
+    assert {"servo/state", "servo/command", "gait/status", "bridge/safety", "cmd/walk", "cmd/estop"} <= keys, keys

@@ -184,3 +184,20 @@ def test_a_sigkilled_up_takes_its_children_with_it():
     # 1.3-1.9 s alone on this machine; a service closing its zenoh session while the link
     # to the dead router is torn down can take several seconds more under load.
     assert took < 12.0 and len(gone) == 3  # (their exit codes go to init: they are not ours)
+
+
+def test_a_robot_file_path_names_the_keys_by_the_robot_in_it(tmp_path):
+    """`up --robot PATH` (a calibrated robot file kept outside the install) hands the path
+    to its children and keys its own router by the robot's name, as the services do."""
+    from blindhex.launch import ServiceSet
+    from robot.description import robot_file
+    path = tmp_path / "calibrated.toml"
+    path.write_text(robot_file("phantomx").read_text())
+    services = ServiceSet(robot=str(path), endpoints=(free_endpoint(),), log_dir=tmp_path)
+    router = services.open_router()
+    try:
+        assert router.robot == "phantomx"
+        bridge = next(c for c in services.plan() if c.name == "servo_bridge")
+        assert bridge.argv[bridge.argv.index("--robot") + 1] == str(path)
+    finally:
+        services.finish()

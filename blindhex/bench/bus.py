@@ -351,8 +351,7 @@ def report(quick: bool = False) -> list[str]:
         ratio = fifo["p50_ms"] / normal["p50_ms"]
         why = ("The likely cause (not traced): a FIFO loop holds the kernel's tty workers off its own CPU while "
                "it runs, and its own bytes wait for them." if ratio > 1.1 else
-               "No slowdown in this run; earlier runs on this machine measured SCHED_FIFO 1.58-1.67x slower, "
-               "so the default stays.")
+               "No slowdown in this run, and no gain either: the default stays.")
         lines += ["", f"SCHED_FIFO / normal, bus cycle p50: **{ratio:.2f}x**. {why} The AX-12A backends run at "
                   "normal priority unless `--sched fifo` is given. "
                   "Worth measuring again on the robot's computer (more cores, maybe a PREEMPT_RT kernel).", ""]

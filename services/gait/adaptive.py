@@ -56,52 +56,29 @@ SWING_TARGET_FRACTION = 7.0 / 12.0
 # (ground a moment ago) to its first target: half a step, then the foothold itself.
 SEARCH_AGAIN_FRACTIONS = (0.5, 0.0)
 # An offset (or a turn) that leaves a foot unreachable is shrunk to the largest part of it
-# that is not, found to this many halvings (1/64 of it). On 30 deg the offset that centres
-# the centre of gravity leaves the rear legs out of reach; shrinking in quarters gave away
-# up to a quarter of the offset there.
+# that is not, found to this many halvings (1/64 of it): in quarters, up to a quarter of
+# the offset was given away on 30 deg.
 OFFSET_SHRINK_STEPS = 6
-# The automatic offset (attitude.uphill_offset_m) is the shift that puts the centre of
-# gravity over the feet on a plane. It is faded out while the feet are not on one: the
-# largest RMS distance of the stance feet from their fitted plane over the last cycle (one
-# leveling per leg) above PLANAR_RMS_M[0] scales it down, to 0 at PLANAR_RMS_M[1]. Off a plane
-# (stairs, blocks) the legs' attitude estimate drifts (feet slide off edges: 45 deg off the
-# truth on stairs:5, against 0.5-1.5 deg on slopes), and "uphill" is not defined anyway.
-# Measured at the levelings of one walk each: the median RMS is 0.3-0.5 mm on slopes, 9
-# mm on blocks:4, 13 mm on stairs:5 (2.4 mm on stairs:3).
+# The automatic offset is faded out while the feet are not on one plane: by the largest
+# RMS distance of the stance feet from their fitted plane over the last cycle, full below
+# PLANAR_RMS_M[0], none above PLANAR_RMS_M[1] (docs/tuning.md, "PLANAR_RMS_M").
 PLANAR_RMS_M = (0.003, 0.008)
-# Phase press (GaitConfig.press_depth_m): each turn lowers an unloaded stance foot this far,
-# then holds this long before its servos' loads are read as weight: at the AX-12A's 32-tick
-# compliance slope a leg settles within a few control periods of its goal stopping (in
-# free air a femur's Present Load read -0.09 to -0.13 three millimetres into a descent at
-# 0.1 m/s, beyond what its Present Speed accounts for; after 30 ms no foot in free air read
-# as loaded: test_press, which fails with no settle).
+# Phase press: each turn lowers an unloaded stance foot this far, then holds this long
+# before its loads are read as weight; a leg settles within a few control periods of its
+# goal stopping (test_press fails with no settle).
 PRESS_PROBE_M = 0.002
 PRESS_SETTLE_S = 0.03
-# Feet that carry no weight are pressed only while the feet that do, without the leg about
-# to lift, would leave the gait's own stability margin (own_margin_m) below this off a
-# plane (press_margin_m; 0 on one, planar_weight between): the body would tip off them.
-# own_margin_m takes the body's origin for the centre of gravity, a centimetre or two off
-# it; at 0, even with the lift guard, feet perched on edges let the body tip onto two
-# feet while a leg swung (stairs:5 seed 1: -11 cm). On a plane a stance foot or two often
-# carries little (the compliant legs share the weight unevenly) and stands firm: this
-# much there too took 1 % longer on flat ground (106.4 s against 105.3 s to the metre).
+# Unloaded feet are pressed only while the loaded ones, without the leg about to lift,
+# would leave the gait's own margin below this off a plane (0 on one, planar_weight
+# between): the body would tip off them (docs/tuning.md, "PRESS_MARGIN_M").
 PRESS_MARGIN_M = 0.03
-# The lift guard (with the press; both trust Present Load): while a leg lifts, the stance
-# feet that carry more than press_loaded_n, read fresh since the lift began, must number
-# three and leave the gait's own margin (own_margin_m) above LIFT_GUARD_MARGIN_M. Else the
-# robot is tipping off them (a foot slid off the edge of a block or a stair under the load
-# the lifting leg handed it): the leg goes back to its foothold (phase replant), the feet
-# that lost their load are pressed, and the lift is tried once more, unguarded. On flat
-# ground, lifting a middle leg leaves the rear foot on its side lightly loaded, and the
-# loaded feet's margin about the body's origin reads about -1.3 cm with the robot standing
-# firm: at 0 the guard stopped 19 of 96 lifts there (109.8 s to the metre against 105.3),
-# at -2 cm one. On blocks:4:1 it stops 6, on stairs:5 7.
+# The lift guard (with the press): while a leg lifts, the stance feet carrying more than
+# press_loaded_n must number three and leave the gait's own margin above this, else the
+# leg goes back to its foothold (docs/tuning.md, "LIFT_GUARD_MARGIN_M").
 LIFT_GUARD_MARGIN_M = -0.02
 # The vertical from the servos (_weigh, _lean): a sample counts when the stance feet's
-# forces add up to the robot's weight within this fraction; a swing's mean counts with at
-# least this many samples, its uncertainty no less than WEIGH_BIAS_DEG (measured over
-# walks on flat, slope:20, stairs:3 and blocks:4:1, the legs' weight taken out: each
-# sample 1.5-2.2 deg off the true vertical (median), their mean over a walk 0.4-2.1 deg).
+# forces add up to the robot's weight within WEIGH_TOLERANCE; a swing's mean with at least
+# WEIGH_MIN_SAMPLES, its uncertainty no less than WEIGH_BIAS_DEG (docs/tuning.md).
 WEIGH_TOLERANCE = 0.3
 WEIGH_MIN_SAMPLES = 10
 WEIGH_BIAS_DEG = 1.5
@@ -636,7 +613,7 @@ class AdaptiveGait(GaitBase):
         """The goal, with each foot believed down drawn toward the body's centre on steep
         ground (stance_squeeze_m times steep_weight, along its leg's stance direction): a
         foot that carries weight stays where it stands and its leg pulls inward on it
-        (GaitConfig says what that measured); one in the air moves in. Not the leg that
+        (docs/tuning.md, "The steep-ground stance"); one in the air moves in. Not the leg that
         moves on its own (lift, swing, depress, replant), not a foot being pressed (not
         believed down), and not while the robot stands up or sits. It steps on and off
         with the foot's contact (2 mm at once). The plan (goal, FootState) stays as it is;

@@ -16,11 +16,9 @@ What bounds that drift: the vertical the servos weigh. While a leg swings the st
 stand still, and their feet's forces (Present Load through each leg's Jacobian, the legs'
 own weight taken out: robot.kinematics.foot_forces) add up to the robot's weight pushed
 back up; at each touchdown the estimate leans part of the way toward the last swing's
-mean (LegOdometry.lean, the gait's gravity_lean). Measured on walks over flat, slope:20,
-stairs:3 and blocks:4:1: each such sample 1.5-2.2 deg off the true vertical (median),
-their mean over a walk 0.4-2.1 deg. Sessions before measured the loads at touchdowns and levelings,
-with the legs' weight left in, and found them 10-35 deg off: the moments a leg moves are
-not the moments to weigh.
+mean (LegOdometry.lean, the gait's gravity_lean). Weighed only while a leg swings, with
+the legs' weight taken out: the moments a leg moves are not the moments to weigh
+(docs/tuning.md, "gravity_lean").
 """
 
 from __future__ import annotations
@@ -157,14 +155,11 @@ def uphill_offset_m(robot: Robot, p_body_feet: np.ndarray, support: np.ndarray, 
     OpenSHC's form with an IMU's tilt is h * tan(tilt): right for a body that carries all
     the mass. The PhantomX's legs carry more than half of it (twelve of its eighteen
     servos and every bracket), and the parts near the feet stay with the feet when the
-    body moves, so the centre of gravity moves less than the body: on slope:24, h * tan
-    left it about 2 cm downhill of the feet's centre, and a foot across from a lifting rear
-    leg fell to a tenth of its load (README, "slopes"). What the feet's own asymmetry does
-    to it is left to eq. 7, as on level ground: centring that as well moved the body to
-    and fro on stairs (downstairs the attitude estimate then ended 9-11 deg off the truth,
-    against 2-6 deg). Solved by fixed-point iteration: each pass moves the body by the
-    centre of gravity's miss, which shrinks by the fraction of the mass that stays with the
-    feet."""
+    body moves, so the centre of gravity moves less than the body (docs/tuning.md,
+    "body_offset_mode"). What the feet's own asymmetry does to it is left to eq. 7, as on
+    level ground: centring that as well moved the body to and fro on stairs. Solved by
+    fixed-point iteration: each pass moves the body by the centre of gravity's miss, which
+    shrinks by the fraction of the mass that stays with the feet."""
     u = np.asarray(up_body, dtype=float)
     if u[2] <= 0.1:  # tilted past 84 deg: no meaningful uphill shift
         return np.zeros(2)

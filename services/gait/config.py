@@ -44,7 +44,7 @@ class GaitConfig:
     """Each value's reason in a line or three; the measurements behind them are in
     docs/tuning.md, under the field's name."""
 
-    # 100 Hz: a full AX-12A bus cycle (1 SYNC_WRITE + 18 READs) takes 5.3 ms at return
+    # 100 Hz: a full AX-12A bus cycle (1 SYNC_WRITE + 18 READs) takes about 5 ms at return
     # delay 0 (docs/design.md, "Bus timing"), so 10 ms leaves room on a real bus.
     control_period_s: float = 0.01
     # The corner legs reach +-60 mm along x around their stance point before the coxa

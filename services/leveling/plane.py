@@ -93,7 +93,7 @@ def level(feet: object, height: float = 0.1, support: object = None) -> Leveling
     sx, sy, sz = p.sum(axis=0)
     n = len(p)
     # eq. 7. tz: the paper prints c/|bz| - h; the body must end `height` above the plane
-    # with the feet below it (mean z' = -h), which needs + h (DESIGN.md section 1).
+    # with the feet below it (mean z' = -h), which needs + h (docs/design.md, "The method").
     t = np.array([(sx + a * sz) / (n * nx),
                   (-a * b * sx + (a * a + 1.0) * sy + b * sz) / (n * ny),
                   c / nz + height])

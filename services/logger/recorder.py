@@ -7,20 +7,11 @@ Message record (its stamp read as publish time, its channel id, its key's sequen
 number; writer.Framer); the writer process (writer.py), which owns the file, puts each
 batch of records into mcap's chunks whole (McapRecorder.write_packed).
 
-Why batches into the writer, not zenoh-side batching or a compiled library (issue 13,
-item 5), as measured on the 2-core bench machine: the receiving side was not the wall.
-Its drain was batched already (one pipe write per batch of up to 1024 samples;
-zenoh-python has no handler that hands over lists, and a Python callback per sample on
-zenoh's thread costs more, not less), and this process was idle half the time. The writer
-was: mcap's add_message, pure Python, is 3.3 of the raw writer loop's 3.9 us per message,
-so a writer calling it once per message can at best match the raw loop, and lost ~10 %
-of every round to the load's publisher, which takes a core while it runs. No compiled
-MCAP writer is among the project's pinned dependencies (and one would have to write our
-publish times and sequence numbers). So the records are built here, where there is time,
-and the writer appends a batch's bytes to mcap's own chunk builder, its index and
-statistics worked out with numpy: the file is byte for byte the one add_message makes (a
-test compares them), the writer's cost falls from 3.9 to ~0.9 us per message, and the
-wall is now this process's zenoh-python cost per sample (~1 us in recv_batch).
+Why batches into the writer: mcap's add_message, pure Python, was most of a writer's cost
+per message, and this side had time to spare; so the records are built here and the
+writer appends a batch's bytes to mcap's own chunk builder, the file byte for byte what
+add_message makes (a test compares them). The measurements: docs/performance.md, "The
+recorder".
 
 Every FLUSH_PERIOD_S with new messages the writer is told to end its chunk, so a
 recorder whose whole process group is killed with SIGKILL leaves completed chunks that

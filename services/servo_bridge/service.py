@@ -7,8 +7,8 @@ command answering the last state has arrived (deterministic, faster than real ti
 --realtime paces the physics to the wall clock and applies the latest command each period.
 Paced loops (--realtime, and the AX-12A backends) run with automatic GC off; --sched
 fifo also asks for SCHED_FIFO. It is the default for the sim only: an AX-12A bus's bytes
-pass through the kernel's tty workers, which a SCHED_FIFO loop holds off its own CPU, and
-measured against the emulator that made the bus cycle 1.58x slower (docs/bench.md).
+pass through the kernel's tty workers, which a SCHED_FIFO loop holds off its own CPU: against
+the emulator it made the bus cycle up to 1.67x slower (docs/performance.md).
 """
 
 from __future__ import annotations
@@ -295,7 +295,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "boot), until an operator's stand or walk command on cmd/walk (blindhex drive: x)")
     p.add_argument("--sched", choices=("fifo", "normal"), default=None,
                    help="paced loops: SCHED_FIFO or normal priority (default: fifo for the sim, normal for "
-                        "the AX-12A backends, whose serial I/O a FIFO loop slows: see docs/bench.md)")
+                        "the AX-12A backends, whose serial I/O a FIFO loop slows: see docs/performance.md)")
     add_zenoh_args(p)
     return p
 

@@ -43,7 +43,7 @@ class SimWorld:
     drive either way; the set-point's slew toward the goal is applied once per control
     period. A Moving Speed set on any servo (its speed governor does not map) switches to:
     law "python": the firmware law in Python at every physics step (ax12a_model.ServoLaw),
-    the actuator a torque motor. README "Benchmarks" compares the two on the paper suite."""
+    the actuator a torque motor. docs/model.md compares the two on the paper suite."""
 
     def __init__(self, robot: Robot, terrain: Terrain, seed: int = 0,
                  noise: ReadoutNoise = ReadoutNoise(), fixed_base_z_m: float | None = None,
