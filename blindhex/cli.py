@@ -8,7 +8,6 @@ import os
 import sys
 from pathlib import Path
 
-from robot.ax12a import ADAPTERS
 from services.errors import MissingExtra, Unreachable, missing_extra, require
 
 
@@ -163,6 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
     from services.gait import GAIT_NAMES
     from services.gait.config import add_step_args
     from services.runloop import RATE_HZ, add_view_port_args, positive, within
+    from services.servo_bridge.service import add_bus_args
     from services.sim.terrain import KINDS
     p = argparse.ArgumentParser(prog="blindhex", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -224,13 +224,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="sim: MuJoCo (default); dynamixel: the real AX-12As on --port; emulated: the sim behind an "
                         "emulated AX-12A bus (`dxl emulate --sim`, its own process), driven by a servo bridge "
                         "through dynamixel-sdk as real hardware")
-    u.add_argument("--port", help="dynamixel: the serial port (best a /dev/serial/by-id/... path)")
-    u.add_argument("--latency-ms", type=float, default=None,
-                   help="dynamixel: the USB adapter's latency timer (default 16, the FTDI default; set it to 1)")
+    add_bus_args(u, passed_on=True)
     u.add_argument("--rate-hz", type=RATE_HZ, default=100.0, help="dynamixel, emulated: control rate over the bus")
-    u.add_argument("--adapter", choices=ADAPTERS, default="plain",
-                   help="dynamixel, emulated: the adapter between the bridge and the servos (usb2ax, arbotix: "
-                        "SYNC_READ of every servo every cycle; `blindhex dxl scan` says which you have)")
     u.add_argument("--boot", action="store_true",
                    help="dynamixel, emulated: as at boot, the robot stays where it lies, every servo's torque off, "
                         "until an operator stands it (blindhex drive: x, or --mode stand); the gait then "

@@ -260,6 +260,22 @@ def sim_world(robot: Robot, a: argparse.Namespace):
     return SimWorld(robot, parse_terrain(a.terrain), seed=a.seed, friction=FRICTION if a.friction is None else a.friction)
 
 
+LATENCY_MS = 16.0  # an FTDI adapter's latency timer, as it comes: set it to 1 (docs/hardware.md)
+
+
+def add_bus_args(p: argparse.ArgumentParser, passed_on: bool = False) -> None:
+    """--port, --latency-ms, --adapter: the AX-12A bus's, the bridge's own flags and `up`'s
+    (`passed_on`: left out, the bridge's default)."""
+    p.add_argument("--port", help="dynamixel: the serial port (best its /dev/serial/by-id/... path)")
+    p.add_argument("--latency-ms", type=float, default=None if passed_on else LATENCY_MS,
+                   help=f"dynamixel: the USB adapter's latency timer (default {LATENCY_MS:g}, the FTDI default; set "
+                        "the adapter's to 1 and say so here)")
+    p.add_argument("--adapter", choices=ADAPTERS, default="plain",
+                   help="dynamixel, emulated: what sits between this computer and the servos: plain (U2D2, "
+                        "USB2Dynamixel, a native UART: a READ per servo), usb2ax or arbotix (they answer SYNC_READ: "
+                        "every servo read every cycle). `blindhex dxl scan` says which you have")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="blindhex servo-bridge", description=__doc__)
     add_common_args(p)
@@ -267,14 +283,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="sim: MuJoCo; dynamixel: real AX-12As through dynamixel-sdk (needs --port); "
                         "emulated: the MuJoCo robot behind an emulated AX-12A bus on a pty, driven "
                         "through dynamixel-sdk like real hardware")
-    p.add_argument("--port", help="dynamixel: the serial port, e.g. /dev/ttyUSB0")
+    add_bus_args(p)
     p.add_argument("--baud", type=int, default=None,
                    help="dynamixel: the host link's baud rate (default 1000000; 115200 with --adapter arbotix)")
-    p.add_argument("--adapter", choices=ADAPTERS, default="plain",
-                   help="dynamixel/emulated: what sits between this computer and the servos: plain (U2D2, "
-                        "USB2Dynamixel, a native UART: a READ per servo), usb2ax or arbotix (they answer SYNC_READ: "
-                        "every servo read every cycle). `blindhex dxl scan` says which you have")
-    p.add_argument("--latency-ms", type=float, default=16.0, help="dynamixel: the USB adapter's latency timer")
     p.add_argument("--spin-us", type=within(0.0, 5000.0, "us (a status packet is due within ~1 ms)"), default=0.0,
                    help="dynamixel: poll without sleeping this long for each status packet (0: never; "
                         "~300 for a native UART at 1 Mbps, useless behind a USB adapter's latency timer)")
