@@ -75,3 +75,18 @@ def test_nothing_cites_what_the_repository_does_not_hold():
         assert not re.search(r"\bDESIGN\.md\b|\bSTYLE\.md\b|\.\./shared/", text), f"{p.relative_to(ROOT)} cites notes users lack"
         if p.suffix == ".py":
             assert not re.search(r"(#|\"\"\").*\bissues? #?\d+", text), f"{p.relative_to(ROOT)} names a tracker issue"
+
+
+def test_the_results_page_copies_the_suites_own_tables():
+    """docs/results.md quotes the paper suite's table and the sweep's slope boundaries; each
+    quoted row is in the table the suite wrote, so a re-run suite cannot leave it stale."""
+    page = (ROOT / "docs" / "results.md").read_text()
+    paper = (ROOT / "docs" / "results" / "table.md").read_text().splitlines()
+    sweep = (ROOT / "docs" / "results" / "sweep" / "table.md").read_text().splitlines()
+    quoted_paper = [ln for ln in page.splitlines() if ln.startswith("| `") and ln.count(" | ") == 9]
+    quoted_sweep = [ln for ln in page.splitlines() if re.match(r"^\| 0\.\d \| \d", ln)]
+    assert len(quoted_paper) == 15 and len(quoted_sweep) == 4
+    for row in quoted_paper:
+        assert row in paper, f"not in docs/results/table.md: {row}"
+    for row in quoted_sweep:
+        assert row in sweep, f"not in docs/results/sweep/table.md: {row}"
