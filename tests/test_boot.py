@@ -27,7 +27,7 @@ from services.gait.service import GaitService
 from services.messaging import InMemoryTransport
 from services.servo_bridge.dynamixel_backend import DynamixelServoBus
 from services.servo_bridge.safety import SafetyGate
-from services.servo_bridge.service import ServoBridgeService
+from services.servo_bridge.service import SAFETY_REPEAT_S, ServoBridgeService
 from services.sim.ax12_emulator import Ax12Bus
 from services_helpers import free_endpoint, peer, wait_for
 
@@ -188,7 +188,15 @@ def test_up_at_boot_stays_limp_until_drive_stands_it_and_sits_down_on_sigterm(tm
         states: list[ServoState] = []
         t.subscribe(SERVO_STATE, states.append)
         wait_for(lambda: len(states) > 50, 60, "servo states from up's bridge")
-        assert all(emu.servos[i].table[TORQUE_ENABLE] == 0 for i in IDS) and not status
+        # The bridge says it is limp on each change and once a second: a gait that ticked
+        # before it heard that has its commands refused, and then falls silent.
+        goals = [emu.servos[i].word(GOAL) for i in IDS]
+        time.sleep(SAFETY_REPEAT_S + 0.5)
+        heard = len(status)
+        time.sleep(0.5)
+        assert len(status) == heard  # the gait sends nothing while the bridge is limp
+        assert all(emu.servos[i].table[TORQUE_ENABLE] == 0 for i in IDS)
+        assert [emu.servos[i].word(GOAL) for i in IDS] == goals  # and no command reached the bus
         drive = subprocess.run([sys.executable, "-m", "blindhex.cli", "drive", "--mode", "stand", "--for", "2",
                                 "--zenoh-connect", ep, "--no-scouting"], capture_output=True, text=True, timeout=60)
         assert drive.returncode == 0, drive.stderr
