@@ -69,8 +69,7 @@ class GaitService:
     or deadman) the gait pauses: each state is answered with its last goals, and it carries
     on from where it was when the bridge applies commands again. While the bridge keeps
     torque off (limp, as at boot) the gait sends nothing (the bridge applies none of what
-    it sent before it heard so), and stands up from the pose
-    measured once torque is on.
+    it sent before it heard so), and stands up from the pose measured once torque is on.
 
     run() serves from a worker thread; the main thread only waits for the stop signal."""
 
