@@ -72,31 +72,28 @@ def setup_logging(service: str, verbose: bool = False) -> logging.Logger:
     return logging.getLogger(f"blindhex.{service}")
 
 
-def within(lo: float, hi: float, unit: str = "") -> Callable[[str], float]:
-    """An argparse type: a number within lo..hi (NaN and inf refused); the error names the
-    range, and argparse the flag."""
+def _number(ok: Callable[[float], bool], want: str) -> Callable[[str], float]:
+    """An argparse type: a number for which ok() holds; the error says what was wanted,
+    and argparse names the flag."""
     def parse(text: str) -> float:
         try:
             x = float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
-        if not lo <= x <= hi:  # also false for NaN
-            raise argparse.ArgumentTypeError(f"must be within {lo:g}..{hi:g}{' ' + unit if unit else ''}, got {text}")
+        if not ok(x):
+            raise argparse.ArgumentTypeError(f"must be {want}, got {text}")
         return x
     return parse
+
+
+def within(lo: float, hi: float, unit: str = "") -> Callable[[str], float]:
+    """A number within lo..hi (NaN and inf refused: the comparison is false for both)."""
+    return _number(lambda x: lo <= x <= hi, f"within {lo:g}..{hi:g}{' ' + unit if unit else ''}")
 
 
 def positive(unit: str) -> Callable[[str], float]:
-    """An argparse type: a positive finite number of `unit` (seconds, metres)."""
-    def parse(text: str) -> float:
-        try:
-            x = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
-        if not (x > 0 and math.isfinite(x)):
-            raise argparse.ArgumentTypeError(f"must be a positive number of {unit}, got {text}")
-        return x
-    return parse
+    """A positive finite number of `unit` (seconds, metres)."""
+    return _number(lambda x: x > 0 and math.isfinite(x), f"a positive number of {unit}")
 
 
 # A servo bridge's control rate (its own flag, and up's, which passes it on).
@@ -104,7 +101,8 @@ RATE_HZ = within(1.0, 500.0, "Hz")
 
 
 def add_common_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--robot", default="phantomx", help="robot name: robot/<name>.toml and the key prefix")
+    p.add_argument("--robot", default="phantomx",
+                   help="robot name (robot/<name>.toml, also the key prefix), or a robot file's path")
     p.add_argument("-v", "--verbose", action="store_true")
 
 

@@ -6,6 +6,7 @@ import argparse
 import math
 import re
 from dataclasses import dataclass, field, fields, replace
+from functools import cache
 from typing import Any, Callable
 
 from robot import ax12a
@@ -184,7 +185,8 @@ def body_offset_label(cfg: GaitConfig) -> str:
     return repr(cfg.body_offset_m) if cfg.body_offset_mode == "manual" else cfg.body_offset_mode
 
 
-def gait_flags() -> list[tuple[str, tuple[str, ...], Flag]]:
+@cache
+def gait_flags() -> tuple[tuple[str, tuple[str, ...], Flag], ...]:
     """(flag, the GaitConfig fields it sets, how) for every field with a Flag."""
     out = []
     for f in fields(GaitConfig):
@@ -192,7 +194,7 @@ def gait_flags() -> list[tuple[str, tuple[str, ...], Flag]]:
         if spec is not None:
             name = "--" + re.sub(r"_(m|rad|mode)$", "", f.name).replace("_", "-")
             out.append((name, (f.name, *spec.also), spec))
-    return out
+    return tuple(out)
 
 
 def _show(spec: Flag, sets: tuple[str, ...], cfg: GaitConfig) -> str:
