@@ -489,6 +489,7 @@ def test_bad_payloads_in_a_recording_become_warnings_not_the_end_of_the_view(tmp
     assert "/events" in rrd_stats(rrd)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(__import__("browser").chromium() is None, reason="needs chromium (apt-get install chromium)")
 def test_web_viewer_renders_in_headless_chromium(walk_recording, tmp_path):
     from browser import screenshot
