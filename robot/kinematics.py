@@ -256,6 +256,26 @@ def quat_to_matrix(q: list[float] | np.ndarray) -> np.ndarray:
                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
 
 
+def matrix_to_quat(rot: np.ndarray) -> list[float]:
+    """3x3 rotation matrix -> unit quaternion (w, x, y, z), w >= 0 (quat_to_matrix's inverse)."""
+    m = np.asarray(rot, dtype=float)
+    # Shepperd: from the largest of the four squared components, for precision.
+    sq = np.array([1 + m[0, 0] + m[1, 1] + m[2, 2], 1 + m[0, 0] - m[1, 1] - m[2, 2],
+                   1 - m[0, 0] + m[1, 1] - m[2, 2], 1 - m[0, 0] - m[1, 1] + m[2, 2]])
+    k = int(np.argmax(sq))
+    s = 2.0 * math.sqrt(max(sq[k], 1e-300))
+    if k == 0:
+        q = [s / 4, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
+    elif k == 1:
+        q = [(m[2, 1] - m[1, 2]) / s, s / 4, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
+    elif k == 2:
+        q = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, s / 4, (m[1, 2] + m[2, 1]) / s]
+    else:
+        q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, s / 4]
+    v = np.array(q) / np.linalg.norm(q)
+    return (v if v[0] >= 0 else -v).tolist()
+
+
 def tilt_pitch_roll_deg(rot: np.ndarray) -> tuple[float, float, float]:
     """A body's tilt from vertical, pitch (nose up +) and roll (left side up +), degrees,
     from its world rotation matrix."""

@@ -3,10 +3,10 @@
 from schemas.codec import (DecodeError, decode, encode, json_schema, json_schema_bytes, schema_name,
                            type_by_name)
 from schemas.messages import (MESSAGE_TYPES, AttitudeEstimate, BridgeSafety, EStop, FootState, GaitEvent, GaitStatus,
-                              LevelingRequest, LevelingResult, ServoCommand, ServoState, SimTruth, TouchdownSignals,
-                              WalkCommand)
+                              LevelingRequest, LevelingResult, ServoCommand, ServoState, SimTruth, TerrainMap,
+                              TouchdownSignals, WalkCommand)
 
 __all__ = ["DecodeError", "decode", "encode", "json_schema", "json_schema_bytes", "schema_name", "type_by_name",
            "MESSAGE_TYPES", "AttitudeEstimate", "FootState", "GaitEvent", "GaitStatus", "LevelingRequest",
-           "LevelingResult", "ServoCommand", "ServoState", "SimTruth", "TouchdownSignals", "WalkCommand", "EStop",
+           "LevelingResult", "ServoCommand", "ServoState", "SimTruth", "TerrainMap", "TouchdownSignals", "WalkCommand", "EStop",
            "BridgeSafety"]

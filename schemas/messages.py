@@ -192,6 +192,39 @@ class TouchdownSignals(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     baseline: bool = False            # still taking the free-air baseline: not yet compared
 
 
+MapFrame = Literal["odometry"]
+
+
+class TerrainMap(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+    """What the gait's feet felt of the ground (services/gait/tactile_map.py), in its own
+    odometry frame: the body frame at the start pose (x forward, y left, z up), metres.
+
+    One entry per square cell of `cell_m` centred on (ix, iy) * cell_m. A ground cell
+    (`ground` true) is ground felt at height `z_m`; a no-ground cell is a search that found
+    nothing down to `z_m` (the ground, if any, is lower). Heights are of the foot's centre
+    (the kinematics' foot point): the surface is the robot's foot radius below. `sigma_m` is one standard
+    deviation of z_m now: the touch's own, grown with the distance walked since it was
+    felt (`walked_m` is the body's odometer, `felt_walked_m` each cell's reading then).
+    Published when it changes."""
+
+    robot: RobotName
+    stamp_ns: Stamp
+    cell_m: Annotated[float, Meta(gt=0.0, le=1.0)]
+    walked_m: Annotated[float, Meta(ge=0.0, le=1e6)]
+    p_body_m: Vec3      # the body's origin in the map frame
+    q_body: Quat        # and its orientation there (w, x, y, z): the leg odometry's pose
+    ix: list[Annotated[int, Meta(ge=-100_000, le=100_000)]]
+    iy: list[Annotated[int, Meta(ge=-100_000, le=100_000)]]
+    z_m: list[Metres]
+    sigma_m: list[Annotated[float, Meta(ge=0.0, le=100.0)]]
+    ground: list[bool]
+    felt_walked_m: list[Annotated[float, Meta(ge=0.0, le=1e6)]]
+    frame: MapFrame = "odometry"
+
+    def __post_init__(self) -> None:
+        _same_length(self, "ix", "iy", "z_m", "sigma_m", "ground", "felt_walked_m")
+
+
 class SimTruth(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     """Simulator ground truth. For scoring and the dashboard only: the gait never reads it."""
 
@@ -245,6 +278,6 @@ class BridgeSafety(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
 
 MESSAGE_TYPES: dict[str, type[msgspec.Struct]] = {
     t.__name__: t for t in (ServoState, ServoCommand, FootState, LevelingRequest, LevelingResult, GaitStatus,
-                            GaitEvent, AttitudeEstimate, TouchdownSignals, SimTruth, WalkCommand, EStop,
-                            BridgeSafety)
+                            GaitEvent, AttitudeEstimate, TouchdownSignals, TerrainMap, SimTruth, WalkCommand,
+                            EStop, BridgeSafety)
 }

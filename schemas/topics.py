@@ -8,7 +8,8 @@ from typing import Generic, TypeVar
 import msgspec
 
 from schemas.messages import (AttitudeEstimate, BridgeSafety, EStop, FootState, GaitEvent, GaitStatus, LevelingRequest,
-                              LevelingResult, ServoCommand, ServoState, SimTruth, TouchdownSignals, WalkCommand)
+                              LevelingResult, ServoCommand, ServoState, SimTruth, TerrainMap, TouchdownSignals,
+                              WalkCommand)
 
 ROOT = "hexapod"
 
@@ -38,6 +39,8 @@ GAIT_ATTITUDE = Topic("gait/attitude", AttitudeEstimate, 0.0,
                       "the gait's own roll and pitch from its legs, and the body offset set from it")
 GAIT_TOUCHDOWN = Topic("gait/touchdown", TouchdownSignals, 100.0,
                        "the touchdown detector's signals and thresholds while a foot descends")
+GAIT_MAP = Topic("gait/map", TerrainMap, 0.0,
+                 "the tactile terrain map: ground and no-ground cells the feet felt, odometry frame")
 LEVELING = Topic("leveling", LevelingRequest, 0.0, "queryable: LevelingRequest -> LevelingResult, once per step")
 # Queries are invisible to subscribers: the leveling service publishes a copy of each
 # request it answered and of its reply, for the recorder and the viewer.
@@ -52,7 +55,7 @@ ESTOP_RELEASE = Topic("cmd/release", EStop, 0.0, "release the servo bridge's e-s
 BRIDGE_SAFETY = Topic("bridge/safety", BridgeSafety, 1.0, "the servo bridge's safety state: ok, estop, deadman, limp")
 
 TOPICS = (SERVO_STATE, SERVO_COMMAND, SIM_TRUTH, GAIT_STATUS, GAIT_FEET, GAIT_EVENTS, GAIT_ATTITUDE, GAIT_TOUCHDOWN,
-          LEVELING, LEVELING_REQUEST_LOG, LEVELING_RESULT_LOG, WALK_COMMAND, ESTOP, ESTOP_RELEASE, BRIDGE_SAFETY)
+          GAIT_MAP, LEVELING, LEVELING_REQUEST_LOG, LEVELING_RESULT_LOG, WALK_COMMAND, ESTOP, ESTOP_RELEASE, BRIDGE_SAFETY)
 
 
 def alive_key(robot: str, service: str = "*") -> str:

@@ -80,3 +80,28 @@ def test_gait_runs_on_wire_messages_alone(robot):
     assert phases[0] == "stand" and "lift" in phases and "swing" in phases
     assert phases.index("stand") < phases.index("press") < phases.index("lift") < phases.index("replant") \
         < phases.index("swing")
+
+
+def test_the_tactile_map_is_built_from_servo_states_alone():
+    """The map a walk published (gait/map) is what a fresh gait builds from that walk's
+    servo states and nothing else: no ground truth reaches it. And the map module imports
+    nothing of a simulator or of the services that touch one."""
+    from blindhex.experiment import InProcessWalk
+    from schemas.topics import GAIT_MAP, SERVO_STATE
+    from services.gait import AdaptiveGait, tick_inline
+
+    tree = ast.parse((GAIT_DIR / "tactile_map.py").read_text())
+    imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)} | \
+        {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    assert imported <= {"__future__", "math", "dataclasses", "numpy", "schemas", "robot.kinematics"}, imported
+
+    walk = InProcessWalk("blocks:4", "adaptive", distance_m=1.0, budget_s=6.0)
+    states, maps = [], []
+    walk.bus.subscribe(SERVO_STATE, lambda s: states.append(s) if not states or s.stamp_ns > states[-1].stamp_ns else None)
+    walk.bus.subscribe(GAIT_MAP, maps.append)
+    walk.run()
+    assert len(maps) >= 3 and len(maps[-1].ix) > 6  # the stance, and the touchdowns since
+
+    gait = AdaptiveGait(walk.gait.gait.robot, walk.cfg)
+    again = [m for m in (tick_inline(gait, s).terrain_map for s in states) if m is not None]
+    assert again[:len(maps)] == maps

@@ -6,7 +6,7 @@ import msgspec
 import pytest
 
 from schemas import (MESSAGE_TYPES, BridgeSafety, EStop, WalkCommand, AttitudeEstimate, DecodeError, FootState, GaitEvent, GaitStatus, LevelingRequest,
-                     LevelingResult, ServoCommand, ServoState, SimTruth, decode, encode, json_schema,
+                     LevelingResult, ServoCommand, ServoState, SimTruth, TerrainMap, decode, encode, json_schema,
                      schema_name, type_by_name, TouchdownSignals)
 
 FEET = [[0.2, 0.15, -0.1]] * 6
@@ -33,6 +33,9 @@ SAMPLES = {
                                          sigma_deg=0.7, feet_used=5, offset_body_m=[0.036, 0.0]),
     "TouchdownSignals": TouchdownSignals(robot="phantomx", stamp_ns=1, leg="left_front", residual_rise_ticks=3.2,
                                          speed_ratio=0.55, rise_threshold_ticks=4.0, speed_ratio_threshold=0.6),
+    "TerrainMap": TerrainMap(robot="phantomx", stamp_ns=9, cell_m=0.02, walked_m=0.31, p_body_m=[0.3, 0.0, 0.01],
+                             q_body=[1.0, 0.0, 0.0, 0.0], ix=[14, 15], iy=[8, -8], z_m=[-0.1, -0.16],
+                             sigma_m=[0.004, 0.006], ground=[True, False], felt_walked_m=[0.3, 0.25]),
     "WalkCommand": WalkCommand(robot="phantomx", stamp_ns=5, seq=2, mode="walk", forward_m_s=0.01, turn_deg_s=-2.0,
                                sender="laptop"),
     "EStop": EStop(robot="phantomx", stamp_ns=5, engage=True, sender="laptop"),

@@ -33,13 +33,14 @@ import numpy as np
 from robot import Robot, ax12a
 from robot.kinematics import GRAVITY_M_S2, foot_forces, reachability, tilt_pitch_roll_deg, total_mass_kg
 from robot.support import stability_margin_m
-from schemas import AttitudeEstimate, LevelingRequest, TouchdownSignals
+from schemas import AttitudeEstimate, LevelingRequest, TerrainMap, TouchdownSignals
 from schemas.messages import Phase
 from services.gait.attitude import LegOdometry, uphill_offset_m
 from services.gait.config import GaitConfig, TouchdownConfig
 from services.gait.motion import turned
 from services.gait.planner import MOVING_PHASES, GaitBase
 from services.gait.servo_io import Feedback
+from services.gait.tactile_map import TactileMap
 from services.gait.touchdown import TouchdownDetector, femur_signals
 from services.gait.trajectory import ease, lerp
 from services.leveling import Leveling
@@ -110,6 +111,7 @@ class AdaptiveGait(GaitBase):
         self.level_time_s = cfg.level_min_time_s
         self.floor_z = -cfg.body_height_m - cfg.search_depth_m
         self.odometry = LegOdometry()
+        self.tactile = TactileMap()  # what the feet felt, in the odometry's frame
         self.offset_xy = np.zeros(2)   # the body's offset from the feet's centre, body frame
         self.plane_rms_m: deque[float] = deque(maxlen=len(robot.legs))  # feet off their plane, last cycle
         self.searches = 0              # searches again of the moving leg (no ground)
@@ -194,6 +196,8 @@ class AdaptiveGait(GaitBase):
                 # Standing on the level start: the world frame of the attitude estimate.
                 self._odometry_started = True
                 self.odometry.start(fb.p_body_foot_m)
+                for p in self.odometry.world_feet:  # six feet on the ground it stands on
+                    self.tactile.touched(p)
                 self._say_attitude(fb.stamp_ns)
             self.step_done(t_s, fb)
 
@@ -286,7 +290,7 @@ class AdaptiveGait(GaitBase):
                            depth_m=depth, force_n=float(force[j]))
         self._press_read_ns = np.maximum(self._press_read_ns, fb.read_ns.min(axis=1).astype(np.int64))
         if not self.pressing.any():
-            self.odometry.update(fb.p_body_foot_m, self.contact)  # anchors the pressed feet
+            self._odometry_update(fb)  # anchors the pressed feet
             self._say_attitude(fb.stamp_ns)
             self._start_lift(t_s, fb)
 
@@ -344,7 +348,7 @@ class AdaptiveGait(GaitBase):
         self.goal[i] = lerp(self.p_from, self.p_to, ease(u))
         if u >= 1.0:
             self.contact[i] = True
-            self.odometry.update(fb.p_body_foot_m, self.contact)  # anchors it again
+            self._odometry_update(fb)  # anchors it again
             if self.tipped.any():
                 self._start_press(t_s, fb, self.tipped)
             else:
@@ -366,13 +370,18 @@ class AdaptiveGait(GaitBase):
             self.touchdowns += 1
             self._lean()
             self.contact[i] = True
-            self.odometry.update(fb.p_body_foot_m, self.contact)  # anchors the new foothold
+            od = self.odometry
+            expected = self.tactile.expected(od.R @ fb.p_body_foot_m[i] + od.t)  # before this touch
+            surprise = self._odometry_update(fb, touched=i)  # anchors the new foothold
             self._say_attitude(fb.stamp_ns)
             rise, ratio = self.detector.last
+            mapped = {} if expected is None or surprise is None else {
+                "expected_z_m": expected.z_m, "expected_sigma_m": expected.sigma_m, "surprise": surprise,
+                "map_z_m": float(self.odometry.world_feet[i, 2])}
             self.event(fb.stamp_ns, "touchdown", i, self.detector.reason,
                        z_m=float(fb.p_body_foot_m[i, 2]), residual_rise_ticks=rise,
                        speed_ratio=ratio, femur_load=float(fb.load[i, 1]),
-                       depth_m=float(self.p_from[2] - self.goal[i, 2]))
+                       depth_m=float(self.p_from[2] - self.goal[i, 2]), **mapped)
             self._start_level(t_s, fb)
             return
         nxt = self.goal[i].copy()
@@ -411,7 +420,9 @@ class AdaptiveGait(GaitBase):
         ups = np.array(got)
         mean = ups.mean(axis=0)
         spread = float(np.sqrt(np.mean(np.sum((ups - mean) ** 2, axis=1)) / len(ups)))
+        before = self.odometry.R
         self.odometry.lean(mean, self.cfg.gravity_lean, math.hypot(spread, math.radians(WEIGH_BIAS_DEG)))
+        self.tactile.turn(self.odometry.R @ before.T, self.odometry.t)  # the map turns with its frame
 
     def _felt_ground(self, fb: Feedback) -> bool:
         """Feed the moving femur's reading to the detector; True on a touchdown. A reading no
@@ -433,9 +444,29 @@ class AdaptiveGait(GaitBase):
             baseline=d.base is None)
         return landed
 
+    def _odometry_update(self, fb: Feedback, touched: int | None = None) -> float | None:
+        """The pose from the stance feet (LegOdometry.update), and what they tell the map:
+        the foot that just `touched` down found ground, every other foot down is where the
+        odometry now puts it. Returns that touch's surprise (TactileMap.touched)."""
+        od = self.odometry
+        od.update(fb.p_body_foot_m, self.contact)
+        self.tactile.moved(od.R, od.t)
+        surprise = self.tactile.touched(od.world_feet[touched]) if touched is not None else None
+        for j in np.flatnonzero(od.anchored):
+            if j != touched:
+                self.tactile.tracked(od.R @ fb.p_body_foot_m[j] + od.t)
+        return surprise
+
+    def terrain_map(self, stamp_ns: int) -> TerrainMap | None:
+        """The tactile map, when it changed since it was last said."""
+        return self.tactile.message(self.robot.name, stamp_ns) if self.tactile.changed else None
+
     def _no_ground(self, t_s: float, fb: Feedback, found: str) -> None:
-        """No touchdown within reach: search again nearer the foothold, or leave it out."""
+        """No touchdown within reach: search again nearer the foothold, or leave it out. The
+        map marks the cell the foot came down in as no ground down to where it reached."""
         i = self.leg
+        od = self.odometry
+        self.tactile.probed(od.R @ fb.p_body_foot_m[i] + od.t)
         if self.searches < len(SEARCH_AGAIN_FRACTIONS):
             self.searches += 1
             frac = SEARCH_AGAIN_FRACTIONS[self.searches - 1]
@@ -460,7 +491,7 @@ class AdaptiveGait(GaitBase):
         self.goal = lerp(self.feet_from, self.feet_to, ease(u))
         if u >= 1.0:
             self.goal = self.feet_to.copy()
-            self.odometry.update(fb.p_body_foot_m, self.contact)  # the motion as carried out
+            self._odometry_update(fb)  # the motion as carried out
             self._say_attitude(fb.stamp_ns)
             self.leg_steps += 1
             self.leg = (self.leg + 1) % 6

@@ -11,7 +11,7 @@ import numpy as np
 
 from robot import Robot
 from schemas import (AttitudeEstimate, FootState, GaitEvent, GaitStatus, LevelingRequest, ServoCommand, ServoState,
-                     TouchdownSignals)
+                     TerrainMap, TouchdownSignals)
 from schemas.messages import EventKind, GaitName, Phase
 from services.gait.config import GaitConfig
 from services.gait.motion import Motion, configured
@@ -36,6 +36,7 @@ class GaitOutput:
     events: list[GaitEvent] = field(default_factory=list)
     attitude: AttitudeEstimate | None = None  # when the gait's estimate changed this tick
     touchdown: TouchdownSignals | None = None  # the detector's signals, when it took a sample
+    terrain_map: TerrainMap | None = None  # the gait's tactile map, when it changed this tick
     # A leveling the gait asks for (adaptive): whoever runs the gait sends it and hands the
     # answer back with gait.leveled(); the gait holds its feet until then, never waits.
     leveling: LevelingRequest | None = None
@@ -166,6 +167,11 @@ class GaitBase:
                        speed_m_s=m.speed_m_s or 0.0, direction_deg=math.degrees(m.direction_rad),
                        turn_deg_s=math.degrees(m.turn_rad_s))
 
+    def terrain_map(self, stamp_ns: int) -> TerrainMap | None:
+        """What the gait knows of the ground, when that changed (None: unchanged, or a gait
+        that keeps no map)."""
+        return None
+
     @property
     def awaiting(self) -> LevelingRequest | None:
         """The leveling request still unanswered (None: none)."""
@@ -234,7 +240,8 @@ class GaitBase:
             feet=FootState(robot=self.robot.name, stamp_ns=fb.stamp_ns,
                            p_body_foot_m=fb.p_body_foot_m.tolist(),
                            goal_body_foot_m=self.goal.tolist(), contact=self.contact.tolist()),
-            events=events, attitude=attitude, touchdown=touchdown, leveling=asked)
+            events=events, attitude=attitude, touchdown=touchdown, terrain_map=self.terrain_map(fb.stamp_ns),
+            leveling=asked)
 
     def stand(self, t_s: float) -> bool:
         """Phase stand: from the start pose (or the sit) to the stance over stand_time_s;

@@ -17,8 +17,8 @@ import numpy as np
 from robot import load_robot
 from schemas import BridgeSafety, LevelingRequest, LevelingResult, ServoCommand, ServoState, WalkCommand
 from schemas.messages import SafetyState
-from schemas.topics import (BRIDGE_SAFETY, GAIT_ATTITUDE, GAIT_EVENTS, GAIT_FEET, GAIT_STATUS, GAIT_TOUCHDOWN, LEVELING,
-                            SERVO_COMMAND, SERVO_STATE, WALK_COMMAND)
+from schemas.topics import (BRIDGE_SAFETY, GAIT_ATTITUDE, GAIT_EVENTS, GAIT_FEET, GAIT_MAP, GAIT_STATUS, GAIT_TOUCHDOWN,
+                            LEVELING, SERVO_COMMAND, SERVO_STATE, WALK_COMMAND)
 from services.gait.config import add_step_args, step_config
 from services.gait.motion import STOP, from_command
 from services.gait.planner import GaitBase
@@ -247,6 +247,8 @@ class GaitService:
             self.transport.publish(GAIT_ATTITUDE, out.attitude)
         if out.touchdown is not None:
             self.transport.publish(GAIT_TOUCHDOWN, out.touchdown)
+        if out.terrain_map is not None:
+            self.transport.publish(GAIT_MAP, out.terrain_map)
         self.transport.publish(GAIT_STATUS, out.status)
         self.transport.publish(GAIT_FEET, out.feet)
         if out.leveling is not None:

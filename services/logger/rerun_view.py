@@ -2,7 +2,7 @@
 
 One small function per message type; `RerunView.on(key, payload)` dispatches. Entities:
 world/terrain, world/robot (true body pose, sim only), world/robot/legs, feet, support,
-plane, leveled, world/footholds; plots/...; events.
+plane, leveled, world/footholds, world/map (the gait's tactile map); plots/...; events.
 """
 
 from __future__ import annotations
@@ -18,9 +18,9 @@ import rerun.blueprint as rrb
 from robot import Robot, ax12a
 from robot.kinematics import leg_points, quat_to_matrix, tilt_pitch_roll_deg
 from schemas import (AttitudeEstimate, BridgeSafety, FootState, GaitEvent, GaitStatus, LevelingRequest, LevelingResult,
-                     ServoCommand, ServoState, SimTruth, TouchdownSignals, WalkCommand, decode)
+                     ServoCommand, ServoState, SimTruth, TerrainMap, TouchdownSignals, WalkCommand, decode)
 from schemas.messages import PHASES
-from schemas.topics import (BRIDGE_SAFETY, GAIT_ATTITUDE, GAIT_EVENTS, GAIT_FEET, GAIT_STATUS, GAIT_TOUCHDOWN,
+from schemas.topics import (BRIDGE_SAFETY, GAIT_ATTITUDE, GAIT_EVENTS, GAIT_FEET, GAIT_MAP, GAIT_STATUS, GAIT_TOUCHDOWN,
                             LEVELING_REQUEST_LOG, LEVELING_RESULT_LOG, ROOT, SERVO_COMMAND, SERVO_STATE, SIM_TRUTH,
                             WALK_COMMAND)
 from services.errors import Unreachable
@@ -32,6 +32,10 @@ SCENE_HZ = 30.0
 CONTACT = (60, 200, 80, 255)
 AIR = (240, 140, 40, 255)
 TIMELINE = "sim_time"
+# The tactile map: ground cells coloured from low to high over MAP_HEIGHT_SPAN_M about the
+# body's feet, no-ground cells in NO_GROUND.
+MAP_LOW, MAP_HIGH, NO_GROUND = (40, 90, 200), (250, 210, 60), (220, 40, 40, 255)
+MAP_HEIGHT_SPAN_M = 0.08
 BAD_SHOWN = 20  # bad payloads shown one by one in the event log; after that every 100th
 
 
@@ -166,7 +170,7 @@ class RerunView:
                           p + LEVELING_RESULT_LOG.suffix: self.leveling, p + GAIT_ATTITUDE.suffix: self.attitude,
                           p + LEVELING_REQUEST_LOG.suffix: self.leveling_request,
                           p + GAIT_TOUCHDOWN.suffix: self.touchdown, p + BRIDGE_SAFETY.suffix: self.safety,
-                          p + WALK_COMMAND.suffix: self.walk_command}
+                          p + WALK_COMMAND.suffix: self.walk_command, p + GAIT_MAP.suffix: self.terrain_map}
         self._safety_changes = 0
         self._walk_mode: str | None = None
 
@@ -316,6 +320,33 @@ class RerunView:
         # the body's height above its feet's plane, before this step's leveling
         self.rec.log("plots/height/estimate", rr.Scalars(-c / math.sqrt(a * a + b * b + 1)))
 
+
+    def terrain_map(self, payload: bytes) -> None:
+        """The gait's tactile map, each cell a tile at its height, as thick as its sigma
+        either way; no-ground cells in red at the depth their search reached. The map's
+        frame is the gait's odometry: placed where the true body pose (sim) says the body
+        is, so a drifted map shows as ground beside the true one; with no truth, about the
+        body as it was when the map was sent."""
+        m = decode(TerrainMap, payload)
+        self._time(m.stamp_ns)
+        rot_odo, p_odo = quat_to_matrix(m.q_body), np.array(m.p_body_m)
+        rot_w, p_w = (self.pose[1], self.pose[0]) if self.pose is not None else (np.eye(3), np.zeros(3))
+        rot = rot_w @ rot_odo.T  # world <- body <- map
+        self.rec.log("world/map", rr.Transform3D(translation=p_w - rot @ p_odo, mat3x3=rot))
+        if not m.ix:
+            self.rec.log("world/map/cells", rr.Clear(recursive=False))
+            return
+        xy = np.column_stack([m.ix, m.iy]) * m.cell_m
+        z = np.array(m.z_m) - self.robot.foot_radius_m  # the foot's centre -> the surface
+        ground = np.array(m.ground)
+        feet_z = p_odo[2] + self.robot.stance_feet()[0, 2] - self.robot.foot_radius_m  # the ground under the body
+        u = np.clip((z - feet_z) / MAP_HEIGHT_SPAN_M + 0.5, 0.0, 1.0)[:, None]
+        ramp = (np.array(MAP_LOW) * (1 - u) + np.array(MAP_HIGH) * u).astype(int)
+        colours = [tuple(c) + (255,) if g else NO_GROUND for c, g in zip(ramp, ground, strict=True)]
+        half = 0.45 * m.cell_m
+        self.rec.log("world/map/cells", rr.Boxes3D(
+            centers=np.column_stack([xy, z]), colors=colours, fill_mode="solid",
+            half_sizes=[(half, half, max(s, 0.001)) for s in m.sigma_m]))
 
     def touchdown(self, payload: bytes) -> None:
         """The detector's signals while a foot descends (none during its free-air baseline)."""
