@@ -91,10 +91,10 @@ def cmd_experiment(a: argparse.Namespace) -> int:
         from blindhex.distributed import run_distributed
         res, _ = run_distributed(a.terrain, a.gait, a.distance, a.seed, robot_name=a.robot, cfg=cfg,
                                  friction=friction, progress=progress, record=a.record, view=a.view,
-                                 view_ports=(a.web_port, a.grpc_port))
+                                 view_ports=(a.web_port, a.grpc_port), voltage_v=a.voltage)
     else:
         res, _ = run_walk(a.terrain, a.gait, a.distance, a.seed, robot_name=a.robot, cfg=cfg,
-                          friction=friction, progress=progress, servo_law=a.servo_law)
+                          friction=friction, progress=progress, servo_law=a.servo_law, voltage_v=a.voltage)
     if a.json:
         print(json.dumps(res.to_json()))
     else:
@@ -163,7 +163,7 @@ def build_parser() -> argparse.ArgumentParser:
     from services.gait.config import add_step_args
     from services.runloop import RATE_HZ, add_view_port_args, positive, within
     from services.servo_bridge.service import add_bus_args
-    from services.sim.terrain import KINDS
+    from services.sim.terrain import KINDS, SUPPLY_VOLTAGE_V, VOLTAGE_RANGE_V
     p = argparse.ArgumentParser(prog="blindhex", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -176,6 +176,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_step_args(e)
     e.add_argument("--friction", type=float, action="append",
                    help="contact friction coefficient (default 0.5, plastic on wood); a suite takes several")
+    e.add_argument("--voltage", type=within(*VOLTAGE_RANGE_V, "V"), default=SUPPLY_VOLTAGE_V,
+                   help=f"the simulated servos' supply voltage: their speed and torque follow it (default "
+                        f"{SUPPLY_VOLTAGE_V:g}, a 3S pack; a suite walks the default)")
     e.add_argument("--servo-law", choices=("native", "python"), default="native",
                    help="the simulated AX-12As' law: native (MuJoCo's position actuator, default) or python (the "
                         "firmware law with its dead band and punch at every physics step); not with --distributed")

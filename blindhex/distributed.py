@@ -18,7 +18,7 @@ from schemas.topics import GAIT_ATTITUDE, GAIT_EVENTS, GAIT_STATUS, SIM_TRUTH
 from services.gait import GaitConfig
 from services.gait.config import default_config, step_argv, step_config_only
 from services.runloop import GRPC_PORT, WEB_PORT
-from services.sim.terrain import FRICTION
+from services.sim.terrain import FRICTION, SUPPLY_VOLTAGE_V
 
 NO_MESSAGE_S = 30.0  # lockstep never pauses this long unless a service is stuck
 
@@ -28,7 +28,8 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
                     progress: Callable[[float, float], None] | None = None,
                     record: str | Path | None = None,
                     view: bool = False, cfg: GaitConfig | None = None,
-                    view_ports: tuple[int, int] = (WEB_PORT, GRPC_PORT)) -> tuple[Result, Trace]:
+                    view_ports: tuple[int, int] = (WEB_PORT, GRPC_PORT),
+                    voltage_v: float = SUPPLY_VOLTAGE_V) -> tuple[Result, Trace]:
     """The walk through separate processes. `record`: an MCAP of every key; `view`: a live
     Rerun web viewer while it runs (web page and data server on `view_ports`); `cfg`: its
     step settings go to the gait service (the rest of its config is its own default)."""
@@ -40,7 +41,8 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
     scorer = Scorer(distance_m, cfg.stand_time_s)
     logs = tempfile.TemporaryDirectory(prefix="blindhex-")
     services = ServiceSet(robot=robot_name, terrain=terrain, gait=gait, realtime=False, seed=seed,
-                          friction=friction, endpoints=(free_endpoint(),), log_dir=Path(logs.name),
+                          friction=friction, voltage_v=voltage_v, endpoints=(free_endpoint(),),
+                          log_dir=Path(logs.name),
                           gait_args=tuple(step_argv(cfg)), record=record, view=view, view_ports=view_ports)
     router = services.open_router()
     if services.live is not None:

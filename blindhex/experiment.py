@@ -27,7 +27,7 @@ from services.leveling.service import LevelingService
 from services.messaging import InMemoryTransport
 from services.servo_bridge.service import ServoBridgeService
 from services.servo_bridge.sim_backend import SimServoBus
-from services.sim.terrain import FRICTION, parse_terrain
+from services.sim.terrain import FRICTION, SUPPLY_VOLTAGE_V, parse_terrain
 from services.sim.world import SimWorld
 
 # Time budget: the adaptive gait needs ~110 s of sim time per metre on flat ground; we
@@ -270,11 +270,13 @@ class InProcessWalk:
 
     def __init__(self, terrain: str, gait: str, distance_m: float = 1.0, seed: int = 0,
                  robot_name: str = "phantomx", cfg: GaitConfig | None = None, friction: float = FRICTION,
-                 budget_s: float | None = None, servo_law: str = "native") -> None:
+                 budget_s: float | None = None, servo_law: str = "native",
+                 voltage_v: float = SUPPLY_VOLTAGE_V) -> None:
         self.terrain, self.gait_name, self.seed, self.friction = terrain, gait, seed, friction
         self.cfg = cfg = cfg or default_config(gait)
         robot = load_robot(robot_name)
-        self.world = SimWorld(robot, parse_terrain(terrain), seed=seed, friction=friction, law=servo_law)
+        self.world = SimWorld(robot, parse_terrain(terrain), seed=seed, friction=friction, law=servo_law,
+                              voltage_v=voltage_v)
         self.bus = InMemoryTransport(robot.name, keep=False)
         self.watch = WalkWatch(Scorer(distance_m, cfg.stand_time_s, budget_s))
         self.bus.subscribe(SIM_TRUTH, self.watch.on_truth)
@@ -305,9 +307,11 @@ def run_walk(terrain: str, gait: str, distance_m: float = 1.0, seed: int = 0,
              robot_name: str = "phantomx", cfg: GaitConfig | None = None,
              friction: float = FRICTION,
              progress: Callable[[float, float], None] | None = None,
-             budget_s: float | None = None, servo_law: str = "native") -> tuple[Result, Trace]:
+             budget_s: float | None = None, servo_law: str = "native",
+             voltage_v: float = SUPPLY_VOLTAGE_V) -> tuple[Result, Trace]:
     """One walk in one process (InProcessWalk), scored from ground truth. cfg: the gait's
     own defaults (default_config) when not given; budget_s: the sim time allowed;
-    servo_law: the AX-12A law natively in MuJoCo, or in Python (SimWorld)."""
+    servo_law: the AX-12A law natively in MuJoCo, or in Python (SimWorld); voltage_v: the
+    servos' supply."""
     return InProcessWalk(terrain, gait, distance_m, seed, robot_name, cfg, friction, budget_s,
-                         servo_law).run(progress)
+                         servo_law, voltage_v).run(progress)

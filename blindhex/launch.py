@@ -93,6 +93,7 @@ class ServiceSet:
     realtime: bool = False
     seed: int = 0
     friction: float | None = None
+    voltage_v: float | None = None    # the simulated servos' supply (None: the bridge's default)
     endpoints: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
     scouting: bool = False
     config_file: str | None = None  # the router's zenoh JSON5 config (flags override it)
@@ -143,7 +144,8 @@ class ServiceSet:
 
         common = ["--robot", self.robot, *self.client_args()]
         world = ["--terrain", self.terrain, "--seed", str(self.seed),
-                 *(("--friction", str(self.friction)) if self.friction is not None else ())]
+                 *(("--friction", str(self.friction)) if self.friction is not None else ()),
+                 *(("--voltage", str(self.voltage_v)) if self.voltage_v is not None else ())]
         # A lockstep sim: the gait takes each leveling answer a tick after asking (the same
         # walk as in one process); on a paced bridge it never waits for one.
         lockstep_gait = ("--lockstep",) if self.backend == "sim" and not self.realtime else ()
@@ -177,6 +179,8 @@ class ServiceSet:
             meta.update(terrain=self.terrain, seed=str(self.seed))
         if self.friction is not None:
             meta["friction"] = str(self.friction)
+        if self.voltage_v is not None and self.backend != "dynamixel":
+            meta["voltage_v"] = str(self.voltage_v)
         return meta
 
     @property

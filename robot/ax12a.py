@@ -85,6 +85,10 @@ ERROR_BITS: dict[int, str] = {
     6: "instruction",
 }
 
+# The datasheet's figures are at 12 V. A DC motor's stall torque and no-load speed are both
+# proportional to its supply voltage (stall_torque_nm, no_load_speed_rad_s); their ratio,
+# the back-EMF's damping, is not.
+RATED_VOLTAGE_V = 12.0
 STALL_TORQUE_NM = 1.5  # at 12 V
 NO_LOAD_SPEED_RAD_S = 59.0 * 2.0 * math.pi / 60.0  # 59 rpm at 12 V
 GEAR_RATIO = 254.0
@@ -95,11 +99,33 @@ CENTER_TICK = 512
 SPEED_UNIT_RAD_S = 0.111 * 2.0 * math.pi / 60.0  # Moving Speed unit: 0.111 rpm
 
 
-def shaft_torque_nm(duty: np.ndarray | float, speed_rad_s: np.ndarray | float) -> np.ndarray:
+def stall_torque_nm(voltage_v: np.ndarray | float = RATED_VOLTAGE_V) -> np.ndarray:
+    """Stall torque at a supply voltage (the datasheet's 1.5 N m at 12 V, in proportion)."""
+    return STALL_TORQUE_NM * np.asarray(voltage_v, dtype=float) / RATED_VOLTAGE_V
+
+
+def no_load_speed_rad_s(voltage_v: np.ndarray | float = RATED_VOLTAGE_V) -> np.ndarray:
+    """No-load speed at a supply voltage (the datasheet's 59 rpm at 12 V, in proportion)."""
+    return NO_LOAD_SPEED_RAD_S * np.asarray(voltage_v, dtype=float) / RATED_VOLTAGE_V
+
+
+def shaft_torque_nm(duty: np.ndarray | float, speed_rad_s: np.ndarray | float,
+                    voltage_v: np.ndarray | float = RATED_VOLTAGE_V) -> np.ndarray:
     """The servo's output torque at a drive duty (what Present Load reads, as a signed
-    fraction) and a shaft speed: stall * (duty - speed / no-load speed), the DC motor's
-    law (the simulated servo's: services/sim/ax12a_model.py)."""
-    return STALL_TORQUE_NM * (np.asarray(duty, dtype=float) - np.asarray(speed_rad_s, dtype=float) / NO_LOAD_SPEED_RAD_S)
+    fraction), a shaft speed and a supply voltage (what Present Voltage reads): stall(V) *
+    (duty - speed / no-load speed(V)), the DC motor's law (the simulated servo's:
+    services/sim/ax12a_model.py)."""
+    return (stall_torque_nm(voltage_v) * np.asarray(duty, dtype=float)
+            - STALL_TORQUE_NM * np.asarray(speed_rad_s, dtype=float) / NO_LOAD_SPEED_RAD_S)
+
+
+def max_speed_rad_s(torque_nm: np.ndarray | float, voltage_v: np.ndarray | float = RATED_VOLTAGE_V,
+                    torque_limit: np.ndarray | float = 1.0) -> np.ndarray:
+    """The fastest the shaft turns while it delivers torque_nm (the magnitude) at full drive
+    within the Torque Limit (a fraction): the torque-speed line, no-load speed at no load
+    down to 0 at stall(V) * limit; 0 beyond that."""
+    drive = stall_torque_nm(voltage_v) * np.asarray(torque_limit, dtype=float)
+    return np.maximum(drive - np.abs(np.asarray(torque_nm, dtype=float)), 0.0) * NO_LOAD_SPEED_RAD_S / STALL_TORQUE_NM
 LOAD_DIRECTION_BIT = 1 << 10  # Present Load bit 10: set = CW load
 LOAD_MAGNITUDE_MASK = 0x3FF  # bits 0..9: ~0.1 % of max torque each
 

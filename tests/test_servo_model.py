@@ -10,7 +10,7 @@ from robot import ax12a
 from services.sim.ax12a_model import (ReadoutNoise, ServoLaw, ServoSettings, advance_setpoint, drive_duty,
                                       motor_torque_nm, speed_limit_rad_s)
 from services.sim.terrain import parse_terrain
-from services.sim.world import SimWorld
+from services.sim.world import SUPPLY_VOLTAGE_V, SimWorld
 
 T = ax12a.RAD_PER_TICK
 
@@ -40,13 +40,13 @@ def test_moving_speed_limits_the_setpoint():
     assert sp[0] == pytest.approx(0.1 * 100 * 0.111 * 2 * np.pi / 60)
 
 
-def stand(robot, z):
-    return SimWorld(robot, parse_terrain("flat"), fixed_base_z_m=z, noise=ReadoutNoise(0, 0, 0))
+def stand(robot, z, voltage_v=SUPPLY_VOLTAGE_V):
+    return SimWorld(robot, parse_terrain("flat"), fixed_base_z_m=z, noise=ReadoutNoise(0, 0, 0), voltage_v=voltage_v)
 
 
 def test_readout_is_quantized_ticks(robot):
     w = SimWorld(robot, parse_terrain("flat"), fixed_base_z_m=0.4)
-    w.advance(0.2)
+    w.advance(0.05)
     s = w.read_state()
     q = w.joint_positions()
     ticks = ax12a.angle_to_ticks(q, robot.directions, robot.zero_offsets_rad)
@@ -54,10 +54,17 @@ def test_readout_is_quantized_ticks(robot):
     assert np.abs(np.array(s.position_ticks) - ticks).max() <= 2  # 0.5-tick sigma noise
 
 
-def test_torque_saturates_at_stall(robot):
-    """A femur driven far below its goal against the floor: the drive saturates and
-    the actuator never exceeds 1.5 N m."""
-    w = stand(robot, 0.09)  # body low: feet already on the floor
+VOLTAGES = pytest.mark.parametrize("volts", [SUPPLY_VOLTAGE_V, 12.6, 10.0], ids=["3S-nominal", "3S-full", "3S-low"])
+
+
+@VOLTAGES
+@pytest.mark.parametrize("law", ["native", "python"])
+def test_torque_saturates_at_stall_at_the_supply_voltage(robot, volts, law):
+    """A femur driven far below its goal against the floor: the drive saturates and the
+    actuator never exceeds the stall torque at the supply voltage (1.5 N m at 12 V, in
+    proportion), which Present Voltage reports."""
+    w = SimWorld(robot, parse_terrain("flat"), fixed_base_z_m=0.09, noise=ReadoutNoise(0, 0, 0), voltage_v=volts,
+                 law=law)  # body low: feet already on the floor
     g = w.goal_rad.copy()
     femurs = np.arange(1, 18, 3)
     g[femurs] -= 1.0  # push every foot 1 rad further down into the floor
@@ -67,13 +74,18 @@ def test_torque_saturates_at_stall(robot):
         w.advance(0.01)
         peak = max(peak, float(np.abs(w.data.actuator_force).max()))
     assert np.abs(w.duty[femurs]).min() == pytest.approx(1.0)
-    assert peak == pytest.approx(ax12a.STALL_TORQUE_NM, rel=1e-6)
+    assert peak == pytest.approx(1.5 * volts / 12.0, rel=1e-6)
+    assert w.read_state().voltage_dv == [round(volts * 10)] * 18
 
 
-@pytest.mark.parametrize("moving_speed, limit", [(0, ax12a.NO_LOAD_SPEED_RAD_S), (150, 150 * ax12a.SPEED_UNIT_RAD_S)],
-                         ids=["no-limit-59rpm", "moving-speed-150"])
-def test_speed_limit(robot, moving_speed, limit):
-    w = stand(robot, 0.4)  # legs in the air
+@VOLTAGES
+@pytest.mark.parametrize("moving_speed", [0, 150], ids=["no-limit", "moving-speed-150"])
+def test_speed_limit(robot, moving_speed, volts):
+    """No Moving Speed: the coxa swings in the air at up to its no-load speed at the
+    supply voltage (59 rpm at 12 V, in proportion); with one, at most that."""
+    limit = min(150 * ax12a.SPEED_UNIT_RAD_S, 59 * 2 * np.pi / 60 * volts / 12) if moving_speed \
+        else 59 * 2 * np.pi / 60 * volts / 12
+    w = stand(robot, 0.4, volts)  # legs in the air
     coxa = 0
     g = w.goal_rad.copy()
     g[coxa] = 0.9
@@ -85,6 +97,24 @@ def test_speed_limit(robot, moving_speed, limit):
         peak = max(peak, abs(float(w.data.qvel[w._dadr[coxa]])))
     assert peak <= limit * 1.05
     assert peak >= limit * 0.75  # the servo does get up to speed
+
+
+def test_a_supply_voltage_the_servos_cannot_run_at_is_refused(robot):
+    with pytest.raises(ValueError, match="supply voltage must be within 7..14 V, got 3"):
+        SimWorld(robot, parse_terrain("flat"), voltage_v=3)
+
+
+@given(st.floats(0.0, 1.0), st.floats(-6.5, 6.5), st.floats(9.0, 12.6))
+def test_the_torque_speed_line(duty, speed, volts):
+    """shaft_torque_nm and max_speed_rad_s are one line: full drive at the speed it
+    allows delivers exactly the torque asked; stall(V) at rest, 0 at no-load speed(V)."""
+    tau = float(ax12a.shaft_torque_nm(duty, speed, volts))
+    assert tau == pytest.approx(float(ax12a.stall_torque_nm(volts)) * duty - 1.5 * speed / ax12a.NO_LOAD_SPEED_RAD_S)
+    load = float(ax12a.stall_torque_nm(volts)) * duty
+    w = float(ax12a.max_speed_rad_s(load, volts))
+    assert float(ax12a.shaft_torque_nm(1.0, w, volts)) == pytest.approx(load, abs=1e-9)
+    assert float(ax12a.max_speed_rad_s(0.0, volts)) == pytest.approx(float(ax12a.no_load_speed_rad_s(volts)))
+    assert float(ax12a.max_speed_rad_s(ax12a.stall_torque_nm(volts) * 1.01, volts)) == 0.0
 
 
 def test_load_sign_follows_the_direction_bit(robot):
@@ -152,7 +182,7 @@ def test_the_native_law_follows_the_python_law(robot):
 def test_a_moving_speed_or_a_compliance_write_reconfigures_the_native_law(robot):
     w = SimWorld(robot, parse_terrain("flat"))
     kp = w.model.actuator_gainprm[w._act, 0].copy()
-    assert w._native and kp[0] == pytest.approx(ax12a.STALL_TORQUE_NM / (32 * ax12a.RAD_PER_TICK))
+    assert w._native and kp[0] == pytest.approx(ax12a.stall_torque_nm(SUPPLY_VOLTAGE_V) / (32 * ax12a.RAD_PER_TICK))
     w.settings.slope_ticks = np.full(18, 64.0)  # what a register write does
     w.advance(0.01)
     assert w.model.actuator_gainprm[w._act, 0] == pytest.approx(kp / 2)

@@ -662,10 +662,10 @@ class AdaptiveGait(GaitBase):
 
 def foot_forces_n(robot: Robot, fb: Feedback, up_body: np.ndarray | None = None) -> np.ndarray:
     """(6, 3) the force the ground puts on each foot (body frame, N), from the servos'
-    Present Load and Present Speed as torques (robot.ax12a.shaft_torque_nm) through the
+    Present Load, Present Speed and Present Voltage as torques (robot.ax12a.shaft_torque_nm) through the
     legs' Jacobians (robot.kinematics.foot_forces); given the vertical, the legs' own
     weight is taken out."""
-    return foot_forces(robot, fb.q_rad, ax12a.shaft_torque_nm(fb.load, fb.speed_rad_s), up_body)
+    return foot_forces(robot, fb.q_rad, ax12a.shaft_torque_nm(fb.load, fb.speed_rad_s, fb.voltage_v), up_body)
 
 
 def foot_load_n(robot: Robot, fb: Feedback) -> np.ndarray:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -21,6 +21,8 @@ class Feedback:
     load: np.ndarray         # (6, 3) signed drive fraction in the joint convention
     p_body_foot_m: np.ndarray  # (6, 3) feet from the present angles
     read_ns: np.ndarray      # (6, 3) when each servo's values were read (a lost READ keeps the old time)
+    # (6, 3) Present Voltage: the drive a Present Load stands for follows it (default: rated)
+    voltage_v: np.ndarray = field(default_factory=lambda: np.full((6, 3), ax12a.RATED_VOLTAGE_V))
 
 
 class ServoMap:
@@ -40,13 +42,15 @@ class ServoMap:
             raise ValueError(f"servo state from robot {state.robot!r}, expected {self.robot.name!r}")
         idx = self.order(state.ids)
         # The four registers' lists as one array, put in joint order at once.
-        ticks, load_raw, speed_raw, read_ns = np.array(
-            [state.position_ticks, state.load_raw, state.speed_raw, state.read_ns], dtype=np.int64)[:, idx]
+        ticks, load_raw, speed_raw, read_ns, volt_dv = np.array(
+            [state.position_ticks, state.load_raw, state.speed_raw, state.read_ns, state.voltage_dv],
+            dtype=np.int64)[:, idx]
         q = ax12a.ticks_to_angle(ticks, self.dirs, self.offs).reshape(-1, 3)
         load = (ax12a.decode_load(load_raw) * self.dirs).reshape(-1, 3)
         speed = (ax12a.decode_speed(speed_raw) * self.dirs).reshape(-1, 3)
         return Feedback(stamp_ns=state.stamp_ns, q_rad=q, speed_rad_s=speed, load=load,
-                        p_body_foot_m=fk(self.robot, q), read_ns=read_ns.reshape(-1, 3))
+                        p_body_foot_m=fk(self.robot, q), read_ns=read_ns.reshape(-1, 3),
+                        voltage_v=volt_dv.reshape(-1, 3) * 0.1)
 
     def goal_ticks(self, q_rad: np.ndarray) -> np.ndarray:
         return ax12a.angle_to_ticks(np.asarray(q_rad).reshape(-1), self.dirs, self.offs)

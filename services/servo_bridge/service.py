@@ -254,10 +254,11 @@ class ServoBridgeService:
 
 
 def sim_world(robot: Robot, a: argparse.Namespace):
-    """The MuJoCo world the sim and emulated backends run: --terrain, --seed, --friction."""
+    """The MuJoCo world the sim and emulated backends run: --terrain, --seed, --friction, --voltage."""
     from services.sim.terrain import FRICTION, parse_terrain
     from services.sim.world import SimWorld
-    return SimWorld(robot, parse_terrain(a.terrain), seed=a.seed, friction=FRICTION if a.friction is None else a.friction)
+    return SimWorld(robot, parse_terrain(a.terrain), seed=a.seed, friction=FRICTION if a.friction is None else a.friction,
+                    voltage_v=a.voltage)
 
 
 LATENCY_MS = 16.0  # an FTDI adapter's latency timer, as it comes: set it to 1 (docs/hardware.md)

@@ -129,8 +129,9 @@ class EmulatedServo:
             return
         goal = float(self.word(GOAL))
         speed = self.word(SPEED) & 0x3FF
-        # Moving Speed, at most the no-load speed (59 rpm at 12 V; 0 = as fast as it goes).
-        rad_s = min(speed * ax12a.SPEED_UNIT_RAD_S, ax12a.NO_LOAD_SPEED_RAD_S) if speed else ax12a.NO_LOAD_SPEED_RAD_S
+        # Moving Speed, at most the no-load speed at its Present Voltage (0 = as fast as it goes).
+        top = float(ax12a.no_load_speed_rad_s(self.table[VOLTAGE] / 10.0))
+        rad_s = min(speed * ax12a.SPEED_UNIT_RAD_S, top) if speed else top
         step = rad_s * dt_s / ax12a.RAD_PER_TICK
         d = goal - self.position
         self.position += max(-step, min(step, d))
@@ -191,6 +192,9 @@ class Ax12Bus:
         self._host_in_free_s = 0.0         # the ArbotiX's host link, each way: when it is free
         self._host_out_free_s = 0.0
         self.servos = {i: EmulatedServo(i) for i in ids}
+        if world is not None:  # the supply the physics runs on is what the servos report
+            for s in self.servos.values():
+                s.table[VOLTAGE] = int(round(world.voltage_v * 10))
         self.world = world
         self.period_s = period_s
         self.on_step = on_step

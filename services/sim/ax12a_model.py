@@ -8,9 +8,10 @@ Model (ROBOTIS AX-12A e-Manual; DC-motor physics):
   drive ramps linearly over the slope (reg 28/29, in ticks) to the torque limit
   (reg 34, /1023), with Punch (reg 48) as the minimum drive outside the margin:
   a saturated P law.
-- Motor: torque = stall_torque * (duty - omega / no_load_speed). The back-EMF term is a
-  viscous damping of stall/no-load = 0.243 N m s/rad, which the MJCF puts on the joint
-  (implicit integration keeps it stable); this module gives the duty part.
+- Motor: torque = stall_torque(V) * (duty - omega / no_load_speed(V)), both proportional to
+  the supply voltage V (robot.ax12a). The back-EMF term is a viscous damping of stall /
+  no-load = 0.243 N m s/rad at any voltage, which the MJCF puts on the joint (implicit
+  integration keeps it stable); this module gives the duty part.
 - Present Load is the drive duty, 10 bits and a direction bit (the servo infers load from
   its own drive; it has no torque sensor), so it lags nothing and reads motor effort,
   not external force.
@@ -44,11 +45,12 @@ class ServoSettings:
                    moving_speed=np.zeros(n))
 
 
-def speed_limit_rad_s(moving_speed: np.ndarray) -> np.ndarray:
-    """Moving Speed register -> set-point speed limit; 0 means the motor's own maximum."""
+def speed_limit_rad_s(moving_speed: np.ndarray, voltage_v: float = ax12a.RATED_VOLTAGE_V) -> np.ndarray:
+    """Moving Speed register -> set-point speed limit; 0 means the motor's own maximum (its
+    no-load speed at the supply voltage)."""
     ms = np.asarray(moving_speed, dtype=float)
-    return np.where(ms > 0, np.minimum(ms * ax12a.SPEED_UNIT_RAD_S, ax12a.NO_LOAD_SPEED_RAD_S),
-                    ax12a.NO_LOAD_SPEED_RAD_S)
+    top = ax12a.no_load_speed_rad_s(voltage_v)
+    return np.where(ms > 0, np.minimum(ms * ax12a.SPEED_UNIT_RAD_S, top), top)
 
 
 def _toward(setpoint: np.ndarray, goal: np.ndarray, step: np.ndarray) -> np.ndarray:
@@ -75,10 +77,12 @@ def drive_duty(setpoint: np.ndarray, q: np.ndarray, s: ServoSettings,
 
 class ServoLaw:
     """drive_duty with the settings' derived arrays computed once (it runs at every
-    physics step: at 500 Hz, numpy call overhead is most of its cost)."""
+    physics step: at 500 Hz, numpy call overhead is most of its cost). voltage_v: the
+    supply's, which sets how fast the set-point may travel with no Moving Speed set."""
 
-    def __init__(self, s: ServoSettings) -> None:
+    def __init__(self, s: ServoSettings, voltage_v: float = ax12a.RATED_VOLTAGE_V) -> None:
         self.settings = s
+        self.voltage_v = voltage_v
         self.refresh()
 
     def _settings_key(self) -> tuple[bytes, ...]:
@@ -94,7 +98,7 @@ class ServoLaw:
         self.inv_slope_rad = 1.0 / (np.maximum(s.slope_ticks, 1.0) * ax12a.RAD_PER_TICK)
         self.limit = s.torque_limit / 1023.0
         self.punch = np.minimum(s.punch / 1023.0, 1.0)
-        self.w_lim = speed_limit_rad_s(s.moving_speed)
+        self.w_lim = speed_limit_rad_s(s.moving_speed, self.voltage_v)
         self.governed = np.asarray(s.moving_speed) > 0
         self.any_governed = bool(self.governed.any())
 
@@ -151,10 +155,10 @@ class ServoLaw:
         return duty
 
 
-def motor_torque_nm(duty: np.ndarray) -> np.ndarray:
+def motor_torque_nm(duty: np.ndarray, voltage_v: float = ax12a.RATED_VOLTAGE_V) -> np.ndarray:
     """Drive part of the motor torque (the back-EMF part is the joint damping): together
     robot.ax12a.shaft_torque_nm."""
-    return ax12a.STALL_TORQUE_NM * duty
+    return ax12a.stall_torque_nm(voltage_v) * duty
 
 
 BACK_EMF_DAMPING_NM_S = ax12a.STALL_TORQUE_NM / ax12a.NO_LOAD_SPEED_RAD_S

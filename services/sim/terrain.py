@@ -22,6 +22,11 @@ import numpy as np
 
 RUNUP_M = 0.30
 FRICTION = 0.5
+# The PhantomX runs on a 3S LiPo: 11.1 V nominal (12.6 full, about 10 where its firmwares
+# stop). The simulated servos' stall torque and no-load speed follow it (robot.ax12a).
+SUPPLY_VOLTAGE_V = 11.1
+# The AX-12A's operating range is 9-12 V (11.1 recommended): a little either side is allowed.
+VOLTAGE_RANGE_V = (7.0, 14.0)
 SLOPE_LENGTH_M = 2.5
 STAIR_COUNT = 12
 DEFAULT_TREAD_CM = 20.0
@@ -250,10 +255,14 @@ def _gap(spec: str, width: float, depth: float) -> Terrain:
 
 
 def add_world_args(p, with_what: str) -> None:
-    """--terrain, --seed, --friction: the simulated world's flags (the servo bridge's sim
+    """--terrain, --seed, --friction, --voltage: the simulated world's flags (the servo bridge's sim
     and emulated backends, `dxl emulate --sim`); services.servo_bridge.service.sim_world
     builds the world from them."""
+    from services.runloop import within
     p.add_argument("--terrain", default="flat",
                    help=f"{with_what}: terrain spec ({KINDS})")
     p.add_argument("--seed", type=int, default=0, help=f"{with_what}: readout-noise seed")
     p.add_argument("--friction", type=float, default=None, help=f"{with_what}: contact friction (default {FRICTION:g})")
+    p.add_argument("--voltage", type=within(*VOLTAGE_RANGE_V, "V"), default=SUPPLY_VOLTAGE_V,
+                   help=f"{with_what}: the servos' supply voltage, which their speed and torque follow (default "
+                        f"{SUPPLY_VOLTAGE_V:g}, a 3S pack)")

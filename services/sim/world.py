@@ -15,9 +15,8 @@ from robot.kinematics import ik
 from schemas import ServoState, SimTruth
 from services.sim.ax12a_model import ReadoutNoise, ServoLaw, ServoSettings, read_registers
 from services.sim.mjcf import scene_xml
-from services.sim.terrain import FRICTION, Terrain
+from services.sim.terrain import FRICTION, SUPPLY_VOLTAGE_V, VOLTAGE_RANGE_V, Terrain
 
-SIM_VOLTAGE_DV = 111     # a 3S LiPo at nominal charge
 SIM_TEMPERATURE_C = 38
 
 
@@ -43,13 +42,19 @@ class SimWorld:
     drive either way; the set-point's slew toward the goal is applied once per control
     period. A Moving Speed set on any servo (its speed governor does not map) switches to:
     law "python": the firmware law in Python at every physics step (ax12a_model.ServoLaw),
-    the actuator a torque motor. docs/model.md compares the two on the paper suite."""
+    the actuator a torque motor. docs/model.md compares the two on the paper suite.
+    voltage_v: the servos' supply, which Present Voltage reports and the motor law follows."""
 
     def __init__(self, robot: Robot, terrain: Terrain, seed: int = 0,
                  noise: ReadoutNoise = ReadoutNoise(), fixed_base_z_m: float | None = None,
-                 friction: float = FRICTION, law: str = "native") -> None:
+                 friction: float = FRICTION, law: str = "native", voltage_v: float = SUPPLY_VOLTAGE_V) -> None:
         if law not in SERVO_LAWS:
             raise ValueError(f"servo law must be one of {', '.join(SERVO_LAWS)}, got {law!r}")
+        if not VOLTAGE_RANGE_V[0] <= voltage_v <= VOLTAGE_RANGE_V[1]:  # also false for NaN
+            raise ValueError(f"the servos' supply voltage must be within {VOLTAGE_RANGE_V[0]:g}..{VOLTAGE_RANGE_V[1]:g} V, "
+                             f"got {voltage_v!r}")
+        self.voltage_v = float(voltage_v)
+        self.stall_nm = float(ax12a.stall_torque_nm(voltage_v))
         self.law_name = law
         self.robot = robot
         self.terrain = terrain
@@ -76,7 +81,7 @@ class SimWorld:
         self._ids = robot.servo_ids.tolist()
         n = len(names)
         self.settings = ServoSettings.defaults(n)
-        self.law = ServoLaw(self.settings)
+        self.law = ServoLaw(self.settings, self.voltage_v)
         q0 = ik(robot, robot.stance_feet()).reshape(-1)
         self.data.qpos[self._qadr] = q0
         mujoco.mj_forward(m, self.data)
@@ -90,7 +95,7 @@ class SimWorld:
         """The actuators as the law and the servos' settings make them (at start, and when
         a register write changed the settings)."""
         m, law, act = self.model, self.law, self._act
-        stall = ax12a.STALL_TORQUE_NM
+        stall = self.stall_nm
         self._native = self.law_name == "native" and not law.any_governed
         if self._native:
             kp = stall * law.limit * law.inv_slope_rad  # full drive (at the limit) over the slope
@@ -132,11 +137,11 @@ class SimWorld:
             sp[:] = law.advance_setpoint(sp, goal, steps * h)
             d.ctrl[self._act_at] = sp
             mujoco.mj_step(m, d, nstep=steps)
-            self.duty = d.actuator_force[self._act_at] / ax12a.STALL_TORQUE_NM  # what Present Load reads
+            self.duty = d.actuator_force[self._act_at] / self.stall_nm  # what Present Load reads
             return
         q, dq = d.qpos[self._q_at], d.qvel[self._dq_at]  # views (slices), read at each step
         duty = self.duty = np.empty(len(sp))
-        stall = ax12a.STALL_TORQUE_NM  # drive torque = stall * duty (back-EMF: joint damping)
+        stall = self.stall_nm  # drive torque = stall * duty (back-EMF: joint damping)
         for _ in range(steps):
             if not isinstance(self._q_at, slice):
                 q, dq = d.qpos[self._q_at], d.qvel[self._dq_at]
@@ -154,7 +159,7 @@ class SimWorld:
         n = len(self._ids)
         return ServoState(robot=self.robot.name, stamp_ns=t, ids=self._ids,
                           position_ticks=pos.tolist(), speed_raw=spd.tolist(),
-                          load_raw=load.tolist(), voltage_dv=[SIM_VOLTAGE_DV] * n,
+                          load_raw=load.tolist(), voltage_dv=[int(round(self.voltage_v * 10))] * n,
                           temperature_c=[SIM_TEMPERATURE_C] * n, read_ns=[t] * n)
 
     # ---- ground truth: scoring and dashboard only ----
