@@ -142,6 +142,10 @@ class LevelingResult(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
 
 
 class GaitStatus(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+    """Where the gait is: the step's `leg` (the first of the legs it moves) and `phase`;
+    `in_flight` the legs in the air now (empty for a recording made before it existed:
+    then `leg`, while `phase` is lift, swing or depress)."""
+
     robot: RobotName
     stamp_ns: Stamp
     gait: GaitName
@@ -150,6 +154,7 @@ class GaitStatus(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     leg_steps: Annotated[int, Meta(ge=0)]
     touchdowns: Annotated[int, Meta(ge=0)]
     support_legs: Annotated[int, Meta(ge=0, le=6)]
+    in_flight: Annotated[list[LegName], Meta(max_length=6)] = []
 
 
 class GaitEvent(msgspec.Struct, forbid_unknown_fields=True, frozen=True):

@@ -26,7 +26,7 @@ def standing(cfg: GaitConfig) -> AdaptiveGait:
     g.contact[:] = True
     g.dt_s = cfg.control_period_s
     g.odometry.start(feet)
-    g._felt_ground = lambda fb: True  # the detector's verdict (tests/test_touchdown.py tests it)
+    g._felt_ground = lambda fb, i: True  # the detector's verdict (tests/test_touchdown.py tests it)
     return g
 
 
@@ -36,10 +36,10 @@ def swing_and_land(g: AdaptiveGait, weight_scale: float = 1.0) -> float:
     robot's weight (times weight_scale), the servos holding that and their legs' own weight.
     Returns the pitch estimated after the touchdown."""
     feet = ROBOT.stance_feet()
-    g.leg = 0
+    g.leg, g.flying = 0, [0]
     g.contact[0] = False
     g.odometry.release(0)
-    g.p_from, g.p_to = feet[0] + [0.0, 0.0, 0.05], feet[0] + [0.03, 0.0, 0.05]
+    g.p_from[0], g.p_to[0] = feet[0] + [0.0, 0.0, 0.05], feet[0] + [0.03, 0.0, 0.05]
     t0 = g.touchdowns * 1_000_000_000
     g._begin("swing", t0 * 1e-9)
     up = up_from_pitch_roll(TRUE_PITCH_DEG, 0.0)

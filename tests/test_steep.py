@@ -26,7 +26,7 @@ def tilted_gait(tilt_deg: float, cfg: GaitConfig | None = None, roll: bool = Fal
     g.odometry.R = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]]) if roll else \
         np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])
     g.goal = ROBOT.stance_feet()
-    g.phase, g.leg = "swing", 2
+    g.phase, g.leg, g.flying = "swing", 2, [2]
     g.contact[:] = True
     g.contact[2] = False
     return g
@@ -71,7 +71,7 @@ def test_nothing_is_squeezed_below_the_steep_tilt_standing_up_sitting_or_switche
 def test_the_leg_that_moves_on_its_own_is_never_squeezed_even_if_believed_down(phase):
     """The gait clears the moving leg's contact as it lifts; this holds without that."""
     g = tilted_gait(24.0)
-    g.phase, g.leg = phase, 3
+    g.phase, g.leg, g.flying = phase, 3, [3]
     g.contact[:] = True
     feet = g.commanded_feet()
     assert np.array_equal(feet[3], g.goal[3])

@@ -49,10 +49,25 @@ from services.leveling import Leveling
 # plane in those feet; TimeoutError: the leveling service did not answer in time).
 LevelingReply = Leveling | ValueError | TimeoutError
 
-# Steady-state swing target, as a fraction of the step length ahead of the stance point:
-# each leveling moves every foot back by about step/6, so a foot placed 7/12 of a step
-# ahead spends its stance cycle centred on its stance point.
-SWING_TARGET_FRACTION = 7.0 / 12.0
+# The legs each step moves, by how many are in flight at once: one at a time in the
+# paper's order (LF, RR, LM, RF, LR, RM), two (consecutive in that order: diagonal and
+# side pairs), or the two tripods. Robot file order is the gait order.
+GROUPS: dict[int, tuple[tuple[int, ...], ...]] = {
+    1: ((0,), (1,), (2,), (3,), (4,), (5,)),
+    2: ((0, 1), (2, 3), (4, 5)),
+    3: ((0, 4, 5), (3, 1, 2)),
+}
+
+
+def swing_target_fraction(steps_per_cycle: int) -> float:
+    """Where a swing lands, as a fraction of the step length ahead of the stance point:
+    each of a cycle's n levelings moves every foot back by step/n, so a foot placed
+    (n + 1)/(2n) of a step ahead spends its stance cycle centred on its stance point
+    (7/12 one leg at a time, 3/4 on tripods)."""
+    return (steps_per_cycle + 1) / (2 * steps_per_cycle)
+
+
+SWING_TARGET_FRACTION = swing_target_fraction(6)
 # No ground: search again at these fractions of the way from the foothold the foot left
 # (ground a moment ago) to its first target: half a step, then the foothold itself.
 SEARCH_AGAIN_FRACTIONS = (0.5, 0.0)
@@ -101,10 +116,19 @@ class AdaptiveGait(GaitBase):
         self._phases: dict[Phase, Callable[[float, float, Feedback], None]] = {
             "stand": self._stand, "lift": self._lift, "swing": self._swing, "depress": self._depress,
             "level": self._level, "press": self._press, "replant": self._replant, "hold": lambda t, u, fb: self.hold(t, fb), "sit": lambda t, u, fb: self.sit(t, fb)}
-        self.detector = TouchdownDetector(touchdown)
-        self._femur_read_ns = -1                # the read time of the last femur sample fed to it
+        n = len(robot.legs)
+        # The step: the legs it moves (group), the cycle's groups (legs_per_step at a time),
+        # and those of them still in the air (flying: lifting, swinging, searching); legs
+        # that found no ground and search again wait for the others (again).
+        self.legs_per_step = 1
+        self.group_index = 0
+        self.group: tuple[int, ...] = GROUPS[1][0]
+        self.flying: list[int] = []
+        self.again: list[int] = []
+        self.detectors = [TouchdownDetector(touchdown) for _ in range(n)]
+        self._femur_read_ns = np.full(n, -1, dtype=np.int64)  # each leg's last femur sample fed to its detector
         self.stale_samples = 0                   # femur readings skipped as not newer
-        self.p_from = self.goal.copy()
+        self.p_from = self.goal.copy()           # each flying leg's move, from and to
         self.p_to = self.goal.copy()
         self.feet_from = self.goal.copy()
         self.feet_to = self.goal.copy()
@@ -114,9 +138,9 @@ class AdaptiveGait(GaitBase):
         self.tactile = TactileMap()  # what the feet felt, in the odometry's frame
         self.offset_xy = np.zeros(2)   # the body's offset from the feet's centre, body frame
         self.plane_rms_m: deque[float] = deque(maxlen=len(robot.legs))  # feet off their plane, last cycle
-        self.searches = 0              # searches again of the moving leg (no ground)
-        self.foothold = self.goal[0].copy()  # where the moving leg lifted from
-        self.first_target = self.goal[0].copy()  # its first swing target
+        self.searches = np.zeros(n, dtype=int)  # searches again of each flying leg (no ground)
+        self.foothold = self.goal.copy()         # where each flying leg lifted from
+        self.first_target = self.goal.copy()     # and its first swing target
         # How long a leg's step takes (lift to lift), averaged: turns a commanded speed into
         # a step length and a turn rate into a yaw per step. Before the first: lift, swing,
         # a descent of the lift height and the shortest leveling.
@@ -124,7 +148,7 @@ class AdaptiveGait(GaitBase):
             + cfg.level_min_time_s
         self._lift_t_s: float | None = None
         self._lift_read_ns = np.zeros((len(robot.legs), 3), dtype=np.int64)  # per joint, at the lift's start
-        self._lift_grounded = False  # the lifting leg was believed down when it lifted
+        self._lift_grounded = np.zeros(n, dtype=bool)  # each lifting leg was believed down when it lifted
         self._guarded = False  # the lift guard stopped a lift this leg step
         self.tipped = np.zeros(len(robot.legs), dtype=bool)  # the feet it saw lose their load
         self.pressing = np.zeros(len(robot.legs), dtype=bool)  # feet lowered in phase press
@@ -163,18 +187,19 @@ class AdaptiveGait(GaitBase):
         """Where the swing goes: 7/12 of a step ahead of the stance point (shifted with the
         body's offset) at the lifted height; shortened, then lowered, if the leg cannot
         reach it. A search again goes part of the way from the foothold instead."""
-        if self.searches:
-            frac = SEARCH_AGAIN_FRACTIONS[self.searches - 1]
-            tgt = self.foothold + (self.first_target - self.foothold) * frac
+        if self.searches[leg]:
+            frac = SEARCH_AGAIN_FRACTIONS[self.searches[leg] - 1]
+            tgt = self.foothold[leg] + (self.first_target[leg] - self.foothold[leg]) * frac
             tgt = np.array([tgt[0], tgt[1], lifted[2]])
             return tgt if self._reachable(leg, tgt) else lifted.copy()
-        # A leg's stance cycle is six leg steps: the body travels a step and turns six
-        # yaws per step over it, and the foot lands 7/12 of that ahead of its stance point.
+        # A leg's stance cycle is a cycle's steps: the body travels a step and turns a yaw
+        # over it, and the foot lands swing_target_fraction of that ahead of its stance point.
         step, psi = self.stride()
-        stance = turned(self.home[leg], psi * SWING_TARGET_FRACTION) - np.array([self.offset_xy[0], self.offset_xy[1], 0.0])
+        ahead = swing_target_fraction(self.steps_per_cycle)
+        stance = turned(self.home[leg], psi * ahead) - np.array([self.offset_xy[0], self.offset_xy[1], 0.0])
         for dz in (0.0, -0.01, -0.02):
             for frac in (1.0, 0.75, 0.5, 0.25, 0.0):
-                tgt = stance + self.heading * step * SWING_TARGET_FRACTION * frac
+                tgt = stance + self.heading * step * ahead * frac
                 tgt = np.array([tgt[0], tgt[1], lifted[2] + dz])
                 if self._reachable(leg, tgt):
                     return tgt
@@ -202,14 +227,14 @@ class AdaptiveGait(GaitBase):
             self.step_done(t_s, fb)
 
     def step_begins(self, t_s: float, fb: Feedback) -> None:
-        """Before the next leg lifts: if the other feet believed down that carry weight would
-        leave the gait's own margin below press_margin_m, those that carry none are pressed
-        until they do (phase press); then the lift."""
+        """Before the next step's legs lift: if the other feet believed down that carry
+        weight would leave the gait's own margin below press_margin_m, those that carry none
+        are pressed until they do (phase press); then the lift."""
         c = self.cfg
         self._guarded = False
         if c.press_depth_m > 0:
             others = self.contact.copy()
-            others[self.leg] = False
+            others[list(self.group)] = False
             unloaded = others & (foot_load_n(self.robot, fb) < c.press_unloaded_n)
             if unloaded.any() and self.own_margin_m(fb.p_body_foot_m, others & ~unloaded) < self.press_margin_m():
                 self._start_press(t_s, fb, unloaded)
@@ -294,31 +319,47 @@ class AdaptiveGait(GaitBase):
             self._say_attitude(fb.stamp_ns)
             self._start_lift(t_s, fb)
 
+    @property
+    def steps_per_cycle(self) -> int:
+        """The steps of a cycle, in which every leg steps once: 6 one leg at a time."""
+        return len(GROUPS[self.legs_per_step])
+
     def stride(self) -> tuple[float, float]:
-        """(step, yaw) per stance cycle: six leg steps, each one leveling that carries the
-        body a sixth of the step and turns it a sixth of the yaw."""
-        return self.motion.stride(self.cfg, 6 * self.leg_step_s, self.stance_radius_m)
+        """(step, yaw) per stance cycle: steps_per_cycle steps, each one leveling that
+        carries the body that part of the step and turns it that part of the yaw."""
+        return self.motion.stride(self.cfg, self.steps_per_cycle * self.leg_step_s, self.stance_radius_m)
+
+    def in_flight(self) -> list[int]:
+        """The legs in the air: those of the step not yet down (lift, swing, depress), or
+        going back to their footholds (replant)."""
+        return list(self.flying) if self.phase in MOVING_PHASES or self.phase == "replant" else []
+
+    def _move_flying(self, u: float) -> None:
+        """Each flying leg a part u (0..1, eased) of the way from p_from to p_to."""
+        for i in self.flying:
+            self.goal[i] = lerp(self.p_from[i], self.p_to[i], ease(u))
 
     def _lift(self, t_s: float, u_t: float, fb: Feedback) -> None:
-        i = self.leg
         if self._guard_lift(t_s, fb):
             return
         u = u_t / self.cfg.lift_time_s
-        self.goal[i] = lerp(self.p_from, self.p_to, ease(u))
+        self._move_flying(u)
         if u >= 1.0:
-            self.p_from = self.goal[i].copy()
-            self.p_to = self._swing_target(i, self.p_from)
-            if not self.searches:
-                self.first_target = self.p_to.copy()
+            for i in self.flying:
+                self.p_from[i] = self.goal[i].copy()
+                self.p_to[i] = self._swing_target(i, self.p_from[i])
+                if not self.searches[i]:
+                    self.first_target[i] = self.p_to[i].copy()
             self._begin("swing", t_s)
 
     def _guard_lift(self, t_s: float, fb: Feedback) -> bool:
         """The lift guard (LIFT_GUARD_MARGIN_M): True when it stopped this lift, once a leg
         step, and sent the leg back down (phase replant)."""
         c = self.cfg
-        # Off with the press; not for a search again, a retried lift, or a leg that stood
-        # on nothing (it hands no load on).
-        if c.press_depth_m <= 0 or self.searches or self._guarded or not self._lift_grounded:
+        # Off with the press; not for a search again, a retried lift, or legs that stood on
+        # nothing (they hand no load on).
+        flying = self.flying
+        if c.press_depth_m <= 0 or self.searches[flying].any() or self._guarded or not self._lift_grounded[flying].any():
             return False
         stance = self.contact.copy()
         if not (fb.read_ns[stance] > self._lift_read_ns[stance]).all():
@@ -327,27 +368,27 @@ class AdaptiveGait(GaitBase):
         margin = self.own_margin_m(fb.p_body_foot_m, loaded)
         if loaded.sum() >= 3 and margin >= LIFT_GUARD_MARGIN_M:
             return False
-        i = self.leg
         self._guarded = True
         self.tipped = stance & ~loaded
         names = ", ".join(self.robot.legs[j].name for j in np.flatnonzero(self.tipped))
-        self.event(fb.stamp_ns, "lift_aborted", i,
-                   f"the robot tipped off {names or 'its feet'} as the leg lifted; back to its foothold",
-                   margin_m=max(margin, -1.0), loaded_feet=int(loaded.sum()),
-                   height_m=float(self.goal[i, 2] - self.foothold[2]))
-        self.p_from = self.goal[i].copy()
-        self.p_to = self.foothold.copy()
+        for i in flying:
+            self.event(fb.stamp_ns, "lift_aborted", i,
+                       f"the robot tipped off {names or 'its feet'} as the leg lifted; back to its foothold",
+                       margin_m=max(margin, -1.0), loaded_feet=int(loaded.sum()),
+                       height_m=float(self.goal[i, 2] - self.foothold[i, 2]))
+            self.p_from[i] = self.goal[i].copy()
+            self.p_to[i] = self.foothold[i].copy()
         self._begin("replant", t_s)
         return True
 
     def _replant(self, t_s: float, u_t: float, fb: Feedback) -> None:
-        """The guarded leg back to its foothold in a lift's time, believed down again; then
-        the feet that lost their load are pressed (phase press), and the lift again."""
-        i = self.leg
+        """The guarded legs back to their footholds in a lift's time, believed down again;
+        then the feet that lost their load are pressed (phase press), and the lift again."""
         u = u_t / self.cfg.lift_time_s
-        self.goal[i] = lerp(self.p_from, self.p_to, ease(u))
+        self._move_flying(u)
         if u >= 1.0:
-            self.contact[i] = True
+            self.contact[self.flying] = True
+            self.flying = []
             self._odometry_update(fb)  # anchors it again
             if self.tipped.any():
                 self._start_press(t_s, fb, self.tipped)
@@ -355,18 +396,25 @@ class AdaptiveGait(GaitBase):
                 self._start_lift(t_s, fb)
 
     def _swing(self, t_s: float, u_t: float, fb: Feedback) -> None:
-        i = self.leg
         u = u_t / self.cfg.swing_time_s
-        self.goal[i] = lerp(self.p_from, self.p_to, ease(u))
+        self._move_flying(u)
         self._weigh(fb)
         if u >= 1.0:
-            self.detector.reset()
-            self._femur_read_ns = int(fb.read_ns[i, 1])  # the first sample must be newer too
+            for i in self.flying:
+                self.detectors[i].reset()
+                self._femur_read_ns[i] = int(fb.read_ns[i, 1])  # the first sample must be newer too
             self._begin("depress", t_s)
 
     def _depress(self, t_s: float, u_t: float, fb: Feedback) -> None:
-        i = self.leg
-        if self._felt_ground(fb):
+        """Each flying leg down at descend_speed until its detector says touchdown, or no
+        ground within reach (_no_ground); the step levels once none is left in the air."""
+        for i in list(self.flying):
+            self._descend(t_s, fb, i)
+        if not self.flying:
+            self._flight_done(t_s, fb)
+
+    def _descend(self, t_s: float, fb: Feedback, i: int) -> None:
+        if self._felt_ground(fb, i):
             self.touchdowns += 1
             self._lean()
             self.contact[i] = True
@@ -374,15 +422,15 @@ class AdaptiveGait(GaitBase):
             expected = self.tactile.expected(od.R @ fb.p_body_foot_m[i] + od.t)  # before this touch
             surprise = self._odometry_update(fb, touched=i)  # anchors the new foothold
             self._say_attitude(fb.stamp_ns)
-            rise, ratio = self.detector.last
+            rise, ratio = self.detectors[i].last
             mapped = {} if expected is None or surprise is None else {
                 "expected_z_m": expected.z_m, "expected_sigma_m": expected.sigma_m, "surprise": surprise,
                 "map_z_m": float(self.odometry.world_feet[i, 2])}
-            self.event(fb.stamp_ns, "touchdown", i, self.detector.reason,
+            self.event(fb.stamp_ns, "touchdown", i, self.detectors[i].reason,
                        z_m=float(fb.p_body_foot_m[i, 2]), residual_rise_ticks=rise,
                        speed_ratio=ratio, femur_load=float(fb.load[i, 1]),
-                       depth_m=float(self.p_from[2] - self.goal[i, 2]), **mapped)
-            self._start_level(t_s, fb)
+                       depth_m=float(self.p_from[i, 2] - self.goal[i, 2]), **mapped)
+            self.flying.remove(i)
             return
         nxt = self.goal[i].copy()
         nxt[2] -= self.cfg.descend_speed_m_s * self.dt_s
@@ -390,9 +438,19 @@ class AdaptiveGait(GaitBase):
         test[i] = nxt
         why = reachability(self.robot, test)[i]
         if nxt[2] < self.floor_z or why is not None:
-            self._no_ground(t_s, fb, why or f"no touchdown down to the search depth z={self.floor_z:.3f} m")
+            self.flying.remove(i)
+            self._no_ground(fb, i, why or f"no touchdown down to the search depth z={self.floor_z:.3f} m")
             return
         self.goal[i] = nxt
+
+    def _flight_done(self, t_s: float, fb: Feedback) -> None:
+        """Every leg of the step down, or searching again: those go back up together
+        (phase lift, to above the foothold they left), else the leveling."""
+        if self.again:
+            self.flying, self.again = self.again, []
+            self._begin("lift", t_s)
+            return
+        self._start_level(t_s, fb)
 
     def _weigh(self, fb: Feedback) -> None:
         """One sample of the vertical from the servos (phase swing, the stance legs still):
@@ -402,7 +460,7 @@ class AdaptiveGait(GaitBase):
         if self.cfg.gravity_lean <= 0.0:
             return
         stance = self.contact.copy()
-        stance[self.leg] = False
+        stance[self.flying] = False
         if stance.sum() < 3 or fb.read_ns[stance].min() <= self._weigh_read_ns:
             return
         self._weigh_read_ns = int(fb.read_ns.max())
@@ -424,18 +482,17 @@ class AdaptiveGait(GaitBase):
         self.odometry.lean(mean, self.cfg.gravity_lean, math.hypot(spread, math.radians(WEIGH_BIAS_DEG)))
         self.tactile.turn(self.odometry.R @ before.T, self.odometry.t)  # the map turns with its frame
 
-    def _felt_ground(self, fb: Feedback) -> bool:
-        """Feed the moving femur's reading to the detector; True on a touchdown. A reading no
+    def _felt_ground(self, fb: Feedback, i: int) -> bool:
+        """Feed leg i's femur reading to its detector; True on a touchdown. A reading no
         newer than the last one fed (its status packet lost on the bus) is not a sample:
         against a goal that moved on it would look like a lag, and two in a row like a
         touchdown. The foot goes on down; the next fresh reading is checked."""
         assert self.goal_q is not None and self.prev_goal_q is not None
-        i = self.leg
-        if fb.read_ns[i, 1] <= self._femur_read_ns:
+        if fb.read_ns[i, 1] <= self._femur_read_ns[i]:
             self.stale_samples += 1
             return False
-        self._femur_read_ns = int(fb.read_ns[i, 1])
-        d = self.detector
+        self._femur_read_ns[i] = int(fb.read_ns[i, 1])
+        d = self.detectors[i]
         landed = d.update(*femur_signals(fb.q_rad, fb.speed_rad_s, i, self.goal_q, self.prev_goal_q, self.dt_s))
         self._touchdown = TouchdownSignals(
             robot=self.robot.name, stamp_ns=fb.stamp_ns, leg=self.robot.legs[i].name,
@@ -461,25 +518,24 @@ class AdaptiveGait(GaitBase):
         """The tactile map, when it changed since it was last said."""
         return self.tactile.message(self.robot.name, stamp_ns) if self.tactile.changed else None
 
-    def _no_ground(self, t_s: float, fb: Feedback, found: str) -> None:
-        """No touchdown within reach: search again nearer the foothold, or leave it out. The
-        map marks the cell the foot came down in as no ground down to where it reached."""
-        i = self.leg
+    def _no_ground(self, fb: Feedback, i: int, found: str) -> None:
+        """No touchdown within reach for leg i: search again nearer the foothold (once the
+        step's other legs are down), or leave it out. The map marks the cell the foot came
+        down in as no ground down to where it reached."""
         od = self.odometry
         self.tactile.probed(od.R @ fb.p_body_foot_m[i] + od.t)
-        if self.searches < len(SEARCH_AGAIN_FRACTIONS):
-            self.searches += 1
-            frac = SEARCH_AGAIN_FRACTIONS[self.searches - 1]
+        if self.searches[i] < len(SEARCH_AGAIN_FRACTIONS):
+            self.searches[i] += 1
+            frac = SEARCH_AGAIN_FRACTIONS[self.searches[i] - 1]
             self.event(fb.stamp_ns, "search_again", i,
                        f"{found}; searching again {frac:.0%} of the way from the foothold it left",
                        z_m=float(self.goal[i, 2]), fraction=frac)
             # Straight up out of the hole to the lift height, then the swing back.
-            self.p_from = self.goal[i].copy()
-            self.p_to = np.array([*self.goal[i, :2], self._lift_target(i, self.foothold)[2]])
-            self._begin("lift", t_s)
+            self.p_from[i] = self.goal[i].copy()
+            self.p_to[i] = np.array([*self.goal[i, :2], self._lift_target(i, self.foothold[i])[2]])
+            self.again.append(i)
             return
         self.event(fb.stamp_ns, "no_ground", i, f"{found}; left out of the plane fit", z_m=float(self.goal[i, 2]))
-        self._start_level(t_s, fb)
 
     def _level(self, t_s: float, u_t: float, fb: Feedback) -> None:
         if self._awaiting is not None:
@@ -493,24 +549,32 @@ class AdaptiveGait(GaitBase):
             self.goal = self.feet_to.copy()
             self._odometry_update(fb)  # the motion as carried out
             self._say_attitude(fb.stamp_ns)
-            self.leg_steps += 1
-            self.leg = (self.leg + 1) % 6
+            self.leg_steps += len(self.group)
+            self._next_group()
             self.step_done(t_s, fb)
 
+    def _next_group(self) -> None:
+        """The next step's legs: the next group of the cycle."""
+        groups = GROUPS[self.legs_per_step]
+        self.group_index = (self.group_index + 1) % len(groups)
+        self.group = groups[self.group_index]
+        self.leg = self.group[0]
+
     def _start_lift(self, t_s: float, fb: Feedback) -> None:
-        if not self._guarded:  # one leg step, lift to lift; a lift tried again after the guard is none
+        if not self._guarded:  # one step, lift to lift; a lift tried again after the guard is none
             if self._lift_t_s is not None and self.phase in ("level", "press"):
                 self.leg_step_s += LEG_STEP_SMOOTHING * (t_s - self._lift_t_s - self.leg_step_s)
             self._lift_t_s = t_s
         self._lift_read_ns = np.asarray(fb.read_ns, dtype=np.int64).copy()
-        i = self.leg
-        self._lift_grounded = bool(self.contact[i])
-        self.contact[i] = False
-        self.odometry.release(i)
-        self.searches = 0
-        self.foothold = self.goal[i].copy()
-        self.p_from = self.goal[i].copy()
-        self.p_to = self._lift_target(i, self.p_from)
+        self.flying, self.again = list(self.group), []
+        for i in self.flying:
+            self._lift_grounded[i] = bool(self.contact[i])
+            self.contact[i] = False
+            self.odometry.release(i)
+            self.searches[i] = 0
+            self.foothold[i] = self.goal[i].copy()
+            self.p_from[i] = self.goal[i].copy()
+            self.p_to[i] = self._lift_target(i, self.p_from[i])
         self._begin("lift", t_s)
 
     def body_offset(self, rotation: np.ndarray, moved: np.ndarray, support: np.ndarray) -> np.ndarray:
@@ -592,7 +656,7 @@ class AdaptiveGait(GaitBase):
             shifted = moved - np.array([d[0], d[1], 0.0])
             # The turn: the body yaws by a leg step's worth about its own (new) z axis, so
             # the feet turn the other way; less while that would leave a foot out of reach.
-            psi = self.stride()[1] / 6
+            psi = self.stride()[1] / self.steps_per_cycle
             k = self._largest_reachable(lambda k: turned(shifted, -psi * k))
             self.feet_to = turned(shifted, -psi * k)
             a, b, _ = lev.plane
@@ -654,7 +718,7 @@ class AdaptiveGait(GaitBase):
             return self.goal
         on = self.contact.copy()
         if self.phase in MOVING_PHASES or self.phase == "replant":
-            on[self.leg] = False
+            on[self.flying] = False
         feet = self.goal.copy()
         feet[on, :2] -= squeeze * self._outward[on]
         return feet

@@ -94,6 +94,11 @@ class GaitBase:
         its clock on)."""
         raise NotImplementedError
 
+    def in_flight(self) -> list[int]:
+        """The legs in the air now, each on its own (the gait's own: one, in the regular
+        ripple's lift, swing and lower)."""
+        return [self.leg] if self.phase in MOVING_PHASES else []
+
     def commanded_feet(self) -> np.ndarray:
         """(6, 3) the feet the servos are sent to this tick: the goal (a gait may add to it
         what is not its plan, such as the adaptive gait's squeeze on steep ground)."""
@@ -224,8 +229,9 @@ class GaitBase:
             elif r is None:
                 self._unreachable_said.discard(i)
         self.prev_goal_q, self.goal_q = self.goal_q, q
-        moving = self.leg if self.phase in MOVING_PHASES else None
-        cmd = self.map.command(fb.stamp_ns, self.seq, q, watch_leg=moving)
+        flying = self.in_flight()
+        watched = flying if self.phase in MOVING_PHASES else []
+        cmd = self.map.command(fb.stamp_ns, self.seq, q, watch_legs=watched)
         self.seq += 1
         events, self._events = self._events, []
         attitude, self._attitude = self._attitude, None
@@ -236,7 +242,8 @@ class GaitBase:
             status=GaitStatus(robot=self.robot.name, stamp_ns=fb.stamp_ns, gait=self.name,
                               leg=self.robot.legs[self.leg].name, phase=self.phase,
                               leg_steps=self.leg_steps, touchdowns=self.touchdowns,
-                              support_legs=int(self.contact.sum())),
+                              support_legs=int(self.contact.sum()),
+                              in_flight=[self.robot.legs[i].name for i in flying]),
             feet=FootState(robot=self.robot.name, stamp_ns=fb.stamp_ns,
                            p_body_foot_m=fb.p_body_foot_m.tolist(),
                            goal_body_foot_m=self.goal.tolist(), contact=self.contact.tolist()),

@@ -55,10 +55,10 @@ class ServoMap:
     def goal_ticks(self, q_rad: np.ndarray) -> np.ndarray:
         return ax12a.angle_to_ticks(np.asarray(q_rad).reshape(-1), self.dirs, self.offs)
 
-    def command(self, stamp_ns: int, seq: int, q_rad: np.ndarray, watch_leg: int | None = None) -> ServoCommand:
-        """watch_leg: the leg whose femur and tibia the bus should read every cycle."""
+    def command(self, stamp_ns: int, seq: int, q_rad: np.ndarray, watch_legs: tuple[int, ...] | list[int] = ()) -> ServoCommand:
+        """watch_legs: the legs whose femur and tibia the bus should read every cycle."""
         g = np.minimum(np.maximum(self.goal_ticks(q_rad), 0), 1023)
-        watch = [] if watch_leg is None else self.ids.reshape(-1, 3)[watch_leg, 1:].tolist()
+        watch = self.ids.reshape(-1, 3)[list(watch_legs), 1:].reshape(-1).tolist()
         return ServoCommand(robot=self.robot.name, stamp_ns=stamp_ns, seq=seq,
                             ids=self.ids.tolist(), goal_ticks=g.tolist(),
                             moving_speed=[0] * len(self.ids), watch_ids=watch)
