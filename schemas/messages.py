@@ -27,7 +27,7 @@ RobotName = Annotated[str, Meta(pattern=r"^[a-z][a-z0-9_]{0,31}$")]
 # A leg's name is the robot file's (robot/phantomx.toml); the receiving service knows its
 # robot's legs. The vocabularies below are defined here once; code takes them from here.
 LegName = Annotated[str, Meta(pattern=r"^[a-z][a-z0-9_]{0,31}$")]
-GaitName = Literal["adaptive", "regular"]
+GaitName = Literal["adaptive", "regular", "tripod"]
 # stand: standing up (or back up from sitting); hold: standing still, no step to take;
 # sit: lowering the body to the ground, or sat; press: stance feet found carrying no weight
 # lowered until they do, before the next leg lifts (adaptive); replant: a lifting leg sent

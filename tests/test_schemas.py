@@ -129,7 +129,7 @@ def test_each_vocabulary_is_defined_once_and_every_value_is_produced():
     for phase in PHASES:
         assert f'"{phase}"' in code, f"phase {phase!r} is produced by no gait"
     for name in GAIT_NAMES:
-        assert f'name = "{name}"' in code
+        assert re.search(rf'name(: GaitName)? = "{name}"', code), f"gait {name!r} is no gait's name"
 
 
 def test_a_leveling_result_carries_no_error():
@@ -139,3 +139,16 @@ def test_a_leveling_result_carries_no_error():
     assert decode(LevelingResult, json.dumps({**d, "error": ""}).encode()) == SAMPLES["LevelingResult"]
     with pytest.raises(DecodeError, match="error"):
         decode(LevelingResult, json.dumps({**d, "error": "no plane"}).encode())
+
+
+def test_a_gait_status_recorded_before_legs_in_flight_decodes():
+    """A status from before several legs could be in the air has no `in_flight`: it decodes,
+    with none named (its `leg` and `phase` say which leg moved), and encodes back the same
+    but for the new field; one naming seven legs is refused."""
+    old = {k: v for k, v in msgspec.to_builtins(SAMPLES["GaitStatus"]).items() if k != "in_flight"}
+    st = decode(GaitStatus, json.dumps(old).encode())
+    assert st.in_flight == [] and st.leg == "left_front" and st.phase == "depress"
+    now = msgspec.structs.replace(st, in_flight=["left_front", "left_rear", "right_middle"])
+    assert decode(GaitStatus, encode(now)) == now
+    with pytest.raises(DecodeError, match="in_flight"):
+        decode(GaitStatus, json.dumps({**old, "in_flight": ["left_front"] * 7}).encode())

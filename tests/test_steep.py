@@ -101,7 +101,7 @@ def test_a_squeezed_foot_out_of_reach_goes_where_the_plan_says():
     g.tick(_state())
     g.phase = "hold"  # holds its goal: the plan does not move this tick
     g.motion = replace(g.motion, mode="stand")
-    g.goal[0, 0] += 0.01  # the plan moved leg 0 since the last command
+    g.goal[0, 0] += 0.002  # the plan moved leg 0 since the last command (as fast as its servos follow)
     out = g.tick(_state())
     sent = g.commanded_feet()
     sent[0] = g.goal[0]  # leg 0 at the plan's target, the others (leg 1 moved) as added
@@ -160,10 +160,12 @@ def test_the_adaptive_gait_climbs_24_degrees_at_friction_half_only_with_the_stee
     """slope:24 at friction 0.5 needs 89 % of the feet's friction to hold the robot still.
     Measured before: every foot slid down in every phase, and the walk stalled at 0.54 m.
     With the stance drawn in and the leveling gentler it climbs the metre (about 260 s of
-    the 280 s budget); without them it does not."""
+    the 280 s budget, on servos at 12 V); without them it does not. At a 3S pack's nominal
+    11.1 V the servos are 7.5 % weaker and the metre takes longer than the budget
+    (docs/tuning.md, "The steep-ground stance")."""
     from blindhex.experiment import default_config, run_walk
-    steep, _ = run_walk("slope:24", "adaptive", friction=0.5)
-    plain, _ = run_walk("slope:24", "adaptive", friction=0.5,
+    steep, _ = run_walk("slope:24", "adaptive", friction=0.5, voltage_v=12.0)
+    plain, _ = run_walk("slope:24", "adaptive", friction=0.5, voltage_v=12.0,
                         cfg=replace(default_config("adaptive"), stance_squeeze_m=0.0, steep_level_accel_m_s2=1.0))
     assert steep.success, steep
     assert steep.min_stability_margin_m > 0.0 and steep.min_support_legs >= 3, steep

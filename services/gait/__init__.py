@@ -7,7 +7,7 @@ from schemas.messages import GAIT_NAMES  # one definition: the wire's
 from services.gait.adaptive import AdaptiveGait, LevelingReply
 from services.gait.config import GaitConfig, TouchdownConfig
 from services.gait.planner import GaitBase, GaitOutput
-from services.gait.regular import RegularGait
+from services.gait.regular import RegularGait, TripodGait
 from services.gait.touchdown import TouchdownDetector
 from services.leveling import level
 
@@ -18,6 +18,8 @@ def make_gait(name: str, robot: Robot, cfg: GaitConfig) -> GaitBase:
         return AdaptiveGait(robot, cfg=cfg)
     if name == "regular":
         return RegularGait(robot, cfg)
+    if name == "tripod":
+        return TripodGait(robot, cfg)
     raise ValueError(f"unknown gait {name!r} (known: {', '.join(GAIT_NAMES)})")
 
 
@@ -38,4 +40,4 @@ def tick_inline(gait: GaitBase, state: ServoState) -> GaitOutput:
 
 
 __all__ = ["GAIT_NAMES", "make_gait", "tick_inline", "AdaptiveGait", "GaitBase", "GaitConfig", "GaitOutput",
-           "LevelingReply", "RegularGait", "TouchdownConfig", "TouchdownDetector"]
+           "LevelingReply", "RegularGait", "TouchdownConfig", "TripodGait", "TouchdownDetector"]

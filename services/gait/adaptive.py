@@ -31,7 +31,7 @@ from typing import Callable
 import numpy as np
 
 from robot import Robot, ax12a
-from robot.kinematics import GRAVITY_M_S2, foot_forces, reachability, tilt_pitch_roll_deg, total_mass_kg
+from robot.kinematics import GRAVITY_M_S2, foot_forces, ik_unchecked, reachability, tilt_pitch_roll_deg, total_mass_kg
 from robot.support import stability_margin_m
 from schemas import AttitudeEstimate, LevelingRequest, TerrainMap, TouchdownSignals
 from schemas.messages import Phase
@@ -40,7 +40,7 @@ from services.gait.config import GaitConfig, TouchdownConfig
 from services.gait.motion import turned
 from services.gait.planner import MOVING_PHASES, GaitBase
 from services.gait.servo_io import Feedback
-from services.gait.tactile_map import TactileMap
+from services.gait.tactile_map import Expected, Plane, TactileMap
 from services.gait.touchdown import TouchdownDetector, femur_signals
 from services.gait.trajectory import ease, lerp
 from services.leveling import Leveling
@@ -98,6 +98,40 @@ LIFT_GUARD_MARGIN_M = -0.02
 WEIGH_TOLERANCE = 0.3
 WEIGH_MIN_SAMPLES = 10
 WEIGH_BIAS_DEG = 1.5
+# Several legs in flight (legs_per_step_now, benign; docs/tuning.md, "Legs in flight"):
+# only while the feet left on the ground by every step of the cycle keep the gait's own
+# margin above MARGIN_FLOOR_M; only on benign ground: the last BENIGN_CALM_LEGS touchdowns
+# within SURPRISE_M of the map's plane about the body, and the map's fresh ground (sigma at
+# most BENIGN_SIGMA_M) within BENIGN_RADIUS_M on a plane within BENIGN_RMS_M.
+MARGIN_FLOOR_M = 0.04
+# Tripods only below this tilt, two legs at a time above it (with three feet down, a slope
+# left some on a tripod's feet unloaded: docs/tuning.md).
+TRIPOD_TILT_DEG = 5.0
+BENIGN_CALM_LEGS = 6
+SURPRISE_M = 0.01
+BENIGN_RADIUS_M = 0.35
+BENIGN_SIGMA_M = 0.01
+BENIGN_RMS_M = 0.003
+# Pace from the map (docs/tuning.md, "Pace from the map"): a foot descends fast to
+# EXPECT_SIGMAS sigmas and EXPECT_CLEARANCE_M above the ground the map expects, then feels
+# for it; the map's plane on benign ground stands PLANE_SIGMA_M off (the spread of the
+# touchdowns about it on flat ground).
+# A swing's joints at most SWING_SPEED_FRACTION of the no-load speed at their peak (the
+# torque-speed line leaves the rest of the stall torque to carry and speed up the leg),
+# in at least MIN_SWING_TIME_S (docs/tuning.md, "Nothing the servos cannot do").
+SWING_SPEED_FRACTION = 0.8
+MIN_SWING_TIME_S = 0.1
+# A foot descending fast lags its goal by up to 14 mm in free air: held up 20 mm above it,
+# it has met ground higher than expected.
+FAST_BLOCKED_M = 0.02
+# Or sooner: its femur, up to speed after FAST_SETTLE_SAMPLES readings, turning at under
+# FAST_HELD_RATIO of its goal's speed for FAST_HELD_SAMPLES readings.
+FAST_SETTLE_SAMPLES = 4
+FAST_HELD_RATIO = 0.5
+FAST_HELD_SAMPLES = 2
+EXPECT_SIGMAS = 3.0
+EXPECT_CLEARANCE_M = 0.005
+PLANE_SIGMA_M = 0.003
 # The leg step's duration is averaged with this weight for the newest (about the last
 # cycle of six steps).
 LEG_STEP_SMOOTHING = 0.2
@@ -125,6 +159,14 @@ class AdaptiveGait(GaitBase):
         self.group: tuple[int, ...] = GROUPS[1][0]
         self.flying: list[int] = []
         self.again: list[int] = []
+        self.calm_legs = 0          # touchdowns in a row with no surprise, search or press (benign)
+        self.step_plane: Plane | None = None  # the map's plane of benign ground, for this step
+        self.swing_time_s = cfg.swing_time_s
+        self.slow_from_z = np.full(n, math.inf)  # each descending leg's fast descent ends here
+        self._fast_read_ns = np.zeros(n, dtype=np.int64)  # _held_up's: the femur's last fresh reading
+        self._fast_samples = np.zeros(n, dtype=int)       # fresh readings into the fast descent
+        self._fast_held = np.zeros(n, dtype=int)          # of them in a row under FAST_HELD_RATIO
+        self.mode_reason = "the paper's ripple"
         self.detectors = [TouchdownDetector(touchdown) for _ in range(n)]
         self._femur_read_ns = np.full(n, -1, dtype=np.int64)  # each leg's last femur sample fed to its detector
         self.stale_samples = 0                   # femur readings skipped as not newer
@@ -163,12 +205,20 @@ class AdaptiveGait(GaitBase):
         self.weight_n = total_mass_kg(robot) * GRAVITY_M_S2
         # Each leg's stance direction in the body's plane, outward: the squeeze's (commanded_feet).
         self._outward = self.home[:, :2] / np.linalg.norm(self.home[:, :2], axis=1, keepdims=True)
-        # Stand up into the ripple's steady state: leg k last swung 6 - k levelings ago,
-        # so it starts (6 - k) * step/6 behind its swing target. Starting from the plain
-        # stance instead leaves every later swing short: the stagger is a neutral mode.
-        k = np.arange(6)[:, None]
+        # Stand up into the first cycle's steady state (one leg at a time, or tripods when
+        # the gait may choose them): a leg of the cycle's group g last swung n - g levelings
+        # ago, so it starts (n - g) * step/n behind its swing target. Starting from the
+        # plain stance instead leaves every later swing short.
+        self.legs_per_step = 3 if cfg.legs_in_flight == "auto" else int(cfg.legs_in_flight)
+        self.group = GROUPS[self.legs_per_step][0]
+        self.leg = self.group[0]
+        groups = GROUPS[self.legs_per_step]
+        n_steps = len(groups)
+        since = np.zeros((6, 1))
+        for g, legs in enumerate(groups):
+            since[list(legs)] = n_steps - g
         self.home_start = self.home + self.heading * cfg.step_length_m * (
-            SWING_TARGET_FRACTION - (6 - k) / 6.0)
+            swing_target_fraction(n_steps) - since / n_steps)
 
     def _reachable(self, leg: int, p: np.ndarray) -> bool:
         test = self.goal.copy()
@@ -224,6 +274,17 @@ class AdaptiveGait(GaitBase):
                 for p in self.odometry.world_feet:  # six feet on the ground it stands on
                     self.tactile.touched(p)
                 self._say_attitude(fb.stamp_ns)
+                # Six feet down on a plane count as a calm cycle: the first steps may be
+                # several legs at once (legs_per_step_now), and the first surprise ends it.
+                start = self.tactile.plane_near(self.odometry.t[:2], BENIGN_RADIUS_M)
+                self.calm_legs = BENIGN_CALM_LEGS if start is not None and start.rms_m <= BENIGN_RMS_M else 0
+                n = self.legs_per_step_now(fb)
+                if n != self.legs_per_step or n > 1:  # said when not the paper's one at a time
+                    self.event(fb.stamp_ns, "mode", None, f"{n} leg{'s' if n > 1 else ''} in flight at once "
+                               f"({self.mode_reason})", legs_in_flight=n)
+                    self.legs_per_step = n
+                    self.group = GROUPS[n][0]
+                    self.leg = self.group[0]
             self.step_done(t_s, fb)
 
     def step_begins(self, t_s: float, fb: Feedback) -> None:
@@ -243,6 +304,7 @@ class AdaptiveGait(GaitBase):
 
     def _start_press(self, t_s: float, fb: Feedback, feet: np.ndarray) -> None:
         """Phase press for `feet` (6,) bool: out of the support and the fit while lowered."""
+        self.calm_legs = 0
         self.pressing = feet.copy()
         self.press_blocked = np.zeros(len(self.robot.legs), dtype=bool)
         self.press_from_z = self.goal[:, 2].copy()
@@ -329,6 +391,22 @@ class AdaptiveGait(GaitBase):
         carries the body that part of the step and turns it that part of the yaw."""
         return self.motion.stride(self.cfg, self.steps_per_cycle * self.leg_step_s, self.stance_radius_m)
 
+    def _swing_time(self, fb: Feedback) -> float:
+        """The swing's duration: swing_time_s; on benign ground (step_plane) shorter, as far
+        as the servos' speed allows: the largest joint travel of the flying legs, at the
+        smoothstep's peak of 1.5 times the mean rate, at SWING_SPEED_FRACTION of the no-load
+        speed at the lowest Present Voltage of those legs; at least MIN_SWING_TIME_S. (On
+        rough ground a quick swing rocked feet off edges: docs/tuning.md.)"""
+        c = self.cfg
+        legs = self.flying
+        if self.step_plane is None or not c.fast_swing:
+            return c.swing_time_s
+        q0, _ = ik_unchecked(self.robot, self.p_from)
+        q1, _ = ik_unchecked(self.robot, self.p_to)
+        travel = float(np.max(np.abs(q1[legs] - q0[legs])))
+        rate = SWING_SPEED_FRACTION * float(ax12a.no_load_speed_rad_s(float(fb.voltage_v[legs].min())))
+        return float(np.clip(1.5 * travel / rate, MIN_SWING_TIME_S, c.swing_time_s))
+
     def in_flight(self) -> list[int]:
         """The legs in the air: those of the step not yet down (lift, swing, depress), or
         going back to their footholds (replant)."""
@@ -350,6 +428,7 @@ class AdaptiveGait(GaitBase):
                 self.p_to[i] = self._swing_target(i, self.p_from[i])
                 if not self.searches[i]:
                     self.first_target[i] = self.p_to[i].copy()
+            self.swing_time_s = self._swing_time(fb)
             self._begin("swing", t_s)
 
     def _guard_lift(self, t_s: float, fb: Feedback) -> bool:
@@ -369,6 +448,7 @@ class AdaptiveGait(GaitBase):
         if loaded.sum() >= 3 and margin >= LIFT_GUARD_MARGIN_M:
             return False
         self._guarded = True
+        self.calm_legs = 0
         self.tipped = stance & ~loaded
         names = ", ".join(self.robot.legs[j].name for j in np.flatnonzero(self.tipped))
         for i in flying:
@@ -396,13 +476,17 @@ class AdaptiveGait(GaitBase):
                 self._start_lift(t_s, fb)
 
     def _swing(self, t_s: float, u_t: float, fb: Feedback) -> None:
-        u = u_t / self.cfg.swing_time_s
+        u = u_t / self.swing_time_s
         self._move_flying(u)
         self._weigh(fb)
         if u >= 1.0:
             for i in self.flying:
                 self.detectors[i].reset()
                 self._femur_read_ns[i] = int(fb.read_ns[i, 1])  # the first sample must be newer too
+                e = self.expected_ground(self.goal[i]) if self.cfg.map_descent else None
+                self._fast_read_ns[i], self._fast_samples[i], self._fast_held[i] = int(fb.read_ns[i, 1]), 0, 0
+                self.slow_from_z[i] = math.inf if e is None else \
+                    e.z_m + EXPECT_SIGMAS * e.sigma_m + EXPECT_CLEARANCE_M
             self._begin("depress", t_s)
 
     def _depress(self, t_s: float, u_t: float, fb: Feedback) -> None:
@@ -414,18 +498,28 @@ class AdaptiveGait(GaitBase):
             self._flight_done(t_s, fb)
 
     def _descend(self, t_s: float, fb: Feedback, i: int) -> None:
-        if self._felt_ground(fb, i):
+        """Leg i's descent, one tick: fast to just above the ground the map expects (not
+        felt for: a servo getting up to that speed reads as a foot held back), then at
+        touchdown speed, felt for by its detector from a fresh free-air baseline."""
+        fast = self.goal[i, 2] > self.slow_from_z[i]
+        if not fast and self._felt_ground(fb, i):
             self.touchdowns += 1
             self._lean()
             self.contact[i] = True
             od = self.odometry
-            expected = self.tactile.expected(od.R @ fb.p_body_foot_m[i] + od.t)  # before this touch
+            at = od.R @ fb.p_body_foot_m[i] + od.t
+            expected = self.tactile.expected(at)  # before this touch
+            plane = self.tactile.plane_near(od.t[:2], BENIGN_RADIUS_M, BENIGN_SIGMA_M)
+            off_plane = None if plane is None else float(at[2] - plane.z_at(at))
+            self.calm_legs = self.calm_legs + 1 if off_plane is not None and abs(off_plane) <= SURPRISE_M else 0
             surprise = self._odometry_update(fb, touched=i)  # anchors the new foothold
             self._say_attitude(fb.stamp_ns)
             rise, ratio = self.detectors[i].last
             mapped = {} if expected is None or surprise is None else {
                 "expected_z_m": expected.z_m, "expected_sigma_m": expected.sigma_m, "surprise": surprise,
                 "map_z_m": float(self.odometry.world_feet[i, 2])}
+            if off_plane is not None:
+                mapped["off_plane_m"] = off_plane
             self.event(fb.stamp_ns, "touchdown", i, self.detectors[i].reason,
                        z_m=float(fb.p_body_foot_m[i, 2]), residual_rise_ticks=rise,
                        speed_ratio=ratio, femur_load=float(fb.load[i, 1]),
@@ -433,7 +527,19 @@ class AdaptiveGait(GaitBase):
             self.flying.remove(i)
             return
         nxt = self.goal[i].copy()
-        nxt[2] -= self.cfg.descend_speed_m_s * self.dt_s
+        c = self.cfg
+        if nxt[2] > self.slow_from_z[i]:  # fast, to just above the ground expected
+            nxt[2] = max(nxt[2] - c.fast_descend_speed_m_s * self.dt_s, self.slow_from_z[i])
+            if self._held_up(fb, i) or fb.p_body_foot_m[i, 2] - self.goal[i, 2] > FAST_BLOCKED_M:
+                # Held up above the goal: ground higher than expected. No further push: on
+                # from where the foot is, at touchdown speed.
+                nxt[2] = self.slow_from_z[i] = float(fb.p_body_foot_m[i, 2])
+                self.calm_legs = 0
+            if nxt[2] <= self.slow_from_z[i]:  # from here at touchdown speed, felt for afresh
+                self.detectors[i].reset()
+                self._femur_read_ns[i] = int(fb.read_ns[i, 1])
+        else:
+            nxt[2] -= c.descend_speed_m_s * self.dt_s
         test = self.goal.copy()
         test[i] = nxt
         why = reachability(self.robot, test)[i]
@@ -442,6 +548,20 @@ class AdaptiveGait(GaitBase):
             self._no_ground(fb, i, why or f"no touchdown down to the search depth z={self.floor_z:.3f} m")
             return
         self.goal[i] = nxt
+
+    def _held_up(self, fb: Feedback, i: int) -> bool:
+        """In the fast descent: leg i's femur, up to speed (FAST_SETTLE_SAMPLES fresh
+        readings into it), turning at under FAST_HELD_RATIO of its goal's speed for
+        FAST_HELD_SAMPLES fresh readings in a row: the foot is held up by ground."""
+        assert self.goal_q is not None and self.prev_goal_q is not None
+        if fb.read_ns[i, 1] <= self._fast_read_ns[i]:
+            return False
+        self._fast_read_ns[i] = int(fb.read_ns[i, 1])
+        self._fast_samples[i] += 1
+        _, goal_speed, speed = femur_signals(fb.q_rad, fb.speed_rad_s, i, self.goal_q, self.prev_goal_q, self.dt_s)
+        slow = self._fast_samples[i] > FAST_SETTLE_SAMPLES and abs(goal_speed) > 1e-6 and speed / goal_speed < FAST_HELD_RATIO
+        self._fast_held[i] = self._fast_held[i] + 1 if slow else 0
+        return bool(self._fast_held[i] >= FAST_HELD_SAMPLES)
 
     def _flight_done(self, t_s: float, fb: Feedback) -> None:
         """Every leg of the step down, or searching again: those go back up together
@@ -527,6 +647,7 @@ class AdaptiveGait(GaitBase):
         if self.searches[i] < len(SEARCH_AGAIN_FRACTIONS):
             self.searches[i] += 1
             frac = SEARCH_AGAIN_FRACTIONS[self.searches[i] - 1]
+            self.calm_legs = 0
             self.event(fb.stamp_ns, "search_again", i,
                        f"{found}; searching again {frac:.0%} of the way from the foothold it left",
                        z_m=float(self.goal[i, 2]), fraction=frac)
@@ -535,6 +656,7 @@ class AdaptiveGait(GaitBase):
             self.p_to[i] = np.array([*self.goal[i, :2], self._lift_target(i, self.foothold[i])[2]])
             self.again.append(i)
             return
+        self.calm_legs = 0
         self.event(fb.stamp_ns, "no_ground", i, f"{found}; left out of the plane fit", z_m=float(self.goal[i, 2]))
 
     def _level(self, t_s: float, u_t: float, fb: Feedback) -> None:
@@ -550,15 +672,73 @@ class AdaptiveGait(GaitBase):
             self._odometry_update(fb)  # the motion as carried out
             self._say_attitude(fb.stamp_ns)
             self.leg_steps += len(self.group)
-            self._next_group()
+            self._next_group(fb)
             self.step_done(t_s, fb)
 
-    def _next_group(self) -> None:
-        """The next step's legs: the next group of the cycle."""
-        groups = GROUPS[self.legs_per_step]
-        self.group_index = (self.group_index + 1) % len(groups)
-        self.group = groups[self.group_index]
+    def _next_group(self, fb: Feedback) -> None:
+        """The next step's legs: the next group of the cycle; at a cycle's end, the next
+        cycle's legs in flight (legs_per_step_now)."""
+        self.group_index += 1
+        rough = self.legs_per_step > 1 and self.calm_legs == 0  # a surprise: one at a time from now
+        if rough or self.group_index >= len(GROUPS[self.legs_per_step]):
+            self.group_index = 0
+            n = self.legs_per_step_now(fb)
+            if n != self.legs_per_step:
+                self.event(fb.stamp_ns, "mode", None, f"{n} leg{'s' if n > 1 else ''} in flight at once "
+                           f"({self.mode_reason})", legs_in_flight=n)
+                self.legs_per_step = n
+        self.group = GROUPS[self.legs_per_step][self.group_index]
         self.leg = self.group[0]
+
+    def legs_per_step_now(self, fb: Feedback) -> int:
+        """How many legs the next cycle moves at once: legs_in_flight's, or (auto) three
+        where the ground is benign (benign()), else one; fewer while the feet left on the
+        ground by any of the cycle's steps would leave the gait's own margin under
+        MARGIN_FLOOR_M. Sets mode_reason."""
+        want = self.cfg.legs_in_flight
+        if want == "auto":
+            calm = self.benign()
+            if calm is not None:
+                n, self.mode_reason = 1, calm
+            elif self.tilt_deg() >= TRIPOD_TILT_DEG:
+                n, self.mode_reason = 2, f"benign ground, tilted {self.tilt_deg():.0f} deg"
+            else:
+                n, self.mode_reason = 3, "benign ground"
+        else:
+            n, self.mode_reason = int(want), f"--legs-in-flight {want}"
+        while n > 1:
+            low = min(self.own_margin_m(fb.p_body_foot_m, self.contact & ~np.isin(np.arange(6), g))
+                      for g in GROUPS[n])
+            if low >= MARGIN_FLOOR_M:
+                break
+            n -= 1
+            self.mode_reason = f"a stance margin of {low * 100:.1f} cm with more in the air"
+        return n
+
+    def benign(self) -> str | None:
+        """None where the ground is benign for several legs in flight, else why not: the
+        last BENIGN_CALM_LEGS touchdowns none a surprise (SURPRISE_M off the plane the map
+        has of the ground about the body), no search for ground nor press since, the map's
+        ground within BENIGN_RADIUS_M planar within BENIGN_RMS_M with no cell of no
+        ground, and the body's tilt below the steep band."""
+        return self._ground_plane()[1]
+
+    def _ground_plane(self) -> tuple[Plane | None, str | None]:
+        """(the map's plane about the body, None) where the ground is benign (benign()),
+        else (None, why not)."""
+        if self.calm_legs < BENIGN_CALM_LEGS:
+            return None, "rough ground: a surprise, a search or a press in the last cycle"
+        if self.tilt_deg() >= self.cfg.steep_from_deg:
+            return None, f"the steep band: tilted {self.tilt_deg():.0f} deg"
+        od = self.odometry
+        plane = self.tactile.plane_near(od.t[:2], BENIGN_RADIUS_M, BENIGN_SIGMA_M)
+        if plane is None:
+            return None, "too little ground felt"
+        if plane.no_ground:
+            return None, "no ground near"
+        if plane.rms_m > BENIGN_RMS_M:
+            return None, f"the ground off a plane by {plane.rms_m * 1000:.0f} mm"
+        return plane, None
 
     def _start_lift(self, t_s: float, fb: Feedback) -> None:
         if not self._guarded:  # one step, lift to lift; a lift tried again after the guard is none
@@ -567,6 +747,7 @@ class AdaptiveGait(GaitBase):
             self._lift_t_s = t_s
         self._lift_read_ns = np.asarray(fb.read_ns, dtype=np.int64).copy()
         self.flying, self.again = list(self.group), []
+        self.step_plane = self._ground_plane()[0]
         for i in self.flying:
             self._lift_grounded[i] = bool(self.contact[i])
             self.contact[i] = False
@@ -576,6 +757,25 @@ class AdaptiveGait(GaitBase):
             self.p_from[i] = self.goal[i].copy()
             self.p_to[i] = self._lift_target(i, self.p_from[i])
         self._begin("lift", t_s)
+
+    def _body_z(self, p_body: np.ndarray, z_map_m: float) -> float:
+        """The body-frame height of the point above p_body's place whose map-frame height
+        is z_map_m (down the body's z axis: the tilt moves it across by well under a cell)."""
+        r, t = self.odometry.R, self.odometry.t
+        return float((z_map_m - t[2] - r[2, 0] * p_body[0] - r[2, 1] * p_body[1]) / r[2, 2])
+
+    def expected_ground(self, p_body: np.ndarray) -> Expected | None:
+        """The ground the map expects under p_body (body frame), as a body-frame height and
+        its sigma: the cells a foot there may land on, all known ground (TactileMap.expected),
+        else the map's plane where the ground is benign; None where it knows nothing."""
+        od = self.odometry
+        w = od.R @ p_body + od.t
+        e = self.tactile.expected(w)
+        if e is None and self.step_plane is not None:
+            e = Expected(self.step_plane.z_at(w), PLANE_SIGMA_M)
+        if e is None:
+            return None
+        return Expected(self._body_z(p_body, e.z_m), e.sigma_m)
 
     def body_offset(self, rotation: np.ndarray, moved: np.ndarray, support: np.ndarray) -> np.ndarray:
         """The body's offset (x, y, body frame, metres) after a leveling that rotates the

@@ -34,6 +34,9 @@ class Flag:
     also: tuple[str, ...] = ()                             # fields parse sets beside its own
 
 
+LEGS_IN_FLIGHT = ("1", "2", "3", "auto")
+
+
 def flag(default: Any, help: str, **kw: Any) -> Any:
     """A GaitConfig field with its command-line flag (the gait service's, and what the
     commands that start it pass on: experiment, up)."""
@@ -116,9 +119,32 @@ class GaitConfig:
                                     "{default}; 0 = leg odometry alone, for a robot whose Present Load cannot "
                                     "be trusted)", metavar="PART")
 
+    # Pace from the tactile map (adaptive gait; docs/tuning.md, "Pace from the map"): a foot
+    # descends at fast_descend_speed_m_s to just above the ground the map expects under it,
+    # then feels for it at descend_speed_m_s (map_descent).
+    # Each is off by default: on the block fields and stairs they cost stability margin
+    # where benign ground meets rough (docs/tuning.md, "Pace from the map").
+    fast_descend_speed_m_s: float = 0.30
+    map_descent: bool = flag(False, "adaptive gait: descend fast to just above the ground the tactile map expects, "
+                                    "then feel for it (default {default})", metavar="on|off",
+                             type=lambda text: _on_off(text), show=lambda c: "on" if c.map_descent else "off")
+    # On benign ground a swing takes only as long as the servos need (fast_swing); else,
+    # and always on rough ground, swing_time_s.
+    fast_swing: bool = flag(False, "adaptive gait: on benign ground, swing as fast as the servos allow (default "
+                                  "{default}; off: every swing takes its full time)", metavar="on|off",
+                            type=lambda text: _on_off(text), show=lambda c: "on" if c.fast_swing else "off")
+    # How many legs step at once (adaptive gait): 1, 2 or 3 (the tripods) always, or auto:
+    # as many as the tactile map and the stability margin allow, one on rough ground. The
+    # paper's one at a time by default, for the same reason as above.
+    legs_in_flight: str = flag("1", "adaptive gait: legs in the air at once: 1 (the paper's ripple), 2, 3 (tripods), "
+                                       "or auto: as many as the ground the feet felt and the stability margin allow, "
+                                       "one at a time on rough or steep ground (default {default})",
+                               metavar="1|2|3|auto", type=lambda text: _one_of(text, LEGS_IN_FLIGHT),
+                               show=lambda c: c.legs_in_flight)
+
     def __post_init__(self) -> None:
         _require_positive(self, "control_period_s", "step_height_m", "body_height_m", "stand_time_s",
-                          "lift_time_s", "swing_time_s", "descend_speed_m_s", "search_depth_m",
+                          "lift_time_s", "swing_time_s", "descend_speed_m_s", "fast_descend_speed_m_s", "search_depth_m",
                           "level_min_time_s", "level_speed_m_s", "level_accel_m_s2", "steep_level_accel_m_s2")
         if not 0 <= self.level_accel_tilt_deg <= 90:
             raise ValueError(f"GaitConfig.level_accel_tilt_deg must be within 0..90, got {self.level_accel_tilt_deg!r}")
@@ -145,6 +171,9 @@ class GaitConfig:
             raise ValueError(f"GaitConfig.body_offset_max_m must be within 0..0.1 m, got {self.body_offset_max_m!r}")
         if not 0 <= self.gravity_lean <= 1:  # also false for NaN
             raise ValueError(f"GaitConfig.gravity_lean must be within 0..1, got {self.gravity_lean!r}")
+        if self.legs_in_flight not in LEGS_IN_FLIGHT:
+            raise ValueError(f"GaitConfig.legs_in_flight must be one of {', '.join(LEGS_IN_FLIGHT)}, "
+                             f"got {self.legs_in_flight!r}")
         if not 0 <= self.step_length_m <= 0.15:
             raise ValueError(f"GaitConfig.step_length_m must be within 0..0.15 m, got {self.step_length_m!r}")
 
@@ -161,9 +190,21 @@ REGULAR_STEP_HEIGHT_M = 0.02
 def default_config(gait: str) -> GaitConfig:
     """Each gait's own defaults: the adaptive gait's best configuration (auto offset), the
     regular baseline as the paper describes it (minimal lift; it never levels)."""
-    if gait == "regular":
+    if gait in ("regular", "tripod"):
         return GaitConfig(step_height_m=REGULAR_STEP_HEIGHT_M, body_offset_mode="off")
     return GaitConfig()
+
+
+def _on_off(text: str) -> bool:
+    return _one_of(text, ("on", "off")) == "on"
+
+
+def _one_of(text: str, options: tuple[str, ...]) -> str:
+    """A flag's value among options (argparse reports the ArgumentTypeError's message)."""
+    t = text.strip().lower()
+    if t not in options:
+        raise argparse.ArgumentTypeError(f"must be one of {', '.join(options)}, got {text!r}")
+    return t
 
 
 def parse_body_offset(text: str) -> tuple[str, float]:

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from robot import Robot
+from robot import Robot, ax12a
 from schemas import (AttitudeEstimate, FootState, GaitEvent, GaitStatus, LevelingRequest, ServoCommand, ServoState,
                      TerrainMap, TouchdownSignals)
 from schemas.messages import EventKind, GaitName, Phase
@@ -26,6 +26,18 @@ MOVING_PHASES: tuple[Phase, ...] = ("lift", "swing", "depress")
 # limit before the foot comes above -2 cm; 2 cm further out it reaches the belly's height.
 SIT_SPREAD_M = 0.02
 SIT_CLEARANCE_M = 0.005
+# No joint's goal moves faster than its servo can follow under the load it reports: the
+# torque-speed line at its Present Voltage, RATE_MARGIN of it, but never slower than
+# RATE_FLOOR_RAD_S (a servo pressing into the ground, near stall, needs its goal to move
+# on to press harder). docs/tuning.md, "Nothing the servos cannot do".
+RATE_MARGIN = 0.9
+RATE_FLOOR_RAD_S = 1.0
+
+
+def servo_rate_limit_rad_s(fb: Feedback) -> np.ndarray:
+    """(6, 3) the fastest each joint's goal may move now (RATE_MARGIN, RATE_FLOOR_RAD_S)."""
+    torque = ax12a.shaft_torque_nm(fb.load, fb.speed_rad_s, fb.voltage_v)
+    return np.maximum(RATE_MARGIN * ax12a.max_speed_rad_s(torque, fb.voltage_v), RATE_FLOOR_RAD_S)
 
 
 @dataclass
@@ -228,6 +240,7 @@ class GaitBase:
                 self.event(fb.stamp_ns, "unreachable", i, r)
             elif r is None:
                 self._unreachable_said.discard(i)
+        q = self.goal_q + np.clip(q - self.goal_q, -(step := servo_rate_limit_rad_s(fb) * self.dt_s), step)
         self.prev_goal_q, self.goal_q = self.goal_q, q
         flying = self.in_flight()
         watched = flying if self.phase in MOVING_PHASES else []

@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from robot import Robot
+from schemas.messages import GaitName
 from services.gait.config import GaitConfig
 from services.gait.motion import turned
 from services.gait.planner import GaitBase
@@ -25,14 +26,17 @@ from services.gait.trajectory import ease
 
 
 class RegularGait(GaitBase):
-    name = "regular"
+    name: GaitName = "regular"
+    # The legs that swing together, in turn: one at a time in the paper's order.
+    groups: tuple[tuple[int, ...], ...] = tuple((i,) for i in range(6))
 
     def __init__(self, robot: Robot, cfg: GaitConfig = GaitConfig()) -> None:
         super().__init__(robot, cfg)
         self.tau_s = 0.0  # the ripple's clock: runs while stepping (0 = first lift of LF)
         self.home_start = self.initial_pose()  # stand up into the ripple's first pose
         self.lift_off = self.home_start.copy()  # where each leg's swing began
-        self._swing_leg: int | None = None
+        self._swing_leg: int | None = None  # the group swinging (None: between steps)
+        self._group = 0
 
     @property
     def lower_time_s(self) -> float:
@@ -43,30 +47,39 @@ class RegularGait(GaitBase):
         c = self.cfg
         return c.lift_time_s + c.swing_time_s + self.lower_time_s
 
+    @property
+    def stance_s(self) -> float:
+        """How long each foot carries the body: while the other groups swing."""
+        return (len(self.groups) - 1) * self.leg_period_s
+
     def velocity(self) -> tuple[np.ndarray, float]:
         """The body's velocity (3,) in its frame and turn rate (rad/s) the motion asks,
         clamped together so that no foot's stride passes the configured step."""
-        stance_s = 5 * self.leg_period_s
+        stance_s = self.stance_s
         step, psi = self.motion.stride(self.cfg, stance_s, self.stance_radius_m)
         return self.heading * step / stance_s, psi / stance_s
 
     def initial_pose(self) -> np.ndarray:
-        """Feet at the start of the first step (tau = 0): leg 0 about to lift at the end of
-        its stance, leg k (6 - k) / 5 of its stance on from where it landed."""
-        T = self.leg_period_s
+        """Feet at the start of the first step (tau = 0): group 0 about to lift at the end
+        of its stance, group g (n - g) / (n - 1) of its stance on from where it landed."""
+        T, n = self.leg_period_s, len(self.groups)
         v, w = self.velocity()
         feet = self.home.copy()
-        for k in range(6):
-            local = (-k * T) % (6 * T)
-            in_stance = local - T if local >= T else 5 * T  # leg 0: its stance just ended
-            feet[k] = turned(self.landing(k, v, w), -w * in_stance) - v * in_stance
+        for g, legs in enumerate(self.groups):
+            local = (-g * T) % (n * T)
+            in_stance = local - T if local >= T else self.stance_s  # group 0: its stance just ended
+            for k in legs:
+                feet[k] = turned(self.landing(k, v, w), -w * in_stance) - v * in_stance
         return feet
 
     def landing(self, k: int, v: np.ndarray, w: float) -> np.ndarray:
         """Where leg k's swing ends: half a stance ahead of its stance point, so that the
         stance carries it through the stance point to as far behind."""
-        half = 2.5 * self.leg_period_s
+        half = self.stance_s / 2
         return turned(self.home[k], w * half) + v * half
+
+    def in_flight(self) -> list[int]:
+        return list(self.groups[self._group]) if self.phase in ("lift", "swing", "depress") else []
 
     def plan(self, t_s: float, fb: Feedback) -> None:
         if self.phase == "stand":
@@ -88,10 +101,11 @@ class RegularGait(GaitBase):
         c, T = self.cfg, self.leg_period_s
         if advance:
             self.tau_s += self.dt_s
-        leg = int(self.tau_s // T) % 6
-        if self._swing_leg is not None and leg != self._swing_leg:
-            # The step of the swinging leg is done: the next leg's, or a stop here.
-            self.leg_steps += 1
+        group = int(self.tau_s // T) % len(self.groups)
+        legs = self.groups[group]
+        if self._swing_leg is not None and group != self._swing_leg:
+            # The step of the swinging legs is done: the next group's, or a stop here.
+            self.leg_steps += len(self.groups[self._swing_leg])
             self._swing_leg = None
             if not self.motion.moving:
                 self.tau_s = (self.tau_s // T) * T  # the next step starts from its beginning
@@ -101,26 +115,38 @@ class RegularGait(GaitBase):
         v, w = self.velocity()
         dt = self.dt_s if advance else 0.0
         for k in range(6):  # the stance feet move with the body, the other way
-            if k != leg:
+            if k not in legs:
                 self.goal[k] = turned(self.goal[k], -w * dt) - v * dt
                 self.goal[k, 2] = self.home[k, 2]
-        if self._swing_leg != leg:
-            self._swing_leg = leg
-            self.lift_off[leg] = self.goal[leg].copy()
+        if self._swing_leg != group:
+            self._swing_leg = group
+            for leg in legs:
+                self.lift_off[leg] = self.goal[leg].copy()
         local = self.tau_s % T
-        land = self.landing(leg, v, w)
-        p0 = self.lift_off[leg]
-        if local < c.lift_time_s:
-            xy, z = p0, ease(local / c.lift_time_s)
-            self.phase = "lift"
-        elif local < c.lift_time_s + c.swing_time_s:
-            xy, z = p0 + (land - p0) * ease((local - c.lift_time_s) / c.swing_time_s), 1.0
-            self.phase = "swing"
-        else:
-            xy, z = land, 1.0 - ease((local - c.lift_time_s - c.swing_time_s) / self.lower_time_s)
-            self.phase = "depress"
-        self.goal[leg, :2] = xy[:2]
-        self.goal[leg, 2] = self.home[leg, 2] + c.step_height_m * z
-        self.leg = leg
+        for leg in legs:
+            land = self.landing(leg, v, w)
+            p0 = self.lift_off[leg]
+            if local < c.lift_time_s:
+                xy, z = p0, ease(local / c.lift_time_s)
+                self.phase = "lift"
+            elif local < c.lift_time_s + c.swing_time_s:
+                xy, z = p0 + (land - p0) * ease((local - c.lift_time_s) / c.swing_time_s), 1.0
+                self.phase = "swing"
+            else:
+                xy, z = land, 1.0 - ease((local - c.lift_time_s - c.swing_time_s) / self.lower_time_s)
+                self.phase = "depress"
+            self.goal[leg, :2] = xy[:2]
+            self.goal[leg, 2] = self.home[leg, 2] + c.step_height_m * z
+        self._group = group
+        self.leg = legs[0]
         self.contact[:] = True
-        self.contact[leg] = False
+        self.contact[list(legs)] = False
+
+
+class TripodGait(RegularGait):
+    """The speed anchor: a fixed tripod, open loop, no touchdown sensing, no leveling (as
+    the PhantomX firmwares' gaits users run today): LF, LR and RM swing together, then
+    RF, RR and LM, each foot half a cycle in the air. Flat ground only."""
+
+    name: GaitName = "tripod"
+    groups = ((0, 4, 5), (3, 1, 2))

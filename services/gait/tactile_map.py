@@ -56,6 +56,23 @@ class Cell:
 
 
 @dataclass(frozen=True)
+class Plane:
+    """The map's ground about a place, as a plane z = a x + b y + c (map frame), with the
+    RMS of its cells off it, how many ground cells it rests on and how many cells of no
+    ground lie among them."""
+
+    a: float
+    b: float
+    c: float
+    rms_m: float
+    cells: int
+    no_ground: int
+
+    def z_at(self, xy: np.ndarray) -> float:
+        return float(self.a * xy[0] + self.b * xy[1] + self.c)
+
+
+@dataclass(frozen=True)
 class Expected:
     """Ground the map expects at a place: its height and one standard deviation."""
 
@@ -136,6 +153,30 @@ class TactileMap:
             if best is None or c.z_m + s > best.z_m + best.sigma_m:
                 best = Expected(c.z_m, s)
         return best
+
+    def plane_near(self, xy: np.ndarray, radius_m: float, max_sigma_m: float = math.inf,
+                   min_cells: int = 6) -> Plane | None:
+        """The least-squares plane of the ground cells within radius_m of xy whose sigma is
+        at most max_sigma_m; None with fewer than min_cells of them (or all on a line)."""
+        x0, y0 = float(xy[0]), float(xy[1])
+        pts, holes = [], 0
+        for k, c in self.cells.items():
+            cx, cy = k[0] * self.cell_m, k[1] * self.cell_m
+            if (cx - x0) ** 2 + (cy - y0) ** 2 > radius_m ** 2 or self.var_m2(c) > max_sigma_m ** 2:
+                continue
+            if c.ground:
+                pts.append((cx, cy, c.z_m))
+            else:
+                holes += 1
+        if len(pts) < min_cells:
+            return None
+        p = np.array(pts)
+        a_mat = np.column_stack([p[:, 0], p[:, 1], np.ones(len(p))])
+        sol, _, rank, _ = np.linalg.lstsq(a_mat, p[:, 2], rcond=None)
+        if rank < 3:
+            return None
+        rms = float(np.sqrt(np.mean((a_mat @ sol - p[:, 2]) ** 2)))
+        return Plane(float(sol[0]), float(sol[1]), float(sol[2]), rms, len(p), holes)
 
     def highest_along(self, a_xy: np.ndarray, b_xy: np.ndarray, radius_m: float = FOOT_REACH_M) -> Expected | None:
         """The highest ground (z + sigma) a foot passing from a_xy to b_xy could meet, over

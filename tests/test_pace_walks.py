@@ -1,0 +1,91 @@
+"""Pace in walks, in-process on the MuJoCo robot: the tripod reference, several legs in
+flight on benign ground and one at a time on rough, and each pace mechanism turned off."""
+
+from dataclasses import replace
+
+import pytest
+
+from blindhex.experiment import InProcessWalk, run_walk
+from schemas.topics import GAIT_EVENTS, GAIT_STATUS
+from services.gait import GaitConfig
+
+PACE = replace(GaitConfig(), legs_in_flight="auto", map_descent=True, fast_swing=True)
+
+
+def test_the_tripod_reference_walks_flat_ground_at_8_cm_s():
+    """Open loop, like the PhantomX firmware's tripod: a metre at 8 cm/s or more, upright,
+    its feet stepping (not sliding), on three feet or more."""
+    r, _ = run_walk("flat", "tripod", 1.0)
+    assert r.success and not (r.fell or r.slid or r.stuck)
+    assert r.speed_m_s >= 0.08 and r.min_support_legs >= 3 and r.min_stability_margin_m > 0
+
+
+def walk(terrain: str, distance_m: float, cfg: GaitConfig, seed: int = 0):
+    w = InProcessWalk(terrain, "adaptive", distance_m=distance_m, cfg=cfg, seed=seed)
+    flying, modes = set(), []
+    w.bus.subscribe(GAIT_STATUS, lambda s: flying.add(len(s.in_flight)))
+    w.bus.subscribe(GAIT_EVENTS, lambda e: modes.append(e.detail) if e.kind == "mode" and "in flight" in e.detail else None)
+    r, _ = w.run()
+    return r, flying, modes
+
+
+@pytest.mark.slow
+def test_benign_ground_walks_on_tripods_and_each_mechanism_matters():
+    """Flat ground: tripods from the start (the six feet stand on a plane), as stable as
+    one leg at a time, and faster than with any one mechanism turned off."""
+    r, flying, modes = walk("flat", 1.0, PACE)
+    assert r.success and r.min_stability_margin_m > 0.03 and r.min_support_legs >= 3
+    assert 3 in flying and modes[0].startswith("3 legs in flight")
+    for off, by in (({"legs_in_flight": "1"}, 1.5), ({"map_descent": False}, 1.1), ({"fast_swing": False}, 1.05)):
+        slower, _, _ = walk("flat", 1.0, replace(PACE, **off))
+        assert slower.success and slower.sim_time_s > by * r.sim_time_s, off
+    paper, flying1, _ = walk("flat", 1.0, GaitConfig())
+    assert flying1 <= {0, 1} and paper.sim_time_s > 2.5 * r.sim_time_s
+
+
+@pytest.mark.slow
+def test_rough_ground_goes_back_to_one_leg_at_a_time():
+    """A block field after the flat run-up: the first touchdowns off the map's plane end
+    the tripods, and the field is walked one leg at a time, on three feet or more."""
+    r, flying, modes = walk("blocks:4:3", 0.6, PACE)
+    assert r.success
+    assert modes[0].startswith("3 legs") and any(m.startswith("1 leg") for m in modes[1:])
+    assert 1 in flying and 3 in flying
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("terrain, gait, cfg", [("flat", "tripod", None), ("flat", "adaptive", PACE),
+                                                ("blocks:4:1", "adaptive", None)],
+                         ids=["tripod", "adaptive-pace", "adaptive-blocks"])
+def test_no_goal_moves_faster_than_its_servo_can_follow(terrain, gait, cfg):
+    """Every tick, every joint's goal moves at most as fast as its AX-12A turns under the
+    load it reported the tick before (the torque-speed line at its Present Voltage, 11.1 V
+    here), but for the goal of a servo pressing near stall (the gait's floor), and a tick's
+    rounding."""
+    import numpy as np
+
+    from robot import ax12a
+    from schemas.topics import SERVO_COMMAND, SERVO_STATE
+    from services.gait.planner import RATE_FLOOR_RAD_S
+
+    w = InProcessWalk(terrain, gait, distance_m=0.4, cfg=cfg)
+    robot = w.world.robot
+    states, pairs = {}, []
+    w.bus.subscribe(SERVO_STATE, lambda s: states.__setitem__(s.stamp_ns, s))
+    w.bus.subscribe(SERVO_COMMAND, lambda c: pairs.append((c, states.get(c.stamp_ns))))
+    w.run()
+    order = robot.joint_order(robot.servo_ids.tolist())
+    worst = 0.0
+    for (c0, _), (c1, s) in zip(pairs, pairs[1:], strict=False):
+        if s is None or c1.stamp_ns == c0.stamp_ns:
+            continue
+        dt = (c1.stamp_ns - c0.stamp_ns) * 1e-9
+        moved = np.abs(np.subtract(c1.goal_ticks, c0.goal_ticks, dtype=float))[order] * ax12a.RAD_PER_TICK
+        idx = robot.joint_order(s.ids)
+        load = ax12a.decode_load(np.asarray(s.load_raw)[idx])
+        speed = ax12a.decode_speed(np.asarray(s.speed_raw)[idx])
+        volts = np.asarray(s.voltage_dv)[idx] * 0.1
+        assert volts.min() == pytest.approx(11.1)
+        can = np.maximum(ax12a.max_speed_rad_s(ax12a.shaft_torque_nm(load, speed, volts), volts), RATE_FLOOR_RAD_S)
+        worst = max(worst, float(np.max((moved - ax12a.RAD_PER_TICK) / (can * dt))))
+    assert worst <= 1.0, f"a goal moved {worst:.2f} times as fast as its servo could follow"
