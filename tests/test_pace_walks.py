@@ -59,9 +59,9 @@ def test_rough_ground_goes_back_to_one_leg_at_a_time():
                          ids=["tripod", "adaptive-pace", "adaptive-blocks"])
 def test_no_goal_moves_faster_than_its_servo_can_follow(terrain, gait, cfg):
     """Every tick, every joint's goal moves at most as fast as its AX-12A turns under the
-    load it reported the tick before (the torque-speed line at its Present Voltage, 11.1 V
-    here), but for the goal of a servo pressing near stall (the gait's floor), and a tick's
-    rounding."""
+    load it reported the tick before: against its output torque, the torque-speed line at
+    its Present Voltage (11.1 V here); with it, the no-load speed; but for the goal of a
+    servo pressing near stall (the gait's floor), and a tick's rounding."""
     import numpy as np
 
     from robot import ax12a
@@ -80,12 +80,16 @@ def test_no_goal_moves_faster_than_its_servo_can_follow(terrain, gait, cfg):
         if s is None or c1.stamp_ns == c0.stamp_ns:
             continue
         dt = (c1.stamp_ns - c0.stamp_ns) * 1e-9
-        moved = np.abs(np.subtract(c1.goal_ticks, c0.goal_ticks, dtype=float))[order] * ax12a.RAD_PER_TICK
+        delta = np.subtract(c1.goal_ticks, c0.goal_ticks, dtype=float)[order] * ax12a.RAD_PER_TICK * robot.directions
+        moved = np.abs(delta)
         idx = robot.joint_order(s.ids)
         load = ax12a.decode_load(np.asarray(s.load_raw)[idx])
         speed = ax12a.decode_speed(np.asarray(s.speed_raw)[idx])
         volts = np.asarray(s.voltage_dv)[idx] * 0.1
         assert volts.min() == pytest.approx(11.1)
-        can = np.maximum(ax12a.max_speed_rad_s(ax12a.shaft_torque_nm(load, speed, volts), volts), RATE_FLOOR_RAD_S)
+        torque = ax12a.shaft_torque_nm(load * robot.directions, speed * robot.directions, volts)
+        line = np.where(np.sign(delta) * np.sign(torque) > 0, ax12a.max_speed_rad_s(torque, volts),
+                        ax12a.no_load_speed_rad_s(volts))
+        can = np.maximum(line, RATE_FLOOR_RAD_S)
         worst = max(worst, float(np.max((moved - ax12a.RAD_PER_TICK) / (can * dt))))
     assert worst <= 1.0, f"a goal moved {worst:.2f} times as fast as its servo could follow"

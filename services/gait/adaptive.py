@@ -667,7 +667,7 @@ class AdaptiveGait(GaitBase):
             u_t = 0.0
         u = u_t / self.level_time_s
         self.goal = lerp(self.feet_from, self.feet_to, ease(u))
-        if u >= 1.0:
+        if u >= 1.0 and self._caught_up():
             self.goal = self.feet_to.copy()
             self._odometry_update(fb)  # the motion as carried out
             self._say_attitude(fb.stamp_ns)
@@ -739,6 +739,14 @@ class AdaptiveGait(GaitBase):
         if plane.rms_m > BENIGN_RMS_M:
             return None, f"the ground off a plane by {plane.rms_m * 1000:.0f} mm"
         return plane, None
+
+    def _caught_up(self) -> bool:
+        """The goals sent have reached the plan's, to a tick (GaitBase.tick holds each goal
+        to what its servo can follow: a body motion is done when the servos were sent it)."""
+        if self.goal_q is None:
+            return True
+        q, _ = ik_unchecked(self.robot, self.commanded_feet())
+        return bool(np.max(np.abs(q - self.goal_q)) <= ax12a.RAD_PER_TICK)
 
     def _start_lift(self, t_s: float, fb: Feedback) -> None:
         if not self._guarded:  # one step, lift to lift; a lift tried again after the guard is none

@@ -26,18 +26,21 @@ MOVING_PHASES: tuple[Phase, ...] = ("lift", "swing", "depress")
 # limit before the foot comes above -2 cm; 2 cm further out it reaches the belly's height.
 SIT_SPREAD_M = 0.02
 SIT_CLEARANCE_M = 0.005
-# No joint's goal moves faster than its servo can follow under the load it reports: the
-# torque-speed line at its Present Voltage, RATE_MARGIN of it, but never slower than
-# RATE_FLOOR_RAD_S (a servo pressing into the ground, near stall, needs its goal to move
-# on to press harder). docs/tuning.md, "Nothing the servos cannot do".
+# No joint's goal moves faster than its servo can follow under the load it reports:
+# against its output torque, the torque-speed line at its Present Voltage; with it (the
+# load unloading, or pulling that way), the no-load speed; RATE_MARGIN of that, but never
+# slower than RATE_FLOOR_RAD_S (a servo pressing into the ground, near stall, needs its
+# goal to move on to press harder). docs/tuning.md, "Nothing the servos cannot do".
 RATE_MARGIN = 0.9
 RATE_FLOOR_RAD_S = 1.0
 
 
-def servo_rate_limit_rad_s(fb: Feedback) -> np.ndarray:
-    """(6, 3) the fastest each joint's goal may move now (RATE_MARGIN, RATE_FLOOR_RAD_S)."""
+def servo_rate_limit_rad_s(fb: Feedback, toward: np.ndarray) -> np.ndarray:
+    """(6, 3) the fastest each joint's goal may move now toward `toward` (6, 3), rad/s."""
     torque = ax12a.shaft_torque_nm(fb.load, fb.speed_rad_s, fb.voltage_v)
-    return np.maximum(RATE_MARGIN * ax12a.max_speed_rad_s(torque, fb.voltage_v), RATE_FLOOR_RAD_S)
+    working = np.sign(toward) * np.sign(torque) > 0  # driving against the load
+    top = np.where(working, ax12a.max_speed_rad_s(torque, fb.voltage_v), ax12a.no_load_speed_rad_s(fb.voltage_v))
+    return np.maximum(RATE_MARGIN * top, RATE_FLOOR_RAD_S)
 
 
 @dataclass
@@ -240,7 +243,9 @@ class GaitBase:
                 self.event(fb.stamp_ns, "unreachable", i, r)
             elif r is None:
                 self._unreachable_said.discard(i)
-        q = self.goal_q + np.clip(q - self.goal_q, -(step := servo_rate_limit_rad_s(fb) * self.dt_s), step)
+        move = q - self.goal_q
+        step = servo_rate_limit_rad_s(fb, move) * self.dt_s
+        q = self.goal_q + np.clip(move, -step, step)
         self.prev_goal_q, self.goal_q = self.goal_q, q
         flying = self.in_flight()
         watched = flying if self.phase in MOVING_PHASES else []
