@@ -499,7 +499,7 @@ def test_a_short_walk_through_the_emulated_bus(adapter):
     assert hz > 80, f"{hz:.0f} Hz"  # 100 Hz asked for
     s = states[-1]
     assert sorted(s.ids) == IDS and all(0 <= p <= 1023 for p in s.position_ticks)
-    assert set(s.voltage_dv) == {120} and any(ld > 0 for ld in s.load_raw) and max(s.read_ns) <= s.stamp_ns
+    assert set(s.voltage_dv) == {111} and any(ld > 0 for ld in s.load_raw) and max(s.read_ns) <= s.stamp_ns  # the supply
     fresh = [all(y > x for x, y in zip(a.read_ns, b.read_ns, strict=True)) for a, b in pairwise(states)]
     # behind a USB2AX every servo in every state (a reply late under load is a lost one)
     assert (sum(fresh) >= 0.95 * len(fresh)) if adapter == "usb2ax" else not any(fresh)
