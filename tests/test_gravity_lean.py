@@ -7,6 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from gait_helpers import standing_gait
 
 from robot import ax12a, load_robot
 from robot.kinematics import GRAVITY_M_S2, ik, jacobian, leg_gravity_torques, total_mass_kg
@@ -20,12 +21,7 @@ TRUE_PITCH_DEG = 8.0  # the ground's slope; the estimate starts level (as after 
 
 def standing(cfg: GaitConfig) -> AdaptiveGait:
     """A gait on five feet of a slope it believes level, leg 0 in the air."""
-    g = AdaptiveGait(ROBOT, cfg)
-    feet = ROBOT.stance_feet()
-    g.goal = feet.copy()
-    g.contact[:] = True
-    g.dt_s = cfg.control_period_s
-    g.odometry.start(feet)
+    g = standing_gait(cfg)
     g._felt_ground = lambda fb, i: True  # the detector's verdict (tests/test_touchdown.py tests it)
     return g
 

@@ -6,6 +6,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from gait_helpers import standing_gait
 
 from robot import load_robot
 from services.gait import AdaptiveGait, GaitConfig
@@ -22,13 +23,8 @@ PACE = replace(GaitConfig(), legs_in_flight="auto", map_descent=True, fast_swing
 def standing(cfg: GaitConfig = PACE, calm: bool = True) -> AdaptiveGait:
     """A gait standing level on its six feet, the map holding them; calm: a cycle of
     touchdowns with no surprise behind it."""
-    g = AdaptiveGait(ROBOT, cfg)
-    feet = ROBOT.stance_feet()
-    g.goal = feet.copy()
-    g.contact[:] = True
-    g.dt_s = cfg.control_period_s
-    g.odometry.start(feet)
-    for p in feet:
+    g = standing_gait(cfg)
+    for p in g.goal:
         g.tactile.touched(p)
     g.calm_legs = BENIGN_CALM_LEGS if calm else 0
     return g
