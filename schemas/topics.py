@@ -38,7 +38,7 @@ GAIT_EVENTS = Topic("gait/events", GaitEvent, 0.0, "touchdown, no_ground, levele
 GAIT_ATTITUDE = Topic("gait/attitude", AttitudeEstimate, 0.0,
                       "the gait's own roll and pitch from its legs, and the body offset set from it")
 GAIT_TOUCHDOWN = Topic("gait/touchdown", TouchdownSignals, 100.0,
-                       "the touchdown detector's signals and thresholds while a foot descends")
+                       "the touchdown detector's signals and thresholds while a foot descends (one leg's a tick)")
 GAIT_MAP = Topic("gait/map", TerrainMap, 0.0,
                  "the tactile terrain map: ground and no-ground cells the feet felt, odometry frame")
 LEVELING = Topic("leveling", LevelingRequest, 0.0, "queryable: LevelingRequest -> LevelingResult, once per step")

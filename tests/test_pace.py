@@ -138,3 +138,24 @@ def test_the_pace_flags_round_trip_through_a_launcher(changes):
     assert step_config(p.parse_args(step_argv(cfg))) == cfg
     with pytest.raises(SystemExit):
         p.parse_args(["--legs-in-flight", "4"])
+
+
+def test_a_fixed_number_of_legs_keeps_its_cycle_and_auto_drops_to_one_at_once():
+    """--legs-in-flight 3 walks both tripods in turn whatever the ground; auto, surprised
+    after the first tripod, goes one at a time from the next step, starting with the
+    other tripod's first leg in the paper's order (right rear: down longest)."""
+    fb = feedback(standing())
+    fixed = standing(replace(PACE, legs_in_flight="3"), calm=False)
+    fixed.legs_per_step, fixed.group_index, fixed.group = 3, 0, GROUPS[3][0]
+    seen = []
+    for _ in range(4):
+        fixed._next_group(fb)
+        seen.append(fixed.group)
+    assert seen == [GROUPS[3][1], GROUPS[3][0], GROUPS[3][1], GROUPS[3][0]]
+    auto = standing()
+    auto.legs_per_step, auto.group_index, auto.group = 3, 0, GROUPS[3][0]
+    auto.calm_legs = 0  # a surprise in that step
+    auto._next_group(fb)
+    assert auto.legs_per_step == 1 and auto.group == (1,)
+    auto._next_group(fb)
+    assert auto.group == (2,)

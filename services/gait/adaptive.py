@@ -66,8 +66,6 @@ def swing_target_fraction(steps_per_cycle: int) -> float:
     (7/12 one leg at a time, 3/4 on tripods)."""
     return (steps_per_cycle + 1) / (2 * steps_per_cycle)
 
-
-SWING_TARGET_FRACTION = swing_target_fraction(6)
 # No ground: search again at these fractions of the way from the foothold the foot left
 # (ground a moment ago) to its first target: half a step, then the foothold itself.
 SEARCH_AGAIN_FRACTIONS = (0.5, 0.0)
@@ -234,8 +232,8 @@ class AdaptiveGait(GaitBase):
         return p + np.array([0.0, 0.0, 0.01])
 
     def _swing_target(self, leg: int, lifted: np.ndarray) -> np.ndarray:
-        """Where the swing goes: 7/12 of a step ahead of the stance point (shifted with the
-        body's offset) at the lifted height; shortened, then lowered, if the leg cannot
+        """Where the swing goes: swing_target_fraction of a step ahead of the stance point
+        (7/12 one leg at a time; shifted with the body's offset) at the lifted height; shortened, then lowered, if the leg cannot
         reach it. A search again goes part of the way from the foothold instead."""
         if self.searches[leg]:
             frac = SEARCH_AGAIN_FRACTIONS[self.searches[leg] - 1]
@@ -467,7 +465,7 @@ class AdaptiveGait(GaitBase):
         u = u_t / self.cfg.lift_time_s
         self._move_flying(u)
         if u >= 1.0:
-            self.contact[self.flying] = True
+            self.contact[[i for i in self.flying if self._lift_grounded[i]]] = True
             self.flying = []
             self._odometry_update(fb)  # anchors it again
             if self.tipped.any():
@@ -644,6 +642,7 @@ class AdaptiveGait(GaitBase):
         down in as no ground down to where it reached."""
         od = self.odometry
         self.tactile.probed(od.R @ fb.p_body_foot_m[i] + od.t)
+        self.step_plane = None  # not benign after all: no fast swing or descent this step
         if self.searches[i] < len(SEARCH_AGAIN_FRACTIONS):
             self.searches[i] += 1
             frac = SEARCH_AGAIN_FRACTIONS[self.searches[i] - 1]
@@ -678,15 +677,22 @@ class AdaptiveGait(GaitBase):
     def _next_group(self, fb: Feedback) -> None:
         """The next step's legs: the next group of the cycle; at a cycle's end, the next
         cycle's legs in flight (legs_per_step_now)."""
+        groups = GROUPS[self.legs_per_step]
         self.group_index += 1
-        rough = self.legs_per_step > 1 and self.calm_legs == 0  # a surprise: one at a time from now
-        if rough or self.group_index >= len(GROUPS[self.legs_per_step]):
-            self.group_index = 0
+        # A surprise (auto): one at a time from the next step, not the cycle's end, on in
+        # the paper's order from the first leg of the group that would have stepped next
+        # (those down longest), so that no leg waits a cycle more.
+        rough = self.cfg.legs_in_flight == "auto" and self.legs_per_step > 1 and self.calm_legs == 0
+        if rough or self.group_index >= len(groups):
+            upcoming = groups[self.group_index % len(groups)]
             n = self.legs_per_step_now(fb)
+            self.group_index = min(upcoming) if rough and n == 1 else 0
             if n != self.legs_per_step:
                 self.event(fb.stamp_ns, "mode", None, f"{n} leg{'s' if n > 1 else ''} in flight at once "
                            f"({self.mode_reason})", legs_in_flight=n)
                 self.legs_per_step = n
+            if self.group_index >= len(GROUPS[n]):
+                self.group_index = 0
         self.group = GROUPS[self.legs_per_step][self.group_index]
         self.leg = self.group[0]
 
@@ -741,12 +747,12 @@ class AdaptiveGait(GaitBase):
         return plane, None
 
     def _caught_up(self) -> bool:
-        """The goals sent have reached the plan's, to a tick (GaitBase.tick holds each goal
-        to what its servo can follow: a body motion is done when the servos were sent it)."""
-        if self.goal_q is None:
+        """The goals sent have reached the joint targets the plan asked, to a tick
+        (GaitBase.tick holds each goal to what its servo can follow: a body motion is done
+        when the servos were sent it)."""
+        if self.goal_q is None or self.target_q is None:
             return True
-        q, _ = ik_unchecked(self.robot, self.commanded_feet())
-        return bool(np.max(np.abs(q - self.goal_q)) <= ax12a.RAD_PER_TICK)
+        return bool(np.max(np.abs(self.target_q - self.goal_q)) <= ax12a.RAD_PER_TICK)
 
     def _start_lift(self, t_s: float, fb: Feedback) -> None:
         if not self._guarded:  # one step, lift to lift; a lift tried again after the guard is none
@@ -779,7 +785,7 @@ class AdaptiveGait(GaitBase):
         od = self.odometry
         w = od.R @ p_body + od.t
         e = self.tactile.expected(w)
-        if e is None and self.step_plane is not None:
+        if e is None and self.step_plane is not None and not self.tactile.no_ground_near(w):
             e = Expected(self.step_plane.z_at(w), PLANE_SIGMA_M)
         if e is None:
             return None

@@ -87,6 +87,7 @@ class GaitBase:
         self.goal = self.home.copy()
         self.home_start = self.home  # where stand() ends; a gait may stagger it
         self.goal_q: np.ndarray | None = None       # the goal sent last tick
+        self.target_q: np.ndarray | None = None     # the joint targets the plan asked for it
         self.prev_goal_q: np.ndarray | None = None  # the one before: their difference is
         # the goal speed the servos were tracking when this state was read
         self.contact = np.ones(6, dtype=bool)
@@ -243,6 +244,7 @@ class GaitBase:
                 self.event(fb.stamp_ns, "unreachable", i, r)
             elif r is None:
                 self._unreachable_said.discard(i)
+        self.target_q = q.copy()  # what the plan asked, before the rate limit
         move = q - self.goal_q
         step = servo_rate_limit_rad_s(fb, move) * self.dt_s
         q = self.goal_q + np.clip(move, -step, step)

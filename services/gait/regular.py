@@ -3,7 +3,7 @@
 A classic ripple (wave) gait: each leg in turn lifts, swings to half a stride ahead of its
 stance point and lowers to the nominal stance height, while the five others slide back
 with the body's motion, so the body moves at stride / (5 T) with T = lift + swing +
-lower. No touchdown detection, no leveling: every foot goes where a flat floor would put
+lower (with n groups of legs swinging together, stride / ((n - 1) T): TripodGait's n is 2). No touchdown detection, no leveling: every foot goes where a flat floor would put
 it. Lift, swing and lower use the same times and speeds as the adaptive gait.
 
 The feet move with the asked motion each tick: the stance feet by the body's velocity and

@@ -178,6 +178,10 @@ class TactileMap:
         rms = float(np.sqrt(np.mean((a_mat @ sol - p[:, 2]) ** 2)))
         return Plane(float(sol[0]), float(sol[1]), float(sol[2]), rms, len(p), holes)
 
+    def no_ground_near(self, xy: np.ndarray, radius_m: float = FOOT_REACH_M) -> bool:
+        """Whether any cell a foot at xy may come down on holds no ground."""
+        return any((c := self.cells.get(k)) is not None and not c.ground for k in self.cells_near(xy, radius_m))
+
     def highest_along(self, a_xy: np.ndarray, b_xy: np.ndarray, radius_m: float = FOOT_REACH_M) -> Expected | None:
         """The highest ground (z + sigma) a foot passing from a_xy to b_xy could meet, over
         the cells within radius_m of the segment; None if any of them is unknown. A
@@ -251,6 +255,7 @@ class TactileMap:
         for k, c in self.cells.items():
             p = np.array([*self.centre(k), c.z_m]) - o
             c.z_m = float(r[2] @ p + o[2])
+        self.body_rot = r @ self.body_rot
         self.changed |= bool(self.cells)
 
     # ---- the message ----
