@@ -7,8 +7,12 @@ import json
 import os
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from services.errors import MissingExtra, Unreachable, missing_extra, require
+
+if TYPE_CHECKING:
+    from blindhex.experiment import Result
 
 
 def _progress_printer(label: str):
@@ -103,8 +107,19 @@ def cmd_experiment(a: argparse.Namespace) -> int:
               f"{res.touchdowns} touchdowns, max tilt {res.max_tilt_deg} deg, "
               f"min support {res.min_support_legs} legs, min stability margin "
               f"{cm(res.min_stability_margin_m)}, max foot slip {cm(res.max_foot_slip_m)}"
-              + ("" if res.attitude_error_deg is None else f", attitude estimate off by {res.attitude_error_deg} deg"))
+              + ("" if res.attitude_error_deg is None else f", attitude estimate off by {res.attitude_error_deg} deg")
+              + busiest_servo(res, a.robot))
     return 0
+
+
+def busiest_servo(res: Result, robot_name: str) -> str:
+    """The servo with the highest time-averaged drive, for the heat it takes."""
+    if not res.servo_load_mean:
+        return ""
+    from robot import load_robot
+    names = load_robot(robot_name).joint_names
+    i = max(range(len(res.servo_load_mean)), key=res.servo_load_mean.__getitem__)
+    return f"; busiest servo {names[i]} at {res.servo_load_mean[i]:.0%} of stall on average"
 
 
 def cmd_bench(a: argparse.Namespace) -> int:

@@ -44,11 +44,11 @@ LOW_MARGIN_M = 0.01  # the fraction of time with the stability margin below this
 # loaded foot on a compliant leg bounces off for a physics step or two at times, which
 # would otherwise read as a polygon of one or two feet for that instant.
 SUPPORT_HOLD_S = 0.05
-# Slid, not walked: the body got more than twice as far as its steps carry it (each leg's
-# step moves the body a sixth of a step length in a ripple) plus this much. Down a steep
-# slope on low friction the robot can toboggan to the finish: that is no success.
-SLID_FACTOR = 2.0
-SLID_MARGIN_M = 0.05
+# Slid, not walked: more than this fraction of the distance came from the feet sliding
+# on the ground (each tick, the median forward motion of the feet in contact then and
+# before; a gait's own stepping moves no foot in contact). Down a steep slope on low
+# friction the robot can toboggan to the finish: that is no success. Any gait, any pace.
+SLID_FRACTION = 0.25
 
 
 @dataclass
@@ -78,7 +78,7 @@ class Result:
     touchdowns: int
     fell: bool
     stuck: bool
-    slid: bool                       # got there by sliding, not stepping (SLID_FACTOR): no success
+    slid: bool                       # got there by sliding, not stepping (SLID_FRACTION): no success
     leg_steps: int
     no_ground: int
     budget_s: float
@@ -94,6 +94,10 @@ class Result:
     # (0: neither; the regular gait's).
     press_depth_m: float = GaitConfig.press_depth_m
     gravity_lean: float = GaitConfig.gravity_lean  # the attitude estimate's lean to the weighed vertical
+    slide_m: float = 0.0  # of distance_m, what the feet in contact carried the body by sliding (truth)
+    # Each servo's drive after the stand, time-averaged, as a fraction of its stall torque at
+    # the supply (truth; the robot file's joint order): the heat a servo takes. None: not given.
+    servo_load_mean: list[float] | None = None
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -120,6 +124,11 @@ class Scorer:
         self.t_s = 0.0
         self.x_m = 0.0
         self.slip = SlipMeter()
+        self.slide_m = 0.0
+        self.feet_x: np.ndarray | None = None   # the feet's x and contact of the sample before
+        self.feet_on: np.ndarray | None = None
+        self.load_sum: np.ndarray | None = None  # sum of |drive| over the samples after the stand
+        self.load_samples = 0
         self.min_margin = math.inf
         self.margin_samples = self.low_margin_samples = 0
         self.margin = math.nan
@@ -132,17 +141,23 @@ class Scorer:
 
     def observe(self, t: float, p_body: np.ndarray, rot: np.ndarray, support: int,
                 terrain_height: float, cog: np.ndarray | None = None, feet: np.ndarray | None = None,
-                contact: np.ndarray | None = None) -> bool:
+                contact: np.ndarray | None = None, load: np.ndarray | None = None) -> bool:
         """One truth sample after a control period; True when the walk is over. cog (3,),
-        feet (6, 3) and contact (6,) in the world: for stability margin and foot slip."""
+        feet (6, 3) and contact (6,) in the world: for stability margin and foot slip;
+        load: each servo's drive as a fraction of stall."""
         assert self.x0 is not None, "start() first"
         self.t_s = t
+        if load is not None and t > self.stand_time_s + 0.5:
+            a = np.abs(np.asarray(load, dtype=float))
+            self.load_sum = a if self.load_sum is None else self.load_sum + a
+            self.load_samples += 1
         self.x_m = float(p_body[0]) - self.x0
         self.rot = rot
         if feet is not None and contact is not None:
             on = np.asarray(contact, dtype=bool)
             if t > self.stand_time_s + 0.5:  # standing up moves the feet on the ground on purpose
                 self.slip.observe(feet, on)
+                self.slide_m += self._slide(np.asarray(feet)[:, 0], on)
             self.last_contact_s[on] = t
             if cog is not None:
                 held = self.last_contact_s >= t - SUPPORT_HOLD_S - 1e-9
@@ -180,6 +195,16 @@ class Scorer:
                 return True
         return t >= self.budget_s
 
+    def _slide(self, feet_x: np.ndarray, on: np.ndarray) -> float:
+        """How far the feet in contact, now and the sample before, moved forward: their
+        median, so one foot dragged on its way up or down does not count as a slide."""
+        before, was = self.feet_x, self.feet_on
+        self.feet_x, self.feet_on = feet_x.copy(), on.copy()
+        if before is None or was is None:
+            return 0.0
+        both = on & was
+        return float(np.median(feet_x[both] - before[both])) if both.any() else 0.0
+
     def attitude_error_deg(self) -> float | None:
         """The angle between the estimated and the true vertical, in the body frame, now."""
         if self.estimate is None:
@@ -192,8 +217,7 @@ class Scorer:
         dist, sim_t = self.x_m, self.t_s
         att = self.attitude_error_deg()
         margin = self.min_margin if self.margin_samples else None
-        stepped_m = leg_steps * cfg.step_length_m / 6
-        slid = self.success and dist > SLID_FACTOR * stepped_m + SLID_MARGIN_M
+        slid = self.success and self.slide_m > SLID_FRACTION * dist
         return Result(terrain=terrain, gait=gait, seed=seed, friction=friction, success=self.success and not slid,
                       distance_m=round(dist, 4), sim_time_s=round(sim_t, 2), wall_time_s=round(wall_s, 2),
                       max_tilt_deg=round(self.max_tilt, 1), min_support_legs=self.min_support,
@@ -209,7 +233,10 @@ class Scorer:
                       low_margin_fraction=(round(self.low_margin_samples / self.margin_samples, 3)
                                            if self.margin_samples else None),
                       max_foot_slip_m=round(self.slip.max_m, 4),
-                      attitude_error_deg=None if att is None else round(att, 2))
+                      attitude_error_deg=None if att is None else round(att, 2),
+                      slide_m=round(self.slide_m, 4),
+                      servo_load_mean=(None if self.load_sum is None else
+                                       [round(float(v), 4) for v in self.load_sum / self.load_samples]))
 
 
 class WalkWatch:
@@ -237,7 +264,8 @@ class WalkWatch:
             self.done = sc.observe(truth.stamp_ns * 1e-9, p, quat_to_matrix(truth.q_world_body),
                                    int(sum(truth.foot_contact)), truth.terrain_height_m,
                                    cog=None if truth.p_world_cog_m is None else np.array(truth.p_world_cog_m),
-                                   feet=np.array(truth.p_world_foot_m), contact=np.array(truth.foot_contact))
+                                   feet=np.array(truth.p_world_foot_m), contact=np.array(truth.foot_contact),
+                                   load=None if truth.servo_load is None else np.array(truth.servo_load))
             if self.progress is not None and len(sc.trace.t_s) > n_trace:
                 self.progress(sc.t_s, sc.x_m)
         if not self.done:

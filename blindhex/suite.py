@@ -23,7 +23,8 @@ MANUAL_OFFSET_M = 0.02
 # press of feet that carry no weight and the lift guard (GaitConfig.press_depth_m: both
 # go with it) or without the lean of its
 # attitude estimate (GaitConfig.gravity_lean); the paper's baseline
-# (minimal lift) and the same baseline with the adaptive gait's 5 cm lift.
+# (minimal lift), the same baseline with the adaptive gait's 5 cm lift, and the open-loop
+# tripod of the PhantomX firmwares (the speed anchor).
 VARIANTS: dict[str, tuple[str, GaitConfig]] = {
     "adaptive": ("adaptive", default_config("adaptive")),
     "adaptive offset off": ("adaptive", replace(default_config("adaptive"), body_offset_mode="off")),
@@ -33,16 +34,17 @@ VARIANTS: dict[str, tuple[str, GaitConfig]] = {
     "adaptive lean off": ("adaptive", replace(default_config("adaptive"), gravity_lean=0.0)),
     "regular": ("regular", default_config("regular")),
     "regular 5 cm lift": ("regular", replace(default_config("regular"), step_height_m=0.05)),
+    "tripod": ("tripod", default_config("tripod")),
 }
 COLOURS = {"adaptive": "tab:blue", "adaptive offset off": "tab:cyan", f"adaptive offset {MANUAL_OFFSET_M:g}": "tab:purple",
            "adaptive press off": "tab:green", "adaptive lean off": "tab:olive", "regular": "tab:red",
-           "regular 5 cm lift": "tab:orange"}
-# The paper table walks four of them; the sweeps walk the offsets and baselines (SWEEP_VARIANTS);
+           "regular 5 cm lift": "tab:orange", "tripod": "tab:brown"}
+# The paper table walks five of them; the sweeps walk the offsets and baselines (SWEEP_VARIANTS);
 # the seeds suite (blindhex.sweep) the adaptive gait, without its press (and guard), and with its attitude
 # estimate from leg odometry alone (no lean toward the vertical its servos weigh).
-PAPER_VARIANTS = ("adaptive", "adaptive offset off", "regular", "regular 5 cm lift")
+PAPER_VARIANTS = ("adaptive", "adaptive offset off", "regular", "regular 5 cm lift", "tripod")
 SWEEP_VARIANTS = ("adaptive", "adaptive offset off", f"adaptive offset {MANUAL_OFFSET_M:g}", "regular",
-                  "regular 5 cm lift")
+                  "regular 5 cm lift", "tripod")
 CLUSTER_CONNECT_TIMEOUT_S = 10.0
 
 BLOCK_SEEDS = (1, 2, 3, 4, 5)
@@ -81,6 +83,8 @@ def variant_of(r: Result) -> str:
         name = "adaptive" if r.body_offset == "auto" else f"adaptive offset {r.body_offset}"
         name = name if r.press_depth_m > 0 else f"{name} press off"
         return name if r.gravity_lean > 0 else f"{name} lean off"
+    if r.gait == "tripod":
+        return "tripod"
     return "regular" if r.step_height_m == REGULAR_STEP_HEIGHT_M else f"regular {r.step_height_m * 100:g} cm lift"
 
 

@@ -241,6 +241,9 @@ class SimTruth(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     foot_contact: Six
     terrain_height_m: Metres  # terrain under the body centre
     p_world_cog_m: Vec3 | None = None  # the whole robot's centre of gravity
+    # Each servo's drive as a fraction of its stall torque at the supply (signed; what
+    # Present Load estimates), in the robot file's joint order. None: not given.
+    servo_load: list[Annotated[float, Meta(ge=-1.0, le=1.0)]] | None = None
 
 
 class WalkCommand(msgspec.Struct, forbid_unknown_fields=True, frozen=True):

@@ -10,6 +10,7 @@ import multiprocessing.process
 import subprocess
 
 import mujoco  # noqa: F401 - its first import starts a process (glfw's version check): here, before any guard
+import matplotlib.font_manager  # noqa: F401 - on a fresh machine it builds its font cache by running fc-list
 import pytest
 from hypothesis import settings
 

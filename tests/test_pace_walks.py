@@ -16,8 +16,19 @@ def test_the_tripod_reference_walks_flat_ground_at_8_cm_s():
     """Open loop, like the PhantomX firmware's tripod: a metre at 8 cm/s or more, upright,
     its feet stepping (not sliding), on three feet or more."""
     r, _ = run_walk("flat", "tripod", 1.0)
-    assert r.success and not (r.fell or r.slid or r.stuck)
+    assert r.success and not (r.fell or r.slid or r.stuck) and abs(r.slide_m) < 0.05
     assert r.speed_m_s >= 0.08 and r.min_support_legs >= 3 and r.min_stability_margin_m > 0
+
+
+def test_each_servo_reports_its_time_averaged_load():
+    """The heat a servo takes: each servo's drive averaged over the walk, a fraction of
+    stall; on three feet a tripod's femurs carry more than the ripple's on five."""
+    import numpy as np
+    tripod, _ = run_walk("flat", "tripod", 0.3)
+    ripple, _ = run_walk("flat", "regular", 0.1)
+    a, b = np.array(tripod.servo_load_mean), np.array(ripple.servo_load_mean)
+    assert a.shape == b.shape == (18,) and ((a > 0) & (a < 1)).all() and ((b > 0) & (b < 1)).all()
+    assert a[1::3].mean() > 1.2 * b[1::3].mean()
 
 
 def walk(terrain: str, distance_m: float, cfg: GaitConfig, seed: int = 0):

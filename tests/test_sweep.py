@@ -31,7 +31,7 @@ def test_scenarios_cover_the_issue_grid():
     assert [x.terrain for x in s if x.terrain.startswith("stairs:")] == [f"stairs:{r}" for r in range(1, 8)]
     assert [x.terrain for x in s if x.terrain.startswith("blocks:")] == [f"blocks:{h}:1" for h in range(2, 9)]
     jobs = sweep.sweep_jobs("sweep")
-    assert len(jobs) == len(s) * 5 and {j.variant for j in jobs} == set(suite.SWEEP_VARIANTS)
+    assert len(jobs) == len(s) * 6 and {j.variant for j in jobs} == set(suite.SWEEP_VARIANTS)
     assert sweep.scenarios("slopes") == slopes
     with pytest.raises(ValueError, match="unknown sweep 'x'"):
         sweep.scenarios("x")
@@ -84,19 +84,36 @@ def test_the_seeds_suite_walks_each_scenario_over_its_seeds_with_and_without_the
 
 
 def test_getting_there_by_sliding_is_no_success():
-    """The scorer calls a walk that reached the distance with too few steps for it slid."""
+    """The scorer calls a walk slid where the feet in contact carried the body more than
+    SLID_FRACTION of the way, whatever the gait: a fast tripod's few long steps are a
+    walk, many steps with the feet sliding along the ground are not."""
     import numpy as np
 
-    def score(leg_steps: int) -> Result:
+    from blindhex.experiment import SLID_FRACTION
+    offsets = np.array([[0.12, 0.1], [0.0, 0.14], [-0.12, 0.1], [0.12, -0.1], [0.0, -0.14], [-0.12, -0.1]])
+    tripods = np.array([0, 1, 0, 1, 0, 1])
+
+    def score(toboggan: bool, leg_steps: int) -> Result:
         s = Scorer(1.0, stand_time_s=1.0)
         s.start(0.0)
-        t = 0.0
-        while not s.observe(t, np.array([t / 20, 0.0, 0.1]), np.eye(3), 6, 0.0):
+        t, feet = 0.0, np.c_[offsets, np.zeros(6)]
+        while True:
+            x = t / 20
+            if toboggan:  # every foot on the ground, moving with the body
+                on = np.ones(6, dtype=bool)
+                feet[:, 0] = x + offsets[:, 0]
+            else:         # tripods take turns: 0.25 s in the air, each stance foot stays put
+                swinging = int(t / 0.25) % 2
+                on = tripods != swinging
+                feet[~on, 0] = x + 0.03 + offsets[~on, 0]
+            if s.observe(t, np.array([x, 0.0, 0.1]), np.eye(3), int(on.sum()), 0.0, feet=feet.copy(), contact=on):
+                break
             t += 0.01
         return s.result("slope:-30", "adaptive", 0, 0.3, 1.0, 0, leg_steps, 0, default_config("adaptive"))
-    tobogganed, walked = score(20), score(96)
+    tobogganed, walked = score(True, leg_steps=200), score(False, leg_steps=20)
     assert tobogganed.slid and not tobogganed.success and suite.verdict(tobogganed) == "slid"
-    assert walked.success and not walked.slid
+    assert tobogganed.slide_m > SLID_FRACTION * tobogganed.distance_m
+    assert walked.success and not walked.slid and abs(walked.slide_m) < 0.01
 
 
 @pytest.mark.slow

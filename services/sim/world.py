@@ -191,4 +191,5 @@ class SimWorld:
                         p_world_foot_m=self.feet_world().tolist(),
                         foot_contact=self.foot_contacts().tolist(),
                         terrain_height_m=float(self.terrain.height_m(p[0], p[1])),
-                        p_world_cog_m=self.cog().tolist())
+                        p_world_cog_m=self.cog().tolist(),
+                        servo_load=np.clip(self.duty, -1.0, 1.0).tolist())
