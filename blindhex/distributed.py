@@ -48,13 +48,14 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
     if services.live is not None:
         print(f"rerun web viewer: {services.live.url}", file=sys.stderr, flush=True)
     truths: queue.Queue[SimTruth] = queue.Queue()
-    watch = WalkWatch(scorer, progress)
+    watch = WalkWatch(scorer, progress, robot_name, voltage_v)
     status: dict[int, GaitStatus] = {}
     cv = threading.Condition()
 
     def on_status(s: GaitStatus) -> None:
         with cv:
             status[s.stamp_ns] = s
+            watch.on_status(s)
             cv.notify_all()
 
     router.subscribe(SIM_TRUTH, truths.put)  # scored on this thread, in order

@@ -7,9 +7,10 @@ deterministic on one machine). Ground truth is read here, for scoring, never by 
 
 from __future__ import annotations
 
+import functools
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -17,9 +18,11 @@ import numpy as np
 from blindhex.stability import SlipMeter, stability_margin_m
 from robot import load_robot
 from robot.kinematics import quat_to_matrix, tilt_pitch_roll_deg
-from schemas import AttitudeEstimate, GaitEvent, SimTruth
-from schemas.topics import GAIT_ATTITUDE, GAIT_EVENTS, SIM_TRUTH
+from robot.pace_limit import pace_limit
+from schemas import AttitudeEstimate, GaitEvent, GaitStatus, SimTruth
+from schemas.topics import GAIT_ATTITUDE, GAIT_EVENTS, GAIT_STATUS, SIM_TRUTH
 from services.gait import GaitConfig, make_gait
+from services.gait.adaptive import GROUPS
 from services.gait.attitude import up_from_pitch_roll
 from services.gait.config import body_offset_label, default_config
 from services.gait.service import GaitService
@@ -98,6 +101,10 @@ class Result:
     # Each servo's drive after the stand, time-averaged, as a fraction of its stall torque at
     # the supply (truth; the robot file's joint order): the heat a servo takes. None: not given.
     servo_load_mean: list[float] | None = None
+    # The physical limit (robot.pace_limit) for the legs per step the walk took, weighted by
+    # the time it took each after the stand, and the walk's speed as a fraction of it.
+    pace_limit_m_s: float | None = None
+    pace_fraction: float | None = None
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -245,9 +252,13 @@ class WalkWatch:
     one process and distributed; the result counts what the gait did up to the last state
     it answered (the one before the final truth)."""
 
-    def __init__(self, scorer: Scorer, progress: Callable[[float, float], None] | None = None) -> None:
+    def __init__(self, scorer: Scorer, progress: Callable[[float, float], None] | None = None,
+                 robot_name: str = "phantomx", voltage_v: float = SUPPLY_VOLTAGE_V) -> None:
         self.scorer = scorer
         self.progress = progress
+        self.robot_name, self.voltage_v = robot_name, voltage_v
+        self.step_time_s: dict[int, float] = {}  # sim time after the stand with each legs_per_step
+        self._status: GaitStatus | None = None
         self.no_ground: list[int] = []             # stamps of no_ground events
         self.attitudes: list[AttitudeEstimate] = []
         self.answered_ns: int | None = None         # the last state the gait answered
@@ -275,6 +286,12 @@ class WalkWatch:
         if e.kind == "no_ground":
             self.no_ground.append(e.stamp_ns)
 
+    def on_status(self, s: GaitStatus) -> None:
+        last, self._status = self._status, s
+        if last is not None and last.stamp_ns * 1e-9 >= self.scorer.stand_time_s:
+            k = last.legs_per_step
+            self.step_time_s[k] = self.step_time_s.get(k, 0.0) + (s.stamp_ns - last.stamp_ns) * 1e-9
+
     def on_attitude(self, a: AttitudeEstimate) -> None:
         self.attitudes.append(a)
         self.scorer.estimate = a  # for the trace; the result takes the one of the last tick
@@ -285,8 +302,20 @@ class WalkWatch:
         if last is None:
             raise RuntimeError("the walk ended before its first state")
         self.scorer.estimate = next((a for a in reversed(self.attitudes) if a.stamp_ns <= last), None)
-        return self.scorer.result(terrain, gait, seed, friction, wall_s, touchdowns, leg_steps,
-                                  sum(1 for s in self.no_ground if s <= last), cfg)
+        res = self.scorer.result(terrain, gait, seed, friction, wall_s, touchdowns, leg_steps,
+                                 sum(1 for s in self.no_ground if s <= last), cfg)
+        walked = sum(self.step_time_s.values())
+        if walked <= 0:
+            return res
+        limit = sum(t * pace_limit_m_s(self.robot_name, k, self.voltage_v) for k, t in self.step_time_s.items()) / walked
+        return replace(res, pace_limit_m_s=round(limit, 4), pace_fraction=round(res.speed_m_s / limit, 4))
+
+
+@functools.lru_cache(maxsize=None)
+def pace_limit_m_s(robot_name: str, legs_per_step: int, voltage_v: float) -> float:
+    """The fastest statically stable flat-ground walk with this many legs in flight at a
+    time, in the adaptive gait's groups (the tripod's are its tripods)."""
+    return pace_limit(load_robot(robot_name), GROUPS[legs_per_step], voltage_v).speed_m_s
 
 
 class InProcessWalk:
@@ -306,8 +335,10 @@ class InProcessWalk:
         self.world = SimWorld(robot, parse_terrain(terrain), seed=seed, friction=friction, law=servo_law,
                               voltage_v=voltage_v)
         self.bus = InMemoryTransport(robot.name, keep=False)
-        self.watch = WalkWatch(Scorer(distance_m, cfg.stand_time_s, budget_s))
+        self.watch = WalkWatch(Scorer(distance_m, cfg.stand_time_s, budget_s), robot_name=robot_name,
+                               voltage_v=voltage_v)
         self.bus.subscribe(SIM_TRUTH, self.watch.on_truth)
+        self.bus.subscribe(GAIT_STATUS, self.watch.on_status)
         self.bus.subscribe(GAIT_EVENTS, self.watch.on_event)
         self.bus.subscribe(GAIT_ATTITUDE, self.watch.on_attitude)
         self.bridge = ServoBridgeService(self.bus, robot, SimServoBus(self.world), cfg.control_period_s,

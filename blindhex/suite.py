@@ -152,6 +152,11 @@ def label(r: Result) -> str:
     return r.terrain if r.friction == FRICTION else f"{r.terrain} mu={r.friction:g}"
 
 
+def pace(r: Result) -> str:
+    """A walk's speed, and its fraction of the physical limit when known."""
+    return f"{r.speed_m_s * 100:.1f} cm/s" + ("" if r.pace_fraction is None else f" ({r.pace_fraction:.0%})")
+
+
 def cm(m: float | None) -> str:
     """Metres as centimetres for a table; None as '-'."""
     return "-" if m is None else f"{m * 100:.1f} cm"
@@ -170,7 +175,7 @@ def markdown_table(results: list[Result]) -> str:
         if r is None:
             return "-"
         v = verdict(r)
-        return f"{'**success**' if r.success else v}, {r.distance_m:.2f} m / {r.sim_time_s:.0f} s"
+        return f"{'**success**' if r.success else v}, {r.distance_m:.2f} m / {r.sim_time_s:.0f} s, {pace(r)}"
 
     for t in terrains:
         a = by.get((t, "adaptive"))

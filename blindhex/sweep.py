@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from blindhex.experiment import Result
-from blindhex.suite import COLOURS, SWEEP_VARIANTS, Job, default_workers, run_jobs, variant_of, verdict
+from blindhex.suite import COLOURS, SWEEP_VARIANTS, Job, default_workers, pace, run_jobs, variant_of, verdict
 from services.sim.terrain import FRICTION
 
 SLOPES_DEG = tuple(range(-30, 45, 5))        # 0 is `flat`
@@ -137,14 +137,17 @@ def markdown(results: list[Result], command: str, wall_s: float, where: str) -> 
                 cells.append(f"{'-' if up is None else up} / {'-' if down is None else down}")
             lines.append(f"| {mu:g} | {static_foot_limit_deg(mu):.1f} | " + " | ".join(cells) + " |")
         lines.append("")
-    lines += ["Every walk: **ok** (reached the distance), or the verdict and the distance reached.", "",
+    lines += ["Every walk: **ok** (reached the distance), or the verdict and the distance reached; its "
+              "speed, and in brackets its fraction of the physical limit for the legs it had in flight "
+              "(docs/tuning.md, \"The pace limit\").", "",
               "| terrain | mu | " + " | ".join(names) + " |", "|---" * (len(names) + 2) + "|"]
     by = {(r.terrain, r.friction, variant_of(r)): r for r in results}
     for terrain, mu in dict.fromkeys((r.terrain, r.friction) for r in results):
         cells = []
         for v in names:
             r = by.get((terrain, mu, v))
-            cells.append("-" if r is None else "**ok**" if r.success else f"{verdict(r)} {r.distance_m:.2f} m")
+            cells.append("-" if r is None else f"**ok** {pace(r)}" if r.success
+                         else f"{verdict(r)} {r.distance_m:.2f} m, {pace(r)}")
         lines.append(f"| `{terrain}` | {mu:g} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

@@ -144,7 +144,8 @@ class LevelingResult(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
 class GaitStatus(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     """Where the gait is: the step's `leg` (the first of the legs it moves) and `phase`;
     `in_flight` the legs in the air now (empty for a recording made before it existed:
-    then `leg`, while `phase` is lift, swing or depress)."""
+    then `leg`, while `phase` is lift, swing or depress); `legs_per_step` how many legs
+    each step of the present cycle moves (1: the paper's ripple, 3: tripods)."""
 
     robot: RobotName
     stamp_ns: Stamp
@@ -155,6 +156,7 @@ class GaitStatus(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     touchdowns: Annotated[int, Meta(ge=0)]
     support_legs: Annotated[int, Meta(ge=0, le=6)]
     in_flight: Annotated[list[LegName], Meta(max_length=6)] = []
+    legs_per_step: Annotated[int, Meta(ge=1, le=6)] = 1
 
 
 class GaitEvent(msgspec.Struct, forbid_unknown_fields=True, frozen=True):

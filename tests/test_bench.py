@@ -117,3 +117,20 @@ def test_the_replay_applies_an_actuator_change_where_it_came():
     n, ctrl, _ = log.calls[30]
     log.calls[30] = (n, ctrl, None)
     assert not log.replay()[1]
+
+
+@pytest.mark.slow
+def test_the_pace_section_puts_each_gait_against_its_limit():
+    """bench's pace table: the limit per legs in flight, and each gait's flat-ground pace
+    as a fraction of the limit for the legs it had in flight, under 100 %."""
+    import re
+
+    from blindhex.bench.pace import GAITS, report
+    lines = report(quick=True)
+    limits = [ln for ln in lines if re.match(r"\| [123] \| 0\.\d\d \|", ln)]
+    assert len(limits) == 3
+    rows = {ln.split(" | ")[0][2:]: ln for ln in lines if ln.startswith("| ") and " | ok | " in ln}
+    assert set(rows) == set(GAITS)
+    for row in rows.values():
+        pct = int(re.search(r"\*\*(\d+)%\*\*", row).group(1))
+        assert 0 < pct < 100, row

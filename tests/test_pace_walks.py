@@ -5,7 +5,7 @@ from dataclasses import replace
 
 import pytest
 
-from blindhex.experiment import InProcessWalk, run_walk
+from blindhex.experiment import InProcessWalk, pace_limit_m_s, run_walk
 from schemas.topics import GAIT_EVENTS, GAIT_STATUS
 from services.gait import GaitConfig
 
@@ -18,6 +18,9 @@ def test_the_tripod_reference_walks_flat_ground_at_8_cm_s():
     r, _ = run_walk("flat", "tripod", 1.0)
     assert r.success and not (r.fell or r.slid or r.stuck) and abs(r.slide_m) < 0.05
     assert r.speed_m_s >= 0.08 and r.min_support_legs >= 3 and r.min_stability_margin_m > 0
+    # its pace against the tripods' physical limit (robot.pace_limit)
+    assert r.pace_limit_m_s == pytest.approx(pace_limit_m_s("phantomx", 3, 11.1), abs=1e-4)
+    assert r.pace_fraction == pytest.approx(r.speed_m_s / r.pace_limit_m_s, abs=1e-3) and 0 < r.pace_fraction < 1
 
 
 def test_each_servo_reports_its_time_averaged_load():
@@ -46,6 +49,8 @@ def test_benign_ground_walks_on_tripods_and_each_mechanism_matters():
     one leg at a time, and faster than with any one mechanism turned off."""
     r, flying, modes = walk("flat", 1.0, PACE)
     assert r.success and r.min_stability_margin_m > 0.03 and r.min_support_legs >= 3
+    # the limit weighted by the time on tripods and one leg at a time lies between the two
+    assert pace_limit_m_s("phantomx", 1, 11.1) < r.pace_limit_m_s <= pace_limit_m_s("phantomx", 3, 11.1)
     assert 3 in flying and modes[0].startswith("3 legs in flight")
     for off, by in (({"legs_in_flight": "1"}, 1.5), ({"map_descent": False}, 1.1), ({"fast_swing": False}, 1.05)):
         slower, _, _ = walk("flat", 1.0, replace(PACE, **off))

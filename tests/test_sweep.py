@@ -50,10 +50,13 @@ def test_boundary_is_the_edge_of_the_region_walked():
 def test_outputs_table_figure_and_results(tmp_path):
     rs = [walk(d, d < 25, mu) for mu in (0.3, 0.9) for d in (-10, 0, 10, 20, 30)]
     rs += [replace(BASE, terrain="stairs:3", success=False, stuck=True, distance_m=0.06, gait="regular",
-                   step_height_m=0.02, body_offset="off"),
-           replace(BASE, terrain="blocks:4:1")]
+                   step_height_m=0.02, body_offset="off", speed_m_s=0.0006),
+           replace(BASE, terrain="blocks:4:1", pace_limit_m_s=0.0914, pace_fraction=0.1094)]
     table = sweep.write_outputs(rs, tmp_path, "test", 12.0, 2)
-    assert "| 0.3 | 16.7 | 20 / -10 | - / - |" in table and "| `stairs:3` | 0.5 | - | stuck 0.06 m |" in table
+    assert "| 0.3 | 16.7 | 20 / -10 | - / - |" in table
+    # each walk's pace, and its fraction of the physical limit where the result has one
+    assert "| `stairs:3` | 0.5 | - | stuck 0.06 m, 0.1 cm/s |" in table
+    assert "| `blocks:4:1` | 0.5 | **ok** 1.0 cm/s (11%) |" in table
     data = json.loads((tmp_path / "results.json").read_text())
     assert data["wall_time_s"] == 12.0 and len(data["results"]) == len(rs)
     png = (tmp_path / "figure.png").read_bytes()

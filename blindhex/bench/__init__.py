@@ -197,7 +197,9 @@ def main(out: str | None = None, quick: bool = False) -> int:
               f"| `np.linalg.lstsq` plane fit alone | {lv['lstsq_us']:.1f} us | 1.00 |", ""]
     from blindhex.bench.bus import report as bus_report
     from blindhex.bench.logger import report as logger_report
+    from blindhex.bench.pace import report as pace_report
     from blindhex.bench.services import report
+    lines += pace_report(quick)
     lines += report(quick)
     lines += logger_report(quick)
     lines += bus_report(quick)

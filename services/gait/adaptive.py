@@ -151,8 +151,8 @@ class AdaptiveGait(GaitBase):
         n = len(robot.legs)
         # The step: the legs it moves (group), the cycle's groups (legs_per_step at a time),
         # and those of them still in the air (flying: lifting, swinging, searching); legs
-        # that found no ground and search again wait for the others (again).
-        self.legs_per_step = 1
+        # that found no ground and search again wait for the others (again). legs_per_step
+        # starts at GaitBase's 1.
         self.group_index = 0
         self.group: tuple[int, ...] = GROUPS[1][0]
         self.flying: list[int] = []

@@ -92,6 +92,7 @@ class GaitBase:
         # the goal speed the servos were tracking when this state was read
         self.contact = np.ones(6, dtype=bool)
         self.leg = 0
+        self.legs_per_step = 1  # the legs a step of the cycle moves at once (its duty factor)
         self.phase: Phase = "stand"
         self.leg_steps = 0
         self.touchdowns = 0
@@ -263,7 +264,8 @@ class GaitBase:
                               leg=self.robot.legs[self.leg].name, phase=self.phase,
                               leg_steps=self.leg_steps, touchdowns=self.touchdowns,
                               support_legs=int(self.contact.sum()),
-                              in_flight=[self.robot.legs[i].name for i in flying]),
+                              in_flight=[self.robot.legs[i].name for i in flying],
+                              legs_per_step=self.legs_per_step),
             feet=FootState(robot=self.robot.name, stamp_ns=fb.stamp_ns,
                            p_body_foot_m=fb.p_body_foot_m.tolist(),
                            goal_body_foot_m=self.goal.tolist(), contact=self.contact.tolist()),

@@ -37,6 +37,7 @@ class RegularGait(GaitBase):
         self.lift_off = self.home_start.copy()  # where each leg's swing began
         self._swing_leg: int | None = None  # the group swinging (None: between steps)
         self._group = 0
+        self.legs_per_step = len(self.groups[0])
 
     @property
     def lower_time_s(self) -> float:
