@@ -101,6 +101,7 @@ class ServiceSet:
     logs_to_stderr: bool = False      # the children's logs in this process's stderr, not log_dir's files
     backend: str = "sim"
     adapter: str = "plain"            # backends "dynamixel", "emulated": the adapter between bridge and servos
+    usb_latency_ms: float = 0.0       # backend "emulated": the emulated USB adapter's latency timer
     port: str | None = None           # backend "dynamixel": the serial port
     bridge_args: tuple[str, ...] = ()
     gait_args: tuple[str, ...] = ()  # e.g. step_argv(cfg): the gait service's step flags
@@ -154,11 +155,12 @@ class ServiceSet:
                           log("gait"))]
         if self.backend == "emulated":
             adapter = ("--adapter", self.adapter)
+            usb = ("--usb-latency-ms", f"{self.usb_latency_ms:g}") if self.usb_latency_ms else ()
             children.append(Child("emulator", [*py, "dxl", "emulate", "--sim", "--wire-timing", "--hot-poll-us", "0",
-                                               "--port-file", str(self.port_file), *adapter, *world, *common],
+                                               "--port-file", str(self.port_file), *adapter, *usb, *world, *common],
                                   log("emulator"), stop_last=True))
-            bridge = [*py, "servo-bridge", "--backend", "dynamixel", "--port", EMULATOR_PORT, "--latency-ms", "2",
-                      *adapter, *self.bridge_args, *common]
+            bridge = [*py, "servo-bridge", "--backend", "dynamixel", "--port", EMULATOR_PORT, "--latency-ms",
+                      f"{max(2.0, self.usb_latency_ms):g}", *adapter, *self.bridge_args, *common]
         elif self.backend == "dynamixel":
             if not self.port:
                 raise ValueError("the dynamixel backend needs a serial port")

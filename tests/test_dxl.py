@@ -161,7 +161,16 @@ def test_read_schedule_watched_first_the_rest_in_turn():
         assert picks[:2] == [4, 5] and len(picks) == 6 and len(set(picks)) == 6
         seen += picks[2:]
     assert sorted(seen) == [k for k in range(18) if k not in (4, 5)]  # each other servo once in 4 cycles
-    assert read_schedule(18, 1, [4, 5], 0)[0] == [4, 5]  # the watched ones even beyond the budget
+    assert read_schedule(18, 1, [4, 5], 0)[0] == [4, 5, 0]  # the watched ones even beyond the budget,
+    # and one of the others: every servo is read within a few cycles whatever legs fly
+    tripod = [1, 2, 10, 11, 16, 17]
+    seen, cursor = set(), 0
+    for _ in range(12):
+        picks, cursor = read_schedule(18, 6, tripod, cursor)
+        assert picks[:6] == tripod and len(picks) == 7
+        seen.update(picks)
+    assert seen == set(range(18))
+    assert read_schedule(3, 1, [0, 1, 2], 0)[0] == [0, 1, 2]  # all watched: nothing more to read
     assert read_schedule(3, 18, [], 2) == ([2, 0, 1], 2)   # never more than every servo once
 
 

@@ -125,6 +125,30 @@ def test_a_fast_descent_held_up_by_the_ground_stops_pushing():
     assert not g._held_up(feedback(g, 99 * 10_000_000), i)  # getting up to speed: not yet judged
 
 
+def test_a_fast_descent_held_up_while_its_femur_still_reads_speed():
+    """The foot stopped by ground and the femur's Present Speed still reading the descent:
+    its lag-compensated error, risen FAST_BLOCKED_TICKS over its value once up to speed,
+    says the ground held it, whatever lag the servo law keeps in free air."""
+    g = standing()
+    i = 0
+    g.goal_q = np.zeros((6, 3))
+    g.prev_goal_q = np.zeros((6, 3))
+    g.prev_goal_q[i, 1] = 0.02
+    g._fast_read_ns[i], g._fast_samples[i], g._fast_held[i] = 0, 0, 0
+    moving = np.zeros((6, 3))
+    moving[i, 1] = -2.0
+
+    def fb(k: int, above_goal_rad: float) -> Feedback:
+        q = np.zeros((6, 3))
+        q[i, 1] = 0.05 + above_goal_rad  # a free-air lag of 10 ticks, and what the ground adds
+        f = feedback(g, k * 10_000_000, moving)
+        return Feedback(**{**f.__dict__, "q_rad": q})
+    for k in range(1, FAST_SETTLE_SAMPLES + 4):
+        assert not g._held_up(fb(k, 0.0), i)  # a steady lag: free air
+    rises = [g._held_up(fb(10 + k, 0.02 * k), i) for k in range(1, 4)]  # 3.9 ticks more a reading
+    assert rises == [False, False, True]
+
+
 @pytest.mark.parametrize("changes", [{"legs_in_flight": "auto"}, {"legs_in_flight": "2", "map_descent": True},
                                      {"fast_swing": True, "legs_in_flight": "3"}, {}])
 def test_the_pace_flags_round_trip_through_a_launcher(changes):

@@ -109,3 +109,71 @@ def test_no_goal_moves_faster_than_its_servo_can_follow(terrain, gait, cfg):
         can = np.maximum(line, RATE_FLOOR_RAD_S)
         worst = max(worst, float(np.max((moved - ax12a.RAD_PER_TICK) / (can * dt))))
     assert worst <= 1.0, f"a goal moved {worst:.2f} times as fast as its servo could follow"
+
+
+@pytest.mark.parametrize("gait, cfg", [("tripod", None), ("adaptive", PACE)], ids=["tripod", "adaptive-pace"])
+def test_an_estop_at_pace_holds_with_a_tripod_in_the_air(gait, cfg):
+    """At pace, the e-stop arriving while three legs swing: the very next cycle applies
+    nothing, and the robot stands where it was on the three feet down, upright, the body
+    still, until released."""
+    import numpy as np
+
+    from schemas import EStop
+    from schemas.topics import ESTOP, SIM_TRUTH
+
+    w = InProcessWalk("flat", gait, distance_m=10.0, cfg=cfg)
+    flying: list[int] = []
+    bodies: list[tuple[float, list[float]]] = []
+    w.bus.subscribe(GAIT_STATUS, lambda s: flying.append(len(s.in_flight)))
+    w.bus.subscribe(SIM_TRUTH, lambda t: bodies.append((t.stamp_ns * 1e-9, t.p_world_body_m)))
+    w.bridge.lockstep_begin()
+
+    def cycle() -> None:
+        w.gait.step(w.gait.inbox.recv())
+        assert w.bridge.lockstep_step()
+    while not (w.world.time_s > 4.0 and flying and flying[-1] == 3):
+        cycle()
+    w.bus.publish(ESTOP, EStop(robot="phantomx", stamp_ns=1, engage=True, sender="test"))
+    applied, engaged_s = w.bridge.applied, w.world.time_s
+    while w.world.time_s < engaged_s + 1.5:
+        cycle()
+    assert w.bridge.applied == applied and w.bridge.held > 100
+    held = np.array([p for t, p in bodies if t > engaged_s + 0.3])
+    assert np.ptp(held[:, :2], axis=0).max() < 0.002 and np.ptp(held[:, 2]) < 0.002
+    sc = w.watch.scorer
+    assert not sc.fell and sc.margin > 0.01  # on the three feet down
+
+
+def touchdown_heights(law: str, guard: bool, monkeypatch) -> tuple[float, list[float]]:
+    """A half metre of flat ground with the pace on under a servo law: its sim time, and
+    how far above the floor (truth) each foot was when the gait said it touched down."""
+    from schemas.topics import SIM_TRUTH
+    from services.gait.adaptive import AdaptiveGait
+    if not guard:
+        monkeypatch.setattr(AdaptiveGait, "_joint_goal_catching_up", lambda self, i: False)
+    w = InProcessWalk("flat", "adaptive", distance_m=0.5, cfg=PACE, servo_law=law)
+    legs = [leg.name for leg in w.world.robot.legs]
+    truth: dict[int, list] = {}
+    heights: list[float] = []
+    w.bus.subscribe(SIM_TRUTH, lambda t: truth.__setitem__(t.stamp_ns, t.p_world_foot_m))
+    w.bus.subscribe(GAIT_EVENTS, lambda e: heights.append(truth[e.stamp_ns][legs.index(e.leg)][2])
+                    if e.kind == "touchdown" else None)
+    r, _ = w.run()
+    assert r.success
+    return r.sim_time_s, heights
+
+
+@pytest.mark.slow
+def test_map_descent_feels_the_ground_under_the_firmware_servo_law_too(monkeypatch):
+    """Under the AX-12A firmware's law (compliance margin and punch, in Python) the fast
+    descent's end left the femur's goal closing on the plan at the fast pace; a detector
+    fed that read its slowing as a foot held back. Waiting for it to catch up, every
+    touchdown is on the floor (the foot sphere's centre at its 1 cm radius) and the pace
+    is the native law's; without the wait, feet 'touch down' centimetres in the air."""
+    native_s, native = touchdown_heights("native", True, monkeypatch)
+    firmware_s, firmware = touchdown_heights("python", True, monkeypatch)
+    assert max(native) < 0.012 and max(firmware) < 0.012
+    assert firmware_s < 1.15 * native_s
+    monkeypatch.undo()
+    _, unguarded = touchdown_heights("python", False, monkeypatch)
+    assert max(unguarded) > 0.02

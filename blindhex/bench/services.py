@@ -19,8 +19,8 @@ import psutil
 from blindhex.launch import ServiceSet, free_endpoint
 from robot import ax12a, load_robot
 from robot.kinematics import ik
-from schemas import ServoState
-from schemas.topics import SERVO_COMMAND, SERVO_STATE
+from schemas import GaitStatus, ServoState
+from schemas.topics import GAIT_STATUS, SERVO_COMMAND, SERVO_STATE
 from schemas import decode, encode
 from services.gait import RegularGait
 from services.transport import Transport, ZenohOptions
@@ -137,26 +137,44 @@ def latency(n: int = 2000) -> dict[str, float]:
             "target_ms": (1.5 * p50_rtt + compute) * 1e3, "n": n}
 
 
-def realtime(seconds: float = 60.0) -> dict[str, Any]:
-    services = ServiceSet(terrain="flat", gait="adaptive", realtime=True, endpoints=(free_endpoint(),))
+# The pace flags of the adaptive gait (docs/tuning.md, "Legs in flight").
+PACE_ON = ("--legs-in-flight", "auto", "--map-descent", "on", "--fast-swing", "on")
+AT_PACE_S = 30.0
+AT_PACE = [(adapter, gait, args, label) for adapter in ("usb2ax", "plain")
+           for gait, args, label in (("tripod", (), "tripod"), ("adaptive", PACE_ON, "adaptive, pace on"))]
+
+
+def realtime(seconds: float = 60.0, backend: str = "sim", adapter: str = "plain", gait: str = "adaptive",
+             gait_args: tuple[str, ...] = (), usb_latency_ms: float = 0.0) -> dict[str, Any]:
+    """`up --realtime` for `seconds` at 100 Hz: the rates of states and commands, the
+    bridge's missed cycles and largest overrun (from its log), each service's CPU, what the
+    gait did meanwhile (leg steps, the most legs it had in flight), and how old the oldest
+    servo's reading in each state was (how often the state is whole)."""
+    services = ServiceSet(terrain="flat", gait=gait, realtime=True, endpoints=(free_endpoint(),),
+                          backend=backend, adapter=adapter, gait_args=gait_args, usb_latency_ms=usb_latency_ms)
     router = services.open_router()
     states: list[int] = []
     commands: list[int] = []
+    status: list[GaitStatus] = []
+    oldest_ms: list[float] = []
+    router.subscribe(SERVO_STATE, lambda s: oldest_ms.append((s.stamp_ns - min(s.read_ns)) * 1e-6))
     router.subscribe_raw(SERVO_STATE.key("phantomx"), lambda r: states.append(1))
     router.subscribe_raw(SERVO_COMMAND.key("phantomx"), lambda r: commands.append(1))
+    router.subscribe(GAIT_STATUS, status.append)
     services.start()
     procs = {c.name: psutil.Process(c.proc.pid) for c in services.children if c.proc is not None}
     try:
         deadline = time.monotonic() + 20
-        while not {"servo_bridge", "gait", "leveling"} <= set(router.alive(0.3)):
+        while not {"servo_bridge", "gait"} <= set(router.alive(0.3)):
             if time.monotonic() > deadline:
                 raise RuntimeError("services did not come up")
         time.sleep(2.0)  # settle
         cpu0 = {k: p.cpu_times() for k, p in procs.items()}
-        n_s0, n_c0, t0 = len(states), len(commands), time.monotonic()
+        n_s0, n_c0, n_g0, n_o0, t0 = len(states), len(commands), len(status), len(oldest_ms), time.monotonic()
         time.sleep(seconds)
         cpu1 = {k: p.cpu_times() for k, p in procs.items()}
         n_s1, n_c1, t1 = len(states), len(commands), time.monotonic()
+        walked, ages = status[n_g0:], np.array(oldest_ms[n_o0:] or [np.nan])
     finally:
         services.stop()
     assert services.log_dir is not None  # made by start()
@@ -166,7 +184,10 @@ def realtime(seconds: float = 60.0) -> dict[str, Any]:
     cpu = {k: 100.0 * ((cpu1[k].user + cpu1[k].system) - (cpu0[k].user + cpu0[k].system)) / wall for k in procs}
     return {"seconds": wall, "state_hz": (n_s1 - n_s0) / wall, "command_hz": (n_c1 - n_c0) / wall,
             "missed_cycles": int(m.group(1)) if m else None, "max_overrun_ms": float(m.group(2)) if m else None,
-            "cpu_percent": cpu}
+            "cpu_percent": cpu, "leg_steps": walked[-1].leg_steps - walked[0].leg_steps if walked else 0,
+            "most_in_flight": max((len(g.in_flight) for g in walked), default=0),
+            "oldest_p50_ms": float(np.median(ages)), "oldest_max_ms": float(ages.max()),
+            "whole_fraction": float(np.mean(ages < 10.0))}
 
 
 def report(quick: bool = False) -> list[str]:
@@ -193,6 +214,21 @@ def report(quick: bool = False) -> list[str]:
              f"period behind); largest overrun {rt['max_overrun_ms']} ms;", "",
              "| service | CPU (% of one core) at 100 Hz |", "|---|---|"]
     lines += [f"| {k} | {v:.1f} % |" for k, v in rt["cpu_percent"].items()]
+    lines += ["", f"At pace on the emulated robot (`up --realtime --backend emulated`, the AX-12As behind the "
+              f"emulated bus with its wire timing and a 1 ms USB latency timer), {AT_PACE_S:g} s each at 100 Hz "
+              "on flat ground. *Oldest reading*: in each servo state, the age of its oldest servo's reading "
+              "(a USB2AX reads all 18 each cycle; behind a U2D2 the bridge reads 6 servos a cycle and the "
+              "flying legs' femur and tibia every cycle, the rest in turn).", "",
+              "| adapter | gait | states | missed cycles | largest overrun | leg steps | most in flight "
+              "| oldest reading p50 / max | states whole |", "|---|---|---|---|---|---|---|---|---|"]
+    for adapter, gait, args, label in AT_PACE:
+        r = realtime(10.0 if quick else AT_PACE_S, backend="emulated", adapter=adapter, gait=gait, gait_args=args,
+                     usb_latency_ms=1.0)
+        print(f"at pace, {adapter} {label}: {r['missed_cycles']} missed cycles, oldest reading "
+              f"{r['oldest_max_ms']:.0f} ms", flush=True)
+        lines.append(f"| {adapter} | {label} | {r['state_hz']:.1f} Hz | **{r['missed_cycles']}** | "
+                     f"{r['max_overrun_ms']} ms | {r['leg_steps']} | {r['most_in_flight']} | "
+                     f"{r['oldest_p50_ms']:.1f} / {r['oldest_max_ms']:.1f} ms | {r['whole_fraction']:.0%} |")
     return lines
 
 

@@ -119,12 +119,13 @@ BENIGN_RMS_M = 0.003
 # in at least MIN_SWING_TIME_S (docs/tuning.md, "Nothing the servos cannot do").
 SWING_SPEED_FRACTION = 0.8
 MIN_SWING_TIME_S = 0.1
-# A foot descending fast lags its goal by up to 14 mm in free air: held up 20 mm above it,
-# it has met ground higher than expected.
-FAST_BLOCKED_M = 0.02
-# Or sooner: its femur, up to speed after FAST_SETTLE_SAMPLES readings, turning at under
-# FAST_HELD_RATIO of its goal's speed for FAST_HELD_SAMPLES readings.
+# A foot descending fast, up to speed after FAST_SETTLE_SAMPLES readings: its femur's
+# lag-compensated error (the touchdown detector's residual, flat in free air under either
+# servo law, where the foot's lag in z is not) risen FAST_BLOCKED_TICKS over its value at
+# the reading after, it has met ground higher than expected; or its femur turning at
+# under FAST_HELD_RATIO of its goal's speed for FAST_HELD_SAMPLES readings.
 FAST_SETTLE_SAMPLES = 4
+FAST_BLOCKED_TICKS = 8.0
 FAST_HELD_RATIO = 0.5
 FAST_HELD_SAMPLES = 2
 EXPECT_SIGMAS = 3.0
@@ -164,6 +165,9 @@ class AdaptiveGait(GaitBase):
         self._fast_read_ns = np.zeros(n, dtype=np.int64)  # _held_up's: the femur's last fresh reading
         self._fast_samples = np.zeros(n, dtype=int)       # fresh readings into the fast descent
         self._fast_held = np.zeros(n, dtype=int)          # of them in a row under FAST_HELD_RATIO
+        self._fast_base = np.zeros(n)                     # the femur's residual, up to speed (ticks)
+        self._after_fast = np.zeros(n, dtype=bool)        # the search begun, the femur's goal catching up
+        self._motion_done_ns: int | None = None           # a leveling's body motion at its goal, since
         self.mode_reason = "the paper's ripple"
         self.detectors = [TouchdownDetector(touchdown) for _ in range(n)]
         self._femur_read_ns = np.full(n, -1, dtype=np.int64)  # each leg's last femur sample fed to its detector
@@ -483,6 +487,7 @@ class AdaptiveGait(GaitBase):
                 self._femur_read_ns[i] = int(fb.read_ns[i, 1])  # the first sample must be newer too
                 e = self.expected_ground(self.goal[i]) if self.cfg.map_descent else None
                 self._fast_read_ns[i], self._fast_samples[i], self._fast_held[i] = int(fb.read_ns[i, 1]), 0, 0
+                self._after_fast[i] = False
                 self.slow_from_z[i] = math.inf if e is None else \
                     e.z_m + EXPECT_SIGMAS * e.sigma_m + EXPECT_CLEARANCE_M
             self._begin("depress", t_s)
@@ -500,7 +505,10 @@ class AdaptiveGait(GaitBase):
         felt for: a servo getting up to that speed reads as a foot held back), then at
         touchdown speed, felt for by its detector from a fresh free-air baseline."""
         fast = self.goal[i, 2] > self.slow_from_z[i]
-        if not fast and self._felt_ground(fb, i):
+        if not fast and self._joint_goal_catching_up(i):
+            self.detectors[i].reset()  # not a search yet: the femur's goal still at the fast pace
+            self._femur_read_ns[i] = int(fb.read_ns[i, 1])
+        elif not fast and self._felt_ground(fb, i):
             self.touchdowns += 1
             self._lean()
             self.contact[i] = True
@@ -528,7 +536,7 @@ class AdaptiveGait(GaitBase):
         c = self.cfg
         if nxt[2] > self.slow_from_z[i]:  # fast, to just above the ground expected
             nxt[2] = max(nxt[2] - c.fast_descend_speed_m_s * self.dt_s, self.slow_from_z[i])
-            if self._held_up(fb, i) or fb.p_body_foot_m[i, 2] - self.goal[i, 2] > FAST_BLOCKED_M:
+            if self._held_up(fb, i):
                 # Held up above the goal: ground higher than expected. No further push: on
                 # from where the foot is, at touchdown speed.
                 nxt[2] = self.slow_from_z[i] = float(fb.p_body_foot_m[i, 2])
@@ -536,6 +544,7 @@ class AdaptiveGait(GaitBase):
             if nxt[2] <= self.slow_from_z[i]:  # from here at touchdown speed, felt for afresh
                 self.detectors[i].reset()
                 self._femur_read_ns[i] = int(fb.read_ns[i, 1])
+                self._after_fast[i] = True
         else:
             nxt[2] -= c.descend_speed_m_s * self.dt_s
         test = self.goal.copy()
@@ -547,16 +556,34 @@ class AdaptiveGait(GaitBase):
             return
         self.goal[i] = nxt
 
+    def _joint_goal_catching_up(self, i: int) -> bool:
+        """Just after leg i's fast descent: its femur's joint goal, held to what the servo
+        can follow, still behind the plan, closing at the fast pace. Fed to the detector,
+        its slowing down would read as a foot held back (a touchdown 1.4 cm in the air
+        under the firmware's servo law). Once caught up, the search is felt for."""
+        if not self._after_fast[i]:
+            return False
+        assert self.goal_q is not None and self.target_q is not None
+        if abs(self.target_q[i, 1] - self.goal_q[i, 1]) > ax12a.RAD_PER_TICK:
+            return True
+        self._after_fast[i] = False
+        return False
+
     def _held_up(self, fb: Feedback, i: int) -> bool:
-        """In the fast descent: leg i's femur, up to speed (FAST_SETTLE_SAMPLES fresh
-        readings into it), turning at under FAST_HELD_RATIO of its goal's speed for
-        FAST_HELD_SAMPLES fresh readings in a row: the foot is held up by ground."""
+        """In the fast descent: leg i, up to speed (FAST_SETTLE_SAMPLES fresh readings
+        into it), its femur's residual risen by FAST_BLOCKED_TICKS, or its femur turning at under FAST_HELD_RATIO of its goal's speed for FAST_HELD_SAMPLES fresh
+        readings in a row: the foot is held up by ground."""
         assert self.goal_q is not None and self.prev_goal_q is not None
         if fb.read_ns[i, 1] <= self._fast_read_ns[i]:
             return False
         self._fast_read_ns[i] = int(fb.read_ns[i, 1])
         self._fast_samples[i] += 1
-        _, goal_speed, speed = femur_signals(fb.q_rad, fb.speed_rad_s, i, self.goal_q, self.prev_goal_q, self.dt_s)
+        err, goal_speed, speed = femur_signals(fb.q_rad, fb.speed_rad_s, i, self.goal_q, self.prev_goal_q, self.dt_s)
+        residual = self.detectors[i].residual(err, goal_speed)
+        if self._fast_samples[i] == FAST_SETTLE_SAMPLES + 1:
+            self._fast_base[i] = residual
+        elif self._fast_samples[i] > FAST_SETTLE_SAMPLES + 1 and residual - self._fast_base[i] > FAST_BLOCKED_TICKS:
+            return True
         slow = self._fast_samples[i] > FAST_SETTLE_SAMPLES and abs(goal_speed) > 1e-6 and speed / goal_speed < FAST_HELD_RATIO
         self._fast_held[i] = self._fast_held[i] + 1 if slow else 0
         return bool(self._fast_held[i] >= FAST_HELD_SAMPLES)
@@ -666,7 +693,7 @@ class AdaptiveGait(GaitBase):
             u_t = 0.0
         u = u_t / self.level_time_s
         self.goal = lerp(self.feet_from, self.feet_to, ease(u))
-        if u >= 1.0 and self._caught_up():
+        if u >= 1.0 and self._caught_up() and self._read_since_motion(fb):
             self.goal = self.feet_to.copy()
             self._odometry_update(fb)  # the motion as carried out
             self._say_attitude(fb.stamp_ns)
@@ -745,6 +772,19 @@ class AdaptiveGait(GaitBase):
         if plane.rms_m > BENIGN_RMS_M:
             return None, f"the ground off a plane by {plane.rms_m * 1000:.0f} mm"
         return plane, None
+
+    def _read_since_motion(self, fb: Feedback) -> bool:
+        """Every joint of the feet down read since the body's motion reached its goal: the
+        odometry, the map and the press judge the step from them. Behind a plain adapter a
+        state holds some readings a few cycles old, taken while the body still moved (a
+        foot read then as carrying no weight was pressed). Where every servo is read every
+        cycle, at once."""
+        if self._motion_done_ns is None:
+            self._motion_done_ns = fb.stamp_ns
+        if not (fb.read_ns[self.contact] >= self._motion_done_ns).all():
+            return False
+        self._motion_done_ns = None
+        return True
 
     def _caught_up(self) -> bool:
         """The goals sent have reached the joint targets the plan asked, to a tick

@@ -59,6 +59,7 @@ class GaitOutput:
 
 class GaitBase:
     name: GaitName  # each gait's own
+    feels_touchdown = True  # its flying legs' servos read every cycle (ServoCommand.watch_ids)
 
     def __init__(self, robot: Robot, cfg: GaitConfig = GaitConfig()) -> None:
         self.robot = robot
@@ -251,7 +252,9 @@ class GaitBase:
         q = self.goal_q + np.clip(move, -step, step)
         self.prev_goal_q, self.goal_q = self.goal_q, q
         flying = self.in_flight()
-        watched = flying if self.phase in MOVING_PHASES else []
+        # The bus reads the servos a gait watches every cycle: the flying legs' of a gait
+        # that feels for their touchdown; an open-loop gait leaves them to the rotation.
+        watched = flying if self.phase in MOVING_PHASES and self.feels_touchdown else []
         cmd = self.map.command(fb.stamp_ns, self.seq, q, watch_legs=watched)
         self.seq += 1
         events, self._events = self._events, []

@@ -27,6 +27,7 @@ from services.gait.trajectory import ease
 
 class RegularGait(GaitBase):
     name: GaitName = "regular"
+    feels_touchdown = False  # open loop: every foot goes where a flat floor would put it
     # The legs that swing together, in turn: one at a time in the paper's order.
     groups: tuple[tuple[int, ...], ...] = tuple((i,) for i in range(6))
 

@@ -69,11 +69,13 @@ READS_PER_CYCLE = 6
 
 def read_schedule(n: int, budget: int, watch: list[int], cursor: int) -> tuple[list[int], int]:
     """Which servos (joint indices 0..n-1) to read this cycle: the watched ones, then the
-    others in turn from `cursor`, `budget` in all (the watched ones even beyond it).
+    others in turn from `cursor`, `budget` in all (the watched ones even beyond it), and
+    always at least one of the others: with a tripod's six servos watched, the stance
+    legs' servos, which carry the weight and heat, would else go unread (and unchecked).
     Returns (indices, the cursor for the next cycle)."""
     picks = list(watch)
     k, seen = cursor % n, 0
-    while len(picks) < budget and seen < n:
+    while (len(picks) < budget or len(picks) == len(watch)) and seen < n:
         if k not in watch:
             picks.append(k)
         k, seen = (k + 1) % n, seen + 1
