@@ -6,6 +6,7 @@ bridge's latched e-stop and prints the bridge's safety state as it answers."""
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import select
 import sys
@@ -13,17 +14,20 @@ import time
 from dataclasses import dataclass
 from typing import Callable
 
-from schemas import BridgeSafety, EStop, WalkCommand
+from schemas import BridgeSafety, EStop, GaitStatus, WalkCommand
 from schemas.messages import MAX_TURN_DEG_S, MAX_WALK_SPEED_M_S, WALK_MODES, WalkMode
-from schemas.topics import BRIDGE_SAFETY, ESTOP, ESTOP_RELEASE, WALK_COMMAND
+from schemas.topics import BRIDGE_SAFETY, ESTOP, ESTOP_RELEASE, GAIT_STATUS, WALK_COMMAND
 from services.runloop import positive, within
 from services.transport import Transport, add_zenoh_args, options_from_args
 
 RATE_HZ = 10.0
 STOP_REPEATS = 5  # a stop is sent this many times (0.5 s) at the end: a lost packet is no run-away
-# Keyboard teleop: each press of an arrow or WASD changes the speed or turn by one step.
+# Keyboard teleop: each press of an arrow or WASD changes the speed or turn by one step:
+# a STEPS_TO_TOP-th of the running gait's top speed and turn (its GaitStatus), or these
+# until a gait has been heard.
 SPEED_STEP_M_S = 0.005
 TURN_STEP_DEG_S = 1.0
+STEPS_TO_TOP = 5
 SENDER = f"drive@{os.uname().nodename}"
 SPEED = within(-MAX_WALK_SPEED_M_S, MAX_WALK_SPEED_M_S, "m/s")
 TURN = within(-MAX_TURN_DEG_S, MAX_TURN_DEG_S, "deg/s")
@@ -62,22 +66,45 @@ class Ask:
                 f"cm/s  turn {self.turn_deg_s:+5.1f} deg/s")
 
 
+@dataclass(frozen=True)
+class Steps:
+    """The keyboard's steps and limits: a gait's top speed and turn, when one was heard."""
+
+    speed_m_s: float = SPEED_STEP_M_S
+    turn_deg_s: float = TURN_STEP_DEG_S
+    top_m_s: float = MAX_WALK_SPEED_M_S
+    top_deg_s: float = MAX_TURN_DEG_S
+    gait: str | None = None
+
+    @classmethod
+    def of(cls, s: GaitStatus) -> Steps:
+        if s.top_speed_m_s is None or s.top_turn_deg_s is None:  # a gait from before they were said
+            return cls(gait=s.gait)
+        return cls(s.top_speed_m_s / STEPS_TO_TOP, s.top_turn_deg_s / STEPS_TO_TOP, s.top_speed_m_s,
+                   s.top_turn_deg_s, s.gait)
+
+    def line(self) -> str:
+        if self.gait is None or self.top_m_s == MAX_WALK_SPEED_M_S:
+            return ""
+        return f"  (the {self.gait} gait: up to {self.top_m_s * 100:.1f} cm/s, {self.top_deg_s:.1f} deg/s)"
+
+
 def _clamp(x: float, limit: float) -> float:
     return max(-limit, min(limit, x))
 
 
-def key_to_ask(key: str, ask: Ask) -> Ask | None:
-    """The new ask after a key, or None for a key that quits. Unknown keys change nothing."""
+def key_to_ask(key: str, ask: Ask, steps: Steps = Steps()) -> Ask | None:
+    """The new ask after a key, or None for a key that quits. Unknown keys change nothing.
+    A speed or turn stays within the gait's top (what it would be clamped to anyway)."""
     v, s, w = ask.forward_m_s, ask.sideways_m_s, ask.turn_deg_s
-    moves = {"w": (SPEED_STEP_M_S, 0, 0), "\x1b[A": (SPEED_STEP_M_S, 0, 0),
-             "s": (-SPEED_STEP_M_S, 0, 0), "\x1b[B": (-SPEED_STEP_M_S, 0, 0),
-             "a": (0, 0, TURN_STEP_DEG_S), "\x1b[D": (0, 0, TURN_STEP_DEG_S),
-             "d": (0, 0, -TURN_STEP_DEG_S), "\x1b[C": (0, 0, -TURN_STEP_DEG_S),
-             "q": (0, SPEED_STEP_M_S, 0), "e": (0, -SPEED_STEP_M_S, 0)}
+    dv, dw = steps.speed_m_s, steps.turn_deg_s
+    moves = {"w": (dv, 0, 0), "\x1b[A": (dv, 0, 0), "s": (-dv, 0, 0), "\x1b[B": (-dv, 0, 0),
+             "a": (0, 0, dw), "\x1b[D": (0, 0, dw), "d": (0, 0, -dw), "\x1b[C": (0, 0, -dw),
+             "q": (0, dv, 0), "e": (0, -dv, 0)}
     if key in moves:
-        dv, ds, dw = moves[key]
-        return Ask("walk", _clamp(v + dv, MAX_WALK_SPEED_M_S), _clamp(s + ds, MAX_WALK_SPEED_M_S),
-                   _clamp(w + dw, MAX_TURN_DEG_S))
+        mv, ms, mw = moves[key]
+        return Ask("walk", _clamp(v + mv, steps.top_m_s), _clamp(s + ms, steps.top_m_s),
+                   _clamp(w + mw, steps.top_deg_s))
     if key == " ":
         return Ask("stop")
     if key == "z":
@@ -97,6 +124,25 @@ class Driver:
     def __init__(self, transport: Transport, robot: str, clock: Callable[[], float] = time.monotonic) -> None:
         self.transport, self.robot, self.clock = transport, robot, clock
         self.seq = 0
+        self.steps = Steps()  # the running gait's, from its status
+        transport.subscribe(GAIT_STATUS, self._on_status)
+
+    def _on_status(self, s: GaitStatus) -> None:
+        self.steps = Steps.of(s)
+
+    def beyond_top(self, ask: Ask, wait_s: float = 1.0) -> str | None:
+        """What the gait will clamp of `ask`, once its status is heard (within wait_s)."""
+        t_end = self.clock() + wait_s
+        while self.steps.gait is None and self.clock() < t_end:
+            time.sleep(0.05)
+        st = self.steps
+        if st.gait is None or st.top_m_s == MAX_WALK_SPEED_M_S:
+            return None
+        speed = math.hypot(ask.forward_m_s, ask.sideways_m_s)
+        if ask.mode != "walk" or (speed <= st.top_m_s * 1.001 and abs(ask.turn_deg_s) <= st.top_deg_s * 1.001):
+            return None
+        return (f"the {st.gait} gait walks at most {st.top_m_s * 100:.1f} cm/s and turns at most "
+                f"{st.top_deg_s:.1f} deg/s now (one at a time; together less): it scales this down")
 
     def send(self, ask: Ask) -> None:
         self.seq += 1
@@ -144,13 +190,13 @@ def teleop(driver: Driver, fd: int, out=sys.stdout) -> int:
         next_t = driver.clock()
         while True:
             driver.send(ask)
-            print(f"\r{ask.line()}   ", end="", file=out, flush=True)
+            print(f"\r{ask.line()}{driver.steps.line()}   ", end="", file=out, flush=True)
             next_t += 1.0 / RATE_HZ
             while (left := next_t - driver.clock()) > 0:
                 key = read_key(fd, left)
                 if key is None:
                     break
-                new = key_to_ask(key, ask)
+                new = key_to_ask(key, ask, driver.steps)
                 if new is None:
                     raise KeyboardInterrupt
                 ask = new
@@ -179,6 +225,9 @@ def cmd_drive(a: argparse.Namespace) -> int:
         mode = next(m for m in WALK_MODES if m == a.mode)  # argparse checked it
         ask = Ask(mode, a.speed_m_s or 0.0, a.sideways_m_s, a.turn_deg_s)
         print(f"drive: {ask.line()} for {a.for_s:g} s, then stop", file=sys.stderr, flush=True)
+        note = driver.beyond_top(ask)
+        if note:
+            print(f"drive: {note}", file=sys.stderr, flush=True)
         n = driver.scripted(ask, a.for_s)
         print(f"drive: sent {n} commands, the last ones stop", file=sys.stderr)
     finally:

@@ -145,7 +145,8 @@ class GaitStatus(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     """Where the gait is: the step's `leg` (the first of the legs it moves) and `phase`;
     `in_flight` the legs in the air now (empty for a recording made before it existed:
     then `leg`, while `phase` is lift, swing or depress); `legs_per_step` how many legs
-    each step of the present cycle moves (1: the paper's ripple, 3: tripods)."""
+    each step of the present cycle moves (1: the paper's ripple, 3: tripods); the top
+    speeds a walk command gets now."""
 
     robot: RobotName
     stamp_ns: Stamp
@@ -157,6 +158,10 @@ class GaitStatus(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     support_legs: Annotated[int, Meta(ge=0, le=6)]
     in_flight: Annotated[list[LegName], Meta(max_length=6)] = []
     legs_per_step: Annotated[int, Meta(ge=1, le=6)] = 1
+    # The fastest walk and turn a WalkCommand gets now, by the gait's own step timing (the
+    # clamp: the configured step per stance cycle); None in recordings made before them.
+    top_speed_m_s: Annotated[float, Meta(ge=0.0, le=MAX_WALK_SPEED_M_S)] | None = None
+    top_turn_deg_s: Annotated[float, Meta(ge=0.0, le=MAX_TURN_DEG_S)] | None = None
 
 
 class GaitEvent(msgspec.Struct, forbid_unknown_fields=True, frozen=True):

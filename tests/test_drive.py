@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -164,3 +165,35 @@ def test_an_estop_in_lockstep_holds_and_a_release_carries_on():
     assert a[-1, 0] >= 19.9  # time went on throughout
     assert abs(x_at(9.0) - x_at(5.5)) < 0.002  # held
     assert x_at(20.0) - x_at(9.0) > 0.03  # and walking again
+
+
+def test_the_keyboard_steps_follow_the_gaits_top_speeds():
+    """Five presses from a stop reach the running gait's top speed (its status says it),
+    and no press goes beyond it: the gait would clamp it anyway."""
+    from blindhex.operate import STEPS_TO_TOP, Ask, Steps, key_to_ask
+    status = GaitStatus(robot="phantomx", stamp_ns=1, gait="adaptive", leg="left_front", phase="hold",
+                        leg_steps=0, touchdowns=0, support_legs=6, top_speed_m_s=0.0092, top_turn_deg_s=1.88)
+    steps = Steps.of(status)
+    ask = Ask("stop")
+    for _ in range(STEPS_TO_TOP + 3):
+        ask = key_to_ask("w", ask, steps)
+        ask = key_to_ask("a", ask, steps)
+    assert ask.forward_m_s == pytest.approx(0.0092) and ask.turn_deg_s == pytest.approx(1.88)
+    assert key_to_ask("w", Ask("stop"), steps).forward_m_s == pytest.approx(0.0092 / STEPS_TO_TOP)
+    assert "up to 0.9 cm/s, 1.9 deg/s" in steps.line()
+    old = msgspec.structs.replace(status, top_speed_m_s=None, top_turn_deg_s=None)  # a gait from before: the fixed steps
+    assert key_to_ask("w", Ask("stop"), Steps.of(old)).forward_m_s == pytest.approx(0.005)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("gait", ["regular", "tripod", "adaptive"])
+def test_each_gait_says_the_top_speed_it_walks(gait):
+    """The top speed in the gait's status is the clamp at its own step timing: walking as
+    configured (a full step each stance cycle), the body goes that fast."""
+    w = InProcessWalk("flat", gait, distance_m=0.25 if gait == "adaptive" else 0.3)
+    said: list[GaitStatus] = []
+    w.bus.subscribe(GAIT_STATUS, said.append)
+    r, _ = w.run()
+    assert r.success
+    top = said[-1].top_speed_m_s
+    assert top is not None and r.speed_m_s == pytest.approx(top, rel=0.1)

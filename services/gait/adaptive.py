@@ -388,10 +388,13 @@ class AdaptiveGait(GaitBase):
         """The steps of a cycle, in which every leg steps once: 6 one leg at a time."""
         return len(GROUPS[self.legs_per_step])
 
+    def stance_cycle_s(self) -> float:
+        return self.steps_per_cycle * self.leg_step_s
+
     def stride(self) -> tuple[float, float]:
         """(step, yaw) per stance cycle: steps_per_cycle steps, each one leveling that
         carries the body that part of the step and turns it that part of the yaw."""
-        return self.motion.stride(self.cfg, self.steps_per_cycle * self.leg_step_s, self.stance_radius_m)
+        return self.motion.stride(self.cfg, self.stance_cycle_s(), self.stance_radius_m)
 
     def _swing_time(self, fb: Feedback) -> float:
         """The swing's duration: swing_time_s; on benign ground (step_plane) shorter, as far

@@ -12,7 +12,7 @@ import numpy as np
 from robot import Robot, ax12a
 from schemas import (AttitudeEstimate, FootState, GaitEvent, GaitStatus, LevelingRequest, ServoCommand, ServoState,
                      TerrainMap, TouchdownSignals)
-from schemas.messages import EventKind, GaitName, Phase
+from schemas.messages import MAX_TURN_DEG_S, MAX_WALK_SPEED_M_S, EventKind, GaitName, Phase
 from services.gait.config import GaitConfig
 from services.gait.motion import Motion, configured
 from services.gait.servo_io import Feedback, ServoMap
@@ -111,6 +111,18 @@ class GaitBase:
         """Take the next step: the gait's own (adaptive: lift the next leg; regular: run
         its clock on)."""
         raise NotImplementedError
+
+    def stance_cycle_s(self) -> float:
+        """How long a foot carries the body, by the gait's own (measured) step timing: a
+        walk command's step and yaw are per this (Motion.stride)."""
+        raise NotImplementedError
+
+    def top_speeds(self) -> tuple[float, float]:
+        """(m/s, deg/s): the fastest walk and turn a command gets now, each alone: the
+        configured step (the foot farthest out, for the turn) over the stance cycle."""
+        cycle = self.stance_cycle_s()
+        return (min(self.cfg.step_length_m / cycle, MAX_WALK_SPEED_M_S),
+                min(math.degrees(self.cfg.step_length_m / self.stance_radius_m / cycle), MAX_TURN_DEG_S))
 
     def in_flight(self) -> list[int]:
         """The legs in the air now, each on its own (the gait's own: one, in the regular
@@ -252,6 +264,7 @@ class GaitBase:
         q = self.goal_q + np.clip(move, -step, step)
         self.prev_goal_q, self.goal_q = self.goal_q, q
         flying = self.in_flight()
+        top_m_s, top_deg_s = self.top_speeds()
         # The bus reads the servos a gait watches every cycle: the flying legs' of a gait
         # that feels for their touchdown; an open-loop gait leaves them to the rotation.
         watched = flying if self.phase in MOVING_PHASES and self.feels_touchdown else []
@@ -268,7 +281,8 @@ class GaitBase:
                               leg_steps=self.leg_steps, touchdowns=self.touchdowns,
                               support_legs=int(self.contact.sum()),
                               in_flight=[self.robot.legs[i].name for i in flying],
-                              legs_per_step=self.legs_per_step),
+                              legs_per_step=self.legs_per_step,
+                              top_speed_m_s=round(top_m_s, 5), top_turn_deg_s=round(top_deg_s, 3)),
             feet=FootState(robot=self.robot.name, stamp_ns=fb.stamp_ns,
                            p_body_foot_m=fb.p_body_foot_m.tolist(),
                            goal_body_foot_m=self.goal.tolist(), contact=self.contact.tolist()),

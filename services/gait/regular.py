@@ -54,6 +54,9 @@ class RegularGait(GaitBase):
         """How long each foot carries the body: while the other groups swing."""
         return (len(self.groups) - 1) * self.leg_period_s
 
+    def stance_cycle_s(self) -> float:
+        return self.stance_s
+
     def velocity(self) -> tuple[np.ndarray, float]:
         """The body's velocity (3,) in its frame and turn rate (rad/s) the motion asks,
         clamped together so that no foot's stride passes the configured step."""
