@@ -130,14 +130,15 @@ def cmd_bench(a: argparse.Namespace) -> int:
         check_output(a.out, "--out")
     if a.against is not None:
         from blindhex.bench.against import compare, report
-        text = "\n".join(report(compare(a.against, sim_s=10.0 if a.quick else 60.0,
-                                         rounds=(1 if a.quick else 3) if a.rounds is None else a.rounds)))
+        text = "\n".join(report(compare(a.against, terrain=a.terrain, sim_s=10.0 if a.quick else 60.0,
+                                         rounds=(1 if a.quick else 3) if a.rounds is None else a.rounds,
+                                         distance_m=a.distance)))
         print(text)
         if a.out:
             Path(a.out).write_text(text)
         return 0
-    if a.rounds is not None:
-        raise ValueError("--rounds goes with --against")
+    if a.rounds is not None or a.distance is not None or a.terrain != "flat":
+        raise ValueError("--rounds, --terrain and --distance go with --against")
     return bench_main(a.out, a.quick)
 
 
@@ -221,6 +222,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="only the in-process walk, this working tree against git revision REF (a temporary "
                         "worktree), the two alternating; CPU time and whether the walk changed")
     b.add_argument("--rounds", type=int, default=None, help="with --against: rounds of the two (default 3)")
+    b.add_argument("--terrain", default="flat", help="with --against: the terrain walked (default flat)")
+    b.add_argument("--distance", type=float, default=None, metavar="M",
+                   help="with --against: walk each side M metres and compare CPU per metre walked "
+                        "(default: a fixed 60 s of sim time)")
     b.set_defaults(func=cmd_bench)
 
     from services.transport import add_zenoh_args

@@ -40,7 +40,8 @@ PARTS = {"slopes": ("slopes",), "sweep": ("slopes", "stairs", "blocks"), "seeds"
 SEED_BLOCK_FIELDS = tuple(range(1, 11))
 SEED_STAIRS = {"stairs:3": 5, "stairs:5": 3, "stairs:-3": 3}
 SEED_VARIANTS = ("adaptive", "adaptive press off", "adaptive lean off")
-LOW_ATTITUDE_ERROR_DEG = 3.0  # the attitude estimate's target at the end of 1 m
+LOW_ATTITUDE_ERROR_DEG = 3.0
+MIN_PACE_CM_S = 0.01  # the pace panels' floor (log scale): a walk that went backwards or nowhere  # the attitude estimate's target at the end of 1 m
 
 
 def slope_spec(deg: int) -> str:
@@ -161,7 +162,8 @@ def figure(results: list[Result], path: Path) -> None:
 
     names = [v for v in SWEEP_VARIANTS if any(variant_of(r) == v for r in results)]
     frictions = sorted({r.friction for r in results if slope_deg(r) is not None})
-    fig, axes = plt.subplots(1, 3, figsize=(16, 5))
+    fig, grid = plt.subplots(2, 3, figsize=(16, 9.5))
+    axes, paces = grid[0], grid[1]
     ax = axes[0]
     if frictions:
         import numpy as np
@@ -199,7 +201,38 @@ def figure(results: list[Result], path: Path) -> None:
         ax.set_title(kind)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
+    pace_panels(results, names, paces)
     save(fig, path)
+
+
+def pace_panels(results: list[Result], names: list[str], axes: Any) -> None:
+    """The second row: each walk's pace against slope (at the default friction), stair rise
+    and block height; filled where it walked the distance."""
+    from matplotlib.ticker import FormatStrFormatter
+    def x_of(r: Result, kind: str) -> float | None:
+        if kind == "slopes":
+            deg = slope_deg(r)
+            return None if deg is None or r.friction != FRICTION else float(deg)
+        return float(r.terrain.split(":")[1]) if r.terrain.startswith(kind + ":") else None
+    for ax, kind, unit in ((axes[0], "slopes", f"slope (deg), mu {FRICTION:g}"), (axes[1], "stairs", "stair rise (cm)"),
+                           (axes[2], "blocks", "block field max height (cm)")):
+        for v in names:
+            pts = sorted((x, max(r.speed_m_s * 100, MIN_PACE_CM_S), r.success) for r in results
+                         if variant_of(r) == v and (x := x_of(r, kind)) is not None)
+            if not pts:
+                continue
+            ax.plot([p[0] for p in pts], [p[1] for p in pts], "-", color=COLOURS.get(v), lw=1, label=v)
+            ax.scatter([p[0] for p in pts], [p[1] for p in pts], color=COLOURS.get(v), s=[30 if p[2] else 14 for p in pts],
+                       facecolors=[COLOURS.get(v) if p[2] else "none" for p in pts])
+        ax.set_yscale("log")
+        for axis in (ax.yaxis.set_major_formatter, ax.yaxis.set_minor_formatter):
+            axis(FormatStrFormatter("%g"))
+        ax.set_xlabel(unit)
+        ax.set_ylabel("pace (cm/s, log); filled: success")
+        ax.set_title(f"pace: {kind}")
+        ax.grid(alpha=0.3, which="both")
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
 
 
 def save(fig: Any, path: Path) -> None:

@@ -88,6 +88,10 @@ def test_against_a_revision_runs_both_sides_and_cleans_up():
     trees = subprocess.run(["git", "-C", str(REPO), "worktree", "list"], capture_output=True, text=True).stdout
     assert "blindhex-against-" not in trees
     assert any("bit for bit" in line or "**different**" in line for line in report(r))
+    # per metre walked, on a chosen terrain: each side to the distance, CPU over metres
+    m = compare("HEAD", terrain="stairs:3", rounds=1, progress=False, distance_m=0.02)
+    assert m["walked"]["ref"][0] >= 0.02 and m["walked"]["here"][0] >= 0.02
+    assert any("CPU per metre walked" in line for line in report(m)) and "`stairs:3`, 0.02 m" in report(m)[2]
 
 
 @pytest.mark.slow
@@ -98,6 +102,8 @@ def test_against_names_a_revision_git_does_not_know():
         compare("no-such-ref-xyz", sim_s=1.0, rounds=1, progress=False)
     with pytest.raises(ValueError, match="rounds must be at least 1"):
         compare("HEAD", rounds=0)
+    with pytest.raises(ValueError, match="--distance must be within 0..10 m"):
+        compare("HEAD", rounds=1, distance_m=0.0)
 
 
 def test_the_replay_applies_an_actuator_change_where_it_came():

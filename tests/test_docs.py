@@ -14,7 +14,8 @@ ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 PAGES = [README, ROOT / "CHANGELOG.md", *sorted((ROOT / "docs").glob("*.md"))]
 GAITS = {"adaptive": ("adaptive", 0.05, "auto"), "adaptive, offset off": ("adaptive", 0.05, "off"),
-         "regular": ("regular", 0.02, "off"), "regular, 5 cm lift": ("regular", 0.05, "off")}
+         "regular": ("regular", 0.02, "off"), "regular, 5 cm lift": ("regular", 0.05, "off"),
+         "tripod": ("tripod", 0.02, "off")}
 
 
 def test_the_readme_is_a_page_for_users():
@@ -83,7 +84,7 @@ def test_the_results_page_copies_the_suites_own_tables():
     page = (ROOT / "docs" / "results.md").read_text()
     paper = (ROOT / "docs" / "results" / "table.md").read_text().splitlines()
     sweep = (ROOT / "docs" / "results" / "sweep" / "table.md").read_text().splitlines()
-    quoted_paper = [ln for ln in page.splitlines() if ln.startswith("| `") and ln.count(" | ") == 9]
+    quoted_paper = [ln for ln in page.splitlines() if ln.startswith("| `") and ln.count(" | ") == 10]
     quoted_sweep = [ln for ln in page.splitlines() if re.match(r"^\| 0\.\d \| \d", ln)]
     assert len(quoted_paper) == 15 and len(quoted_sweep) == 4
     for row in quoted_paper:
