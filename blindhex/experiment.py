@@ -132,8 +132,8 @@ class Scorer:
         self.x_m = 0.0
         self.slip = SlipMeter()
         self.slide_m = 0.0
-        self.feet_x: np.ndarray | None = None   # the feet's x and contact of the sample before
-        self.feet_on: np.ndarray | None = None
+        self.feet_x: list[float] | None = None  # the feet's x and contact of the sample before
+        self.feet_on: list[bool] | None = None
         self.load_sum: np.ndarray | None = None  # sum of |drive| over the samples after the stand
         self.load_samples = 0
         self.min_margin = math.inf
@@ -164,7 +164,7 @@ class Scorer:
             on = np.asarray(contact, dtype=bool)
             if t > self.stand_time_s + 0.5:  # standing up moves the feet on the ground on purpose
                 self.slip.observe(feet, on)
-                self.slide_m += self._slide(np.asarray(feet)[:, 0], on)
+                self.slide_m += self._slide(np.asarray(feet)[:, 0].tolist(), on.tolist())
             self.last_contact_s[on] = t
             if cog is not None:
                 held = self.last_contact_s >= t - SUPPORT_HOLD_S - 1e-9
@@ -202,15 +202,19 @@ class Scorer:
                 return True
         return t >= self.budget_s
 
-    def _slide(self, feet_x: np.ndarray, on: np.ndarray) -> float:
+    def _slide(self, feet_x: list[float], on: list[bool]) -> float:
         """How far the feet in contact, now and the sample before, moved forward: their
-        median, so one foot dragged on its way up or down does not count as a slide."""
+        median, so one foot dragged on its way up or down does not count as a slide.
+        Plain floats: it runs every control tick."""
         before, was = self.feet_x, self.feet_on
-        self.feet_x, self.feet_on = feet_x.copy(), on.copy()
+        self.feet_x, self.feet_on = feet_x, on
         if before is None or was is None:
             return 0.0
-        both = on & was
-        return float(np.median(feet_x[both] - before[both])) if both.any() else 0.0
+        moved = sorted(x - b for x, b, now, then in zip(feet_x, before, on, was, strict=True) if now and then)
+        n = len(moved)
+        if n == 0:
+            return 0.0
+        return moved[n // 2] if n % 2 else 0.5 * (moved[n // 2 - 1] + moved[n // 2])
 
     def attitude_error_deg(self) -> float | None:
         """The angle between the estimated and the true vertical, in the body frame, now."""

@@ -20,7 +20,7 @@ from blindhex.launch import ServiceSet, free_endpoint
 from robot import ax12a, load_robot
 from robot.kinematics import ik
 from schemas import GaitStatus, ServoState
-from schemas.topics import GAIT_STATUS, SERVO_COMMAND, SERVO_STATE
+from schemas.topics import GAIT_EVENTS, GAIT_STATUS, SERVO_COMMAND, SERVO_STATE
 from schemas import decode, encode
 from services.gait import RegularGait
 from services.transport import Transport, ZenohOptions
@@ -158,6 +158,9 @@ def realtime(seconds: float = 60.0, backend: str = "sim", adapter: str = "plain"
     status: list[GaitStatus] = []
     oldest_ms: list[float] = []
     router.subscribe(SERVO_STATE, lambda s: oldest_ms.append((s.stamp_ns - min(s.read_ns)) * 1e-6))
+    answers_ms: list[float] = []  # a leveling's answer, asked to taken (the gait's clock)
+    router.subscribe(GAIT_EVENTS, lambda e: answers_ms.append(e.values["answer_s"] * 1e3)
+                     if e.kind == "leveled" and "answer_s" in e.values else None)
     router.subscribe_raw(SERVO_STATE.key("phantomx"), lambda r: states.append(1))
     router.subscribe_raw(SERVO_COMMAND.key("phantomx"), lambda r: commands.append(1))
     router.subscribe(GAIT_STATUS, status.append)
@@ -187,7 +190,9 @@ def realtime(seconds: float = 60.0, backend: str = "sim", adapter: str = "plain"
             "cpu_percent": cpu, "leg_steps": walked[-1].leg_steps - walked[0].leg_steps if walked else 0,
             "most_in_flight": max((len(g.in_flight) for g in walked), default=0),
             "oldest_p50_ms": float(np.median(ages)), "oldest_max_ms": float(ages.max()),
-            "whole_fraction": float(np.mean(ages < 10.0))}
+            "whole_fraction": float(np.mean(ages < 10.0)),
+            "answer_p50_ms": float(np.median(answers_ms)) if answers_ms else None,
+            "answer_max_ms": max(answers_ms, default=None), "levelings": len(answers_ms)}
 
 
 def report(quick: bool = False) -> list[str]:
@@ -219,8 +224,11 @@ def report(quick: bool = False) -> list[str]:
               "on flat ground. *Oldest reading*: in each servo state, the age of its oldest servo's reading "
               "(a USB2AX reads all 18 each cycle; behind a U2D2 the bridge reads 6 servos a cycle and the "
               "flying legs' femur and tibia every cycle, the rest in turn).", "",
+              "*Leveling answer*: from the gait's request to the tick it took the answer, on its clock "
+              "(a period is 10 ms: the gait asks in one tick and takes it in the next at best).", "",
               "| adapter | gait | states | missed cycles | largest overrun | leg steps | most in flight "
-              "| oldest reading p50 / max | states whole |", "|---|---|---|---|---|---|---|---|---|"]
+              "| oldest reading p50 / max | states whole | leveling answer p50 / max |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
     for adapter, gait, args, label in AT_PACE:
         r = realtime(10.0 if quick else AT_PACE_S, backend="emulated", adapter=adapter, gait=gait, gait_args=args,
                      usb_latency_ms=1.0)
@@ -228,7 +236,9 @@ def report(quick: bool = False) -> list[str]:
               f"{r['oldest_max_ms']:.0f} ms", flush=True)
         lines.append(f"| {adapter} | {label} | {r['state_hz']:.1f} Hz | **{r['missed_cycles']}** | "
                      f"{r['max_overrun_ms']} ms | {r['leg_steps']} | {r['most_in_flight']} | "
-                     f"{r['oldest_p50_ms']:.1f} / {r['oldest_max_ms']:.1f} ms | {r['whole_fraction']:.0%} |")
+                     f"{r['oldest_p50_ms']:.1f} / {r['oldest_max_ms']:.1f} ms | {r['whole_fraction']:.0%} | "
+                     + ("-" if r["answer_p50_ms"] is None else
+                        f"{r['answer_p50_ms']:.0f} / {r['answer_max_ms']:.0f} ms ({r['levelings']})") + " |")
     return lines
 
 

@@ -922,7 +922,8 @@ class AdaptiveGait(GaitBase):
                        roll_deg=float(np.degrees(np.arctan(b))),
                        shift_x_m=float(lev.translation[0]), shift_z_m=float(lev.translation[2]),
                        offset_x_m=float(d[0]), offset_y_m=float(d[1]),
-                       support_legs=float(support.sum()))
+                       support_legs=float(support.sum()),
+                       answer_s=(stamp_ns - req.stamp_ns) * 1e-9)  # asked to answered, robot clock
         self.level_time_s = self.level_time(float(np.max(np.linalg.norm(self.feet_to - self.feet_from, axis=1))))
         self._begin("level", t_s)
 
