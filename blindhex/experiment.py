@@ -105,6 +105,10 @@ class Result:
     # the time it took each after the stand, and the walk's speed as a fraction of it.
     pace_limit_m_s: float | None = None
     pace_fraction: float | None = None
+    # The adaptive gait's pace modes (GaitConfig's; the other gaits: their fixed stepping).
+    legs_in_flight: str = GaitConfig.legs_in_flight
+    map_descent: bool = GaitConfig.map_descent
+    fast_swing: bool = GaitConfig.fast_swing
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -239,6 +243,9 @@ class Scorer:
                       step_height_m=cfg.step_height_m,
                       press_depth_m=cfg.press_depth_m if gait == "adaptive" else 0.0,
                       gravity_lean=cfg.gravity_lean if gait == "adaptive" else 0.0,
+                      legs_in_flight=cfg.legs_in_flight if gait == "adaptive" else GaitConfig.legs_in_flight,
+                      map_descent=gait == "adaptive" and cfg.map_descent,
+                      fast_swing=gait == "adaptive" and cfg.fast_swing,
                       body_offset=body_offset_label(cfg) if gait == "adaptive" else "off",
                       min_stability_margin_m=None if margin is None else round(max(margin, -1.0), 4),
                       low_margin_fraction=(round(self.low_margin_samples / self.margin_samples, 3)

@@ -22,7 +22,8 @@ MANUAL_OFFSET_M = 0.02
 # paper's eq. 7 alone (offset off), with the paper's fixed forward offset and without the
 # press of feet that carry no weight and the lift guard (GaitConfig.press_depth_m: both
 # go with it) or without the lean of its
-# attitude estimate (GaitConfig.gravity_lean); the paper's baseline
+# attitude estimate (GaitConfig.gravity_lean), or with its pace modes on (legs in flight by
+# the ground, the descent to the map's ground, the swing at the servos' speed); the paper's baseline
 # (minimal lift), the same baseline with the adaptive gait's 5 cm lift, and the open-loop
 # tripod of the PhantomX firmwares (the speed anchor).
 VARIANTS: dict[str, tuple[str, GaitConfig]] = {
@@ -32,12 +33,15 @@ VARIANTS: dict[str, tuple[str, GaitConfig]] = {
                                                                 body_offset_m=MANUAL_OFFSET_M)),
     "adaptive press off": ("adaptive", replace(default_config("adaptive"), press_depth_m=0.0)),
     "adaptive lean off": ("adaptive", replace(default_config("adaptive"), gravity_lean=0.0)),
+    "adaptive pace on": ("adaptive", replace(default_config("adaptive"), legs_in_flight="auto", map_descent=True,
+                                             fast_swing=True)),
     "regular": ("regular", default_config("regular")),
     "regular 5 cm lift": ("regular", replace(default_config("regular"), step_height_m=0.05)),
     "tripod": ("tripod", default_config("tripod")),
 }
 COLOURS = {"adaptive": "tab:blue", "adaptive offset off": "tab:cyan", f"adaptive offset {MANUAL_OFFSET_M:g}": "tab:purple",
-           "adaptive press off": "tab:green", "adaptive lean off": "tab:olive", "regular": "tab:red",
+           "adaptive press off": "tab:green", "adaptive lean off": "tab:olive",
+           "adaptive pace on": "tab:pink", "regular": "tab:red",
            "regular 5 cm lift": "tab:orange", "tripod": "tab:brown"}
 # The paper table walks five of them; the sweeps walk the offsets and baselines (SWEEP_VARIANTS);
 # the seeds suite (blindhex.sweep) the adaptive gait, without its press (and guard), and with its attitude
@@ -82,7 +86,8 @@ def variant_of(r: Result) -> str:
     if r.gait == "adaptive":
         name = "adaptive" if r.body_offset == "auto" else f"adaptive offset {r.body_offset}"
         name = name if r.press_depth_m > 0 else f"{name} press off"
-        return name if r.gravity_lean > 0 else f"{name} lean off"
+        name = name if r.gravity_lean > 0 else f"{name} lean off"
+        return f"{name} pace on" if (r.legs_in_flight, r.map_descent, r.fast_swing) == ("auto", True, True) else name
     if r.gait == "tripod":
         return "tripod"
     return "regular" if r.step_height_m == REGULAR_STEP_HEIGHT_M else f"regular {r.step_height_m * 100:g} cm lift"

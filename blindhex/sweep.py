@@ -36,10 +36,11 @@ BLOCK_HEIGHTS_CM = tuple(range(2, 9))
 BLOCK_SEED = 1                               # one field per height: the paper suite walks five seeds at 4 cm
 PARTS = {"slopes": ("slopes",), "sweep": ("slopes", "stairs", "blocks"), "seeds": ("seeds",)}
 # The seeds suite: every 4 cm block field of the paper suite and five more, and the stairs
-# of the paper suite under several readout-noise seeds.
+# of the paper suite under several readout-noise seeds; the adaptive gait at its defaults,
+# without its press, without its lean, and with its pace modes on.
 SEED_BLOCK_FIELDS = tuple(range(1, 11))
 SEED_STAIRS = {"stairs:3": 5, "stairs:5": 3, "stairs:-3": 3}
-SEED_VARIANTS = ("adaptive", "adaptive press off", "adaptive lean off")
+SEED_VARIANTS = ("adaptive", "adaptive press off", "adaptive lean off", "adaptive pace on")
 LOW_ATTITUDE_ERROR_DEG = 3.0
 MIN_PACE_CM_S = 0.01  # the pace panels' floor (log scale): a walk that went backwards or nowhere  # the attitude estimate's target at the end of 1 m
 
@@ -279,7 +280,7 @@ def seeds_markdown(results: list[Result], command: str, wall_s: float, where: st
 
 def seeds_figure(results: list[Result], path: Path) -> None:
     """Each walk's attitude error at the end and its min stability margin, per terrain,
-    the adaptive gait with and without its press, and without its lean."""
+    the adaptive gait with and without its press, without its lean, and with its pace on."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -288,7 +289,7 @@ def seeds_figure(results: list[Result], path: Path) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(14, 4.5))
     for k, v in enumerate(SEED_VARIANTS):
         rs = [r for r in results if variant_of(r) == v]
-        x = [groups.index(terrain_group(r)) + (k - (len(SEED_VARIANTS) - 1) / 2) * 0.25 for r in rs]
+        x = [groups.index(terrain_group(r)) + (k - (len(SEED_VARIANTS) - 1) / 2) * 0.2 for r in rs]
         axes[0].scatter(x, [math.nan if r.attitude_error_deg is None else r.attitude_error_deg for r in rs],
                         color=COLOURS.get(v), s=18, label=v)
         axes[1].scatter(x, [math.nan if r.min_stability_margin_m is None else r.min_stability_margin_m * 100

@@ -63,13 +63,17 @@ def test_outputs_table_figure_and_results(tmp_path):
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
 
 
-def test_the_seeds_suite_walks_each_scenario_over_its_seeds_with_and_without_the_press_and_the_lean(tmp_path):
+def test_the_seeds_suite_walks_each_scenario_over_its_seeds_with_and_without_the_press_the_lean_and_the_pace(tmp_path):
     s = sweep.scenarios("seeds")
     assert [(x.terrain, x.seed) for x in s if x.terrain.startswith("blocks:")] == [(f"blocks:4:{k}", k) for k in range(1, 11)]
     assert [(x.terrain, x.seed) for x in s if x.terrain == "stairs:3"] == [("stairs:3", k) for k in range(5)]
     jobs = sweep.sweep_jobs("seeds")
-    assert len(jobs) == 3 * len(s)
-    assert {j.variant for j in jobs} == {"adaptive", "adaptive press off", "adaptive lean off"}
+    assert len(jobs) == 4 * len(s)
+    assert {j.variant for j in jobs} == {"adaptive", "adaptive press off", "adaptive lean off", "adaptive pace on"}
+    pace_on = suite.VARIANTS["adaptive pace on"][1]
+    assert (pace_on.legs_in_flight, pace_on.map_descent, pace_on.fast_swing) == ("auto", True, True)
+    assert suite.variant_of(replace(BASE, legs_in_flight="auto", map_descent=True, fast_swing=True)) == "adaptive pace on"
+    assert suite.variant_of(replace(BASE, legs_in_flight="auto")) == "adaptive"  # one mode alone is not the variant
     assert suite.VARIANTS["adaptive press off"][1].press_depth_m == 0.0
     assert suite.VARIANTS["adaptive lean off"][1].gravity_lean == 0.0
     off = replace(BASE, press_depth_m=0.0)
