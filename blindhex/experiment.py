@@ -66,6 +66,21 @@ class Trace:
     est_pitch_deg: list[float] = field(default_factory=list)  # the gait's own estimate (nan: none yet)
 
 
+# Why a walk ended, worst first: the gait refused to go on (it found no way on it could take
+# without falling), the scorer saw it get there by sliding, tip over, or make no progress,
+# or its sim time ran out.
+STOP_REASONS = ("no_way_forward", "slid", "fell", "stuck", "out_of_time")
+
+
+def stop_reason_of(success: bool, slid: bool, fell: bool, stuck: bool, no_way_forward: bool = False) -> str | None:
+    """The stop reason of a walk's verdict flags: None for a success."""
+    if no_way_forward:
+        return "no_way_forward"
+    if success:
+        return None
+    return "slid" if slid else "fell" if fell else "stuck" if stuck else "out_of_time"
+
+
 @dataclass
 class Result:
     terrain: str
@@ -109,6 +124,9 @@ class Result:
     legs_in_flight: str = GaitConfig.legs_in_flight
     map_descent: bool = GaitConfig.map_descent
     fast_swing: bool = GaitConfig.fast_swing
+    # Why the walk ended short of success (STOP_REASONS), None on success; results from
+    # before it carry none here: stop_reason_of() says it from the flags.
+    stop_reason: str | None = None
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -233,10 +251,12 @@ class Scorer:
         att = self.attitude_error_deg()
         margin = self.min_margin if self.margin_samples else None
         slid = self.success and self.slide_m > SLID_FRACTION * dist
+        stuck = self.stuck and not self.success
         return Result(terrain=terrain, gait=gait, seed=seed, friction=friction, success=self.success and not slid,
                       distance_m=round(dist, 4), sim_time_s=round(sim_t, 2), wall_time_s=round(wall_s, 2),
                       max_tilt_deg=round(self.max_tilt, 1), min_support_legs=self.min_support,
-                      touchdowns=touchdowns, fell=self.fell, stuck=self.stuck and not self.success, slid=slid,
+                      touchdowns=touchdowns, fell=self.fell, stuck=stuck, slid=slid,
+                      stop_reason=stop_reason_of(self.success and not slid, slid, self.fell, stuck),
                       leg_steps=leg_steps, no_ground=no_ground, budget_s=self.budget_s,
                       speed_m_s=round(dist / max(sim_t - self.stand_time_s, 1e-9), 4),
                       real_time_factor=round(sim_t / max(wall_s, 1e-9), 1),

@@ -10,7 +10,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Callable, Iterator
 
-from blindhex.experiment import Result, Trace, run_walk
+from blindhex.experiment import Result, Trace, run_walk, stop_reason_of
 from services.gait.config import GaitConfig, REGULAR_STEP_HEIGHT_M, default_config
 from services.errors import MissingExtra
 from services.sim.terrain import FRICTION
@@ -148,8 +148,9 @@ def run_jobs(todo: list[Job], jobs: int | None = None, progress: Callable[[str],
 
 
 def verdict(r: Result) -> str:
-    return ("success" if r.success else "slid" if r.slid else "fell" if r.fell else "stuck" if r.stuck
-            else "out of time")
+    """The walk's outcome in words: success, or its stop reason."""
+    reason = r.stop_reason or stop_reason_of(r.success, r.slid, r.fell, r.stuck)
+    return "success" if reason is None else reason.replace("_", " ")
 
 
 def label(r: Result) -> str:

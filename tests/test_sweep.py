@@ -6,6 +6,7 @@ import subprocess
 import sys
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from blindhex import suite, sweep
@@ -90,12 +91,39 @@ def test_the_seeds_suite_walks_each_scenario_over_its_seeds_with_and_without_the
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
 
 
+def test_a_walk_says_why_it_stopped():
+    """`stop_reason`: null on success, else the one reason, the gait's refusal first; a
+    result recorded before the field says it from its flags, as the tables do."""
+    from blindhex.experiment import STOP_REASONS, stop_reason_of
+    assert stop_reason_of(True, False, False, False) is None
+    assert stop_reason_of(False, True, False, False) == "slid"
+    assert stop_reason_of(False, False, True, True) == "fell"
+    assert stop_reason_of(False, False, False, True) == "stuck"
+    assert stop_reason_of(False, False, False, False) == "out_of_time"
+    assert stop_reason_of(False, False, False, True, no_way_forward=True) == "no_way_forward"
+    assert {stop_reason_of(*f) for f in ((0, 1, 0, 0), (0, 0, 1, 0), (0, 0, 0, 1), (0, 0, 0, 0))} \
+        | {stop_reason_of(False, False, False, False, True)} == set(STOP_REASONS)
+    old = replace(BASE, success=False, stuck=True, stop_reason=None)
+    assert suite.verdict(old) == "stuck" and suite.verdict(replace(BASE, success=False)) == "out of time"
+
+    s = Scorer(1.0, stand_time_s=0.0, budget_s=5.0)  # a robot that stands still until its budget runs out
+    s.start(0.0)
+    t = 0.0
+    while not s.observe(t, np.array([0.0, 0.0, 0.1]), np.eye(3), 6, 0.0):
+        t += 0.01
+    r = s.result("flat", "adaptive", 0, 0.5, 1.0, 0, 0, 0, default_config("adaptive"))
+    assert r.stop_reason == "out_of_time" and r.to_json()["stop_reason"] == "out_of_time"
+    s = Scorer(1.0, stand_time_s=0.0)
+    s.start(0.0)
+    tipped = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # 90 degrees about x
+    assert s.observe(0.0, np.array([0.0, 0.0, 0.1]), tipped, 2, 0.0)
+    assert s.result("flat", "adaptive", 0, 0.5, 1.0, 0, 0, 0, default_config("adaptive")).stop_reason == "fell"
+
+
 def test_getting_there_by_sliding_is_no_success():
     """The scorer calls a walk slid where the feet in contact carried the body more than
     SLID_FRACTION of the way, whatever the gait: a fast tripod's few long steps are a
     walk, many steps with the feet sliding along the ground are not."""
-    import numpy as np
-
     from blindhex.experiment import SLID_FRACTION
     offsets = np.array([[0.12, 0.1], [0.0, 0.14], [-0.12, 0.1], [0.12, -0.1], [0.0, -0.14], [-0.12, -0.1]])
     tripods = np.array([0, 1, 0, 1, 0, 1])
@@ -119,6 +147,7 @@ def test_getting_there_by_sliding_is_no_success():
         return s.result("slope:-30", "adaptive", 0, 0.3, 1.0, 0, leg_steps, 0, default_config("adaptive"))
     tobogganed, walked = score(True, leg_steps=200), score(False, leg_steps=20)
     assert tobogganed.slid and not tobogganed.success and suite.verdict(tobogganed) == "slid"
+    assert tobogganed.stop_reason == "slid" and walked.stop_reason is None
     assert tobogganed.slide_m > SLID_FRACTION * tobogganed.distance_m
     assert walked.success and not walked.slid and abs(walked.slide_m) < 0.01
 
