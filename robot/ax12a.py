@@ -89,6 +89,7 @@ ERROR_BITS: dict[int, str] = {
 # proportional to its supply voltage (stall_torque_nm, no_load_speed_rad_s); their ratio,
 # the back-EMF's damping, is not.
 RATED_VOLTAGE_V = 12.0
+RECOMMENDED_VOLTAGE_V = 11.1  # the e-Manual's recommended supply: a 3S lithium pack
 STALL_TORQUE_NM = 1.5  # at 12 V
 NO_LOAD_SPEED_RAD_S = 59.0 * 2.0 * math.pi / 60.0  # 59 rpm at 12 V
 GEAR_RATIO = 254.0

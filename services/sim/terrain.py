@@ -20,11 +20,13 @@ from typing import Callable
 
 import numpy as np
 
+from robot import ax12a
+
 RUNUP_M = 0.30
 FRICTION = 0.5
 # The PhantomX runs on a 3S LiPo: 11.1 V nominal (12.6 full, about 10 where its firmwares
 # stop). The simulated servos' stall torque and no-load speed follow it (robot.ax12a).
-SUPPLY_VOLTAGE_V = 11.1
+SUPPLY_VOLTAGE_V = ax12a.RECOMMENDED_VOLTAGE_V
 # The AX-12A's operating range is 9-12 V (11.1 recommended): a little either side is allowed.
 VOLTAGE_RANGE_V = (7.0, 14.0)
 SLOPE_LENGTH_M = 2.5
