@@ -41,6 +41,8 @@ BUDGET_EXTRA_S = 10.0
 STUCK_WINDOW_S = 60.0
 STUCK_PROGRESS_M = 0.02
 FALL_TILT_DEG = 60.0  # the body tipped past this from upright: fallen or flipped
+# A gait that refused to go on (no_way_forward) is scored this long after, standing.
+REFUSED_SETTLE_S = 2.0
 TRACE_PERIOD_S = 0.1
 LOW_MARGIN_M = 0.01  # the fraction of time with the stability margin below this is reported
 # A foot that touched the ground within this time still counts in the support polygon: a
@@ -246,17 +248,20 @@ class Scorer:
         return math.degrees(math.acos(max(-1.0, min(1.0, float(est @ self.rot[2])))))
 
     def result(self, terrain: str, gait: str, seed: int, friction: float, wall_s: float,
-               touchdowns: int, leg_steps: int, no_ground: int, cfg: GaitConfig) -> Result:
+               touchdowns: int, leg_steps: int, no_ground: int, cfg: GaitConfig,
+               no_way_forward: bool = False) -> Result:
+        """no_way_forward: the gait refused to go on (its walk then ends as that, not stuck)."""
         dist, sim_t = self.x_m, self.t_s
         att = self.attitude_error_deg()
         margin = self.min_margin if self.margin_samples else None
         slid = self.success and self.slide_m > SLID_FRACTION * dist
-        stuck = self.stuck and not self.success
+        stuck = self.stuck and not self.success and not no_way_forward
         return Result(terrain=terrain, gait=gait, seed=seed, friction=friction, success=self.success and not slid,
                       distance_m=round(dist, 4), sim_time_s=round(sim_t, 2), wall_time_s=round(wall_s, 2),
                       max_tilt_deg=round(self.max_tilt, 1), min_support_legs=self.min_support,
                       touchdowns=touchdowns, fell=self.fell, stuck=stuck, slid=slid,
-                      stop_reason=stop_reason_of(self.success and not slid, slid, self.fell, stuck),
+                      stop_reason=stop_reason_of(self.success and not slid, slid, self.fell, stuck,
+                                                 no_way_forward and not self.success and not self.fell),
                       leg_steps=leg_steps, no_ground=no_ground, budget_s=self.budget_s,
                       speed_m_s=round(dist / max(sim_t - self.stand_time_s, 1e-9), 4),
                       real_time_factor=round(sim_t / max(wall_s, 1e-9), 1),
@@ -293,6 +298,8 @@ class WalkWatch:
         self.no_ground: list[int] = []             # stamps of no_ground events
         self.attitudes: list[AttitudeEstimate] = []
         self.answered_ns: int | None = None         # the last state the gait answered
+        self.refused_ns: int | None = None          # the gait's no_way_forward event
+        self.end_on_refusal = True                  # a driven walk goes on: the operator backs off
         self.done = False
 
     def on_truth(self, truth: SimTruth) -> None:
@@ -310,12 +317,16 @@ class WalkWatch:
                                    load=None if truth.servo_load is None else np.array(truth.servo_load))
             if self.progress is not None and len(sc.trace.t_s) > n_trace:
                 self.progress(sc.t_s, sc.x_m)
+        if self.end_on_refusal and self.refused_ns is not None and truth.stamp_ns - self.refused_ns >= REFUSED_SETTLE_S * 1e9:
+            self.done = True  # the gait refused to go on: scored standing where it stopped
         if not self.done:
             self.answered_ns = truth.stamp_ns
 
     def on_event(self, e: GaitEvent) -> None:
         if e.kind == "no_ground":
             self.no_ground.append(e.stamp_ns)
+        elif e.kind == "no_way_forward" and self.refused_ns is None:
+            self.refused_ns = e.stamp_ns
 
     def on_status(self, s: GaitStatus) -> None:
         last, self._status = self._status, s
@@ -334,7 +345,8 @@ class WalkWatch:
             raise RuntimeError("the walk ended before its first state")
         self.scorer.estimate = next((a for a in reversed(self.attitudes) if a.stamp_ns <= last), None)
         res = self.scorer.result(terrain, gait, seed, friction, wall_s, touchdowns, leg_steps,
-                                 sum(1 for s in self.no_ground if s <= last), cfg)
+                                 sum(1 for s in self.no_ground if s <= last), cfg,
+                                 no_way_forward=self.refused_ns is not None and self.refused_ns <= last)
         walked = sum(self.step_time_s.values())
         if walked <= 0:
             return res

@@ -88,6 +88,8 @@ class Monitor:
         s = self.status
         if s is not None:
             parts.append(f"{s.gait} {s.leg}:{s.phase} steps={s.leg_steps} touchdowns={s.touchdowns}")
+            if s.refused is not None:
+                parts.append(f"STOPPED, no way forward: {s.refused}")
         safety = self.safety
         if safety is not None and safety.state != "ok":  # the servos held, or limp
             parts.append(f"bridge {safety.state}")

@@ -75,18 +75,20 @@ class Steps:
     top_m_s: float = MAX_WALK_SPEED_M_S
     top_deg_s: float = MAX_TURN_DEG_S
     gait: str | None = None
+    refused: str | None = None  # why the gait refuses to go on (GaitStatus.refused)
 
     @classmethod
     def of(cls, s: GaitStatus) -> Steps:
         if s.top_speed_m_s is None or s.top_turn_deg_s is None:  # a gait from before they were said
-            return cls(gait=s.gait)
+            return cls(gait=s.gait, refused=s.refused)
         return cls(s.top_speed_m_s / STEPS_TO_TOP, s.top_turn_deg_s / STEPS_TO_TOP, s.top_speed_m_s,
-                   s.top_turn_deg_s, s.gait)
+                   s.top_turn_deg_s, s.gait, s.refused)
 
     def line(self) -> str:
+        stopped = "" if self.refused is None else f"  STOPPED, no way forward: {self.refused}; back off or turn"
         if self.gait is None or self.top_m_s == MAX_WALK_SPEED_M_S:
-            return ""
-        return f"  (the {self.gait} gait: up to {self.top_m_s * 100:.1f} cm/s, {self.top_deg_s:.1f} deg/s)"
+            return stopped
+        return f"  (the {self.gait} gait: up to {self.top_m_s * 100:.1f} cm/s, {self.top_deg_s:.1f} deg/s){stopped}"
 
 
 def _clamp(x: float, limit: float) -> float:
@@ -230,6 +232,9 @@ def cmd_drive(a: argparse.Namespace) -> int:
             print(f"drive: {note}", file=sys.stderr, flush=True)
         n = driver.scripted(ask, a.for_s)
         print(f"drive: sent {n} commands, the last ones stop", file=sys.stderr)
+        if driver.steps.refused is not None:
+            print(f"drive: the gait stopped, no way forward: {driver.steps.refused}; back off or turn",
+                  file=sys.stderr)
     finally:
         transport.close()
     return 0

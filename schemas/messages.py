@@ -34,7 +34,7 @@ GaitName = Literal["adaptive", "regular", "tripod"]
 # back to its foothold by the lift guard, the robot tipping off its other feet (adaptive).
 Phase = Literal["stand", "lift", "swing", "depress", "level", "hold", "sit", "press", "replant"]
 EventKind = Literal["touchdown", "no_ground", "search_again", "leveled", "leveling_failed", "unreachable",
-                    "mode", "command_timeout", "pressed", "lift_aborted"]
+                    "mode", "command_timeout", "pressed", "lift_aborted", "no_way_forward"]
 # What a WalkCommand asks: walk (at its speeds and turn rate), stop (finish the step and
 # hold), stand (stop, and stand up if sat), sit (stop, then lower the body to the ground).
 WalkMode = Literal["walk", "stop", "stand", "sit"]
@@ -162,6 +162,9 @@ class GaitStatus(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     # clamp: the configured step per stance cycle); None in recordings made before them.
     top_speed_m_s: Annotated[float, Meta(ge=0.0, le=MAX_WALK_SPEED_M_S)] | None = None
     top_turn_deg_s: Annotated[float, Meta(ge=0.0, le=MAX_TURN_DEG_S)] | None = None
+    # Why the gait refuses to walk on (a no_way_forward event said it): it holds, and takes
+    # a walk away from that way or a turn. None: not refusing, or a recording from before.
+    refused: Annotated[str, Meta(max_length=300)] | None = None
 
 
 class GaitEvent(msgspec.Struct, forbid_unknown_fields=True, frozen=True):

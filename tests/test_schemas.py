@@ -146,11 +146,11 @@ def test_a_gait_status_recorded_before_legs_in_flight_decodes():
     """A status from before several legs could be in the air has no `in_flight`: it decodes,
     with none named (its `leg` and `phase` say which leg moved), and encodes back the same
     but for the new field; one naming seven legs is refused."""
-    new_fields = ("in_flight", "legs_per_step", "top_speed_m_s", "top_turn_deg_s")
+    new_fields = ("in_flight", "legs_per_step", "top_speed_m_s", "top_turn_deg_s", "refused")
     old = {k: v for k, v in msgspec.to_builtins(SAMPLES["GaitStatus"]).items() if k not in new_fields}
     st = decode(GaitStatus, json.dumps(old).encode())
     assert st.in_flight == [] and st.leg == "left_front" and st.phase == "depress"
-    assert st.legs_per_step == 1 and st.top_speed_m_s is None and st.top_turn_deg_s is None
+    assert st.legs_per_step == 1 and st.top_speed_m_s is None and st.top_turn_deg_s is None and st.refused is None
     now = msgspec.structs.replace(st, in_flight=["left_front", "left_rear", "right_middle"])
     assert decode(GaitStatus, encode(now)) == now
     with pytest.raises(DecodeError, match="in_flight"):

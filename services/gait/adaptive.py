@@ -69,6 +69,10 @@ def swing_target_fraction(steps_per_cycle: int) -> float:
 # No ground: search again at these fractions of the way from the foothold the foot left
 # (ground a moment ago) to its first target: half a step, then the foothold itself.
 SEARCH_AGAIN_FRACTIONS = (0.5, 0.0)
+# In a search again, a touchdown further than this below the foothold the foot left is the
+# hole's edge or wall, not a foothold (a tibia caught on a trench's edge read as ground
+# 4 cm down, and the robot pitched in): it counts as no ground too.
+SEARCH_DROP_M = 0.02
 # An offset (or a turn) that leaves a foot unreachable is shrunk to the largest part of it
 # that is not, found to this many halvings (1/64 of it): in quarters, up to a quarter of
 # the offset was given away on 30 deg.
@@ -183,6 +187,9 @@ class AdaptiveGait(GaitBase):
         self.offset_xy = np.zeros(2)   # the body's offset from the feet's centre, body frame
         self.plane_rms_m: deque[float] = deque(maxlen=len(robot.legs))  # feet off their plane, last cycle
         self.searches = np.zeros(n, dtype=int)  # searches again of each flying leg (no ground)
+        # A leg that found no ground ahead (every search but the one at its own foothold):
+        # the step ends back on proven ground and the gait refuses to go on (refuse()).
+        self._no_way: tuple[int, str] | None = None
         self.foothold = self.goal.copy()         # where each flying leg lifted from
         self.first_target = self.goal.copy()     # and its first swing target
         # How long a leg's step takes (lift to lift), averaged: turns a commanded speed into
@@ -512,6 +519,14 @@ class AdaptiveGait(GaitBase):
             self.detectors[i].reset()  # not a search yet: the femur's goal still at the fast pace
             self._femur_read_ns[i] = int(fb.read_ns[i, 1])
         elif not fast and self._felt_ground(fb, i):
+            drop = float(self.foothold[i, 2] - fb.p_body_foot_m[i, 2])
+            if self.searches[i] and drop > SEARCH_DROP_M:
+                # Searching again after no ground ahead, and far below the foothold it left:
+                # the edge of the hole or its wall, not a foothold to trust.
+                self.flying.remove(i)
+                self._no_ground(fb, i, f"touched {drop * 100:.1f} cm below the foothold it left, next to "
+                                       "no ground: an edge, not a foothold")
+                return
             self.touchdowns += 1
             self._lean()
             self.contact[i] = True
@@ -677,6 +692,10 @@ class AdaptiveGait(GaitBase):
             self.searches[i] += 1
             frac = SEARCH_AGAIN_FRACTIONS[self.searches[i] - 1]
             self.calm_legs = 0
+            if frac == 0.0 and self._no_way is None:  # back to its own foothold: nothing ahead
+                self._no_way = (i, f"{self.robot.legs[i].name} found no ground ahead within its step "
+                                   f"(searched {', '.join(f'{f:.0%}' for f in (1.0, *SEARCH_AGAIN_FRACTIONS[:-1]))} "
+                                   f"of the way); back on the foothold it left")
             self.event(fb.stamp_ns, "search_again", i,
                        f"{found}; searching again {frac:.0%} of the way from the foothold it left",
                        z_m=float(self.goal[i, 2]), fraction=frac)
@@ -687,6 +706,7 @@ class AdaptiveGait(GaitBase):
             return
         self.calm_legs = 0
         self.event(fb.stamp_ns, "no_ground", i, f"{found}; left out of the plane fit", z_m=float(self.goal[i, 2]))
+        self._no_way = (i, f"{self.robot.legs[i].name} found no ground ahead, nor under the foothold it left")
 
     def _level(self, t_s: float, u_t: float, fb: Feedback) -> None:
         if self._awaiting is not None:
@@ -702,6 +722,11 @@ class AdaptiveGait(GaitBase):
             self._say_attitude(fb.stamp_ns)
             self.leg_steps += len(self.group)
             self._next_group(fb)
+            if self._no_way is not None:
+                (leg, why), self._no_way = self._no_way, None
+                self.refuse(t_s, fb.stamp_ns, leg, why, support_legs=float(self.contact.sum()),
+                            margin_m=max(self.own_margin_m(fb.p_body_foot_m, self.contact), -1.0))
+                return
             self.step_done(t_s, fb)
 
     def _next_group(self, fb: Feedback) -> None:

@@ -14,7 +14,7 @@ from schemas import (AttitudeEstimate, FootState, GaitEvent, GaitStatus, Levelin
                      TerrainMap, TouchdownSignals)
 from schemas.messages import MAX_TURN_DEG_S, MAX_WALK_SPEED_M_S, EventKind, GaitName, Phase
 from services.gait.config import GaitConfig
-from services.gait.motion import Motion, configured
+from services.gait.motion import STILL_M_S, Motion, configured
 from services.gait.servo_io import Feedback, ServoMap
 from services.gait.trajectory import ease, lerp
 
@@ -102,6 +102,9 @@ class GaitBase:
         self._touchdown: TouchdownSignals | None = None  # set by a gait that feels for the ground
         self._asked: LevelingRequest | None = None  # set by a gait that levels
         self._unreachable_said: set[int] = set()
+        # A way on the gait refused (refuse()): why, and the heading it refused, body frame.
+        self.refused: str | None = None
+        self._refused_heading: np.ndarray | None = None
 
     # ---- to be provided by a gait ----
     def plan(self, t_s: float, fb: Feedback) -> None:
@@ -149,7 +152,7 @@ class GaitBase:
 
     def step_done(self, t_s: float, fb: Feedback) -> None:
         """A step has ended: take the next, or hold, or sit down, as the motion asks."""
-        if self.motion.moving:
+        if self.motion.moving and not self._refuses(fb.stamp_ns):
             self.step_begins(t_s, fb)
         elif self.motion.mode == "sit":
             self._sit_down(t_s)
@@ -158,8 +161,29 @@ class GaitBase:
 
     def hold(self, t_s: float, fb: Feedback) -> None:
         """Phase hold: every foot where it is until a step or a sit is asked."""
-        if self.motion.moving or self.motion.mode == "sit":
+        if (self.motion.moving and not self._refuses(fb.stamp_ns)) or self.motion.mode == "sit":
             self.step_done(t_s, fb)
+
+    def refuse(self, t_s: float, stamp_ns: int, leg: int | None, reason: str, **values: float) -> None:
+        """No way on in the present heading: say so (a no_way_forward event), and hold.
+        The gait then takes a walk away from that heading or a turn, not the way it refused."""
+        self.refused = reason[:300]  # GaitStatus.refused's length
+        self._refused_heading = self.heading.copy()
+        self.event(stamp_ns, "no_way_forward", leg, reason, **values)
+        self._begin("hold", t_s)
+
+    def _refuses(self, stamp_ns: int) -> bool:
+        """The motion asked goes the way refused: any part of it along the refused heading
+        (a turn on the spot, sideways or back does not, and ends the refusal)."""
+        if self.refused is None or self._refused_heading is None:
+            return False
+        m = self.motion
+        along = m.speed_m_s is None or (m.speed_m_s > STILL_M_S and float(m.heading @ self._refused_heading) > 0.0)
+        if along:
+            return True
+        self.event(stamp_ns, "mode", None, f"going on away from where there was no way ({self.refused})")
+        self.refused = self._refused_heading = None
+        return False
 
     def _sit_down(self, t_s: float) -> None:
         self.before_sit = self.goal.copy()
@@ -282,7 +306,8 @@ class GaitBase:
                               support_legs=int(self.contact.sum()),
                               in_flight=[self.robot.legs[i].name for i in flying],
                               legs_per_step=self.legs_per_step,
-                              top_speed_m_s=round(top_m_s, 5), top_turn_deg_s=round(top_deg_s, 3)),
+                              top_speed_m_s=round(top_m_s, 5), top_turn_deg_s=round(top_deg_s, 3),
+                              refused=self.refused),
             feet=FootState(robot=self.robot.name, stamp_ns=fb.stamp_ns,
                            p_body_foot_m=fb.p_body_foot_m.tolist(),
                            goal_body_foot_m=self.goal.tolist(), contact=self.contact.tolist()),
