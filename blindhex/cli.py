@@ -74,8 +74,9 @@ def cmd_experiment(a: argparse.Namespace) -> int:
         print("blindhex experiment: --cluster runs a suite's walks; give --suite too", file=sys.stderr)
         return 2
     if not a.terrain:
+        from blindhex.sweep import PARTS
         print("blindhex experiment: give --terrain SPEC (or --suite "
-              f"{'|'.join(SUITES)}|slopes|sweep|seeds)", file=sys.stderr)
+              f"{'|'.join([*SUITES, *PARTS])})", file=sys.stderr)
         return 2
     if a.friction and len(a.friction) > 1:
         print("blindhex experiment: one --friction for a single walk", file=sys.stderr)
@@ -207,7 +208,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_view_port_args(e, "--view")
     e.add_argument("--suite", help="run a scenario table instead: paper | quick | friction, or the limits "
                    "as curves: slopes (slopes x friction) | sweep (slopes x friction, stairs, blocks) | seeds "
-                   "(blocks and stairs over many seeds, the adaptive gait with and without its press and its lean)")
+                   "(blocks and stairs over many seeds, the adaptive gait with and without its press and its lean) | hazards "
+                   "(trenches, step-downs and a platform's edge: crossed or refused with a safe stop)")
     e.add_argument("--out", default=None, help="suite output folder (default docs/results, or docs/results/SUITE)")
     e.add_argument("--jobs", type=int, default=None, help="suite worker processes (default: cores)")
     e.add_argument("--cluster", metavar="ADDRESS", default=None,

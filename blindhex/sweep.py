@@ -34,7 +34,16 @@ FRICTIONS = (0.3, 0.5, 0.7, 0.9)
 STAIR_RISES_CM = tuple(range(1, 8))
 BLOCK_HEIGHTS_CM = tuple(range(2, 9))
 BLOCK_SEED = 1                               # one field per height: the paper suite walks five seeds at 4 cm
-PARTS = {"slopes": ("slopes",), "sweep": ("slopes", "stairs", "blocks"), "seeds": ("seeds",)}
+PARTS = {"slopes": ("slopes",), "sweep": ("slopes", "stairs", "blocks"), "seeds": ("seeds",),
+         "hazards": ("hazards",)}
+# The hazards suite: ground a blind robot meets beyond the paper's, to be crossed or refused
+# with a safe stop: trenches 10 cm deep, step-downs, and a platform that ends in a 10 cm
+# drop (a 10 cm step down with a tread longer than the walk); the adaptive gait one leg at a
+# time and with its pace modes on.
+HAZARD_TRENCHES_CM = (2, 4, 6, 8, 10, 12, 14)
+HAZARD_STEP_DOWNS_CM = (1, 2, 3, 4, 5, 6, 7, 8)
+HAZARD_PLATFORM = "stairs:-10:100"
+HAZARD_VARIANTS = ("adaptive", "adaptive pace on")
 # The seeds suite: every 4 cm block field of the paper suite and five more, and the stairs
 # of the paper suite under several readout-noise seeds; the adaptive gait at its defaults,
 # without its press, without its lean, and with its pace modes on.
@@ -66,6 +75,10 @@ def scenarios(name: str) -> list[Scenario]:
         elif part == "seeds":
             out += [Scenario(f"blocks:4:{k}", FRICTION, k) for k in SEED_BLOCK_FIELDS]
             out += [Scenario(t, FRICTION, k) for t, n in SEED_STAIRS.items() for k in range(n)]
+        elif part == "hazards":
+            out += [Scenario(f"gap:{w}", FRICTION) for w in HAZARD_TRENCHES_CM]
+            out += [Scenario(f"stairs:-{d}", FRICTION) for d in HAZARD_STEP_DOWNS_CM]
+            out.append(Scenario(HAZARD_PLATFORM, FRICTION))
         elif part == "stairs":
             out += [Scenario(f"stairs:{r}", FRICTION) for r in STAIR_RISES_CM]
         else:
@@ -74,7 +87,7 @@ def scenarios(name: str) -> list[Scenario]:
 
 
 def variants(name: str) -> tuple[str, ...]:
-    return SEED_VARIANTS if name == "seeds" else SWEEP_VARIANTS
+    return {"seeds": SEED_VARIANTS, "hazards": HAZARD_VARIANTS}.get(name, SWEEP_VARIANTS)
 
 
 def sweep_jobs(name: str, distance_m: float = 1.0, servo_law: str = "native") -> list[Job]:
@@ -305,6 +318,93 @@ def seeds_figure(results: list[Result], path: Path) -> None:
     save(fig, path)
 
 
+def safe_outcome(r: Result) -> str:
+    """A hazard walk's outcome: crossed (the distance walked), stopped safely (refused with
+    no way forward), each only with the margin above 0 and three feet down throughout;
+    else unsafe, or short (stuck or out of time with a safe margin)."""
+    margin_ok = r.min_stability_margin_m is not None and r.min_stability_margin_m > 0 and r.min_support_legs >= 3
+    if not margin_ok or r.fell:
+        return "unsafe"
+    if r.success:
+        return "crossed"
+    return "stopped safely" if r.stop_reason == "no_way_forward" else "short"
+
+
+def hazard_x(r: Result) -> tuple[str, float] | None:
+    """(panel, value): a trench's width or a step down's depth (cm); None for the platform."""
+    if r.terrain == HAZARD_PLATFORM:
+        return None
+    kind, _, arg = r.terrain.partition(":")
+    if kind == "gap":
+        return "trench", float(arg.split(":")[0])
+    if kind == "stairs" and float(arg.split(":")[0]) < 0:
+        return "step down", -float(arg.split(":")[0])
+    return None
+
+
+def hazards_markdown(results: list[Result], command: str, wall_s: float, where: str) -> str:
+    names = [v for v in HAZARD_VARIANTS if any(variant_of(r) == v for r in results)]
+    lines = [f"Made by `{command}`: {len(results)} walks in {wall_s / 60:.1f} min wall on {where}.", "",
+             "Each walk: its outcome (**crossed**, **stopped safely**, short, or unsafe: the margin at or "
+             "below 0 or fewer than three feet down at some moment), its stop reason, the distance reached, "
+             "the min static stability margin and the fewest feet down.", "",
+             "| terrain | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
+    by = {(r.terrain, variant_of(r)): r for r in results}
+    for terrain in dict.fromkeys(r.terrain for r in results):
+        cells = []
+        for v in names:
+            r = by.get((terrain, v))
+            if r is None:
+                cells.append("-")
+                continue
+            out = safe_outcome(r)
+            margin = "-" if r.min_stability_margin_m is None else f"{r.min_stability_margin_m * 100:+.1f} cm"
+            cells.append(f"{'**' + out + '**' if out in ('crossed', 'stopped safely') else out}, "
+                         f"{verdict(r)}, {r.distance_m:.2f} m, margin {margin}, support {r.min_support_legs}")
+        lines.append(f"| `{terrain}` | " + " | ".join(cells) + " |")
+    n_safe = sum(safe_outcome(r) in ("crossed", "stopped safely") for r in results)
+    lines += ["", f"Crossed or stopped safely: {n_safe} of {len(results)}."]
+    return "\n".join(lines)
+
+
+HAZARD_MARKERS = {"crossed": "o", "stopped safely": "s", "short": "^", "unsafe": "x"}
+
+
+def hazards_figure(results: list[Result], path: Path) -> None:
+    """Per panel (trench width, step-down depth): each walk's min stability margin and the
+    distance it reached, marked by its outcome."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, grid = plt.subplots(2, 2, figsize=(12, 8))
+    for col, panel, unit in ((0, "trench", "trench width (cm), 10 cm deep"), (1, "step down", "step down (cm)")):
+        for k, v in enumerate(HAZARD_VARIANTS):
+            pts = sorted(((h[1], r) for r in results if variant_of(r) == v and (h := hazard_x(r)) is not None
+                          and h[0] == panel), key=lambda p: p[0])
+            if not pts:
+                continue
+            xs = [at + (k - 0.5) * 0.15 for at, _ in pts]
+            for row, y_of in ((0, lambda r: math.nan if r.min_stability_margin_m is None
+                               else r.min_stability_margin_m * 100), (1, lambda r: r.distance_m)):
+                ax = grid[row, col]
+                ax.plot(xs, [y_of(r) for _, r in pts], "-", color=COLOURS.get(v), lw=1, label=v)
+                for at, (_, r) in zip(xs, pts, strict=True):
+                    ax.scatter([at], [y_of(r)], color=COLOURS.get(v), marker=HAZARD_MARKERS[safe_outcome(r)], s=36)
+        grid[0, col].axhline(0, color="0.4", ls=":", lw=1)
+        grid[0, col].set_ylabel("min stability margin (cm)")
+        grid[1, col].set_ylabel("distance reached (m)")
+        for row in (0, 1):
+            grid[row, col].set_xlabel(unit)
+            grid[row, col].set_title(f"{panel}: " + ("margin" if row == 0 else "distance"), fontsize=10)
+            grid[row, col].grid(alpha=0.3)
+    from matplotlib.lines import Line2D
+    handles = [Line2D([], [], color=COLOURS.get(v), label=v) for v in HAZARD_VARIANTS]
+    handles += [Line2D([], [], color="0.3", marker=m, ls="", label=o) for o, m in HAZARD_MARKERS.items()]
+    grid[0, 0].legend(handles=handles, fontsize=7)
+    save(fig, path)
+
+
 def write_outputs(results: list[Result], out_dir: Path, command: str, wall_s: float, workers: int,
                   cluster: str | None = None, name: str = "sweep") -> str:
     """results.json and table.md first, then the figure: a plotting failure loses no run."""
@@ -314,7 +414,9 @@ def write_outputs(results: list[Result], out_dir: Path, command: str, wall_s: fl
     (out_dir / "results.json").write_text(json.dumps(
         {"command": command, "wall_time_s": round(wall_s, 1), "workers": workers, "where": where,
          "results": [r.to_json() for r in results]}, indent=0))
-    table = (seeds_markdown if name == "seeds" else markdown)(results, command, wall_s, where)
+    tables = {"seeds": (seeds_markdown, seeds_figure), "hazards": (hazards_markdown, hazards_figure)}
+    write_table, draw = tables.get(name, (markdown, figure))
+    table = write_table(results, command, wall_s, where)
     (out_dir / "table.md").write_text(table + "\n")
-    (seeds_figure if name == "seeds" else figure)(results, out_dir / "figure.png")
+    draw(results, out_dir / "figure.png")
     return table

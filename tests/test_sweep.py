@@ -91,6 +91,33 @@ def test_the_seeds_suite_walks_each_scenario_over_its_seeds_with_and_without_the
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
 
 
+def test_the_hazards_suite_crosses_or_stops_safely_and_says_which(tmp_path):
+    """Trenches, step-downs and the platform's edge, the adaptive gait one leg at a time and
+    with its pace on; each walk's outcome judged from its margin and support too: a crossing
+    or a refusal that dipped below 0 or to two feet is unsafe."""
+    s = sweep.scenarios("hazards")
+    assert [x.terrain for x in s if x.terrain.startswith("gap:")] == [f"gap:{w}" for w in sweep.HAZARD_TRENCHES_CM]
+    assert sweep.HAZARD_PLATFORM in [x.terrain for x in s] and "stairs:-8" in [x.terrain for x in s]
+    assert {j.variant for j in sweep.sweep_jobs("hazards")} == {"adaptive", "adaptive pace on"}
+    pace = dict(legs_in_flight="auto", map_descent=True, fast_swing=True)
+    refused = replace(BASE, terrain="gap:40", success=False, stop_reason="no_way_forward", distance_m=0.11,
+                      min_stability_margin_m=0.02, min_support_legs=3)
+    rs = [replace(BASE, terrain="gap:4", min_stability_margin_m=0.01, min_support_legs=3),
+          replace(BASE, terrain="gap:4", min_stability_margin_m=-0.01, min_support_legs=3, **pace),
+          replace(refused, terrain="gap:8"), replace(refused, terrain="gap:8", min_support_legs=2, **pace),
+          replace(BASE, terrain="stairs:-5", success=False, stuck=True, stop_reason="stuck", distance_m=0.3,
+                  min_stability_margin_m=0.03, min_support_legs=4),
+          replace(BASE, terrain=sweep.HAZARD_PLATFORM, min_stability_margin_m=0.02, min_support_legs=3)]
+    assert [sweep.safe_outcome(r) for r in rs] == ["crossed", "unsafe", "stopped safely", "unsafe", "short", "crossed"]
+    assert sweep.hazard_x(rs[0]) == ("trench", 4.0) and sweep.hazard_x(rs[4]) == ("step down", 5.0)
+    assert sweep.hazard_x(rs[5]) is None
+    table = sweep.write_outputs(rs, tmp_path, "test", 60.0, 2, name="hazards")
+    assert "| `gap:8` | **stopped safely**, no way forward, 0.11 m, margin +2.0 cm, support 3 | unsafe," in table
+    assert "Crossed or stopped safely: 3 of 6." in table
+    png = (tmp_path / "figure.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
+
+
 def test_a_walk_says_why_it_stopped():
     """`stop_reason`: null on success, else the one reason, the gait's refusal first; a
     result recorded before the field says it from its flags, as the tables do."""
