@@ -193,6 +193,28 @@ def test_a_lift_the_robot_tips_from_goes_back_down_and_presses_the_feet_that_los
     assert g.phase == "swing" and len(aborts(s)) == 1
 
 
+def test_the_feet_that_tipped_stay_out_of_the_odometry_until_felt_again():
+    """The feet the robot tipped off read where they are now, a few millimetres off where
+    they stood: the replant's fit rests on the feet that kept their load, and the tipped
+    ones count again only once the press has felt them."""
+    s = lifting(TIPPED_ONTO_TWO)
+    g = s.g
+    s.tick()
+    assert g.phase == "replant"
+    plain = s.fb
+
+    def tipped_off(fresh: bool = True) -> Feedback:  # the body rolled off them: 8 mm higher, 5 mm out
+        f = plain(fresh)
+        p = f.p_body_foot_m.copy()
+        p[[2, 4, 5]] += [0.0, 0.005, 0.008]
+        return replace(f, p_body_foot_m=p)
+    s.fb = tipped_off  # type: ignore[method-assign]
+    while g.phase == "replant":
+        s.tick()
+    assert g.phase == "press" and not g.odometry.anchored[[2, 4, 5]].any()
+    assert np.allclose(g.odometry.R, np.eye(3), atol=1e-9) and np.allclose(g.odometry.t, 0.0, atol=1e-9)
+
+
 def test_a_lift_on_four_loaded_feet_goes_on():
     """The right rear foot carries nothing as the left front lifts: four loaded feet still
     hold the body's centre inside them."""

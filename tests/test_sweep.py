@@ -221,3 +221,12 @@ def test_sweep_cli_refuses_its_own_parameters():
 def test_a_real_walk_is_not_slid():
     res, _ = run_walk("flat", "regular", distance_m=0.05, seed=0)
     assert res.success and not res.slid
+
+
+def test_a_walk_the_gait_refuses_ends_as_no_way_forward():
+    """`gap:40`: the front foot finds no ground ahead; the gait refuses, and the walk ends
+    there as no_way_forward (not stuck, not out of time), every foot down."""
+    r, trace = run_walk("gap:40", "adaptive", 1.0, 0)
+    assert r.stop_reason == "no_way_forward" and suite.verdict(r) == "no way forward"
+    assert not r.success and not r.stuck and not r.fell and r.distance_m < 0.3
+    assert r.sim_time_s < 40.0 and trace.support[-1] == 6

@@ -67,7 +67,8 @@ def swing_target_fraction(steps_per_cycle: int) -> float:
     return (steps_per_cycle + 1) / (2 * steps_per_cycle)
 
 # No ground: search again at these fractions of the way from the foothold the foot left
-# (ground a moment ago) to its first target: half a step, then the foothold itself.
+# (ground a moment ago) to its first target: half a step, then the foothold itself
+# (docs/tuning.md, "Searching again").
 SEARCH_AGAIN_FRACTIONS = (0.5, 0.0)
 # In a search again, a touchdown further than this below the foothold the foot left is the
 # hole's edge or wall, not a foothold (a tibia caught on a trench's edge read as ground
@@ -475,13 +476,16 @@ class AdaptiveGait(GaitBase):
 
     def _replant(self, t_s: float, u_t: float, fb: Feedback) -> None:
         """The guarded legs back to their footholds in a lift's time, believed down again;
-        then the feet that lost their load are pressed (phase press), and the lift again."""
+        then the feet that lost their load are pressed (phase press), and the lift again.
+        The feet that tipped are out of the odometry's fit from here until they are felt
+        again (pressed): where they are now is not where they stood."""
         u = u_t / self.cfg.lift_time_s
         self._move_flying(u)
         if u >= 1.0:
             self.contact[[i for i in self.flying if self._lift_grounded[i]]] = True
             self.flying = []
-            self._odometry_update(fb)  # anchors it again
+            self.contact[self.tipped] = False
+            self._odometry_update(fb)  # anchors it again, on the feet that kept their load
             if self.tipped.any():
                 self._start_press(t_s, fb, self.tipped)
             else:
@@ -693,9 +697,10 @@ class AdaptiveGait(GaitBase):
             frac = SEARCH_AGAIN_FRACTIONS[self.searches[i] - 1]
             self.calm_legs = 0
             if frac == 0.0 and self._no_way is None:  # back to its own foothold: nothing ahead
+                tried = (1.0, *SEARCH_AGAIN_FRACTIONS[:-1])
                 self._no_way = (i, f"{self.robot.legs[i].name} found no ground ahead within its step "
-                                   f"(searched {', '.join(f'{f:.0%}' for f in (1.0, *SEARCH_AGAIN_FRACTIONS[:-1]))} "
-                                   f"of the way); back on the foothold it left")
+                                   f"(searched {', '.join(f'{f:.0%}' for f in tried)} of the way); "
+                                   f"back on the foothold it left")
             self.event(fb.stamp_ns, "search_again", i,
                        f"{found}; searching again {frac:.0%} of the way from the foothold it left",
                        z_m=float(self.goal[i, 2]), fraction=frac)
