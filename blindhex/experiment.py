@@ -68,18 +68,18 @@ class Trace:
     est_pitch_deg: list[float] = field(default_factory=list)  # the gait's own estimate (nan: none yet)
 
 
-# Why a walk ended, worst first: the gait refused to go on (it found no way on it could take
-# without falling), the scorer saw it get there by sliding, tip over, or make no progress,
-# or its sim time ran out.
+# Why a walk ended short of success: the gait refused to go on (it found no way on it could
+# take without falling), the scorer saw it get there by sliding, tip over, or make no
+# progress, or its sim time ran out.
 STOP_REASONS = ("no_way_forward", "slid", "fell", "stuck", "out_of_time")
 
 
 def stop_reason_of(success: bool, slid: bool, fell: bool, stuck: bool, no_way_forward: bool = False) -> str | None:
     """The stop reason of a walk's verdict flags: None for a success."""
-    if no_way_forward:
-        return "no_way_forward"
     if success:
         return None
+    if no_way_forward:
+        return "no_way_forward"
     return "slid" if slid else "fell" if fell else "stuck" if stuck else "out_of_time"
 
 
@@ -329,6 +329,8 @@ class WalkWatch:
             self.refused_ns = e.stamp_ns
 
     def on_status(self, s: GaitStatus) -> None:
+        if not self.end_on_refusal and s.refused is None and self.refused_ns is not None and s.stamp_ns > self.refused_ns:
+            self.refused_ns = None  # driven on from the refusal: the walk is scored on
         last, self._status = self._status, s
         if last is not None and last.stamp_ns * 1e-9 >= self.scorer.stand_time_s:
             k = last.legs_per_step

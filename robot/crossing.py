@@ -15,7 +15,7 @@ import numpy as np
 
 from robot import ax12a
 from robot.description import Robot
-from robot.kinematics import GRAVITY_M_S2, cog_body, ik, ik_unchecked, jacobian, leg_gravity_torques, total_mass_kg
+from robot.kinematics import GRAVITY_M_S2, cog_body, ik, ik_unchecked, stance_torques_nm, total_mass_kg
 from robot.support import stability_margin_m
 
 GRID_M = 0.002          # the resolution of the reach scans and of the crossing's body and footholds
@@ -33,7 +33,7 @@ def holds(robot: Robot, feet: np.ndarray, load_fraction: float = LOAD_FRACTION,
     servos hold a fifth of the weight there within load_fraction of stall."""
     q, reasons = ik_unchecked(robot, feet)
     weight = np.array([0.0, 0.0, total_mass_kg(robot) * GRAVITY_M_S2 / 5])
-    tau = np.abs(np.einsum("lji,j->li", jacobian(robot, q), weight) - leg_gravity_torques(robot, q, UP))
+    tau = np.abs(stance_torques_nm(robot, q, weight, UP))
     strong = (tau <= load_fraction * ax12a.stall_torque_nm(voltage_v)).all(axis=1)
     return np.array([r is None for r in reasons]) & strong
 

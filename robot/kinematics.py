@@ -248,6 +248,14 @@ def leg_gravity_torques(robot: Robot, q: np.ndarray, up_body: np.ndarray) -> np.
     return out
 
 
+def stance_torques_nm(robot: Robot, q: np.ndarray, foot_force_n: np.ndarray, up_body: np.ndarray) -> np.ndarray:
+    """(6, 3) N m: the motor torques that hold each leg at q with the ground pushing its
+    foot with foot_force_n (3,) or (6, 3), body frame, the vertical up_body: the statics of
+    foot_forces solved the other way (torque = -(gravity's torque + J^T F))."""
+    f = np.broadcast_to(np.asarray(foot_force_n, dtype=float), (len(robot.legs), 3))
+    return -(np.einsum("lji,lj->li", jacobian(robot, q), f) + leg_gravity_torques(robot, q, up_body))
+
+
 def quat_to_matrix(q: list[float] | np.ndarray) -> np.ndarray:
     """Unit quaternion (w, x, y, z) -> 3x3 rotation matrix."""
     w, x, y, z = q

@@ -20,7 +20,8 @@ import numpy as np
 
 from robot import ax12a
 from robot.description import Robot
-from robot.kinematics import GRAVITY_M_S2, Unreachable, cog_body, ik, jacobian, leg_gravity_torques, total_mass_kg
+from robot.kinematics import (GRAVITY_M_S2, Unreachable, cog_body, ik, jacobian, leg_gravity_torques, stance_torques_nm,
+                              total_mass_kg)
 from robot.support import stability_margin_m
 
 SWING_CLEARANCE_M = 0.02   # the paper's baseline lift: the least a swing over flat ground needs
@@ -101,7 +102,7 @@ def _stance_speed_m_s(robot: Robot, joints: np.ndarray, n_down: int, voltage_v: 
     best = np.inf
     for q in joints:
         j = jacobian(robot, q)                                      # (6, 3, 3)
-        tau = np.abs(np.einsum("lji,j->li", j, weight) - leg_gravity_torques(robot, q, UP))
+        tau = np.abs(stance_torques_nm(robot, q, weight, UP))
         rate = np.abs(np.linalg.solve(j, np.broadcast_to([1.0, 0.0, 0.0], (6, 3))[..., None])[..., 0])
         with np.errstate(divide="ignore"):
             best = min(best, float((ax12a.max_speed_rad_s(tau, voltage_v) / rate).min()))

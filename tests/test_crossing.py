@@ -55,7 +55,7 @@ def test_a_margin_floor_the_plan_cannot_keep_stops_it(robot, strokes):
 
 
 def test_weaker_servos_shorten_the_strokes(robot):
-    strong, weak = stance_strokes(robot, load_fraction=1.0), stance_strokes(robot, load_fraction=LOAD_FRACTION)
+    strong, weak = stance_strokes(robot, load_fraction=LOAD_FRACTION), stance_strokes(robot, load_fraction=0.3)
     assert np.all(weak.span_m <= strong.span_m + 1e-9) and np.any(weak.span_m < strong.span_m)
     with pytest.raises(ValueError, match="holds nowhere"):
         stance_strokes(robot, load_fraction=0.05)

@@ -224,3 +224,28 @@ def test_at_a_trench_too_wide_the_robot_stops_on_its_feet_and_backs_off_when_ask
     assert abs(x_stop - d.xy[d.at(t_refused + 1.0)][0]) < 0.003  # forward asked from 22 s: it stayed
     assert any(e.kind == "mode" and "away from where there was no way" in e.detail for e in d.events)
     assert "lift" in d.phases(27.0, 45.0) and d.status[-1].refused is None
+
+
+def test_a_refusal_holds_against_any_way_along_it_and_yields_to_sideways_back_or_a_turn():
+    """Pure: the heading refused is the step's, not what was asked meanwhile; forward and
+    forward-diagonal walks, and the configured walk, are refused; sideways (its heading's
+    cosine is rounding, not 0), back and a turn on the spot end it; a start over forgets it."""
+    from gait_helpers import standing_gait
+    from services.gait import GaitConfig
+    from services.gait.motion import Motion, configured
+    g = standing_gait(GaitConfig())
+    g._step_heading = np.array([1.0, 0.0, 0.0])
+    g.motion = Motion("walk", math.pi, 0.01)  # asked back while the forward step was searching
+    g.refuse(0.0, 1, 0, "no ground ahead")
+    assert g.phase == "hold" and g.refused == "no ground ahead" and g._events[-1].kind == "no_way_forward"
+    for along in (Motion("walk", 0.0, 0.01), Motion("walk", math.radians(60), 0.01), configured(g.cfg)):
+        g.motion = along
+        assert g._refuses(2) and g.refused is not None
+    for away in (Motion("walk", math.atan2(0.01, 0.0), 0.01), Motion("walk", math.pi, 0.01),
+                 Motion("walk", 0.0, 0.0, 0.05)):
+        g.refuse(0.0, 3, 0, "no ground ahead")
+        g.motion = away
+        assert not g._refuses(4) and g.refused is None
+    g.refuse(0.0, 5, 0, "no ground ahead")
+    g.start_over()
+    assert g.refused is None and g._no_way is None

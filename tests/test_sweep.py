@@ -128,6 +128,7 @@ def test_a_walk_says_why_it_stopped():
     assert stop_reason_of(False, False, False, True) == "stuck"
     assert stop_reason_of(False, False, False, False) == "out_of_time"
     assert stop_reason_of(False, False, False, True, no_way_forward=True) == "no_way_forward"
+    assert stop_reason_of(True, False, False, False, no_way_forward=True) is None
     assert {stop_reason_of(*f) for f in ((0, 1, 0, 0), (0, 0, 1, 0), (0, 0, 0, 1), (0, 0, 0, 0))} \
         | {stop_reason_of(False, False, False, False, True)} == set(STOP_REASONS)
     old = replace(BASE, success=False, stuck=True, stop_reason=None)

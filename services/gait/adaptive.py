@@ -230,6 +230,10 @@ class AdaptiveGait(GaitBase):
         self.home_start = self.home + self.heading * cfg.step_length_m * (
             swing_target_fraction(n_steps) - since / n_steps)
 
+    def start_over(self) -> None:
+        super().start_over()
+        self._no_way = None
+
     def _reachable(self, leg: int, p: np.ndarray) -> bool:
         test = self.goal.copy()
         test[leg] = p

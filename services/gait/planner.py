@@ -57,6 +57,10 @@ class GaitOutput:
     leveling: LevelingRequest | None = None
 
 
+# A walk this close to square with a refused heading is sideways (its cosine is rounding).
+SIDEWAYS_COS = 1e-6
+
+
 class GaitBase:
     name: GaitName  # each gait's own
     feels_touchdown = True  # its flying legs' servos read every cycle (ServoCommand.watch_ids)
@@ -102,9 +106,11 @@ class GaitBase:
         self._touchdown: TouchdownSignals | None = None  # set by a gait that feels for the ground
         self._asked: LevelingRequest | None = None  # set by a gait that levels
         self._unreachable_said: set[int] = set()
-        # A way on the gait refused (refuse()): why, and the heading it refused, body frame.
+        # A way on the gait refused (refuse()): why, and the heading it refused, body frame;
+        # the heading the step under way was begun in.
         self.refused: str | None = None
         self._refused_heading: np.ndarray | None = None
+        self._step_heading = self.heading.copy()
 
     # ---- to be provided by a gait ----
     def plan(self, t_s: float, fb: Feedback) -> None:
@@ -153,6 +159,7 @@ class GaitBase:
     def step_done(self, t_s: float, fb: Feedback) -> None:
         """A step has ended: take the next, or hold, or sit down, as the motion asks."""
         if self.motion.moving and not self._refuses(fb.stamp_ns):
+            self._step_heading = self.heading.copy()  # the way this step goes, whatever is asked meanwhile
             self.step_begins(t_s, fb)
         elif self.motion.mode == "sit":
             self._sit_down(t_s)
@@ -165,10 +172,11 @@ class GaitBase:
             self.step_done(t_s, fb)
 
     def refuse(self, t_s: float, stamp_ns: int, leg: int | None, reason: str, **values: float) -> None:
-        """No way on in the present heading: say so (a no_way_forward event), and hold.
-        The gait then takes a walk away from that heading or a turn, not the way it refused."""
+        """No way on in the heading of the step that found none: say so (a no_way_forward
+        event), and hold. The gait then takes a walk away from that heading or a turn, not
+        the way it refused."""
         self.refused = reason[:300]  # GaitStatus.refused's length
-        self._refused_heading = self.heading.copy()
+        self._refused_heading = self._step_heading.copy()
         self.event(stamp_ns, "no_way_forward", leg, reason, **values)
         self._begin("hold", t_s)
 
@@ -178,7 +186,8 @@ class GaitBase:
         if self.refused is None or self._refused_heading is None:
             return False
         m = self.motion
-        along = m.speed_m_s is None or (m.speed_m_s > STILL_M_S and float(m.heading @ self._refused_heading) > 0.0)
+        along = m.speed_m_s is None or (m.speed_m_s > STILL_M_S
+                                         and float(m.heading @ self._refused_heading) > SIDEWAYS_COS)
         if along:
             return True
         self.event(stamp_ns, "mode", None, f"going on away from where there was no way ({self.refused})")
@@ -202,8 +211,10 @@ class GaitBase:
 
     def start_over(self) -> None:
         """Forget the start: the servos never followed it (their torque was off), so the
-        next tick takes the pose it measures as the start and stands up from there."""
+        next tick takes the pose it measures as the start and stands up from there. A
+        refusal is forgotten too: the robot may have been carried anywhere meanwhile."""
         self.t0_ns = None
+        self.refused = self._refused_heading = None
         self._begin("stand", 0.0)
 
     def resume(self, stamp_ns: int) -> None:
