@@ -26,7 +26,7 @@ CASES: dict[tuple[str, ...], list[tuple[tuple[str, ...], str]]] = {
                       (("--suite", "nope"), "unknown suite 'nope'"),
                       (("--terrain", "flat", "--gait", "crawl"), "invalid choice: 'crawl'")],
     ("bench",): [(("--out", "{nodir}"), "does not exist"), (("--bogus",), "unrecognized arguments: --bogus"),
-                 (("--rounds", "2"), "--rounds goes with --against"),
+                 (("--rounds", "2"), "--rounds, --terrain and --distance go with --against"),
                  (("--against", "no-such-ref-xyz"), "not a commit of the git checkout"),
                  (("--against", "HEAD", "--rounds", "0"), "rounds must be at least 1")],
     ("up",): [(("--view", "--web-port", "{busyport}", "--duration", "1"), "is in use"),

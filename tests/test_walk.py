@@ -80,11 +80,10 @@ def test_the_papers_baseline_is_stuck_on_stairs_and_walks_flat():
 
 
 @pytest.mark.slow
-def test_no_ground_is_searched_again_then_left_out():
-    """A trench deeper than the search: the foot over it searches again nearer its last
-    foothold, and a foot that finds nothing is reported as no ground. (The first search
-    comes at 49 s: the body pitching toward the trench engages the steep-ground stance,
-    whose gentler leveling slows the approach; at 27 s without it.)"""
+def test_no_ground_is_searched_again_then_refused():
+    """A trench deeper than the search and wider than a step: the foot over it searches
+    again halfway, then back on its foothold, and the gait refuses to go on; the walk ends
+    as no_way_forward, with no foot left out as no ground."""
     from blindhex.experiment import InProcessWalk
     from schemas.topics import GAIT_EVENTS
 
@@ -92,8 +91,8 @@ def test_no_ground_is_searched_again_then_left_out():
     walk = InProcessWalk("gap:20:40", "adaptive", 1.0, 0, budget_s=60.0)
     walk.bus.subscribe(GAIT_EVENTS, lambda e: kinds.__setitem__(e.kind, kinds.get(e.kind, 0) + 1))
     res, _ = walk.run()
-    assert kinds.get("search_again", 0) >= 1
-    assert res.no_ground == kinds.get("no_ground", 0) >= 1
+    assert kinds.get("search_again", 0) == 2 and kinds.get("no_way_forward", 0) == 1
+    assert res.stop_reason == "no_way_forward" and res.no_ground == kinds.get("no_ground", 0) == 0
 
 
 def test_suite_outputs_table_figure_and_results(tmp_path):
