@@ -83,16 +83,23 @@ def test_the_papers_baseline_is_stuck_on_stairs_and_walks_flat():
 def test_no_ground_is_searched_again_then_refused():
     """A trench deeper than the search and wider than a step: the foot over it searches
     again halfway, then back on its foothold, and the gait refuses to go on; the walk ends
-    as no_way_forward, with no foot left out as no ground."""
+    as no_way_forward, with no foot left out as no ground, every foot down before the edge."""
     from blindhex.experiment import InProcessWalk
-    from schemas.topics import GAIT_EVENTS
+    from schemas.topics import GAIT_EVENTS, SIM_TRUTH
+    from services.sim.terrain import RUNUP_M
 
     kinds: dict[str, int] = {}
+    last = {}
     walk = InProcessWalk("gap:20:40", "adaptive", 1.0, 0, budget_s=60.0)
     walk.bus.subscribe(GAIT_EVENTS, lambda e: kinds.__setitem__(e.kind, kinds.get(e.kind, 0) + 1))
+    walk.bus.subscribe(SIM_TRUTH, lambda t: last.__setitem__("truth", t))
     res, _ = walk.run()
-    assert kinds.get("search_again", 0) == 2 and kinds.get("no_way_forward", 0) == 1
+    # A front foot's low touch (chosen again) and another's two searches, or the two alone.
+    assert kinds.get("search_again", 0) >= 2 and kinds.get("no_way_forward", 0) == 1
     assert res.stop_reason == "no_way_forward" and res.no_ground == kinds.get("no_ground", 0) == 0
+    assert res.min_stability_margin_m > 0 and res.min_support_legs >= 3
+    truth = last["truth"]
+    assert all(truth.foot_contact) and (np.array(truth.p_world_foot_m)[:, 0] < RUNUP_M).all()
 
 
 def test_suite_outputs_table_figure_and_results(tmp_path):

@@ -16,7 +16,9 @@ small probes until it does, when the feet that carry weight would leave too litt
 without it (press_margin_m), so the next leg does not lift off a body that would tip. While
 the leg lifts, the lift guard (_guard_lift) watches the same loads: a robot tipping off its
 feet sends the leg back to its foothold (phase replant), and the feet that lost their load
-are pressed before the lift is tried again. While a leg swings,
+are pressed before the lift is tried again. A first touchdown far below the other feet
+is not loaded but tried again half a step back (LOW_TOUCH_M), and a foot the press found
+slid off an edge steps again before the next lift (_resettle_next). While a leg swings,
 the stance legs' loads weigh the vertical (_weigh), and each touchdown leans the attitude
 estimate toward it (_lean; attitude.py says why).
 """
@@ -44,6 +46,7 @@ from services.gait.tactile_map import Expected, Plane, TactileMap
 from services.gait.touchdown import TouchdownDetector, femur_signals
 from services.gait.trajectory import ease, lerp
 from services.leveling import Leveling
+from services.leveling.plane import fit_plane
 
 # The answer to a leveling request: the solver's, or why there is none (ValueError: no
 # plane in those feet; TimeoutError: the leveling service did not answer in time).
@@ -74,6 +77,18 @@ SEARCH_AGAIN_FRACTIONS = (0.5, 0.0)
 # hole's edge or wall, not a foothold (a tibia caught on a trench's edge read as ground
 # 4 cm down, and the robot pitched in): it counts as no ground too.
 SEARCH_DROP_M = 0.02
+# A first touchdown further than this below the plane of the stance feet (and more than
+# SEARCH_DROP_M below the foothold it left) is not loaded: a tibia caught on an edge reads
+# as ground 4-6 cm down. The foothold is chosen again half a
+# step back; it is ground if it lands near the stance plane, or agrees with the first
+# touch to LOW_AGREE_M (a real step down), else it is the edge (docs/tuning.md, "Low
+# touchdowns").
+LOW_TOUCH_M = 0.025
+LOW_AGREE_M = 0.01
+# A foot the press lowered further than LOW_TOUCH_M to load (or found nothing under) slid
+# off an edge: before the next lift it steps again, this part of a step back toward the
+# body, onto ground it walked over (docs/tuning.md, "Low touchdowns").
+SLID_BACK_STEPS = 0.5
 # An offset (or a turn) that leaves a foot unreachable is shrunk to the largest part of it
 # that is not, found to this many halvings (1/64 of it): in quarters, up to a quarter of
 # the offset was given away on 30 deg.
@@ -187,7 +202,18 @@ class AdaptiveGait(GaitBase):
         self.tactile = TactileMap()  # what the feet felt, in the odometry's frame
         self.offset_xy = np.zeros(2)   # the body's offset from the feet's centre, body frame
         self.plane_rms_m: deque[float] = deque(maxlen=len(robot.legs))  # feet off their plane, last cycle
-        self.searches = np.zeros(n, dtype=int)  # searches again of each flying leg (no ground)
+        self.searches = np.zeros(n, dtype=int)  # searches again of each flying leg (no ground, or low)
+        self.resettling: list[int] = []  # legs stepping again after they slid off an edge (not the group's step)
+        # The feet this press lowered past LOW_TOUCH_M to load, or found nothing under
+        # (slid off an edge), and how far it lowered them; those that stepped again since
+        # the ripple's last step (one step again each), those still to, and when it began.
+        self.slid = np.zeros(n, dtype=bool)
+        self.slid_m = np.zeros(n)
+        self.slid_unloaded = np.zeros(n, dtype=bool)  # of them, those it found nothing under
+        self._resettled: set[int] = set()
+        self._to_resettle: list[int] = []
+        self._resettle_t_s = 0.0
+        self.low_m = np.full(n, math.nan)  # a flying leg's first touch below its stance plane, if low
         # A leg that found no ground ahead (every search but the one at its own foothold):
         # the step ends back on proven ground and the gait refuses to go on (refuse()).
         self._no_way: tuple[int, str] | None = None
@@ -233,6 +259,8 @@ class AdaptiveGait(GaitBase):
     def start_over(self) -> None:
         super().start_over()
         self._no_way = None
+        self.resettling, self._to_resettle = [], []
+        self._resettled.clear()
 
     def _reachable(self, leg: int, p: np.ndarray) -> bool:
         test = self.goal.copy()
@@ -251,6 +279,14 @@ class AdaptiveGait(GaitBase):
         """Where the swing goes: swing_target_fraction of a step ahead of the stance point
         (7/12 one leg at a time; shifted with the body's offset) at the lifted height; shortened, then lowered, if the leg cannot
         reach it. A search again goes part of the way from the foothold instead."""
+        if leg in self.resettling and not self.searches[leg]:
+            back = self.heading * self.cfg.step_length_m * SLID_BACK_STEPS
+            for frac in (1.0, 0.5, 0.0):
+                tgt = self.foothold[leg] - back * frac
+                tgt = np.array([tgt[0], tgt[1], lifted[2]])
+                if self._reachable(leg, tgt):
+                    return tgt
+            return lifted.copy()
         if self.searches[leg]:
             frac = SEARCH_AGAIN_FRACTIONS[self.searches[leg] - 1]
             tgt = self.foothold[leg] + (self.first_target[leg] - self.foothold[leg]) * frac
@@ -324,6 +360,9 @@ class AdaptiveGait(GaitBase):
         self.press_from_z = self.goal[:, 2].copy()
         self._press_read_ns = fb.read_ns.min(axis=1).astype(np.int64)
         self.press_lowered = 0.0
+        self.slid[:] = False
+        self.slid_m[:] = 0.0
+        self.slid_unloaded[:] = False
         for j in np.flatnonzero(feet):
             self.contact[j] = False
             self.odometry.release(int(j))
@@ -374,6 +413,7 @@ class AdaptiveGait(GaitBase):
             if fb.read_ns[j].min() > self._press_read_ns[j] and force[j] > c.press_loaded_n:
                 self.pressing[j] = False
                 self.contact[j] = True
+                self.slid[j], self.slid_m[j] = depth > LOW_TOUCH_M, depth
                 self.event(fb.stamp_ns, "pressed", int(j),
                            f"carried no weight; lowered {depth * 1000:.0f} mm until it did",
                            depth_m=depth, force_n=float(force[j]))
@@ -384,6 +424,7 @@ class AdaptiveGait(GaitBase):
                 # left three legs out of reach and the robot tumbled.
                 self.pressing[j] = False
                 self.contact[j] = True
+                self.slid[j], self.slid_m[j], self.slid_unloaded[j] = True, depth, True
                 self.goal[j, 2] = self.press_from_z[j]
                 reach = " (as far as the leg reaches)" if self.press_blocked[j] else ""
                 self.event(fb.stamp_ns, "pressed", int(j),
@@ -393,7 +434,38 @@ class AdaptiveGait(GaitBase):
         if not self.pressing.any():
             self._odometry_update(fb)  # anchors the pressed feet
             self._say_attitude(fb.stamp_ns)
-            self._start_lift(t_s, fb)
+            if self.resettling:  # a step again the lift guard sent back down: again
+                self._start_lift(t_s, fb, self.resettling)
+                return
+            self._to_resettle = [int(j) for j in np.flatnonzero(self.slid)
+                                 if int(j) not in self.group and int(j) not in self._resettled]
+            self._resettle_t_s = t_s
+            if not self._resettle_next(t_s, fb):
+                self._start_lift(t_s, fb)
+
+    def _resettle_next(self, t_s: float, fb: Feedback) -> bool:
+        """The next foot that slid off an edge (slid) steps again, before the group's
+        lift, back toward the body by SLID_BACK_STEPS of a step: a step of its own,
+        searched for and levelled as any. One at a time, once each between two of the
+        ripple's steps, and only while the feet that held keep the margin the gait sees
+        above 0. False when none does."""
+        held = self.contact & ~self.slid
+        if not self._to_resettle or self.own_margin_m(fb.p_body_foot_m, held) <= 0:
+            self._to_resettle = []
+            return False
+        j = self._to_resettle.pop(0)
+        depth = float(self.slid_m[j])
+        found = f"carried no weight down to {depth * 1000:.0f} mm" if self.slid_unloaded[j] else \
+            f"carried weight only {depth * 1000:.0f} mm below where it stood"
+        self.event(fb.stamp_ns, "slid_off", j,
+                   f"{found}: off an edge; stepping it again {SLID_BACK_STEPS:.0%} of a step back before the "
+                   "next lift", depth_m=depth)
+        self.resettling = [j]
+        self._resettled.add(j)
+        self.leg = j
+        self._guarded = False  # the guard watches this lift too
+        self._start_lift(t_s, fb, [j])
+        return True
 
     @property
     def steps_per_cycle(self) -> int:
@@ -493,7 +565,7 @@ class AdaptiveGait(GaitBase):
             if self.tipped.any():
                 self._start_press(t_s, fb, self.tipped)
             else:
-                self._start_lift(t_s, fb)
+                self._start_lift(t_s, fb, self.resettling or None)
 
     def _swing(self, t_s: float, u_t: float, fb: Feedback) -> None:
         u = u_t / self.swing_time_s
@@ -528,12 +600,25 @@ class AdaptiveGait(GaitBase):
             self._femur_read_ns[i] = int(fb.read_ns[i, 1])
         elif not fast and self._felt_ground(fb, i):
             drop = float(self.foothold[i, 2] - fb.p_body_foot_m[i, 2])
-            if self.searches[i] and drop > SEARCH_DROP_M:
-                # Searching again after no ground ahead, and far below the foothold it left:
-                # the edge of the hole or its wall, not a foothold to trust.
+            # Below the other feet's plane and the foothold it left both: the plane alone
+            # puts the foot of a slope below it.
+            low = self.below_stance_m(fb.p_body_foot_m, i)
+            if not self.searches[i] and low > LOW_TOUCH_M and drop > SEARCH_DROP_M:
+                self.flying.remove(i)
+                self.low_m[i] = low
+                self._search_again(fb, i, f"touched {low * 100:.1f} cm below its stance feet's plane: "
+                                          "not loaded, perhaps an edge")
+                return
+            # After a low touch, ground near the stance plane (a corner of the upper side)
+            # or where the low touch was; after no ground, nothing far below the foothold.
+            after_low = not math.isnan(self.low_m[i])
+            trusted = after_low and (low <= LOW_TOUCH_M or abs(low - self.low_m[i]) <= LOW_AGREE_M)
+            if self.searches[i] and drop > SEARCH_DROP_M and not trusted:
+                # Searching again, and far below the foothold it left: the edge of the hole
+                # or its wall, not a foothold to trust.
                 self.flying.remove(i)
                 self._no_ground(fb, i, f"touched {drop * 100:.1f} cm below the foothold it left, next to "
-                                       "no ground: an edge, not a foothold")
+                                       "no ground or a low touch: an edge, not a foothold")
                 return
             self.touchdowns += 1
             self._lean()
@@ -695,27 +780,50 @@ class AdaptiveGait(GaitBase):
         down in as no ground down to where it reached."""
         od = self.odometry
         self.tactile.probed(od.R @ fb.p_body_foot_m[i] + od.t)
-        self.step_plane = None  # not benign after all: no fast swing or descent this step
-        if self.searches[i] < len(SEARCH_AGAIN_FRACTIONS):
-            self.searches[i] += 1
-            frac = SEARCH_AGAIN_FRACTIONS[self.searches[i] - 1]
-            self.calm_legs = 0
-            if frac == 0.0 and self._no_way is None:  # back to its own foothold: nothing ahead
-                tried = (1.0, *SEARCH_AGAIN_FRACTIONS[:-1])
-                self._no_way = (i, f"{self.robot.legs[i].name} found no ground ahead within its step "
-                                   f"(searched {', '.join(f'{f:.0%}' for f in tried)} of the way); "
-                                   f"back on the foothold it left")
-            self.event(fb.stamp_ns, "search_again", i,
-                       f"{found}; searching again {frac:.0%} of the way from the foothold it left",
-                       z_m=float(self.goal[i, 2]), fraction=frac)
-            # Straight up out of the hole to the lift height, then the swing back.
-            self.p_from[i] = self.goal[i].copy()
-            self.p_to[i] = np.array([*self.goal[i, :2], self._lift_target(i, self.foothold[i])[2]])
-            self.again.append(i)
+        if self._search_again(fb, i, found):
             return
         self.calm_legs = 0
         self.event(fb.stamp_ns, "no_ground", i, f"{found}; left out of the plane fit", z_m=float(self.goal[i, 2]))
         self._no_way = (i, f"{self.robot.legs[i].name} found no ground ahead, nor under the foothold it left")
+
+    def _search_again(self, fb: Feedback, i: int, found: str) -> bool:
+        """Leg i up again, to search nearer the foothold it left (SEARCH_AGAIN_FRACTIONS)
+        once the step's other legs are down; False when every search is spent. Back at its
+        own foothold, the gait will refuse to go on (_no_way)."""
+        self.step_plane = None  # not benign after all: no fast swing or descent this step
+        if self.searches[i] >= len(SEARCH_AGAIN_FRACTIONS):
+            return False
+        self.searches[i] += 1
+        frac = SEARCH_AGAIN_FRACTIONS[self.searches[i] - 1]
+        self.calm_legs = 0
+        if frac == 0.0 and self._no_way is None:  # back to its own foothold: nothing ahead
+            tried = (1.0, *SEARCH_AGAIN_FRACTIONS[:-1])
+            where = "after it slid off an edge, behind it" if i in self.resettling else "ahead within its step"
+            self._no_way = (i, f"{self.robot.legs[i].name} found no ground {where} "
+                               f"(searched {', '.join(f'{f:.0%}' for f in tried)} of the way); "
+                               f"back on the foothold it left")
+        self.event(fb.stamp_ns, "search_again", i,
+                   f"{found}; searching again {frac:.0%} of the way from the foothold it left",
+                   z_m=float(self.goal[i, 2]), fraction=frac)
+        # Straight up out of the hole to the lift height, then the swing back.
+        self.p_from[i] = self.goal[i].copy()
+        self.p_to[i] = np.array([*self.goal[i, :2], self._lift_target(i, self.foothold[i])[2]])
+        self.again.append(i)
+        return True
+
+    def below_stance_m(self, p_body_feet: np.ndarray, i: int) -> float:
+        """How far foot i is below the plane of the other feet down (body frame, their
+        least-squares plane; below their mean height where they make none)."""
+        down = self.contact.copy()
+        down[i] = False
+        feet = p_body_feet[down]
+        if not len(feet):
+            return 0.0
+        try:
+            a, b, c = fit_plane(feet)
+        except ValueError:  # fewer than three, or in a line
+            return float(feet[:, 2].mean() - p_body_feet[i, 2])
+        return float(a * p_body_feet[i, 0] + b * p_body_feet[i, 1] + c - p_body_feet[i, 2])
 
     def _level(self, t_s: float, u_t: float, fb: Feedback) -> None:
         if self._awaiting is not None:
@@ -729,8 +837,17 @@ class AdaptiveGait(GaitBase):
             self.goal = self.feet_to.copy()
             self._odometry_update(fb)  # the motion as carried out
             self._say_attitude(fb.stamp_ns)
-            self.leg_steps += len(self.group)
-            self._next_group(fb)
+            if self.resettling:  # its own step: the group's is still to come
+                self.slid[self.resettling] = False
+                self.resettling = []
+                self.leg = self.group[0]
+                if self._no_way is None and self._resettle_next(t_s, fb):
+                    return
+                if self._lift_t_s is not None:  # the group's step time leaves the steps again out
+                    self._lift_t_s += t_s - self._resettle_t_s
+            else:
+                self.leg_steps += len(self.group)
+                self._next_group(fb)
             if self._no_way is not None:
                 (leg, why), self._no_way = self._no_way, None
                 self.refuse(t_s, fb.stamp_ns, leg, why, support_legs=float(self.contact.sum()),
@@ -743,6 +860,7 @@ class AdaptiveGait(GaitBase):
         cycle's legs in flight (legs_per_step_now)."""
         groups = GROUPS[self.legs_per_step]
         self.group_index += 1
+        self._resettled.clear()
         # A surprise (auto): one at a time from the next step, not the cycle's end, on in
         # the paper's order from the first leg of the group that would have stepped next
         # (those down longest), so that no leg waits a cycle more.
@@ -831,19 +949,21 @@ class AdaptiveGait(GaitBase):
             return True
         return bool(np.max(np.abs(self.target_q - self.goal_q)) <= ax12a.RAD_PER_TICK)
 
-    def _start_lift(self, t_s: float, fb: Feedback) -> None:
-        if not self._guarded:  # one step, lift to lift; a lift tried again after the guard is none
+    def _start_lift(self, t_s: float, fb: Feedback, legs: list[int] | None = None) -> None:
+        """The step's legs lift: the group's, or `legs` stepping again (_resettle_next)."""
+        if not self._guarded and legs is None:  # one step, lift to lift; a lift tried again after the guard is none
             if self._lift_t_s is not None and self.phase in ("level", "press"):
                 self.leg_step_s += LEG_STEP_SMOOTHING * (t_s - self._lift_t_s - self.leg_step_s)
             self._lift_t_s = t_s
         self._lift_read_ns = np.asarray(fb.read_ns, dtype=np.int64).copy()
-        self.flying, self.again = list(self.group), []
+        self.flying, self.again = list(self.group if legs is None else legs), []
         self.step_plane = self._ground_plane()[0]
         for i in self.flying:
             self._lift_grounded[i] = bool(self.contact[i])
             self.contact[i] = False
             self.odometry.release(i)
             self.searches[i] = 0
+            self.low_m[i] = math.nan
             self.foothold[i] = self.goal[i].copy()
             self.p_from[i] = self.goal[i].copy()
             self.p_to[i] = self._lift_target(i, self.p_from[i])
@@ -947,7 +1067,7 @@ class AdaptiveGait(GaitBase):
             shifted = moved - np.array([d[0], d[1], 0.0])
             # The turn: the body yaws by a leg step's worth about its own (new) z axis, so
             # the feet turn the other way; less while that would leave a foot out of reach.
-            psi = self.stride()[1] / self.steps_per_cycle
+            psi = 0.0 if self.resettling else self.stride()[1] / self.steps_per_cycle
             k = self._largest_reachable(lambda k: turned(shifted, -psi * k))
             self.feet_to = turned(shifted, -psi * k)
             a, b, _ = lev.plane
