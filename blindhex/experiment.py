@@ -289,7 +289,8 @@ class WalkWatch:
     it answered (the one before the final truth)."""
 
     def __init__(self, scorer: Scorer, progress: Callable[[float, float], None] | None = None,
-                 robot_name: str = "phantomx", voltage_v: float = SUPPLY_VOLTAGE_V) -> None:
+                 robot_name: str = "phantomx", voltage_v: float = SUPPLY_VOLTAGE_V,
+                 end_on_refusal: bool = True) -> None:
         self.scorer = scorer
         self.progress = progress
         self.robot_name, self.voltage_v = robot_name, voltage_v
@@ -299,7 +300,7 @@ class WalkWatch:
         self.attitudes: list[AttitudeEstimate] = []
         self.answered_ns: int | None = None         # the last state the gait answered
         self.refused_ns: int | None = None          # the gait's no_way_forward event
-        self.end_on_refusal = True                  # a driven walk goes on: the operator backs off
+        self.end_on_refusal = end_on_refusal        # False: a driven walk goes on, the operator backs off
         self.done = False
 
     def on_truth(self, truth: SimTruth) -> None:
@@ -373,7 +374,7 @@ class InProcessWalk:
     def __init__(self, terrain: str, gait: str, distance_m: float = 1.0, seed: int = 0,
                  robot_name: str = "phantomx", cfg: GaitConfig | None = None, friction: float = FRICTION,
                  budget_s: float | None = None, servo_law: str = "native",
-                 voltage_v: float = SUPPLY_VOLTAGE_V) -> None:
+                 voltage_v: float = SUPPLY_VOLTAGE_V, end_on_refusal: bool = True) -> None:
         self.terrain, self.gait_name, self.seed, self.friction = terrain, gait, seed, friction
         self.cfg = cfg = cfg or default_config(gait)
         robot = load_robot(robot_name)
@@ -381,7 +382,7 @@ class InProcessWalk:
                               voltage_v=voltage_v)
         self.bus = InMemoryTransport(robot.name, keep=False)
         self.watch = WalkWatch(Scorer(distance_m, cfg.stand_time_s, budget_s), robot_name=robot_name,
-                               voltage_v=voltage_v)
+                               voltage_v=voltage_v, end_on_refusal=end_on_refusal)
         self.bus.subscribe(SIM_TRUTH, self.watch.on_truth)
         self.bus.subscribe(GAIT_STATUS, self.watch.on_status)
         self.bus.subscribe(GAIT_EVENTS, self.watch.on_event)

@@ -22,8 +22,9 @@ Schedule = list[tuple[float, dict]]  # (from sim time s, WalkCommand fields); {}
 class Driven:
     """An in-process walk driven by a schedule of commands, with what happened."""
 
-    def __init__(self, gait: str, schedule: Schedule, seconds: float, terrain: str = "flat") -> None:
-        self.walk = InProcessWalk(terrain, gait, distance_m=5.0, budget_s=seconds)
+    def __init__(self, gait: str, schedule: Schedule, seconds: float, terrain: str = "flat",
+                 end_on_refusal: bool = True) -> None:
+        self.walk = InProcessWalk(terrain, gait, distance_m=5.0, budget_s=seconds, end_on_refusal=end_on_refusal)
         self.schedule = schedule
         self.t: list[float] = []
         self.xy: list[tuple[float, float]] = []
@@ -204,13 +205,11 @@ def test_at_a_trench_too_wide_the_robot_stops_on_its_feet_and_backs_off_when_ask
     """`gap:40`, wider than any step, walked as configured: the front foot finds no ground
     ahead, goes back to its foothold, and the gait refuses to go on (a no_way_forward event,
     GaitStatus.refused, drive's line). A walk forward asked then changes nothing; a walk
-    back is taken and the legs step again. (Here the body does not get back: the left
-    front foot went into the trench on the run-up, on its tibia caught by the edge, and
-    its lift does not clear the wall.)"""
+    back is taken: the robot walks away from the edge at the speed asked, every foot down
+    and the centre of gravity inside them throughout."""
     from blindhex.operate import Steps
     d = Driven("adaptive", [(0.0, {}), (22.0, walk_cmd(forward=0.008)), (27.0, walk_cmd(forward=-0.008))],
-               seconds=45.0, terrain="gap:40")
-    d.walk.watch.end_on_refusal = False
+               seconds=45.0, terrain="gap:40", end_on_refusal=False)
     d.run()
     refusals = [e for e in d.events if e.kind == "no_way_forward"]
     assert len(refusals) == 1 and "found no ground ahead" in refusals[0].detail
@@ -224,6 +223,9 @@ def test_at_a_trench_too_wide_the_robot_stops_on_its_feet_and_backs_off_when_ask
     assert abs(x_stop - d.xy[d.at(t_refused + 1.0)][0]) < 0.003  # forward asked from 22 s: it stayed
     assert any(e.kind == "mode" and "away from where there was no way" in e.detail for e in d.events)
     assert "lift" in d.phases(27.0, 45.0) and d.status[-1].refused is None
+    assert d.xy[-1][0] < x_stop - 0.08  # backed off: 8 cm in 18 s asked at 0.8 cm/s
+    sc = d.walk.watch.scorer
+    assert sc.margin_samples > 0 and sc.min_margin > 0 and sc.min_support >= 3
 
 
 def test_a_refusal_holds_against_any_way_along_it_and_yields_to_sideways_back_or_a_turn():
