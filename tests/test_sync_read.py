@@ -269,8 +269,8 @@ def test_the_emulated_robot_walks_at_pace_in_real_time_through_a_usb2ax():
     reading under a period old), the bridge keeping its period, tripods in the air, and
     every leveling answered within a few periods of being asked (the gait goes on ticking
     meanwhile; at best it asks in one tick and takes it the next). The pace itself is not
-    held here: alone this walk makes 33 leg steps, within a run of the whole suite 13-21,
-    for a cause not yet found (bench measures it on a quiet machine)."""
+    held here: within a run of the whole suite it falls short of the walk alone, for a cause
+    not yet found (docs/performance.md, "At pace"; bench measures it on a quiet machine)."""
     from blindhex.bench.services import PACE_ON, realtime
     r = realtime(10.0, backend="emulated", adapter="usb2ax", gait_args=PACE_ON, usb_latency_ms=1.0)
     assert r["state_hz"] > 95 and r["oldest_p50_ms"] < 10.0
