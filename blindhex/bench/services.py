@@ -144,6 +144,22 @@ AT_PACE = [(adapter, gait, args, label) for adapter in ("usb2ax", "plain")
            for gait, args, label in (("tripod", (), "tripod"), ("adaptive", PACE_ON, "adaptive, pace on"))]
 
 
+def _wait_until_walking(services: ServiceSet, router: Transport, states: list[int], status: list[GaitStatus],
+                        timeout_s: float = 30.0) -> None:
+    """Until the bridge publishes states and the gait answers them: liveliness alone comes
+    before the bridge has set its servos up, which on a loaded machine can take seconds.
+    RuntimeError with the children's last lines if one dies or the time runs out."""
+    deadline = time.monotonic() + timeout_s
+    while not (states and status and {"servo_bridge", "gait"} <= set(router.alive(0.3))):
+        dead = services.dead()
+        if dead is not None or time.monotonic() > deadline:
+            why = f"{dead.name} exited" if dead is not None else f"no state and gait status within {timeout_s:g} s"
+            tails = "".join(f"--- {c.name}\n{c.tail()}" for c in services.children)
+            raise RuntimeError(f"the services did not come up: {why} ({len(states)} states, "
+                               f"{len(status)} gait status)\n{tails}")
+        time.sleep(0.1)
+
+
 def realtime(seconds: float = 60.0, backend: str = "sim", adapter: str = "plain", gait: str = "adaptive",
              gait_args: tuple[str, ...] = (), usb_latency_ms: float = 0.0) -> dict[str, Any]:
     """`up --realtime` for `seconds` at 100 Hz: the rates of states and commands, the
@@ -167,14 +183,13 @@ def realtime(seconds: float = 60.0, backend: str = "sim", adapter: str = "plain"
     services.start()
     procs = {c.name: psutil.Process(c.proc.pid) for c in services.children if c.proc is not None}
     try:
-        deadline = time.monotonic() + 20
-        while not {"servo_bridge", "gait"} <= set(router.alive(0.3)):
-            if time.monotonic() > deadline:
-                raise RuntimeError("services did not come up")
+        _wait_until_walking(services, router, states, status)
         time.sleep(2.0)  # settle
         cpu0 = {k: p.cpu_times() for k, p in procs.items()}
         n_s0, n_c0, n_g0, n_o0, t0 = len(states), len(commands), len(status), len(oldest_ms), time.monotonic()
         time.sleep(seconds)
+        if (dead := services.dead()) is not None:
+            raise RuntimeError(f"{dead.name} exited during the run:\n{dead.tail()}")
         cpu1 = {k: p.cpu_times() for k, p in procs.items()}
         n_s1, n_c1, t1 = len(states), len(commands), time.monotonic()
         walked, ages = status[n_g0:], np.array(oldest_ms[n_o0:] or [np.nan])
