@@ -13,6 +13,7 @@ from services.gait.touchdown import femur_signals
 from services.gait.config import GaitConfig
 from services.gait.servo_io import ServoMap
 from services.sim.terrain import parse_terrain
+from services.sim.variation import for_robot
 from services.sim.world import SimWorld
 from robot.kinematics import ik
 
@@ -69,6 +70,63 @@ def test_no_false_touchdown_in_free_air(robot, leg, speed):
     detected, contact = lower_leg(robot, leg, 0.4, speed, seed=10 + leg)
     assert contact is None
     assert detected is None
+
+
+def swing_and_lower(robot, leg, randomize, cfg, base_z=0.4, speed=0.1):
+    """A randomized robot's leg swings 6 cm forward 5 cm up, then descends at `speed` as
+    in a step, the detector watching. Returns (samples to the detection or None, the
+    foot's true height then, its true height at first contact or None)."""
+    w = SimWorld(robot, parse_terrain("flat"), seed=leg, fixed_base_z_m=base_z, variation=for_robot(robot, randomize))
+    smap = ServoMap(robot)
+    det = TouchdownDetector(cfg)
+    feet = robot.stance_feet()
+    feet[leg, 2] += 0.05
+    start = feet.copy()
+    start[leg, 0] -= 0.06
+    w.set_goals(smap.goal_ticks(ik(robot, start)), np.zeros(18))
+    w.advance(0.5)
+    for k in range(30):
+        f = start.copy()
+        f[leg, 0] += 0.06 * (k + 1) / 30
+        w.set_goals(smap.goal_ticks(ik(robot, f)), np.zeros(18))
+        w.advance(DT)
+    q_goal = ik(robot, feet)
+    contact = None
+    for n in range(100):
+        feet[leg, 2] -= speed * DT
+        q_new = ik(robot, feet)
+        w.set_goals(smap.goal_ticks(q_new), np.zeros(18))
+        prev_q, q_goal = q_goal, q_new
+        w.advance(DT)
+        fb = smap.feedback(w.read_state())
+        true_z = float(w.feet_world()[leg, 2] - base_z)
+        if contact is None and w.foot_contacts()[leg]:
+            contact = true_z
+        if det.update(*femur_signals(fb.q_rad, fb.speed_rad_s, leg, q_goal, prev_q, DT)):
+            return n, true_z, contact
+    return None, None, contact
+
+
+# (randomized robot, leg): a femur slow to get up to its goal's speed (a low battery, a soft
+# compliance, gear play to cross) whose residual still rises after the first 3 samples.
+SLOW_FEMURS = [(1, 4), (2, 1), (2, 4), (3, 1)]
+
+
+@pytest.mark.parametrize("randomize, leg", SLOW_FEMURS)
+def test_a_slow_femur_is_waited_for_before_the_baseline(robot, randomize, leg):
+    """In free air no touchdown, with the baseline taken once the femur is up to speed;
+    taken after the first 3 samples whatever the speed (baseline_skip_max_samples = 3),
+    the detector fires in the air."""
+    assert swing_and_lower(robot, leg, randomize, TouchdownConfig())[0] is None
+    assert swing_and_lower(robot, leg, randomize, TouchdownConfig(baseline_skip_max_samples=3))[0] is not None
+
+
+@pytest.mark.parametrize("randomize, leg", SLOW_FEMURS)
+def test_a_slow_femur_still_feels_the_ground(robot, randomize, leg):
+    base_z = robot.stance_height_m + robot.foot_radius_m  # its foot reaches the floor
+    n, detected, contact = swing_and_lower(robot, leg, randomize, TouchdownConfig(), base_z=base_z)
+    assert contact is not None and n is not None
+    assert abs(detected - contact) < 0.004
 
 
 def test_detector_units():

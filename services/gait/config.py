@@ -297,8 +297,12 @@ class TouchdownConfig:
     # Below this goal speed the ratio means nothing (the goal hardly moves).
     min_goal_speed_rad_s: float = 0.3
     # Samples skipped at the start of a descent (the servo accelerating to the goal's
-    # speed), then averaged for the residual's baseline.
+    # speed), then averaged for the residual's baseline. A servo still short of
+    # speed_ratio of its goal's speed after them (a slow one: a low battery, a soft
+    # compliance, gear play to cross) is waited for, up to baseline_skip_max_samples: a
+    # baseline taken while it accelerates sees the residual still rising (docs/tuning.md).
     baseline_skip_samples: int = 3
+    baseline_skip_max_samples: int = 10
     baseline_samples: int = 3
     # Consecutive samples over a threshold: one noisy sample is not a touchdown.
     confirm_samples: int = 2
@@ -310,3 +314,6 @@ class TouchdownConfig:
             raise ValueError(f"TouchdownConfig.speed_ratio must be within 0..1, got {self.speed_ratio!r}")
         if not 0 <= self.baseline_skip_samples < 1e3:
             raise ValueError(f"TouchdownConfig.baseline_skip_samples must be >= 0, got {self.baseline_skip_samples!r}")
+        if not self.baseline_skip_samples <= self.baseline_skip_max_samples < 1e3:
+            raise ValueError("TouchdownConfig.baseline_skip_max_samples must be within baseline_skip_samples..999, "
+                             f"got {self.baseline_skip_max_samples!r}")

@@ -37,6 +37,7 @@ class TouchdownDetector:
 
     def reset(self) -> None:
         self.n = 0
+        self._n_base = 0  # samples in the baseline so far
         self._sum = 0.0
         self.base: float | None = None
         self._over = 0
@@ -50,15 +51,17 @@ class TouchdownDetector:
         c = self.cfg
         self.n += 1
         r = self.residual(error_ticks, goal_speed_rad_s)
-        if self.n <= c.baseline_skip_samples:
+        ratio = speed_rad_s / goal_speed_rad_s if abs(goal_speed_rad_s) >= c.min_goal_speed_rad_s else 1.0
+        if self._n_base == 0 and (self.n <= c.baseline_skip_samples
+                                  or (ratio < c.speed_ratio and self.n <= c.baseline_skip_max_samples)):
             return False
         if self.base is None:
             self._sum += r
-            if self.n == c.baseline_skip_samples + c.baseline_samples:
+            self._n_base += 1
+            if self._n_base == c.baseline_samples:
                 self.base = self._sum / c.baseline_samples
             return False
         rise = r - self.base
-        ratio = speed_rad_s / goal_speed_rad_s if abs(goal_speed_rad_s) >= c.min_goal_speed_rad_s else 1.0
         self.last = (rise, ratio)
         hit_e, hit_s = rise >= c.error_rise_ticks, ratio <= c.speed_ratio
         if hit_e or hit_s:
