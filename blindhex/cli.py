@@ -96,10 +96,11 @@ def cmd_experiment(a: argparse.Namespace) -> int:
         from blindhex.distributed import run_distributed
         res, _ = run_distributed(a.terrain, a.gait, a.distance, a.seed, robot_name=a.robot, cfg=cfg,
                                  friction=friction, progress=progress, record=a.record, view=a.view,
-                                 view_ports=(a.web_port, a.grpc_port), voltage_v=a.voltage)
+                                 view_ports=(a.web_port, a.grpc_port), voltage_v=a.voltage, randomize=a.randomize)
     else:
         res, _ = run_walk(a.terrain, a.gait, a.distance, a.seed, robot_name=a.robot, cfg=cfg,
-                          friction=friction, progress=progress, servo_law=a.servo_law, voltage_v=a.voltage)
+                          friction=friction, progress=progress, servo_law=a.servo_law, voltage_v=a.voltage,
+                          randomize=a.randomize)
     if a.json:
         print(json.dumps(res.to_json()))
     else:
@@ -181,6 +182,7 @@ def build_parser() -> argparse.ArgumentParser:
     from services.runloop import RATE_HZ, add_view_port_args, positive, within
     from services.servo_bridge.service import add_bus_args
     from services.sim.terrain import KINDS, SUPPLY_VOLTAGE_V, VOLTAGE_RANGE_V
+    from services.sim.variation import add_randomize_arg
     p = argparse.ArgumentParser(prog="blindhex", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -189,6 +191,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--gait", choices=GAIT_NAMES, default="adaptive")
     e.add_argument("--distance", type=positive("metres"), default=1.0, help="metres forward for success (default 1.0)")
     e.add_argument("--seed", type=int, default=0, help="readout-noise seed (default 0)")
+    add_randomize_arg(e)
     e.add_argument("--robot", default="phantomx")
     add_step_args(e)
     e.add_argument("--friction", type=float, action="append",
@@ -209,7 +212,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--suite", help="run a scenario table instead: paper | quick | friction, or the limits "
                    "as curves: slopes (slopes x friction) | sweep (slopes x friction, stairs, blocks) | seeds "
                    "(blocks and stairs over many seeds, the adaptive gait with and without its press and its lean) | hazards "
-                   "(trenches, step-downs and a platform's edge: crossed or refused with a safe stop)")
+                   "(trenches, step-downs and a platform's edge: crossed or refused with a safe stop) | randomized (20 "
+                   "randomized robots over the paper's terrains)")
     e.add_argument("--out", default=None, help="suite output folder (default docs/results, or docs/results/SUITE)")
     e.add_argument("--jobs", type=int, default=None, help="suite worker processes (default: cores)")
     e.add_argument("--cluster", metavar="ADDRESS", default=None,
@@ -244,6 +248,7 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--terrain", default="flat")
     u.add_argument("--gait", choices=GAIT_NAMES, default="adaptive")
     u.add_argument("--seed", type=int, default=0)
+    add_randomize_arg(u, "sim and emulated backends: ")
     add_step_args(u)
     u.add_argument("--backend", choices=("sim", "emulated", "dynamixel"), default="sim",
                    help="sim: MuJoCo (default); dynamixel: the real AX-12As on --port; emulated: the sim behind an "

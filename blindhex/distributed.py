@@ -8,6 +8,7 @@ import sys
 import tempfile
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Callable
 
@@ -19,6 +20,8 @@ from services.gait import GaitConfig
 from services.gait.config import default_config, step_argv, step_config_only
 from services.runloop import GRPC_PORT, WEB_PORT
 from services.sim.terrain import FRICTION, SUPPLY_VOLTAGE_V
+from services.sim.variation import for_robot
+from robot import load_robot
 
 NO_MESSAGE_S = 30.0  # lockstep never pauses this long unless a service is stuck
 
@@ -29,8 +32,9 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
                     record: str | Path | None = None,
                     view: bool = False, cfg: GaitConfig | None = None,
                     view_ports: tuple[int, int] = (WEB_PORT, GRPC_PORT),
-                    voltage_v: float = SUPPLY_VOLTAGE_V) -> tuple[Result, Trace]:
-    """The walk through separate processes. `record`: an MCAP of every key; `view`: a live
+                    voltage_v: float = SUPPLY_VOLTAGE_V, randomize: int = 0) -> tuple[Result, Trace]:
+    """The walk through separate processes; `randomize`: a randomized robot's seed (0: the
+    nominal one; its supply in place of voltage_v). `record`: an MCAP of every key; `view`: a live
     Rerun web viewer while it runs (web page and data server on `view_ports`); `cfg`: its
     step settings go to the gait service (the rest of its config is its own default)."""
     cfg = cfg or default_config(gait)
@@ -39,9 +43,10 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
                          "(step_length_m, step_height_m, direction_rad, body offset, press_depth_m, gravity_lean); the rest of this "
                          "GaitConfig differs")
     scorer = Scorer(distance_m, cfg.stand_time_s)
+    voltage_v = for_robot(load_robot(robot_name), randomize).voltage_v or voltage_v
     logs = tempfile.TemporaryDirectory(prefix="blindhex-")
     services = ServiceSet(robot=robot_name, terrain=terrain, gait=gait, realtime=False, seed=seed,
-                          friction=friction, voltage_v=voltage_v, endpoints=(free_endpoint(),),
+                          friction=friction, voltage_v=voltage_v, randomize=randomize, endpoints=(free_endpoint(),),
                           log_dir=Path(logs.name),
                           gait_args=tuple(step_argv(cfg)), record=record, view=view, view_ports=view_ports)
     router = services.open_router()
@@ -98,4 +103,4 @@ def run_distributed(terrain: str, gait: str, distance_m: float = 1.0, seed: int 
         raise RuntimeError(record_error)
     res = watch.result(terrain, gait, seed, friction, time.perf_counter() - wall0, last.touchdowns,
                        last.leg_steps, cfg)
-    return res, scorer.trace
+    return replace(res, randomize=randomize), scorer.trace

@@ -162,15 +162,16 @@ def cmd_emulate(a: argparse.Namespace) -> int:
     import signal
 
     from services.sim.ax12_emulator import Ax12Bus
-    world = transport = on_step = None
+    world = transport = on_step = faults = None
     if a.sim:  # the servos are the MuJoCo robot's joints; its ground truth goes out on zenoh
         from robot import load_robot
         from schemas.topics import SIM_TRUTH
-        from services.servo_bridge.service import sim_world
+        from services.servo_bridge.service import bus_faults, sim_world
         from services.transport import Transport, options_from_args
         robot = load_robot(a.robot)
         ids = [int(i) for i in robot.servo_ids]
         world = sim_world(robot, a)
+        faults = bus_faults(world)
         transport = Transport(options_from_args(a), robot.name)
         transport.announce("sim")
         on_step = lambda: transport.publish(SIM_TRUTH, world.truth())  # noqa: E731
@@ -179,7 +180,7 @@ def cmd_emulate(a: argparse.Namespace) -> int:
     try:
         emu = Ax12Bus(ids, wire_timing=a.wire_timing, baud=a.baud, hot_poll_s=a.hot_poll_us * 1e-6,
                       keep_packets=False, world=world, on_step=on_step, usb_latency_s=a.usb_latency_ms * 1e-3,
-                      adapter=a.adapter, host_baud=a.host_baud)
+                      adapter=a.adapter, host_baud=a.host_baud, faults=faults)
     except BaseException:
         if transport is not None:
             transport.close()

@@ -31,6 +31,7 @@ from services.messaging import InMemoryTransport
 from services.servo_bridge.service import ServoBridgeService
 from services.servo_bridge.sim_backend import SimServoBus
 from services.sim.terrain import FRICTION, SUPPLY_VOLTAGE_V, parse_terrain
+from services.sim.variation import BusFaults, for_robot
 from services.sim.world import SimWorld
 
 # Time budget: the adaptive gait needs ~110 s of sim time per metre on flat ground; we
@@ -129,6 +130,7 @@ class Result:
     # Why the walk ended short of success (STOP_REASONS), None on success; results from
     # before it carry none here: stop_reason_of() says it from the flags.
     stop_reason: str | None = None
+    randomize: int = 0  # the randomized robot's seed (services.sim.variation); 0: the nominal robot
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -374,12 +376,17 @@ class InProcessWalk:
     def __init__(self, terrain: str, gait: str, distance_m: float = 1.0, seed: int = 0,
                  robot_name: str = "phantomx", cfg: GaitConfig | None = None, friction: float = FRICTION,
                  budget_s: float | None = None, servo_law: str = "native",
-                 voltage_v: float = SUPPLY_VOLTAGE_V, end_on_refusal: bool = True) -> None:
+                 voltage_v: float = SUPPLY_VOLTAGE_V, end_on_refusal: bool = True, randomize: int = 0) -> None:
+        """randomize: a randomized robot's seed (services.sim.variation; 0: the nominal
+        robot), its supply in place of voltage_v, its bus losing packets and jittering."""
         self.terrain, self.gait_name, self.seed, self.friction = terrain, gait, seed, friction
         self.cfg = cfg = cfg or default_config(gait)
         robot = load_robot(robot_name)
+        variation = for_robot(robot, randomize)
+        self.randomize = randomize
+        voltage_v = variation.voltage_v or voltage_v
         self.world = SimWorld(robot, parse_terrain(terrain), seed=seed, friction=friction, law=servo_law,
-                              voltage_v=voltage_v)
+                              voltage_v=voltage_v, variation=variation)
         self.bus = InMemoryTransport(robot.name, keep=False)
         self.watch = WalkWatch(Scorer(distance_m, cfg.stand_time_s, budget_s), robot_name=robot_name,
                                voltage_v=voltage_v, end_on_refusal=end_on_refusal)
@@ -387,7 +394,8 @@ class InProcessWalk:
         self.bus.subscribe(GAIT_STATUS, self.watch.on_status)
         self.bus.subscribe(GAIT_EVENTS, self.watch.on_event)
         self.bus.subscribe(GAIT_ATTITUDE, self.watch.on_attitude)
-        self.bridge = ServoBridgeService(self.bus, robot, SimServoBus(self.world), cfg.control_period_s,
+        faults = None if variation.nominal else BusFaults(variation)
+        self.bridge = ServoBridgeService(self.bus, robot, SimServoBus(self.world, faults), cfg.control_period_s,
                                          world=self.world)
         if gait == "adaptive":
             LevelingService(self.bus)
@@ -405,7 +413,7 @@ class InProcessWalk:
         g = self.gait.gait
         res = self.watch.result(self.terrain, self.gait_name, self.seed, self.friction, time.perf_counter() - wall0,
                                 g.touchdowns, g.leg_steps, self.cfg)
-        return res, self.watch.scorer.trace
+        return replace(res, randomize=self.randomize), self.watch.scorer.trace
 
 
 def run_walk(terrain: str, gait: str, distance_m: float = 1.0, seed: int = 0,
@@ -413,10 +421,10 @@ def run_walk(terrain: str, gait: str, distance_m: float = 1.0, seed: int = 0,
              friction: float = FRICTION,
              progress: Callable[[float, float], None] | None = None,
              budget_s: float | None = None, servo_law: str = "native",
-             voltage_v: float = SUPPLY_VOLTAGE_V) -> tuple[Result, Trace]:
+             voltage_v: float = SUPPLY_VOLTAGE_V, randomize: int = 0) -> tuple[Result, Trace]:
     """One walk in one process (InProcessWalk), scored from ground truth. cfg: the gait's
     own defaults (default_config) when not given; budget_s: the sim time allowed;
     servo_law: the AX-12A law natively in MuJoCo, or in Python (SimWorld); voltage_v: the
-    servos' supply."""
+    servos' supply; randomize: a randomized robot's seed (0: the nominal robot)."""
     return InProcessWalk(terrain, gait, distance_m, seed, robot_name, cfg, friction, budget_s,
-                         servo_law, voltage_v).run(progress)
+                         servo_law, voltage_v, randomize=randomize).run(progress)

@@ -94,6 +94,7 @@ class ServiceSet:
     seed: int = 0
     friction: float | None = None
     voltage_v: float | None = None    # the simulated servos' supply (None: the bridge's default)
+    randomize: int = 0                # a randomized robot's seed (services.sim.variation); 0: the nominal one
     endpoints: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
     scouting: bool = False
     config_file: str | None = None  # the router's zenoh JSON5 config (flags override it)
@@ -146,7 +147,8 @@ class ServiceSet:
         common = ["--robot", self.robot, *self.client_args()]
         world = ["--terrain", self.terrain, "--seed", str(self.seed),
                  *(("--friction", str(self.friction)) if self.friction is not None else ()),
-                 *(("--voltage", str(self.voltage_v)) if self.voltage_v is not None else ())]
+                 *(("--voltage", str(self.voltage_v)) if self.voltage_v is not None else ()),
+                 *(("--randomize", str(self.randomize)) if self.randomize else ())]
         # A lockstep sim: the gait takes each leveling answer a tick after asking (the same
         # walk as in one process); on a paced bridge it never waits for one.
         lockstep_gait = ("--lockstep",) if self.backend == "sim" and not self.realtime else ()
@@ -183,6 +185,8 @@ class ServiceSet:
             meta["friction"] = str(self.friction)
         if self.voltage_v is not None and self.backend != "dynamixel":
             meta["voltage_v"] = str(self.voltage_v)
+        if self.randomize and self.backend != "dynamixel":
+            meta["randomize"] = str(self.randomize)
         return meta
 
     @property

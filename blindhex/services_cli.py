@@ -50,6 +50,9 @@ def check_up_args(a: argparse.Namespace) -> None:
             raise ValueError("--backend dynamixel needs --port (e.g. /dev/serial/by-id/usb-FTDI_...-if00-port0)")
         if a.distance:
             raise ValueError("--distance is measured by the simulator's ground truth: not on the real robot")
+        if a.randomize:
+            raise ValueError("--randomize draws a simulated robot: not with --backend dynamixel (the real one "
+                             "is random enough)")
     elif a.port or a.latency_ms is not None:
         raise ValueError("--port and --latency-ms are the real bus's: the emulated bus makes its own port")
     if a.record:
@@ -70,7 +73,7 @@ def cmd_up(a: argparse.Namespace) -> int:
     bridge_args = ("--rate-hz", str(a.rate_hz), *(("--start-limp",) if a.boot else ()),
                    *(("--latency-ms", str(a.latency_ms)) if a.latency_ms is not None else ()))
     services = ServiceSet(robot=a.robot, terrain=a.terrain, gait=a.gait, realtime=realtime,
-                          seed=a.seed, backend=a.backend, adapter=a.adapter, port=a.port,
+                          seed=a.seed, randomize=a.randomize, backend=a.backend, adapter=a.adapter, port=a.port,
                           bridge_args=bridge_args if a.backend != "sim" else (),
                           gait_args=tuple(step_argv(step_config(a))),
                           endpoints=endpoints, scouting=not a.no_scouting, config_file=a.zenoh_config,

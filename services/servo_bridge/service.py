@@ -254,11 +254,20 @@ class ServoBridgeService:
 
 
 def sim_world(robot: Robot, a: argparse.Namespace):
-    """The MuJoCo world the sim and emulated backends run: --terrain, --seed, --friction, --voltage."""
+    """The MuJoCo world the sim and emulated backends run: --terrain, --seed, --friction,
+    --voltage, --randomize (the robot drawn, its supply in place of --voltage)."""
     from services.sim.terrain import FRICTION, parse_terrain
+    from services.sim.variation import for_robot
     from services.sim.world import SimWorld
+    variation = for_robot(robot, a.randomize)
     return SimWorld(robot, parse_terrain(a.terrain), seed=a.seed, friction=FRICTION if a.friction is None else a.friction,
-                    voltage_v=a.voltage)
+                    voltage_v=a.voltage, variation=variation)
+
+
+def bus_faults(world):
+    """A randomized robot's lost status packets and USB jitter (None: the nominal robot's bus)."""
+    from services.sim.variation import BusFaults
+    return None if world.variation.nominal else BusFaults(world.variation)
 
 
 LATENCY_MS = 16.0  # an FTDI adapter's latency timer, as it comes: set it to 1 (docs/hardware.md)
@@ -339,7 +348,7 @@ def main(argv: list[str] | None = None) -> int:
                 from services.sim.ax12_emulator import Ax12Bus
                 world = emulated = sim_world(robot, a)
                 emulator = Ax12Bus([int(i) for i in robot.servo_ids], world=emulated, keep_packets=False,
-                                   adapter=a.adapter)
+                                   adapter=a.adapter, faults=bus_faults(emulated))
                 closing.callback(emulator.close)
                 port = emulator.path
             transport = Transport(options_from_args(a), robot.name)
@@ -351,7 +360,7 @@ def main(argv: list[str] | None = None) -> int:
             world = sim = sim_world(robot, a)
             transport = Transport(options_from_args(a), robot.name)
             closing.callback(transport.close)
-            bus, fifo = SimServoBus(sim), a.sched != "normal"
+            bus, fifo = SimServoBus(sim, bus_faults(sim)), a.sched != "normal"
             where = f"on {a.terrain}, {'real time' if a.realtime else 'lockstep'}"
         closing.callback(bus.close)
         svc = ServoBridgeService(transport, robot, bus, 1.0 / a.rate_hz, world=world, fifo=fifo,

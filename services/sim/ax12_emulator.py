@@ -33,6 +33,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # the emulator runs without a world too; sim is imported only with one
+    from services.sim.variation import BusFaults
     from services.sim.world import SimWorld
 
 import os
@@ -145,7 +146,8 @@ class Ax12Bus:
     def __init__(self, ids: list[int], wire_timing: bool = False, baud: int = 1_000_000,
                  world: SimWorld | None = None, period_s: float = 0.01, hot_poll_s: float = 0.0,
                  keep_packets: bool = True, on_step: Callable[[], None] | None = None,
-                 usb_latency_s: float = 0.0, adapter: str = "plain", host_baud: int | None = None) -> None:
+                 usb_latency_s: float = 0.0, adapter: str = "plain", host_baud: int | None = None,
+                 faults: BusFaults | None = None) -> None:
         """`world`: a services.sim.world.SimWorld whose joints are these servos (ids in
         robot order): the emulator then runs its physics in real time, `period_s` a step,
         goal registers in, register readings out (instead of the simple servo model);
@@ -173,7 +175,9 @@ class Ax12Bus:
 
         `adapter`: plain, usb2ax or arbotix (the module's docstring); `host_baud`: the
         ArbotiX's serial link to the host (default 115200; the USB adapters' is not a
-        bottleneck and is not modelled)."""
+        bottleneck and is not modelled).
+        `faults`: a randomized robot's bus (services.sim.variation): each servo's status
+        packet lost one time in N, and each reaching the host up to its jitter later."""
         if not 0.0 <= usb_latency_s <= 0.255:  # the FTDI latency timer's range, 0..255 ms
             raise ValueError(f"the USB latency timer must be within 0..255 ms, got {usb_latency_s * 1e3:g} ms")
         if adapter not in ADAPTERS:
@@ -184,6 +188,7 @@ class Ax12Bus:
         if ADAPTER_ID in ids and adapter != "plain":
             raise ValueError(f"id {ADAPTER_ID} is the {adapter}'s own: no servo can have it")
         self.usb_latency_s = usb_latency_s
+        self.faults = faults
         self.adapter = adapter
         self.host_byte_s = 10.0 / (host_baud or ARBOTIX_HOST_BAUD) if adapter == "arbotix" else 0.0
         self.usb2ax_table = bytearray(USB2AX_TABLE)
@@ -391,6 +396,8 @@ class Ax12Bus:
         if self.lose.get(sid, 0) > 0:  # noise on the wire: this one never arrives
             self.lose[sid] -= 1
             return
+        if self.faults is not None and self.faults.lose(1)[0]:
+            return
         if s.overload:
             error |= ERR_OVERLOAD
         if s.table[VOLTAGE] < s.table[MIN_VOLTAGE] or s.table[VOLTAGE] > s.table[MAX_VOLTAGE]:
@@ -416,10 +423,11 @@ class Ax12Bus:
         if self.host_byte_s and self.wire_timing:
             begin = max(self._host_out_free_s, ready_s if streamed_s is None else streamed_s)
             ready_s = self._host_out_free_s = max(begin + len(out) * self.host_byte_s, ready_s + self.host_byte_s)
-        if not self.wire_timing and not self.usb_latency_s and not self._outbox:
+        jitter_s = self.faults.delay_s() if self.faults is not None else 0.0
+        if not self.wire_timing and not self.usb_latency_s and not jitter_s and not self._outbox:
             os.write(self._master, out)
             return
-        release = max(ready_s if self.wire_timing else 0.0, time.monotonic()) + self.usb_latency_s
+        release = max(ready_s if self.wire_timing else 0.0, time.monotonic()) + self.usb_latency_s + jitter_s
         if self._outbox:
             release = max(release, self._outbox[-1][0])  # in order, as the link delivers them
         self._outbox.append((release, out))

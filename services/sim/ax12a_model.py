@@ -80,9 +80,13 @@ class ServoLaw:
     physics step: at 500 Hz, numpy call overhead is most of its cost). voltage_v: the
     supply's, which sets how fast the set-point may travel with no Moving Speed set."""
 
-    def __init__(self, s: ServoSettings, voltage_v: float = ax12a.RATED_VOLTAGE_V) -> None:
+    def __init__(self, s: ServoSettings, voltage_v: float = ax12a.RATED_VOLTAGE_V,
+                 slope_scale: np.ndarray | float = 1.0, punch_scale: np.ndarray | float = 1.0) -> None:
+        """slope_scale, punch_scale: each servo's effective compliance slope and punch over
+        what its registers say (a randomized robot's spread; 1: the datasheet's servo)."""
         self.settings = s
         self.voltage_v = voltage_v
+        self.slope_scale, self.punch_scale = slope_scale, punch_scale
         self.refresh()
 
     def _settings_key(self) -> tuple[bytes, ...]:
@@ -95,9 +99,9 @@ class ServoLaw:
         self._key = self._settings_key()
         self._buffers: tuple | None = None  # step()'s work arrays, for one dt
         self.margin_rad = s.margin_ticks * ax12a.RAD_PER_TICK
-        self.inv_slope_rad = 1.0 / (np.maximum(s.slope_ticks, 1.0) * ax12a.RAD_PER_TICK)
+        self.inv_slope_rad = 1.0 / (np.maximum(s.slope_ticks, 1.0) * ax12a.RAD_PER_TICK * self.slope_scale)
         self.limit = s.torque_limit / 1023.0
-        self.punch = np.minimum(s.punch / 1023.0, 1.0)
+        self.punch = np.minimum(s.punch * self.punch_scale / 1023.0, 1.0)
         self.w_lim = speed_limit_rad_s(s.moving_speed, self.voltage_v)
         self.governed = np.asarray(s.moving_speed) > 0
         self.any_governed = bool(self.governed.any())
@@ -155,6 +159,32 @@ class ServoLaw:
         return duty
 
 
+class GearPlay:
+    """Backlash in each servo's gear train. The potentiometer is on the output shaft, so
+    the firmware closes its loop around the output; what the play takes away is the drive:
+    after the drive reverses, the motor turns freely through the play (at the speed its
+    duty gives with no load, less the output's own motion) before any torque reaches the
+    joint. `gap` is the motor side's lead over the output, within +-play/2; torque passes
+    only with the gap closed on the side the drive pushes. Damping and the rotor's inertia
+    stay on the joint throughout (a simplification: inside the play the output is free of
+    them too)."""
+
+    def __init__(self, backlash_rad: np.ndarray, voltage_v: float = ax12a.RATED_VOLTAGE_V) -> None:
+        self.half = np.asarray(backlash_rad, dtype=float) / 2.0
+        self.gap = np.zeros(len(self.half))  # each starts in the middle of its play
+        self.w_nl = float(ax12a.no_load_speed_rad_s(voltage_v))
+        self.out = np.zeros(len(self.half))
+
+    def transmit(self, duty: np.ndarray, qdot: np.ndarray, dt_s: float) -> np.ndarray:
+        """The part of the drive duty that reaches the joint this physics step."""
+        gap = self.gap
+        gap += (duty * self.w_nl - qdot) * dt_s
+        np.clip(gap, -self.half, self.half, out=gap)
+        engaged = ((duty > 0.0) & (gap >= self.half)) | ((duty < 0.0) & (gap <= -self.half))
+        np.multiply(duty, engaged, out=self.out)
+        return self.out
+
+
 def motor_torque_nm(duty: np.ndarray, voltage_v: float = ax12a.RATED_VOLTAGE_V) -> np.ndarray:
     """Drive part of the motor torque (the back-EMF part is the joint damping): together
     robot.ax12a.shaft_torque_nm."""
@@ -175,9 +205,12 @@ class ReadoutNoise:
 
 
 def read_registers(q: np.ndarray, qdot: np.ndarray, duty: np.ndarray, directions: np.ndarray,
-                   zero_offsets_rad: np.ndarray, noise: ReadoutNoise,
-                   rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Joint state -> (Present Position, Present Speed, Present Load) register values."""
+                   zero_offsets_rad: np.ndarray, noise: ReadoutNoise, rng: np.random.Generator,
+                   load_scale: np.ndarray | float = 1.0,
+                   load_bias: np.ndarray | float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Joint state -> (Present Position, Present Speed, Present Load) register values.
+    load_scale, load_bias: Present Load's error as one servo estimates its load (its own
+    frame, a fraction of full drive; 1 and 0: the duty as it is)."""
     n = len(q)
     # One draw for the three readings' noise: the same numbers, in the same order, as
     # rng.normal(0, sigma, n) for each reading whose sigma is above 0.
@@ -193,7 +226,7 @@ def read_registers(q: np.ndarray, qdot: np.ndarray, duty: np.ndarray, directions
         servo_w = servo_w + next(z)
     spd = np.minimum(np.rint(np.abs(servo_w) / ax12a.SPEED_UNIT_RAD_S), 1023).astype(np.int64)
     spd = np.where(servo_w < 0, spd | ax12a.LOAD_DIRECTION_BIT, spd)
-    servo_duty = duty * directions
+    servo_duty = duty * directions * load_scale + load_bias
     if noise.load_sigma > 0:
         servo_duty = servo_duty + next(z)
     return pos, spd, ax12a.encode_load(servo_duty)

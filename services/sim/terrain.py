@@ -261,6 +261,7 @@ def add_world_args(p, with_what: str) -> None:
     and emulated backends, `dxl emulate --sim`); services.servo_bridge.service.sim_world
     builds the world from them."""
     from services.runloop import within
+    from services.sim.variation import add_randomize_arg
     p.add_argument("--terrain", default="flat",
                    help=f"{with_what}: terrain spec ({KINDS})")
     p.add_argument("--seed", type=int, default=0, help=f"{with_what}: readout-noise seed")
@@ -268,3 +269,4 @@ def add_world_args(p, with_what: str) -> None:
     p.add_argument("--voltage", type=within(*VOLTAGE_RANGE_V, "V"), default=SUPPLY_VOLTAGE_V,
                    help=f"{with_what}: the servos' supply voltage, which their speed and torque follow (default "
                         f"{SUPPLY_VOLTAGE_V:g}, a 3S pack)")
+    add_randomize_arg(p, f"{with_what}: ")

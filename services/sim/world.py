@@ -13,9 +13,10 @@ import numpy as np
 from robot import Robot, ax12a
 from robot.kinematics import ik
 from schemas import ServoState, SimTruth
-from services.sim.ax12a_model import ReadoutNoise, ServoLaw, ServoSettings, read_registers
+from services.sim.ax12a_model import GearPlay, ReadoutNoise, ServoLaw, ServoSettings, read_registers
 from services.sim.mjcf import scene_xml
 from services.sim.terrain import FRICTION, SUPPLY_VOLTAGE_V, VOLTAGE_RANGE_V, Terrain
+from services.sim.variation import RobotVariation, for_robot
 
 SIM_TEMPERATURE_C = 38
 
@@ -43,11 +44,18 @@ class SimWorld:
     period. A Moving Speed set on any servo (its speed governor does not map) switches to:
     law "python": the firmware law in Python at every physics step (ax12a_model.ServoLaw),
     the actuator a torque motor. docs/model.md compares the two on the paper suite.
-    voltage_v: the servos' supply, which Present Voltage reports and the motor law follows."""
+    voltage_v: the servos' supply, which Present Voltage reports and the motor law follows.
+    variation: a randomized robot (services.sim.variation), its supply in place of
+    voltage_v; one with punch or gear play drawn runs the law in Python, which has both."""
 
     def __init__(self, robot: Robot, terrain: Terrain, seed: int = 0,
                  noise: ReadoutNoise = ReadoutNoise(), fixed_base_z_m: float | None = None,
-                 friction: float = FRICTION, law: str = "native", voltage_v: float = SUPPLY_VOLTAGE_V) -> None:
+                 friction: float = FRICTION, law: str = "native", voltage_v: float = SUPPLY_VOLTAGE_V,
+                 variation: RobotVariation | None = None) -> None:
+        v = self.variation = variation or for_robot(robot, 0)
+        if v.n_joints != len(robot.joint_names):
+            raise ValueError(f"the randomized robot has {v.n_joints} joints, {robot.name} {len(robot.joint_names)}")
+        voltage_v = v.voltage_v if v.voltage_v is not None else voltage_v
         if law not in SERVO_LAWS:
             raise ValueError(f"servo law must be one of {', '.join(SERVO_LAWS)}, got {law!r}")
         if not VOLTAGE_RANGE_V[0] <= voltage_v <= VOLTAGE_RANGE_V[1]:  # also false for NaN
@@ -64,6 +72,7 @@ class SimWorld:
         self.model = mujoco.MjModel.from_xml_string(self.xml)
         self.data = mujoco.MjData(self.model)
         m = self.model
+        self._vary_model(v)
         names = robot.joint_names
         self._qadr = np.array([m.jnt_qposadr[m.joint(n).id] for n in names])
         self._dadr = np.array([m.jnt_dofadr[m.joint(n).id] for n in names])
@@ -77,26 +86,45 @@ class SimWorld:
         self._foot_sites = np.array([m.site(f"{leg.name}_foot").id for leg in robot.legs])
         self._body = m.body("body").id
         self._dirs = robot.directions
-        self._offs = robot.zero_offsets_rad
+        # Where each servo's potentiometer really reads zero: the robot file's offsets, plus
+        # a randomized robot's calibration error (the gait knows only the robot file's).
+        self._offs = robot.zero_offsets_rad + v.calibration_rad
         self._ids = robot.servo_ids.tolist()
         n = len(names)
         self.settings = ServoSettings.defaults(n)
-        self.law = ServoLaw(self.settings, self.voltage_v)
+        self.law = ServoLaw(self.settings, self.voltage_v, v.slope_scale, v.punch_scale)
+        self.gear = GearPlay(v.backlash_rad, self.voltage_v) if np.any(v.backlash_rad > 0) else None
         q0 = ik(robot, robot.stance_feet()).reshape(-1)
         self.data.qpos[self._qadr] = q0
         mujoco.mj_forward(m, self.data)
         self.goal_rad = q0.copy()
         self.setpoint_rad = q0.copy()
         self.duty = np.zeros(n)
+        self._pending: tuple[np.ndarray, np.ndarray, float] | None = None  # goals landing later in a period
         self._native = False
         self._configure_actuators()
+
+    def _vary_model(self, v: RobotVariation) -> None:
+        """A randomized robot's links' masses (and so their inertias) and its feet's friction."""
+        if v.nominal:
+            return
+        m = self.model
+        for name, k in zip(v.links, v.mass_scale, strict=True):
+            b = m.body(name).id
+            m.body_mass[b] *= k
+            m.body_inertia[b] *= k
+        if v.foot_friction is not None:
+            feet = [m.geom(f"{leg.name}_foot").id for leg in self.robot.legs]
+            m.geom_friction[feet, 0] = v.foot_friction
+            m.geom_priority[feet] = 1  # a foot's own friction in its contacts, not the larger of the two
+        mujoco.mj_setConst(m, self.data)
 
     def _configure_actuators(self) -> None:
         """The actuators as the law and the servos' settings make them (at start, and when
         a register write changed the settings)."""
         m, law, act = self.model, self.law, self._act
         stall = self.stall_nm
-        self._native = self.law_name == "native" and not law.any_governed
+        self._native = self.law_name == "native" and not law.any_governed and not self.variation.needs_firmware_law
         if self._native:
             kp = stall * law.limit * law.inv_slope_rad  # full drive (at the limit) over the slope
             m.actuator_gainprm[act, 0] = kp
@@ -118,20 +146,38 @@ class SimWorld:
     def joint_positions(self) -> np.ndarray:
         return self.data.qpos[self._qadr].copy()
 
-    def set_goals(self, goal_ticks: np.ndarray, moving_speed: np.ndarray) -> None:
-        """Goal Position and Moving Speed registers, joint order (robot.joint_names)."""
+    def set_goals(self, goal_ticks: np.ndarray, moving_speed: np.ndarray, delay_s: float = 0.0) -> None:
+        """Goal Position and Moving Speed registers, joint order (robot.joint_names);
+        delay_s > 0: they land that far into the next advance (a bus's latency)."""
+        if delay_s > 0:
+            self._pending = (np.asarray(goal_ticks), np.asarray(moving_speed), delay_s)
+            return
+        self._pending = None
         self.goal_rad = ax12a.ticks_to_angle(np.asarray(goal_ticks), self._dirs, self._offs)
         self.settings.moving_speed = np.asarray(moving_speed, dtype=float)
 
     def advance(self, dt_s: float) -> None:
         """Run the physics for dt_s: the servos' law natively (the set-point moved once), or
-        the firmware law in Python at every physics step."""
+        the firmware law in Python at every physics step. Goals set with a delay land at
+        the physics step nearest it."""
+        h = self.model.opt.timestep
+        steps = max(1, int(round(dt_s / h)))
+        if self._pending is not None:
+            goal, speed, delay_s = self._pending
+            first = min(steps, int(round(delay_s / h)))
+            if first:
+                self._advance_steps(first)
+            self.set_goals(goal, speed)
+            steps -= first
+        if steps:
+            self._advance_steps(steps)
+
+    def _advance_steps(self, steps: int) -> None:
         m, d = self.model, self.data
         h = m.opt.timestep
         law = self.law
         if law.check():
             self._configure_actuators()
-        steps = max(1, int(round(dt_s / h)))
         sp, goal = self.setpoint_rad, self.goal_rad
         if self._native:
             sp[:] = law.advance_setpoint(sp, goal, steps * h)
@@ -142,19 +188,21 @@ class SimWorld:
         q, dq = d.qpos[self._q_at], d.qvel[self._dq_at]  # views (slices), read at each step
         duty = self.duty = np.empty(len(sp))
         stall = self.stall_nm  # drive torque = stall * duty (back-EMF: joint damping)
+        gear = self.gear
         for _ in range(steps):
             if not isinstance(self._q_at, slice):
                 q, dq = d.qpos[self._q_at], d.qvel[self._dq_at]
-            law.step(sp, goal, q, dq, h, duty)
-            d.ctrl[self._act_at] = stall * duty
+            law.step(sp, goal, q, dq, h, duty)  # the drive, as Present Load reads it
+            d.ctrl[self._act_at] = stall * (duty if gear is None else gear.transmit(duty, dq, h))
             mujoco.mj_step(m, d)
 
     def read_state(self) -> ServoState:
         """One bus cycle: every servo's registers 36..43 as the AX-12A would report them.
         The sim reads all 18 at the same physics instant (read_ns is that instant)."""
         d = self.data
+        v = self.variation
         pos, spd, load = read_registers(d.qpos[self._qadr], d.qvel[self._dadr], self.duty,
-                                        self._dirs, self._offs, self.noise, self.rng)
+                                        self._dirs, self._offs, self.noise, self.rng, v.load_scale, v.load_bias)
         t = self.stamp_ns
         n = len(self._ids)
         return ServoState(robot=self.robot.name, stamp_ns=t, ids=self._ids,
