@@ -67,6 +67,7 @@ class Job:
     distance_m: float
     friction: float
     servo_law: str = "native"  # SimWorld's: the AX-12A law in MuJoCo, or in Python
+    randomize: int = 0         # a randomized robot's seed (services.sim.variation); 0: the nominal one
 
 
 def seed_of(terrain: str) -> int:
@@ -78,7 +79,7 @@ def seed_of(terrain: str) -> int:
 def _run(job: Job) -> tuple[Result, Trace]:
     gait, cfg = VARIANTS[job.variant]
     return run_walk(job.terrain, gait, job.distance_m, job.seed, cfg=cfg, friction=job.friction,
-                    servo_law=job.servo_law)
+                    servo_law=job.servo_law, randomize=job.randomize)
 
 
 def variant_of(r: Result) -> str:
@@ -142,6 +143,7 @@ def run_jobs(todo: list[Job], jobs: int | None = None, progress: Callable[[str],
             j = todo[k]
             res, tr = out[k] = fut.result()
             mu = f" mu={j.friction:g}" if j.friction != FRICTION else ""
+            mu += f" robot {j.randomize}" if j.randomize else ""
             progress(f"[{n:3d}/{len(todo)}] {j.terrain:12s} {j.variant:20s}{mu} {verdict(res):11s} "
                      f"{res.distance_m:+.2f} m in {res.sim_time_s:5.1f} s sim ({res.wall_time_s:.1f} s wall)")
     return [out[k] for k in range(len(todo))]

@@ -26,7 +26,8 @@ from pathlib import Path
 from typing import Any, Callable
 
 from blindhex.experiment import Result
-from blindhex.suite import COLOURS, SWEEP_VARIANTS, Job, default_workers, pace, run_jobs, variant_of, verdict
+from blindhex.randomized import RANDOM_ROBOTS, RANDOMIZED_TERRAINS, randomized_figure, randomized_markdown
+from blindhex.suite import COLOURS, SWEEP_VARIANTS, Job, default_workers, pace, run_jobs, seed_of, variant_of, verdict
 from services.sim.terrain import FRICTION
 
 SLOPES_DEG = tuple(range(-30, 45, 5))        # 0 is `flat`
@@ -35,7 +36,7 @@ STAIR_RISES_CM = tuple(range(1, 8))
 BLOCK_HEIGHTS_CM = tuple(range(2, 9))
 BLOCK_SEED = 1                               # one field per height: the paper suite walks five seeds at 4 cm
 PARTS = {"slopes": ("slopes",), "sweep": ("slopes", "stairs", "blocks"), "seeds": ("seeds",),
-         "hazards": ("hazards",)}
+         "hazards": ("hazards",), "randomized": ("randomized",)}
 # The hazards suite: ground a blind robot meets beyond the paper's, to be crossed or refused
 # with a safe stop: trenches 10 cm deep, step-downs, and a platform that ends in a 10 cm
 # drop (a 10 cm step down with a tread longer than the walk); the adaptive gait one leg at a
@@ -63,6 +64,7 @@ class Scenario:
     terrain: str
     friction: float
     seed: int = 0
+    randomize: int = 0  # a randomized robot's seed (blindhex.randomized); 0: the nominal one
 
 
 def scenarios(name: str) -> list[Scenario]:
@@ -79,6 +81,8 @@ def scenarios(name: str) -> list[Scenario]:
             out += [Scenario(f"gap:{w}", FRICTION) for w in HAZARD_TRENCHES_CM]
             out += [Scenario(f"stairs:-{d}", FRICTION) for d in HAZARD_STEP_DOWNS_CM]
             out.append(Scenario(HAZARD_PLATFORM, FRICTION))
+        elif part == "randomized":
+            out += [Scenario(t, FRICTION, seed_of(t), robot) for robot in RANDOM_ROBOTS for t in RANDOMIZED_TERRAINS]
         elif part == "stairs":
             out += [Scenario(f"stairs:{r}", FRICTION) for r in STAIR_RISES_CM]
         else:
@@ -87,11 +91,11 @@ def scenarios(name: str) -> list[Scenario]:
 
 
 def variants(name: str) -> tuple[str, ...]:
-    return {"seeds": SEED_VARIANTS, "hazards": HAZARD_VARIANTS}.get(name, SWEEP_VARIANTS)
+    return {"seeds": SEED_VARIANTS, "hazards": HAZARD_VARIANTS, "randomized": ("adaptive",)}.get(name, SWEEP_VARIANTS)
 
 
 def sweep_jobs(name: str, distance_m: float = 1.0, servo_law: str = "native") -> list[Job]:
-    return [Job(s.terrain, v, s.seed, distance_m, s.friction, servo_law) for s in scenarios(name)
+    return [Job(s.terrain, v, s.seed, distance_m, s.friction, servo_law, s.randomize) for s in scenarios(name)
             for v in variants(name)]
 
 
@@ -414,7 +418,8 @@ def write_outputs(results: list[Result], out_dir: Path, command: str, wall_s: fl
     (out_dir / "results.json").write_text(json.dumps(
         {"command": command, "wall_time_s": round(wall_s, 1), "workers": workers, "where": where,
          "results": [r.to_json() for r in results]}, indent=0))
-    tables = {"seeds": (seeds_markdown, seeds_figure), "hazards": (hazards_markdown, hazards_figure)}
+    tables = {"seeds": (seeds_markdown, seeds_figure), "hazards": (hazards_markdown, hazards_figure),
+              "randomized": (randomized_markdown, randomized_figure)}
     write_table, draw = tables.get(name, (markdown, figure))
     table = write_table(results, command, wall_s, where)
     (out_dir / "table.md").write_text(table + "\n")

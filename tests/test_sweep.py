@@ -118,6 +118,29 @@ def test_the_hazards_suite_crosses_or_stops_safely_and_says_which(tmp_path):
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
 
 
+def test_the_randomized_suite_walks_twenty_robots_over_the_papers_terrains(tmp_path):
+    """20 randomized robots (seeds 1-20) x the paper's nine terrains, the adaptive gait; a
+    walk counts when it got there with the margin above 0 throughout; per robot its drawn
+    figures; the curves against gear play and calibration error."""
+    from blindhex import randomized
+    jobs = sweep.sweep_jobs("randomized")
+    assert len(jobs) == 180 and {j.randomize for j in jobs} == set(range(1, 21))
+    assert {j.terrain for j in jobs} == set(suite.PAPER) and {j.variant for j in jobs} == {"adaptive"}
+    assert all(j.seed == suite.seed_of(j.terrain) for j in jobs)
+    rs = [replace(BASE, terrain=t, randomize=k, min_stability_margin_m=0.05 if (k, t) != (2, "stairs:3") else -0.01)
+          for k in (1, 2) for t in ("flat", "stairs:3")]
+    rs[0] = replace(rs[0], success=False, stuck=True, stop_reason="stuck")
+    assert [randomized.walked_safely(r) for r in rs] == [False, True, True, False]
+    table = sweep.write_outputs(rs, tmp_path, "test", 60.0, 2, name="randomized")
+    assert "**2 of 4 (50%)**" in table and "| `stairs:3` | 1/2 | 2/2 | 1/2 | 2/2 | -1.0 cm |" in table
+    drawn = randomized.robot_figures(2)
+    assert f"| 2 | {drawn['backlash_deg']:.2f} deg | {drawn['calibration_rms_deg']:.2f} deg |" in table
+    assert "`stairs:3` reached, margin -1.0 cm" in table and "`flat` stuck, margin +5.0 cm" in table
+    png = (tmp_path / "figure.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
+    assert json.loads((tmp_path / "results.json").read_text())["results"][1]["randomize"] == 1
+
+
 def test_a_walk_says_why_it_stopped():
     """`stop_reason`: null on success, else the one reason, the gait's refusal first; a
     result recorded before the field says it from its flags, as the tables do."""
