@@ -44,6 +44,10 @@ def cmd_experiment(a: argparse.Namespace) -> int:
             print(f"blindhex experiment: unknown suite {a.suite!r} (known: {'|'.join([*SUITES, *sweep.PARTS])})",
                   file=sys.stderr)
             return 2
+        if a.randomize:
+            print("blindhex experiment: a suite walks the nominal robot, or its own randomized ones (--suite "
+                  "randomized); drop --randomize", file=sys.stderr)
+            return 2
         if a.suite in sweep.PARTS and a.friction:
             mus = sorted({sc.friction for sc in sweep.scenarios(a.suite)})
             print(f"blindhex experiment: the {a.suite} suite walks its own frictions "

@@ -26,7 +26,8 @@ CASES: dict[tuple[str, ...], list[tuple[tuple[str, ...], str]]] = {
                       (("--suite", "nope"), "unknown suite 'nope'"),
                       (("--terrain", "flat", "--gait", "crawl"), "invalid choice: 'crawl'"),
                       (("--terrain", "flat", "--randomize", "-1"), "seed is a whole number >= 0 (0: the nominal "
-                                                                   "robot), got '-1'")],
+                                                                   "robot), got '-1'"),
+                      (("--suite", "paper", "--randomize", "2"), "drop --randomize")],
     ("bench",): [(("--out", "{nodir}"), "does not exist"), (("--bogus",), "unrecognized arguments: --bogus"),
                  (("--rounds", "2"), "--rounds, --terrain and --distance go with --against"),
                  (("--against", "no-such-ref-xyz"), "not a commit of the git checkout"),
