@@ -33,6 +33,7 @@ def cmd_experiment(a: argparse.Namespace) -> int:
     from blindhex.experiment import run_walk
     from blindhex.suite import SUITES, cm, run_suite, verdict, write_outputs
     from services.sim.terrain import FRICTION
+    law_given, a.servo_law = a.servo_law, a.servo_law or "native"
     if a.suite:
         given = step_flags_given(a)
         if given:
@@ -81,6 +82,11 @@ def cmd_experiment(a: argparse.Namespace) -> int:
         from blindhex.sweep import PARTS
         print("blindhex experiment: give --terrain SPEC (or --suite "
               f"{'|'.join([*SUITES, *PARTS])})", file=sys.stderr)
+        return 2
+    if a.randomize and (a.friction or law_given == "native"):
+        print(f"blindhex experiment: a randomized robot draws each foot's friction and runs the firmware law in "
+              f"Python (its punch and gear play); drop {'--friction' if a.friction else '--servo-law native'}",
+              file=sys.stderr)
         return 2
     if a.friction and len(a.friction) > 1:
         print("blindhex experiment: one --friction for a single walk", file=sys.stderr)
@@ -203,7 +209,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--voltage", type=within(*VOLTAGE_RANGE_V, "V"), default=SUPPLY_VOLTAGE_V,
                    help=f"the simulated servos' supply voltage: their speed and torque follow it (default "
                         f"{SUPPLY_VOLTAGE_V:g}, a 3S pack; a suite walks the default)")
-    e.add_argument("--servo-law", choices=("native", "python"), default="native",
+    e.add_argument("--servo-law", choices=("native", "python"), default=None,
                    help="the simulated AX-12As' law: native (MuJoCo's position actuator, default) or python (the "
                         "firmware law with its dead band and punch at every physics step); not with --distributed")
     e.add_argument("--json", action="store_true", help="print the result as one JSON line (last line of stdout)")

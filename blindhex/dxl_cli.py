@@ -163,6 +163,8 @@ def cmd_emulate(a: argparse.Namespace) -> int:
 
     from services.sim.ax12_emulator import Ax12Bus
     world = transport = on_step = faults = None
+    if a.randomize and not a.sim:
+        raise ValueError("--randomize draws a simulated robot: it goes with --sim")
     if a.sim:  # the servos are the MuJoCo robot's joints; its ground truth goes out on zenoh
         from robot import load_robot
         from schemas.topics import SIM_TRUTH
@@ -171,7 +173,7 @@ def cmd_emulate(a: argparse.Namespace) -> int:
         robot = load_robot(a.robot)
         ids = [int(i) for i in robot.servo_ids]
         world = sim_world(robot, a)
-        faults = bus_faults(world)
+        faults = bus_faults(world, armed=False)
         transport = Transport(options_from_args(a), robot.name)
         transport.announce("sim")
         on_step = lambda: transport.publish(SIM_TRUTH, world.truth())  # noqa: E731

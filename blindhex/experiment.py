@@ -383,6 +383,9 @@ class InProcessWalk:
         self.cfg = cfg = cfg or default_config(gait)
         robot = load_robot(robot_name)
         variation = for_robot(robot, randomize)
+        if not variation.nominal and friction != FRICTION:
+            raise ValueError("a randomized robot has each foot's friction drawn: the world's friction stays "
+                             f"{FRICTION:g}")
         self.randomize = randomize
         voltage_v = variation.voltage_v or voltage_v
         self.world = SimWorld(robot, parse_terrain(terrain), seed=seed, friction=friction, law=servo_law,

@@ -129,6 +129,17 @@ def test_a_slow_femur_still_feels_the_ground(robot, randomize, leg):
     assert abs(detected - contact) < 0.004
 
 
+@pytest.mark.parametrize("randomize, leg", SLOW_FEMURS)
+def test_a_slow_femur_feels_ground_just_below_where_its_descent_began(robot, randomize, leg):
+    """The floor 5 mm below the descent's start: the femur is held before it is up to
+    speed. Felt within 14 samples (a baseline after 3 samples felt it within 7-10; the
+    wait costs up to 7 samples of push, docs/tuning.md); one that had started to move and
+    falls back is felt at once."""
+    base_z = robot.stance_height_m + robot.foot_radius_m - 0.045
+    n, detected, contact = swing_and_lower(robot, leg, randomize, TouchdownConfig(), base_z=base_z)
+    assert contact is not None and n is not None and n <= 14
+
+
 def test_detector_units():
     det = TouchdownDetector(TouchdownConfig(baseline_skip_samples=0, baseline_samples=2, confirm_samples=2))
     w_goal = -1.5

@@ -177,6 +177,10 @@ def test_the_emulated_bus_of_a_randomized_robot_loses_packets_the_bridge_survive
     hw = DynamixelServoBus(ROBOT, emu.path, latency_ms=1, reads_per_cycle=18)
     try:
         hw.start()
+        s = hw.read()
+        assert hw.missed_reads == 0  # before the first goals: the start-up checks see a clean bus
+        hw.write(ServoCommand(robot=ROBOT.name, stamp_ns=s.stamp_ns, seq=1, ids=s.ids,
+                              goal_ticks=s.position_ticks, moving_speed=[0] * 18))
         for _ in range(30):
             hw.read()
         assert hw.missed_reads >= emu.faults.lost > 0

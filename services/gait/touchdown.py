@@ -25,6 +25,11 @@ def femur_signals(q_rad: np.ndarray, speed_rad_s: np.ndarray, leg: int, goal_q: 
     return float(err_ticks), float(goal_speed), float(speed_rad_s[leg, 1])
 
 
+# How far below its best speed ratio a femur still getting up to speed must fall to count
+# as held: well outside Present Speed's noise (about 0.07 of a ratio at the descent's speed).
+WAIT_FALLBACK = 0.2
+
+
 class TouchdownDetector:
     """Feed one sample per control period while a foot descends; `update` says when the
     foot has touched down. All in the femur's joint convention (+ = up):
@@ -38,6 +43,7 @@ class TouchdownDetector:
     def reset(self) -> None:
         self.n = 0
         self._n_base = 0  # samples in the baseline so far
+        self._peak = -np.inf  # while waiting for the femur to get up to speed: its best ratio
         self._sum = 0.0
         self.base: float | None = None
         self._over = 0
@@ -54,6 +60,15 @@ class TouchdownDetector:
         ratio = speed_rad_s / goal_speed_rad_s if abs(goal_speed_rad_s) >= c.min_goal_speed_rad_s else 1.0
         if self._n_base == 0 and (self.n <= c.baseline_skip_samples
                                   or (ratio < c.speed_ratio and self.n <= c.baseline_skip_max_samples)):
+            # Still getting up to speed: in free air the femur only gains on its goal. One
+            # that falls back (WAIT_FALLBACK below the best it reached, confirm_samples in
+            # a row) is held by the ground before it got there.
+            self._peak = max(self._peak, ratio)
+            if self.n > c.baseline_skip_samples and ratio < self._peak - WAIT_FALLBACK:
+                self._over += 1
+                self.last, self.reason = (0.0, ratio), "speed"
+                return self._over >= c.confirm_samples
+            self._over = 0
             return False
         if self.base is None:
             self._sum += r

@@ -259,15 +259,18 @@ def sim_world(robot: Robot, a: argparse.Namespace):
     from services.sim.terrain import FRICTION, parse_terrain
     from services.sim.variation import for_robot
     from services.sim.world import SimWorld
+    if a.randomize and a.friction is not None:
+        raise ValueError("--randomize draws each foot's friction: drop --friction")
     variation = for_robot(robot, a.randomize)
     return SimWorld(robot, parse_terrain(a.terrain), seed=a.seed, friction=FRICTION if a.friction is None else a.friction,
                     voltage_v=a.voltage, variation=variation)
 
 
-def bus_faults(world):
-    """A randomized robot's lost status packets and USB jitter (None: the nominal robot's bus)."""
+def bus_faults(world, armed: bool = True):
+    """A randomized robot's lost status packets and USB jitter (None: the nominal robot's
+    bus); an emulated bus arms them at the bridge's first goals (BusFaults)."""
     from services.sim.variation import BusFaults
-    return None if world.variation.nominal else BusFaults(world.variation)
+    return None if world.variation.nominal else BusFaults(world.variation, armed)
 
 
 LATENCY_MS = 16.0  # an FTDI adapter's latency timer, as it comes: set it to 1 (docs/hardware.md)
@@ -338,6 +341,8 @@ def main(argv: list[str] | None = None) -> int:
         raise ValueError("--start-limp is for an AX-12A bus: --backend dynamixel or emulated")
     if a.backend == "dynamixel" and not a.port:
         raise ValueError("--backend dynamixel needs --port (e.g. /dev/ttyUSB0)")
+    if a.backend == "dynamixel" and a.randomize:
+        raise ValueError("--randomize draws a simulated robot: --backend sim or emulated")
     with contextlib.ExitStack() as closing:
         world: World | None = None
         bus: ServoBus
@@ -348,7 +353,7 @@ def main(argv: list[str] | None = None) -> int:
                 from services.sim.ax12_emulator import Ax12Bus
                 world = emulated = sim_world(robot, a)
                 emulator = Ax12Bus([int(i) for i in robot.servo_ids], world=emulated, keep_packets=False,
-                                   adapter=a.adapter, faults=bus_faults(emulated))
+                                   adapter=a.adapter, faults=bus_faults(emulated, armed=False))
                 closing.callback(emulator.close)
                 port = emulator.path
             transport = Transport(options_from_args(a), robot.name)

@@ -22,7 +22,8 @@ class SimServoBus:
 
     def write(self, cmd: ServoCommand) -> None:
         goal, speed = checked_command(self.world.robot, cmd)
-        self.world.set_goals(goal, speed, self.faults.delay_s() if self.faults is not None else 0.0)
+        delay = self.faults.delay_s(self.world.model.opt.timestep) if self.faults is not None else 0.0
+        self.world.set_goals(goal, speed, delay)
 
     def read(self) -> ServoState:
         state = self.world.read_state()

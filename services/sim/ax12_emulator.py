@@ -471,6 +471,8 @@ class Ax12Bus:
                     self._reply(s, ERR_CHECKSUM, instr=instr)
             return
         if instr == SYNC_WRITE:
+            if self.faults is not None:
+                self.faults.armed = True  # the bridge is running: its start-up checks are over
             addr, n = params[0], params[1]
             by_id = {s.table[ID]: s for s in self.servos.values()}
             for k in range(2, len(params), n + 1):

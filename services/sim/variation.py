@@ -4,9 +4,10 @@ The sim's room: what is drawn here changes the simulated servos, links, feet and
 what the gait knows (it still plans with the robot file's nominal geometry, offsets and
 masses). docs/model.md, "A randomized robot", gives each distribution and its source.
 
-Seed 0 is the nominal robot. Any other seed draws every quantity below, always in the same
-order, from its own random stream (not the readout noise's): the same seed is the same
-robot in-process, behind the emulated bus, and on another machine.
+Seed 0 is the nominal robot. Any other seed draws every quantity below from one random
+stream, always in the same order (the readout noise and the bus's faults have streams of
+their own): the same seed is the same robot in-process, behind the emulated bus, and on
+another machine.
 """
 
 from __future__ import annotations
@@ -144,21 +145,33 @@ class BusFaults:
     """A bus that is not perfect, as the drawn robot's: each status packet lost with
     probability 1/N (the reading kept is the last one that came, as the bridge keeps it),
     and each command landing up to the jitter after the state it answers. Its own random
-    stream, seeded by the robot's."""
+    stream, seeded by the robot's. `armed` False: no faults yet (the emulated bus arms
+    them at the bridge's first goals, so that its start-up checks, which tolerate no
+    loss, see a clean bus; the in-process bus is armed from the start)."""
 
-    def __init__(self, v: RobotVariation) -> None:
+    def __init__(self, v: RobotVariation, armed: bool = True) -> None:
         self.one_in = v.lost_one_in
         self.jitter_s = v.usb_jitter_s
         self.rng = np.random.default_rng([RANDOM_STREAM, v.seed, 1])
         self.lost = 0
+        self.armed = armed
 
     def lose(self, n: int) -> np.ndarray:
         """(n,) bool: which of this cycle's n status packets are lost."""
-        if self.one_in is None:
+        if self.one_in is None or not self.armed:
             return np.zeros(n, dtype=bool)
         out = self.rng.random(n) < 1.0 / self.one_in
         self.lost += int(out.sum())
         return out
 
-    def delay_s(self) -> float:
-        return float(self.rng.uniform(0.0, self.jitter_s)) if self.jitter_s > 0 else 0.0
+    def delay_s(self, step_s: float = 0.0) -> float:
+        """A delay up to the jitter; with step_s, a whole number of steps, rounded up or
+        down at random in proportion (a physics step is 2 ms: a fixed rounding would
+        drop every delay under 1 ms)."""
+        if self.jitter_s <= 0 or not self.armed:
+            return 0.0
+        d = float(self.rng.uniform(0.0, self.jitter_s))
+        if step_s > 0:
+            whole = math.floor(d / step_s)
+            d = (whole + (self.rng.random() < d / step_s - whole)) * step_s
+        return d
