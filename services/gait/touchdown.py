@@ -63,12 +63,14 @@ class TouchdownDetector:
             # Still getting up to speed: in free air the femur only gains on its goal. One
             # that falls back (WAIT_FALLBACK below the best it reached, confirm_samples in
             # a row) is held by the ground before it got there.
-            self._peak = max(self._peak, ratio)
-            if self.n > c.baseline_skip_samples and ratio < self._peak - WAIT_FALLBACK:
+            if self.n <= c.baseline_skip_samples:  # the swing's own motion still in it
+                return False
+            if ratio < self._peak - WAIT_FALLBACK:
                 self._over += 1
                 self.last, self.reason = (0.0, ratio), "speed"
                 return self._over >= c.confirm_samples
             self._over = 0
+            self._peak = max(self._peak, ratio)
             return False
         if self.base is None:
             self._sum += r
