@@ -196,3 +196,20 @@ def test_a_randomized_robot_walks_in_process_and_says_which_it_was():
     assert nominal.randomize == 0 and drawn.randomize == 3 and drawn.success
     assert drawn.to_json()["randomize"] == 3
     assert (drawn.sim_time_s, drawn.touchdowns) != (nominal.sim_time_s, nominal.touchdowns)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("randomize", [1, 2])
+def test_a_randomized_robots_touchdowns_on_flat_ground_are_on_the_floor(randomize):
+    """Robots whose femurs are slow to get up to speed: every touchdown the gait reports
+    on flat ground has the foot on the floor (ground truth), none in the air."""
+    from blindhex.experiment import InProcessWalk
+    from schemas.topics import GAIT_EVENTS
+    w = InProcessWalk("flat", "adaptive", 0.15, randomize=randomize)
+    heights = []
+    w.bus.subscribe(GAIT_EVENTS, lambda e: heights.append(
+        float(w.world.feet_world()[[leg.name for leg in ROBOT.legs].index(e.leg), 2]))
+        if e.kind == "touchdown" else None)
+    r, _ = w.run()
+    assert r.success and len(heights) >= 12
+    assert max(heights) < ROBOT.foot_radius_m + 0.005, heights
