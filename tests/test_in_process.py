@@ -39,7 +39,7 @@ def test_gait_and_leveling_services_against_scripted_servo_states():
     and asks the leveling service, all through the bus; each state is answered by one
     command with its stamp, then status."""
     bus, gait, leveling = services()
-    n = 400  # 4 s of control at 100 Hz
+    n = 450  # 4.5 s of control at 100 Hz
     for k in range(1, n + 1):
         bus.publish(SERVO_STATE, state(k * 10_000_000))
         gait.step(gait.inbox.recv())
@@ -79,7 +79,7 @@ def test_the_gait_takes_each_leveling_answer_one_tick_after_asking():
     """The gait's tick never calls the solver: it asks (a LevelingRequest through the bus)
     and takes the answer on the next tick, the one the leveled event is stamped with."""
     bus, gait, leveling = services()
-    for k in range(1, 401):
+    for k in range(1, 451):
         bus.publish(SERVO_STATE, state(k * 10_000_000))
         gait.step(gait.inbox.recv())
     asked = bus.published[LEVELING_REQUEST_LOG.suffix]

@@ -173,12 +173,13 @@ def test_the_emulated_bus_of_a_randomized_robot_loses_packets_the_bridge_survive
     from services.servo_bridge.dynamixel_backend import DynamixelServoBus
     from services.sim.ax12_emulator import Ax12Bus
     v = replace(V.for_robot(ROBOT, 6), lost_one_in=30.0)
-    emu = Ax12Bus([int(i) for i in ROBOT.servo_ids], faults=V.BusFaults(v))
+    emu = Ax12Bus([int(i) for i in ROBOT.servo_ids], faults=V.BusFaults(v, armed=False))
     hw = DynamixelServoBus(ROBOT, emu.path, latency_ms=1, reads_per_cycle=18)
     try:
-        hw.start()
+        assert not emu.faults.armed
+        hw.start()  # its checks, which tolerate no loss, on a clean bus; it ends on the first goals
+        assert emu.faults.armed
         s = hw.read()
-        assert hw.missed_reads == 0  # before the first goals: the start-up checks see a clean bus
         hw.write(ServoCommand(robot=ROBOT.name, stamp_ns=s.stamp_ns, seq=1, ids=s.ids,
                               goal_ticks=s.position_ticks, moving_speed=[0] * 18))
         for _ in range(30):

@@ -471,9 +471,9 @@ class Ax12Bus:
                     self._reply(s, ERR_CHECKSUM, instr=instr)
             return
         if instr == SYNC_WRITE:
-            if self.faults is not None:
-                self.faults.armed = True  # the bridge is running: its start-up checks are over
             addr, n = params[0], params[1]
+            if self.faults is not None and addr == GOAL:
+                self.faults.armed = True  # goals: the bridge's start-up checks are over
             by_id = {s.table[ID]: s for s in self.servos.values()}
             for k in range(2, len(params), n + 1):
                 target = by_id.get(params[k])
