@@ -20,20 +20,13 @@ from robot.kinematics import ik
 DT = 0.01
 
 
-def lower_leg(robot, leg, base_z, speed_m_s, seed=0, steps=200, floor="flat"):
-    """Hold the body at base_z, lift one foot 5 cm, then lower it at speed_m_s while the
-    detector watches. Returns (detection foot z or None, first true contact foot z)."""
-    w = SimWorld(robot, parse_terrain(floor), seed=seed, fixed_base_z_m=base_z)
-    smap = ServoMap(robot)
-    det = TouchdownDetector()
-    feet = robot.stance_feet()
-    feet[leg, 2] += 0.05
+def descend(w, smap, det, robot, leg, feet, base_z, speed_m_s, steps, lowest_z=-0.16):
+    """Lower `leg` from `feet` (its goal now) at speed_m_s while the detector watches, as the
+    gait does. Returns (samples to the detection or None, the foot's true height then,
+    its true height at first contact or None)."""
     q_goal = ik(robot, feet)
-    w.set_goals(smap.goal_ticks(q_goal), np.zeros(18))
-    w.advance(0.5)
-    prev_q = q_goal.copy()
-    detected = contact = None
-    for _ in range(steps):
+    contact = None
+    for n in range(steps):
         feet[leg, 2] -= speed_m_s * DT
         q_new = ik(robot, feet)
         w.set_goals(smap.goal_ticks(q_new), np.zeros(18))
@@ -43,11 +36,23 @@ def lower_leg(robot, leg, base_z, speed_m_s, seed=0, steps=200, floor="flat"):
         true_z = float(w.feet_world()[leg, 2] - base_z)
         if contact is None and w.foot_contacts()[leg]:
             contact = true_z
-        if det.update(*femur_signals(fb.q_rad, fb.speed_rad_s, leg, q_goal, prev_q, DT)):  # as the gait does
-            detected = true_z
+        if det.update(*femur_signals(fb.q_rad, fb.speed_rad_s, leg, q_goal, prev_q, DT)):
+            return n, true_z, contact
+        if feet[leg, 2] < lowest_z:
             break
-        if feet[leg, 2] < -0.16:
-            break
+    return None, None, contact
+
+
+def lower_leg(robot, leg, base_z, speed_m_s, seed=0, steps=200, floor="flat"):
+    """Hold the body at base_z, lift one foot 5 cm, then lower it at speed_m_s while the
+    detector watches. Returns (detection foot z or None, first true contact foot z)."""
+    w = SimWorld(robot, parse_terrain(floor), seed=seed, fixed_base_z_m=base_z)
+    smap = ServoMap(robot)
+    feet = robot.stance_feet()
+    feet[leg, 2] += 0.05
+    w.set_goals(smap.goal_ticks(ik(robot, feet)), np.zeros(18))
+    w.advance(0.5)
+    _, detected, contact = descend(w, smap, TouchdownDetector(), robot, leg, feet, base_z, speed_m_s, steps)
     return detected, contact
 
 
@@ -90,21 +95,7 @@ def swing_and_lower(robot, leg, randomize, cfg, base_z=0.4, speed=0.1):
         f[leg, 0] += 0.06 * (k + 1) / 30
         w.set_goals(smap.goal_ticks(ik(robot, f)), np.zeros(18))
         w.advance(DT)
-    q_goal = ik(robot, feet)
-    contact = None
-    for n in range(100):
-        feet[leg, 2] -= speed * DT
-        q_new = ik(robot, feet)
-        w.set_goals(smap.goal_ticks(q_new), np.zeros(18))
-        prev_q, q_goal = q_goal, q_new
-        w.advance(DT)
-        fb = smap.feedback(w.read_state())
-        true_z = float(w.feet_world()[leg, 2] - base_z)
-        if contact is None and w.foot_contacts()[leg]:
-            contact = true_z
-        if det.update(*femur_signals(fb.q_rad, fb.speed_rad_s, leg, q_goal, prev_q, DT)):
-            return n, true_z, contact
-    return None, None, contact
+    return descend(w, smap, det, robot, leg, feet, base_z, speed, 100, lowest_z=-1.0)
 
 
 # (randomized robot, leg): a femur slow to get up to its goal's speed (a low battery, a soft
