@@ -155,15 +155,20 @@ def test_a_command_lands_up_to_the_jitter_into_the_period():
     assert np.abs(now.joint_positions() - q0).max() > np.abs(late.joint_positions() - q0).max() > np.radians(0.05)
 
 
-def test_the_bridge_writes_through_the_faulty_bus():
-    v = V.for_robot(ROBOT, 4)
+def test_a_command_through_the_faulty_bus_lands_within_its_period():
+    """Every command written through the drawn robot's bus reaches the servos' goals by the
+    end of the period it was written in, however late the jitter puts it."""
+    v = replace(V.for_robot(ROBOT, 4), usb_jitter_s=0.009)
     w = world(v)
     bus = SimServoBus(w, V.BusFaults(v))
-    s = bus.read()
-    bus.write(ServoCommand(robot=ROBOT.name, stamp_ns=s.stamp_ns, seq=1, ids=s.ids,
-                           goal_ticks=s.position_ticks, moving_speed=[0] * 18))
-    w.advance(0.01)
-    assert bus.read().stamp_ns > s.stamp_ns
+    for k in range(20):
+        s = bus.read()
+        goal = [t + (10 if k % 2 else -10) for t in s.position_ticks]
+        bus.write(ServoCommand(robot=ROBOT.name, stamp_ns=s.stamp_ns, seq=k + 1, ids=s.ids,
+                               goal_ticks=goal, moving_speed=[0] * 18))
+        w.advance(0.01)
+        want = ax12a.ticks_to_angle(np.array(goal), ROBOT.directions, ROBOT.zero_offsets_rad + v.calibration_rad)
+        assert np.allclose(w.goal_rad, want) and w._pending is None
 
 
 def test_the_emulated_bus_of_a_randomized_robot_loses_packets_the_bridge_survives():
