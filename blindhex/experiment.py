@@ -127,6 +127,7 @@ class Result:
     legs_in_flight: str = GaitConfig.legs_in_flight
     map_descent: bool = GaitConfig.map_descent
     fast_swing: bool = GaitConfig.fast_swing
+    sway: str = GaitConfig.sway  # the adaptive gait's sway before a lift (the other gaits: off)
     # Why the walk ended short of success (STOP_REASONS), None on success; results from
     # before it carry none here: stop_reason_of() says it from the flags.
     stop_reason: str | None = None
@@ -273,6 +274,7 @@ class Scorer:
                       legs_in_flight=cfg.legs_in_flight if gait == "adaptive" else GaitConfig.legs_in_flight,
                       map_descent=gait == "adaptive" and cfg.map_descent,
                       fast_swing=gait == "adaptive" and cfg.fast_swing,
+                      sway=cfg.sway if gait == "adaptive" else GaitConfig.sway,
                       body_offset=body_offset_label(cfg) if gait == "adaptive" else "off",
                       min_stability_margin_m=None if margin is None else round(max(margin, -1.0), 4),
                       low_margin_fraction=(round(self.low_margin_samples / self.margin_samples, 3)

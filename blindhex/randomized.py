@@ -13,7 +13,7 @@ import math
 from pathlib import Path
 
 from blindhex.experiment import Result
-from blindhex.suite import BLOCK_SEEDS, verdict
+from blindhex.suite import BLOCK_SEEDS, variant_of, verdict
 from robot import load_robot
 from services.sim.variation import for_robot
 
@@ -33,7 +33,8 @@ def robot_figures(seed: int) -> dict[str, float]:
 def randomized_markdown(results: list[Result], command: str, wall_s: float, where: str) -> str:
     n_ok = sum(walked_safely(r) for r in results)
     share = n_ok / len(results) if results else math.nan
-    lines = [f"Made by `{command}`: {len(results)} walks in {wall_s / 60:.1f} min wall on {where}.", "",
+    gaits = ", ".join(f"`{v}`" for v in dict.fromkeys(map(variant_of, results)))
+    lines = [f"Made by `{command}`: {len(results)} walks in {wall_s / 60:.1f} min wall on {where}. Gait: {gaits}.", "",
              f"Walked safely (the distance reached, the stability margin above 0 throughout): **{n_ok} of "
              f"{len(results)} ({share:.0%})**; target {TARGET:.0%}.", "",
              "| terrain | walked safely | reached the distance | margin above 0 | three feet down throughout "

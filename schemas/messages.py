@@ -31,8 +31,9 @@ GaitName = Literal["adaptive", "regular", "tripod"]
 # stand: standing up (or back up from sitting); hold: standing still, no step to take;
 # sit: lowering the body to the ground, or sat; press: stance feet found carrying no weight
 # lowered until they do, before the next leg lifts (adaptive); replant: a lifting leg sent
-# back to its foothold by the lift guard, the robot tipping off its other feet (adaptive).
-Phase = Literal["stand", "lift", "swing", "depress", "level", "hold", "sit", "press", "replant"]
+# back to its foothold by the lift guard, the robot tipping off its other feet (adaptive);
+# sway: the body moving toward the feet that stay down, before a lift (adaptive).
+Phase = Literal["stand", "lift", "swing", "depress", "level", "hold", "sit", "press", "replant", "sway"]
 EventKind = Literal["touchdown", "no_ground", "search_again", "leveled", "leveling_failed", "unreachable",
                     "mode", "command_timeout", "pressed", "lift_aborted", "no_way_forward", "slid_off"]
 # What a WalkCommand asks: walk (at its speeds and turn rate), stop (finish the step and

@@ -141,6 +141,18 @@ def test_the_randomized_suite_walks_twenty_robots_over_the_papers_terrains(tmp_p
     assert json.loads((tmp_path / "results.json").read_text())["results"][1]["randomize"] == 1
 
 
+def test_the_randomized_sway_suite_walks_the_same_robots_with_sway_rough(tmp_path):
+    """The same 180 walks, the gait with --sway rough; its results say so, its table too."""
+    plain, swayed = sweep.sweep_jobs("randomized"), sweep.sweep_jobs("randomized-sway")
+    assert [replace(j, variant="adaptive") for j in swayed] == plain
+    assert {j.variant for j in swayed} == {"adaptive sway rough"}
+    assert suite.VARIANTS["adaptive sway rough"][1].sway == "rough"
+    r = replace(BASE, terrain="flat", randomize=1, sway="rough", min_stability_margin_m=0.05)
+    assert suite.variant_of(r) == "adaptive sway rough" and suite.variant_of(replace(r, sway="off")) == "adaptive"
+    table = sweep.write_outputs([r], tmp_path, "test", 60.0, 2, name="randomized-sway")
+    assert "Gait: `adaptive sway rough`." in table and "**1 of 1 (100%)**" in table
+
+
 def test_a_walk_says_why_it_stopped():
     """`stop_reason`: null on success, else the one reason, the gait's refusal first; a
     result recorded before the field says it from its flags, as the tables do."""

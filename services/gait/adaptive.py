@@ -20,7 +20,9 @@ are pressed before the lift is tried again. A first touchdown far below the othe
 is not loaded but tried again half a step back (LOW_TOUCH_M), and a foot the press found
 slid off an edge steps again before the next lift (_resettle_next). While a leg swings,
 the stance legs' loads weigh the vertical (_weigh), and each touchdown leans the attitude
-estimate toward it (_lean; attitude.py says why).
+estimate toward it (_lean; attitude.py says why). With sway (GaitConfig.sway) the body moves
+toward the feet that stay down before a lift, most of it within the leveling before
+(sway_for, _before_lift; phase sway for the rest).
 """
 
 from __future__ import annotations
@@ -110,6 +112,14 @@ PRESS_MARGIN_M = 0.03
 # press_loaded_n must number three and leave the gait's own margin above this, else the
 # leg goes back to its foothold (docs/tuning.md, "LIFT_GUARD_MARGIN_M").
 LIFT_GUARD_MARGIN_M = -0.02
+# Sway (docs/tuning.md, "Sway"): the body moves SWAY_FRACTION of the way to the centroid of
+# the feet that stay down before a lift (after the lift guard stopped one, the whole way),
+# at most SWAY_MAX_M; less than SWAY_MIN_M is not worth a motion. With sway the guard may
+# stop LIFT_GUARD_TRIES lifts of a leg step before one is tried unguarded.
+SWAY_FRACTION = 0.25
+SWAY_MAX_M = 0.04
+SWAY_MIN_M = 0.003
+LIFT_GUARD_TRIES = 2
 # The vertical from the servos (_weigh, _lean): a sample counts when the stance feet's
 # forces add up to the robot's weight within WEIGH_TOLERANCE; a swing's mean with at least
 # WEIGH_MIN_SAMPLES, its uncertainty no less than WEIGH_BIAS_DEG (docs/tuning.md).
@@ -168,7 +178,7 @@ class AdaptiveGait(GaitBase):
         # The phase machine: phase -> handler(t_s, time in phase, feedback).
         self._phases: dict[Phase, Callable[[float, float, Feedback], None]] = {
             "stand": self._stand, "lift": self._lift, "swing": self._swing, "depress": self._depress,
-            "level": self._level, "press": self._press, "replant": self._replant, "hold": lambda t, u, fb: self.hold(t, fb), "sit": lambda t, u, fb: self.sit(t, fb)}
+            "level": self._level, "press": self._press, "replant": self._replant, "sway": self._sway, "hold": lambda t, u, fb: self.hold(t, fb), "sit": lambda t, u, fb: self.sit(t, fb)}
         n = len(robot.legs)
         # The step: the legs it moves (group), the cycle's groups (legs_per_step at a time),
         # and those of them still in the air (flying: lifting, swinging, searching); legs
@@ -227,7 +237,9 @@ class AdaptiveGait(GaitBase):
         self._lift_t_s: float | None = None
         self._lift_read_ns = np.zeros((len(robot.legs), 3), dtype=np.int64)  # per joint, at the lift's start
         self._lift_grounded = np.zeros(n, dtype=bool)  # each lifting leg was believed down when it lifted
-        self._guarded = False  # the lift guard stopped a lift this leg step
+        self._guard_aborts = 0  # lifts the lift guard stopped this leg step
+        self.sway_xyz = np.zeros(3)  # the body's sway since the last leveling (body frame)
+        self.sway_legs: list[int] | None = None  # the lift a sway is for (None: the group's)
         self.tipped = np.zeros(len(robot.legs), dtype=bool)  # the feet it saw lose their load
         self.pressing = np.zeros(len(robot.legs), dtype=bool)  # feet lowered in phase press
         self.press_blocked = np.zeros(len(robot.legs), dtype=bool)  # those a probe could not lower
@@ -260,6 +272,7 @@ class AdaptiveGait(GaitBase):
         super().start_over()
         self._no_way = None
         self.resettling, self._to_resettle = [], []
+        self.sway_xyz = np.zeros(3)
         self._resettled.clear()
 
     def _reachable(self, leg: int, p: np.ndarray) -> bool:
@@ -296,7 +309,8 @@ class AdaptiveGait(GaitBase):
         # over it, and the foot lands swing_target_fraction of that ahead of its stance point.
         step, psi = self.stride()
         ahead = swing_target_fraction(self.steps_per_cycle)
-        stance = turned(self.home[leg], psi * ahead) - np.array([self.offset_xy[0], self.offset_xy[1], 0.0])
+        stance = turned(self.home[leg], psi * ahead) - np.array([self.offset_xy[0], self.offset_xy[1], 0.0]) \
+            - np.array([self.sway_xyz[0], self.sway_xyz[1], 0.0])
         for dz in (0.0, -0.01, -0.02):
             for frac in (1.0, 0.75, 0.5, 0.25, 0.0):
                 tgt = stance + self.heading * step * ahead * frac
@@ -308,8 +322,9 @@ class AdaptiveGait(GaitBase):
     def plan(self, t_s: float, fb: Feedback) -> None:
         """One tick of the phase machine: each phase's handler sets the goals and, when
         its phase is done, begins the next (stand -> lift -> swing -> depress -> level ->
-        press, when the stance asks for it, -> lift of the next leg; depress may go back to
-        lift to search again, and the lift guard sends a lift to replant -> press -> lift)."""
+        press, when the stance asks for it, -> sway, when the body is not yet where the lift
+        wants it, -> lift of the next leg; depress may go back to lift to search again, and
+        the lift guard sends a lift to replant -> press -> sway -> lift)."""
         handler = self._phases.get(self.phase)
         if handler is None:
             raise RuntimeError(f"adaptive gait in unknown phase {self.phase!r}")
@@ -342,7 +357,7 @@ class AdaptiveGait(GaitBase):
         weight would leave the gait's own margin below press_margin_m, those that carry none
         are pressed until they do (phase press); then the lift."""
         c = self.cfg
-        self._guarded = False
+        self._guard_aborts = 0
         if c.press_depth_m > 0:
             others = self.contact.copy()
             others[list(self.group)] = False
@@ -350,7 +365,7 @@ class AdaptiveGait(GaitBase):
             if unloaded.any() and self.own_margin_m(fb.p_body_foot_m, others & ~unloaded) < self.press_margin_m():
                 self._start_press(t_s, fb, unloaded)
                 return
-        self._start_lift(t_s, fb)
+        self._before_lift(t_s, fb)
 
     def _start_press(self, t_s: float, fb: Feedback, feet: np.ndarray) -> None:
         """Phase press for `feet` (6,) bool: out of the support and the fit while lowered."""
@@ -435,13 +450,13 @@ class AdaptiveGait(GaitBase):
             self._odometry_update(fb)  # anchors the pressed feet
             self._say_attitude(fb.stamp_ns)
             if self.resettling:  # a step again the lift guard sent back down: again
-                self._start_lift(t_s, fb, self.resettling)
+                self._before_lift(t_s, fb, self.resettling)
                 return
             self._to_resettle = [int(j) for j in np.flatnonzero(self.slid)
                                  if int(j) not in self.group and int(j) not in self._resettled]
             self._resettle_t_s = t_s
             if not self._resettle_next(t_s, fb):
-                self._start_lift(t_s, fb)
+                self._before_lift(t_s, fb)
 
     def _resettle_next(self, t_s: float, fb: Feedback) -> bool:
         """The next foot that slid off an edge (slid) steps again, before the group's
@@ -463,8 +478,8 @@ class AdaptiveGait(GaitBase):
         self.resettling = [j]
         self._resettled.add(j)
         self.leg = j
-        self._guarded = False  # the guard watches this lift too
-        self._start_lift(t_s, fb, [j])
+        self._guard_aborts = 0  # the guard watches this lift too
+        self._before_lift(t_s, fb, [j])
         return True
 
     @property
@@ -527,7 +542,8 @@ class AdaptiveGait(GaitBase):
         # Off with the press; not for a search again, a retried lift, or legs that stood on
         # nothing (they hand no load on).
         flying = self.flying
-        if c.press_depth_m <= 0 or self.searches[flying].any() or self._guarded or not self._lift_grounded[flying].any():
+        if c.press_depth_m <= 0 or self.searches[flying].any() or self._guard_aborts >= self.guard_tries() \
+                or not self._lift_grounded[flying].any():
             return False
         stance = self.contact.copy()
         if not (fb.read_ns[stance] > self._lift_read_ns[stance]).all():
@@ -536,7 +552,7 @@ class AdaptiveGait(GaitBase):
         margin = self.own_margin_m(fb.p_body_foot_m, loaded)
         if loaded.sum() >= 3 and margin >= LIFT_GUARD_MARGIN_M:
             return False
-        self._guarded = True
+        self._guard_aborts += 1
         self.calm_legs = 0
         self.tipped = stance & ~loaded
         names = ", ".join(self.robot.legs[j].name for j in np.flatnonzero(self.tipped))
@@ -565,7 +581,7 @@ class AdaptiveGait(GaitBase):
             if self.tipped.any():
                 self._start_press(t_s, fb, self.tipped)
             else:
-                self._start_lift(t_s, fb, self.resettling or None)
+                self._before_lift(t_s, fb, self.resettling or None)
 
     def _swing(self, t_s: float, u_t: float, fb: Feedback) -> None:
         u = u_t / self.swing_time_s
@@ -949,9 +965,66 @@ class AdaptiveGait(GaitBase):
             return True
         return bool(np.max(np.abs(self.target_q - self.goal_q)) <= ax12a.RAD_PER_TICK)
 
+    def guard_tries(self) -> int:
+        """How many lifts of a leg step the lift guard may stop: one, then the lift is tried
+        unguarded; with sway, LIFT_GUARD_TRIES (each retry swayed further onto the others)."""
+        return 1 if self.cfg.sway == "off" else LIFT_GUARD_TRIES
+
+    def _wants_sway(self, tipped: bool) -> bool:
+        mode = self.cfg.sway
+        if mode == "off":
+            return False
+        if mode == "on" or tipped:
+            return True
+        return mode == "rough" and self._ground_plane()[0] is None
+
+    def sway_for(self, feet: np.ndarray, lifting: list[int] | tuple[int, ...], up: np.ndarray,
+                 tipped: bool = False) -> np.ndarray:
+        """Where a lift of `lifting` wants the body (x, y, z, body frame, from where the
+        `feet` (6, 3) put it): toward the centroid of the other feet believed down, across
+        the vertical `up` (the body keeps its height), SWAY_FRACTION of the way (the whole
+        way when the lift guard has `tipped` a lift of this step), at most SWAY_MAX_M; none
+        where the gait does not sway or fewer than three feet stay down."""
+        stay = self.contact.copy()
+        stay[list(lifting)] = False
+        if not self._wants_sway(tipped) or stay.sum() < 3:
+            return np.zeros(3)
+        centre = feet[stay].mean(axis=0)
+        want = (centre - float(centre @ up) * up) * (1.0 if tipped else SWAY_FRACTION)
+        norm = float(np.linalg.norm(want))
+        return want * (SWAY_MAX_M / norm) if norm > SWAY_MAX_M else want
+
+    def _before_lift(self, t_s: float, fb: Feedback, legs: list[int] | None = None) -> None:
+        """The lift, after a sway where the body is not yet where the lift wants it
+        (sway_for: the leveling before it moved it most of the way): every foot moves by
+        the same amount, as far as every leg reaches; the next leveling centres the body
+        again, and the swing's target follows it (_swing_target)."""
+        self.sway_legs = legs
+        want = self.sway_for(self.goal + self.sway_xyz, self.group if legs is None else legs, self.odometry.R[2],
+                             tipped=self._guard_aborts > 0)
+        d = want - self.sway_xyz  # what is still to go
+        k = self._largest_reachable(lambda k: self.goal - d * k)
+        if float(np.linalg.norm(d * k)) < SWAY_MIN_M:
+            self._start_lift(t_s, fb, legs)
+            return
+        self.sway_xyz = self.sway_xyz + d * k
+        self.feet_from = self.goal.copy()
+        self.feet_to = self.goal - d * k
+        self.level_time_s = self.level_time(float(np.linalg.norm(d * k)))
+        self._begin("sway", t_s)
+
+    def _sway(self, t_s: float, u_t: float, fb: Feedback) -> None:
+        """The sway's motion (as a leveling's, no plane asked), then the lift."""
+        u = u_t / self.level_time_s
+        self.goal = lerp(self.feet_from, self.feet_to, ease(u))
+        if u >= 1.0 and self._caught_up() and self._read_since_motion(fb):
+            self.goal = self.feet_to.copy()
+            self._odometry_update(fb)
+            self._start_lift(t_s, fb, self.sway_legs)
+
     def _start_lift(self, t_s: float, fb: Feedback, legs: list[int] | None = None) -> None:
         """The step's legs lift: the group's, or `legs` stepping again (_resettle_next)."""
-        if not self._guarded and legs is None:  # one step, lift to lift; a lift tried again after the guard is none
+        if not self._guard_aborts and legs is None:  # one step, lift to lift; a lift tried again after the guard is none
             if self._lift_t_s is not None and self.phase in ("level", "press"):
                 self.leg_step_s += LEG_STEP_SMOOTHING * (t_s - self._lift_t_s - self.leg_step_s)
             self._lift_t_s = t_s
@@ -1058,6 +1131,7 @@ class AdaptiveGait(GaitBase):
             # body within the new plane (the feet the other way): orientation and height
             # stay eq. 7's. Shrunk while it would leave a foot out of reach.
             support = np.array(req.support, dtype=bool)
+            self.sway_xyz = np.zeros(3)  # the plane's pose centres the body on the feet again
             moved = self.goal @ lev.rotation - lev.translation
             self.plane_rms_m.append(plane_rms_m(np.array(req.p_body_foot_m), lev.plane, support))
             want = self.body_offset(lev.rotation, moved, support)
@@ -1070,6 +1144,12 @@ class AdaptiveGait(GaitBase):
             psi = 0.0 if self.resettling else self.stride()[1] / self.steps_per_cycle
             k = self._largest_reachable(lambda k: turned(shifted, -psi * k))
             self.feet_to = turned(shifted, -psi * k)
+            # The next lift's sway, on the way (_before_lift moves the rest, if any).
+            up_after = self.odometry.R[2] @ lev.rotation
+            want = self.sway_for(self.feet_to, self.next_lifting(), up_after)
+            k = self._largest_reachable(lambda k: self.feet_to - want * k)
+            self.sway_xyz = want * k
+            self.feet_to = self.feet_to - self.sway_xyz
             a, b, _ = lev.plane
             self.event(stamp_ns, "leveled", self.leg, "",
                        pitch_deg=float(np.degrees(np.arctan(a))),
@@ -1080,6 +1160,15 @@ class AdaptiveGait(GaitBase):
                        answer_s=(stamp_ns - req.stamp_ns) * 1e-9)  # asked to answered, robot clock
         self.level_time_s = self.level_time(float(np.max(np.linalg.norm(self.feet_to - self.feet_from, axis=1))))
         self._begin("level", t_s)
+
+    def next_lifting(self) -> tuple[int, ...] | list[int]:
+        """The legs that lift after this leveling, as far as it knows: the group's own after
+        a step again, else the cycle's next group (a change of legs in flight or a step
+        again in between leaves _before_lift the sway to correct)."""
+        if self.resettling:
+            return self.group
+        groups = GROUPS[self.legs_per_step]
+        return groups[(self.group_index + 1) % len(groups)]
 
     def _largest_reachable(self, feet_at: Callable[[float], np.ndarray]) -> float:
         """The largest fraction k in [0, 1] of a motion, to OFFSET_SHRINK_STEPS halvings,

@@ -35,6 +35,7 @@ class Flag:
 
 
 LEGS_IN_FLIGHT = ("1", "2", "3", "auto")
+SWAY_MODES = ("off", "tip", "rough", "on")
 
 
 def flag(default: Any, help: str, **kw: Any) -> Any:
@@ -142,6 +143,14 @@ class GaitConfig:
                                metavar="1|2|3|auto", type=lambda text: _one_of(text, LEGS_IN_FLIGHT),
                                show=lambda c: c.legs_in_flight)
 
+    # Before a lift the body moves toward the feet that stay down (sway): off; tip, only
+    # before a lift tried again after the lift guard stopped one; rough, also wherever the
+    # ground is not benign; on, before every lift (docs/tuning.md, "Sway").
+    sway: str = flag("off", "adaptive gait: before a lift, move the body toward the feet that stay down: off, "
+                            "tip (only a lift tried again after the robot tipped), rough (also off benign ground) "
+                            "or on (default {default})",
+                     metavar="off|tip|rough|on", type=lambda text: _one_of(text, SWAY_MODES), show=lambda c: c.sway)
+
     def __post_init__(self) -> None:
         _require_positive(self, "control_period_s", "step_height_m", "body_height_m", "stand_time_s",
                           "lift_time_s", "swing_time_s", "descend_speed_m_s", "fast_descend_speed_m_s", "search_depth_m",
@@ -171,6 +180,8 @@ class GaitConfig:
             raise ValueError(f"GaitConfig.body_offset_max_m must be within 0..0.1 m, got {self.body_offset_max_m!r}")
         if not 0 <= self.gravity_lean <= 1:  # also false for NaN
             raise ValueError(f"GaitConfig.gravity_lean must be within 0..1, got {self.gravity_lean!r}")
+        if self.sway not in SWAY_MODES:
+            raise ValueError(f"GaitConfig.sway must be one of {', '.join(SWAY_MODES)}, got {self.sway!r}")
         if self.legs_in_flight not in LEGS_IN_FLIGHT:
             raise ValueError(f"GaitConfig.legs_in_flight must be one of {', '.join(LEGS_IN_FLIGHT)}, "
                              f"got {self.legs_in_flight!r}")

@@ -1,0 +1,146 @@
+"""The adaptive gait's sway: before a lift the body moves toward the feet that stay down
+(GaitConfig.sway). Pure (the scripted states of test_press), and two short walks in one
+process on the simulated robot."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from blindhex.experiment import InProcessWalk
+from robot import load_robot
+from services.gait import GaitConfig
+from services.gait.adaptive import SWAY_FRACTION, SWAY_MAX_M
+from services.gait.config import default_config
+from tests.test_press import LOADED, TIPPED_ONTO_TWO, Script, aborts
+
+ROBOT = load_robot()
+ON = replace(GaitConfig(), sway="on")
+
+
+def swayed_to_lift(s: Script) -> np.ndarray:
+    """Ticks a Script through its sway to the lift; every foot's move over it (6, 3)."""
+    before = s.g.goal.copy()
+    assert s.g.phase == "sway"
+    while s.g.phase == "sway":
+        s.tick()
+    assert s.g.phase == "lift"
+    return s.g.feet_to - before
+
+
+def test_off_by_default_the_lift_begins_at_once():
+    s = Script([LOADED] * 6)
+    s.begin()
+    assert s.g.phase == "lift" and np.allclose(s.g.sway_xyz, 0.0)
+
+
+def test_on_the_body_moves_toward_the_feet_that_stay_down_then_the_leg_lifts():
+    s = Script([LOADED] * 6, ON)
+    feet = s.g.goal.copy()
+    s.begin()
+    move = swayed_to_lift(s)
+    # Every foot the same way, level: the body itself moves, its height kept.
+    assert np.allclose(move, move[0]) and abs(move[0, 2]) < 1e-9
+    want = SWAY_FRACTION * feet[1:].mean(axis=0)
+    want[2] = 0.0
+    assert np.allclose(-move[0], want, atol=1e-6) and np.allclose(s.g.sway_xyz, want, atol=1e-6)
+    # The left front lifts: the body went back and to the right, away from it.
+    assert move[0, 0] > 0 and move[0, 1] > 0
+    stay = np.ones(6, dtype=bool)
+    stay[0] = False
+    assert s.g.own_margin_m(s.g.goal, stay) > s.g.own_margin_m(feet, stay) + 0.5 * np.linalg.norm(want)
+
+
+def test_the_swing_lands_where_it_would_have_without_the_sway():
+    """The swing's target is in the body frame: it moves with the sway, so that the foot
+    lands on the same ground once the next leveling has centred the body again."""
+    plain, swayed = Script([LOADED] * 6), Script([LOADED] * 6, ON)
+    plain.begin()
+    swayed.begin()
+    swayed_to_lift(swayed)
+    for s in (plain, swayed):
+        while s.g.phase == "lift":
+            s.tick()
+        assert s.g.phase == "swing"
+    offset = swayed.g.sway_xyz
+    assert np.allclose(swayed.g.p_to[0, :2], plain.g.p_to[0, :2] - offset[:2], atol=1e-9)
+
+
+def test_after_a_tip_the_retry_sways_the_whole_way_and_is_guarded_once_more():
+    s = Script([LOADED] * 6, replace(GaitConfig(), sway="tip"))
+    s.begin()
+    assert s.g.phase == "lift"  # tip: no sway before a first lift
+    s.tick()
+    s.tick()
+    s.loads = np.array(TIPPED_ONTO_TWO)
+    s.tick()
+    assert s.g.phase == "replant" and len(aborts(s)) == 1
+    while s.g.phase == "replant":
+        s.tick()
+    s.loads[:] = LOADED
+    while s.g.phase == "press":
+        s.tick()
+    feet = s.g.goal.copy()
+    move = swayed_to_lift(s)
+    whole = feet[1:].mean(axis=0)
+    whole[2] = 0.0
+    whole *= min(1.0, SWAY_MAX_M / np.linalg.norm(whole))
+    assert np.allclose(-move[0], whole, atol=2e-5)  # the replant's fit tilts the vertical by microradians
+    # Tipped again: the guard stops this lift too (LIFT_GUARD_TRIES), then lets one go on.
+    s.tick()
+    s.tick()
+    s.loads = np.array(TIPPED_ONTO_TWO)
+    s.tick()
+    assert s.g.phase == "replant" and len(aborts(s)) == 2
+
+
+def test_no_sway_with_fewer_than_three_feet_staying_down():
+    s = Script([LOADED] * 6, ON)
+    s.g.contact[[1, 2, 3]] = False
+    s.begin()
+    assert s.g.phase == "lift" and np.allclose(s.g.sway_xyz, 0.0)
+
+
+def test_config_refuses_an_unknown_sway():
+    with pytest.raises(ValueError, match="sway must be one of off, tip, rough, on, got 'sideways'"):
+        GaitConfig(sway="sideways")
+
+
+def lift_margins(terrain: str, sway: str, seconds: float) -> tuple[list[float], list[float]]:
+    """(the gait's own margin over the feet that stay down, at each lift; the body's sway
+    then), walking `terrain` for `seconds` of sim time."""
+    walk = InProcessWalk(terrain, "adaptive", budget_s=seconds, cfg=replace(default_config("adaptive"), sway=sway))
+    g = walk.gait.gait
+    margins, sways = [], []
+    start_lift = g._start_lift
+
+    def recording(t_s, fb, legs=None):
+        stay = g.contact.copy()
+        stay[list(g.group if legs is None else legs)] = False
+        margins.append(g.own_margin_m(g.goal, stay))
+        sways.append(float(np.linalg.norm(g.sway_xyz)))
+        start_lift(t_s, fb, legs)
+
+    g._start_lift = recording
+    walk.run()
+    return margins, sways
+
+
+@pytest.mark.slow
+def test_walking_the_sway_widens_the_margin_each_lift_leaves():
+    """With sway on the body is swayed before every lift, most of it by the leveling before:
+    the margin the gait sees over the feet that stay down is wider at each lift than
+    without (flat ground, where sway rough would not sway)."""
+    off, _ = lift_margins("flat", "off", 10.0)
+    on, sways = lift_margins("flat", "on", 10.0)
+    assert len(on) >= 6 and len(off) >= 6
+    assert np.median(sways[1:]) > 0.5 * SWAY_FRACTION * 0.1  # a quarter of the way to feet ~0.1 m off
+    assert np.median(on[1:]) > np.median(off[1:]) + 0.005
+
+
+@pytest.mark.slow
+def test_on_flat_ground_sway_rough_does_not_sway():
+    """Flat ground is benign: sway rough is the gait without it there."""
+    margins, sways = lift_margins("flat", "rough", 10.0)
+    assert len(margins) >= 6 and max(sways) == 0.0
+
