@@ -8,6 +8,7 @@ import pytest
 from blindhex.experiment import InProcessWalk, pace_limit_m_s, run_walk
 from schemas.topics import GAIT_EVENTS, GAIT_STATUS
 from services.gait import GaitConfig
+from tests.parallel import side_by_side
 
 PACE = replace(GaitConfig(), legs_in_flight="auto", map_descent=True, fast_swing=True)
 
@@ -47,15 +48,16 @@ def walk(terrain: str, distance_m: float, cfg: GaitConfig, seed: int = 0):
 def test_benign_ground_walks_on_tripods_and_each_mechanism_matters():
     """Flat ground: tripods from the start (the six feet stand on a plane), as stable as
     one leg at a time, and faster than with any one mechanism turned off."""
-    r, flying, modes = walk("flat", 1.0, PACE)
+    offs = (({"legs_in_flight": "1"}, 1.5), ({"map_descent": False}, 1.1), ({"fast_swing": False}, 1.05))
+    cfgs = [PACE, *(replace(PACE, **off) for off, _ in offs), GaitConfig()]
+    (r, flying, modes), *slowed, (paper, flying1, _) = side_by_side(
+        walk, [{"terrain": "flat", "distance_m": 1.0, "cfg": c} for c in cfgs])
     assert r.success and r.min_stability_margin_m > 0.03 and r.min_support_legs >= 3
     # the limit weighted by the time on tripods and one leg at a time lies between the two
     assert pace_limit_m_s("phantomx", 1, 11.1) < r.pace_limit_m_s <= pace_limit_m_s("phantomx", 3, 11.1)
     assert 3 in flying and modes[0].startswith("3 legs in flight")
-    for off, by in (({"legs_in_flight": "1"}, 1.5), ({"map_descent": False}, 1.1), ({"fast_swing": False}, 1.05)):
-        slower, _, _ = walk("flat", 1.0, replace(PACE, **off))
+    for (off, by), (slower, _, _) in zip(offs, slowed, strict=True):
         assert slower.success and slower.sim_time_s > by * r.sim_time_s, off
-    paper, flying1, _ = walk("flat", 1.0, GaitConfig())
     assert flying1 <= {0, 1} and paper.sim_time_s > 2.5 * r.sim_time_s
 
 

@@ -163,10 +163,11 @@ def test_the_adaptive_gait_climbs_24_degrees_at_friction_half_only_with_the_stee
     the 280 s budget, on servos at 12 V); without them it does not. At a 3S pack's nominal
     11.1 V the servos are 7.5 % weaker and the metre takes longer than the budget
     (docs/tuning.md, "The steep-ground stance")."""
-    from blindhex.experiment import default_config, run_walk
-    steep, _ = run_walk("slope:24", "adaptive", friction=0.5, voltage_v=12.0)
-    plain, _ = run_walk("slope:24", "adaptive", friction=0.5, voltage_v=12.0,
-                        cfg=replace(default_config("adaptive"), stance_squeeze_m=0.0, steep_level_accel_m_s2=1.0))
+    from blindhex.experiment import default_config
+    from tests.parallel import side_by_side, walk_result
+    walk = {"terrain": "slope:24", "gait": "adaptive", "friction": 0.5, "voltage_v": 12.0}
+    steep, plain = side_by_side(walk_result, [walk, {**walk, "cfg": replace(
+        default_config("adaptive"), stance_squeeze_m=0.0, steep_level_accel_m_s2=1.0)}])
     assert steep.success, steep
     assert steep.min_stability_margin_m > 0.0 and steep.min_support_legs >= 3, steep
     assert not plain.success and plain.distance_m < 0.7, plain

@@ -171,10 +171,10 @@ def test_the_adaptive_gait_climbs_22_degrees_at_friction_half_only_levelling_gen
     brisk, with neither, it stalls as before (the squeeze alone takes it to 0.9 m)."""
     from dataclasses import replace
 
-    from blindhex.experiment import default_config, run_walk
-    gentle, _ = run_walk("slope:22", "adaptive", friction=0.5)
-    brisk, _ = run_walk("slope:22", "adaptive", friction=0.5,
-                        cfg=replace(default_config("adaptive"), level_accel_tilt_deg=90.0,
-                                    stance_squeeze_m=0.0))
+    from blindhex.experiment import default_config
+    from tests.parallel import side_by_side, walk_result
+    walk = {"terrain": "slope:22", "gait": "adaptive", "friction": 0.5}
+    gentle, brisk = side_by_side(walk_result, [walk, {**walk, "cfg": replace(
+        default_config("adaptive"), level_accel_tilt_deg=90.0, stance_squeeze_m=0.0)}])
     assert gentle.success and not gentle.slid, gentle
     assert not brisk.success and brisk.distance_m < 0.7, brisk
