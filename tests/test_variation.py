@@ -2,6 +2,7 @@
 links, feet and bus then have it, in-process and behind the emulated bus alike."""
 
 import argparse
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -183,6 +184,10 @@ def test_the_emulated_bus_of_a_randomized_robot_loses_packets_the_bridge_survive
     try:
         assert not emu.faults.armed
         hw.start()  # its checks, which tolerate no loss, on a clean bus; it ends on the first goals
+        # A SYNC_WRITE has no reply: the emulator takes it after its bytes' wire time.
+        deadline = time.monotonic() + 2.0
+        while not emu.faults.armed and time.monotonic() < deadline:
+            time.sleep(0.001)
         assert emu.faults.armed
         s = hw.read()
         hw.write(ServoCommand(robot=ROBOT.name, stamp_ns=s.stamp_ns, seq=1, ids=s.ids,
