@@ -971,12 +971,15 @@ class AdaptiveGait(GaitBase):
         return 1 if self.cfg.sway == "off" else LIFT_GUARD_TRIES
 
     def _wants_sway(self, tipped: bool) -> bool:
+        """Off; after a tip; on; rough: off benign ground, but not for the steep band alone,
+        where the body offset already moves the centre of gravity uphill (a sway there cost
+        9 % on slope:20 and changed no walk: docs/tuning.md, "Sway")."""
         mode = self.cfg.sway
         if mode == "off":
             return False
         if mode == "on" or tipped:
             return True
-        return mode == "rough" and self._ground_plane()[0] is None
+        return mode == "rough" and self.tilt_deg() < self.cfg.steep_from_deg and self._ground_plane()[0] is None
 
     def sway_for(self, feet: np.ndarray, lifting: list[int] | tuple[int, ...], up: np.ndarray,
                  tipped: bool = False) -> np.ndarray:
