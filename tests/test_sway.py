@@ -94,6 +94,18 @@ def test_after_a_tip_the_retry_sways_the_whole_way_and_is_guarded_once_more():
     assert s.g.phase == "replant" and len(aborts(s)) == 2
 
 
+@pytest.mark.parametrize("pitch_deg, sways", [(0.0, True), (20.0, False)])
+def test_rough_sways_off_benign_ground_but_not_for_the_steep_band_alone(pitch_deg, sways):
+    """A gait that has felt no ground yet knows of none benign: rough sways there, level;
+    tilted into the steep band (the attitude estimate's 20 deg) it leaves the centre of
+    gravity to the body offset."""
+    s = Script([LOADED] * 6, replace(GaitConfig(), sway="rough"))
+    a = np.radians(pitch_deg)
+    s.g.odometry.R = np.array([[np.cos(a), 0.0, np.sin(a)], [0.0, 1.0, 0.0], [-np.sin(a), 0.0, np.cos(a)]])
+    s.begin()
+    assert (s.g.phase == "sway") is sways
+
+
 def test_no_sway_with_fewer_than_three_feet_staying_down():
     s = Script([LOADED] * 6, ON)
     s.g.contact[[1, 2, 3]] = False
