@@ -1134,7 +1134,6 @@ class AdaptiveGait(GaitBase):
             # body within the new plane (the feet the other way): orientation and height
             # stay eq. 7's. Shrunk while it would leave a foot out of reach.
             support = np.array(req.support, dtype=bool)
-            self.sway_xyz = np.zeros(3)  # the plane's pose centres the body on the feet again
             moved = self.goal @ lev.rotation - lev.translation
             self.plane_rms_m.append(plane_rms_m(np.array(req.p_body_foot_m), lev.plane, support))
             want = self.body_offset(lev.rotation, moved, support)
@@ -1147,7 +1146,8 @@ class AdaptiveGait(GaitBase):
             psi = 0.0 if self.resettling else self.stride()[1] / self.steps_per_cycle
             k = self._largest_reachable(lambda k: turned(shifted, -psi * k))
             self.feet_to = turned(shifted, -psi * k)
-            # The next lift's sway, on the way (_before_lift moves the rest, if any).
+            # The plane's pose centres the body on the feet again: the sway it leaves is the next
+            # lift's, on the way (_before_lift moves the rest, if any).
             up_after = self.odometry.R[2] @ lev.rotation
             want = self.sway_for(self.feet_to, self.next_lifting(), up_after)
             k = self._largest_reachable(lambda k: self.feet_to - want * k)
