@@ -309,8 +309,8 @@ class AdaptiveGait(GaitBase):
         # over it, and the foot lands swing_target_fraction of that ahead of its stance point.
         step, psi = self.stride()
         ahead = swing_target_fraction(self.steps_per_cycle)
-        stance = turned(self.home[leg], psi * ahead) - np.array([self.offset_xy[0], self.offset_xy[1], 0.0]) \
-            - np.array([self.sway_xyz[0], self.sway_xyz[1], 0.0])
+        shift = self.offset_xy + self.sway_xyz[:2]  # the body's, off its feet's centre
+        stance = turned(self.home[leg], psi * ahead) - np.array([shift[0], shift[1], 0.0])
         for dz in (0.0, -0.01, -0.02):
             for frac in (1.0, 0.75, 0.5, 0.25, 0.0):
                 tgt = stance + self.heading * step * ahead * frac
@@ -847,11 +847,7 @@ class AdaptiveGait(GaitBase):
                 return  # every foot holds until the answer is in
             self._take_leveling(t_s, fb.stamp_ns)
             u_t = 0.0
-        u = u_t / self.level_time_s
-        self.goal = lerp(self.feet_from, self.feet_to, ease(u))
-        if u >= 1.0 and self._caught_up() and self._read_since_motion(fb):
-            self.goal = self.feet_to.copy()
-            self._odometry_update(fb)  # the motion as carried out
+        if self._body_moved(u_t, fb):
             self._say_attitude(fb.stamp_ns)
             if self.resettling:  # its own step: the group's is still to come
                 self.slid[self.resettling] = False
@@ -1018,12 +1014,20 @@ class AdaptiveGait(GaitBase):
 
     def _sway(self, t_s: float, u_t: float, fb: Feedback) -> None:
         """The sway's motion (as a leveling's, no plane asked), then the lift."""
+        if self._body_moved(u_t, fb):
+            self._start_lift(t_s, fb, self.sway_legs)
+
+    def _body_moved(self, u_t: float, fb: Feedback) -> bool:
+        """One tick of a body motion (level, sway): every foot u_t into level_time_s of the
+        way from feet_from to feet_to, eased; True once it is done, sent and read back, the
+        odometry updated with the motion as carried out."""
         u = u_t / self.level_time_s
         self.goal = lerp(self.feet_from, self.feet_to, ease(u))
-        if u >= 1.0 and self._caught_up() and self._read_since_motion(fb):
-            self.goal = self.feet_to.copy()
-            self._odometry_update(fb)
-            self._start_lift(t_s, fb, self.sway_legs)
+        if not (u >= 1.0 and self._caught_up() and self._read_since_motion(fb)):
+            return False
+        self.goal = self.feet_to.copy()
+        self._odometry_update(fb)
+        return True
 
     def _start_lift(self, t_s: float, fb: Feedback, legs: list[int] | None = None) -> None:
         """The step's legs lift: the group's, or `legs` stepping again (_resettle_next)."""
