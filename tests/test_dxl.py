@@ -731,3 +731,45 @@ def test_start_up_pings_a_servo_again_before_it_counts_as_missing(emu):
             hw.start()
     finally:
         hw.close()
+
+
+def _stray_after_clear(bus, emu, servo_id, on_clear):
+    """Servo `servo_id`'s late status packet (no data, as a PING's) arrives right after the
+    host clears its input on the `on_clear`-th instruction: what a loaded host meets when it
+    gave up on a reply a moment too early."""
+    clear, count = bus.port.clearPort, [0]
+
+    def clearing():
+        clear()
+        count[0] += 1
+        if count[0] == on_clear:
+            emu.stray_status(servo_id)
+            time.sleep(0.005)  # through the pty before the instruction's own answer
+    bus.port.clearPort = clearing
+
+
+def test_a_late_status_packet_is_not_taken_for_the_answer(bus, emu):
+    """A status packet of the right id but the wrong length (an earlier instruction's) is no
+    answer: a READ reports it lost, a PING counts as unanswered, and the next try works.
+    The SDK alone takes it as the answer and indexes data it does not have."""
+    from robot.ax12a import MODEL_NUMBER
+    from services.servo_bridge.dynamixel_port import LostStatus
+    _stray_after_clear(bus, emu, 9, on_clear=2)  # the ping's model READ
+    assert bus.ping(9) is None
+    assert bus.ping(9) == MODEL_NUMBER
+    _stray_after_clear(bus, emu, 9, on_clear=1)
+    with pytest.raises(LostStatus, match=r"id 9: a status packet with 0 data bytes, not 2 \(the late answer"):
+        bus.read(9, "Present_Position")
+    assert bus.read(9, "Present_Position") == 512
+
+
+def test_start_up_survives_a_late_status_packet(emu):
+    """The bridge's start-up pings again after a late packet rather than failing."""
+    from services.servo_bridge.dynamixel_backend import DynamixelServoBus
+    hw = DynamixelServoBus(ROBOT, emu.path, latency_ms=1, reads_per_cycle=18)
+    try:
+        _stray_after_clear(hw.bus, emu, 1, on_clear=2)
+        hw.start()
+        assert len(hw.read().position_ticks) == 18
+    finally:
+        hw.close()

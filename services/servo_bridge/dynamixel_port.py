@@ -167,20 +167,24 @@ class Bus:
             raise RuntimeError(f"{what}: servo reports error bits {error:#04x} ({_error_text(error)})")
 
     def ping(self, servo_id: int) -> int | None:
-        """The model number, or None when nothing answers (through an ArbotiX, which passes
-        no PING on: a READ of the Model Number)."""
-        if self.adapter == "arbotix" and servo_id != ADAPTER_ID:
-            model, result, _ = self.packets.read2ByteTxRx(self.port, servo_id, 0)
-        else:
-            model, result, _ = self.packets.ping(self.port, servo_id)
-        return model if result == dxl.COMM_SUCCESS else None
+        """The model number, or None when nothing answers: a PING, then a READ of the Model
+        Number (through an ArbotiX, which passes no PING on, the READ alone). Not the SDK's
+        ping, which indexes whatever status packet of this id comes back first."""
+        if self.adapter != "arbotix" or servo_id == ADAPTER_ID:
+            rx, result, _ = self.packets.txRxPacket(self.port, [0xFF, 0xFF, servo_id, 2, dxl.INST_PING, 0])
+            if result != dxl.COMM_SUCCESS:
+                return None
+            if rx[3] != 2:  # a late answer to an earlier instruction
+                self._drain()
+                return None
+        try:
+            return int.from_bytes(self.read_block(servo_id, 0, 2), "little")
+        except LostStatus:
+            return None
 
     def read(self, servo_id: int, register: str) -> int:
         addr, size = register_of(register)
-        fn = {1: self.packets.read1ByteTxRx, 2: self.packets.read2ByteTxRx}[size]
-        value, result, error = fn(self.port, servo_id, addr)
-        self._check(f"read {register} from id {servo_id}", result, error)
-        return value
+        return int.from_bytes(self._read(servo_id, addr, size, f"read {register} from id {servo_id}"), "little")
 
     def write(self, servo_id: int, register: str, value: int) -> None:
         addr, size = register_of(register)
@@ -192,9 +196,34 @@ class Bus:
 
     def read_block(self, servo_id: int, addr: int, length: int) -> bytes:
         """One READ instruction of `length` bytes from `addr` (the AX-12A has no sync read)."""
-        data, result, error = self.packets.readTxRx(self.port, servo_id, addr, length)
-        self._check(f"read {length} bytes at {addr} from id {servo_id}", result, error)
-        return bytes(data)
+        return self._read(servo_id, addr, length, f"read {length} bytes at {addr} from id {servo_id}")
+
+    def _read(self, servo_id: int, addr: int, length: int, what: str) -> bytes:
+        rx, result, error = self.packets.txRxPacket(self.port, [0xFF, 0xFF, servo_id, 4, dxl.INST_READ, addr, length, 0])
+        return self._data(what, rx, result, error, length)
+
+    def _data(self, what: str, rx: list[int], result: int, error: int, length: int) -> bytes:
+        """The data of a READ's status packet. The SDK takes any status packet of the id
+        asked as the answer, and its readTxRx slices `length` bytes from wherever it ends:
+        a packet whose LENGTH is not the READ's is an earlier instruction's, arrived late."""
+        self._check(what, result, error)
+        if rx[3] != length + 2:
+            self._drain()
+            raise LostStatus(f"{what}: a status packet with {rx[3] - 2} data bytes, not {length} (the late "
+                             "answer to an earlier instruction)", corrupt=True)
+        return bytes(rx[5:5 + length])
+
+    def _drain(self, most_s: float = 0.1) -> None:
+        """Input dropped until the line has been quiet for the packet timeout's floor (two
+        latency timers): after a late packet, the answer it stood in for is still on its
+        way, and would be taken for the next instruction's."""
+        quiet_s = (2 * self.port.latency_ms + 2) * 1e-3
+        now = time.monotonic()
+        quiet_until, give_up = now + quiet_s, now + most_s
+        while (now := time.monotonic()) < quiet_until and now < give_up:
+            if self.port.readPort(256):
+                quiet_until = time.monotonic() + quiet_s
+        self.port.is_using = False
 
     def sync_read(self, addr: int, length: int, ids: list[int],
                   then_read: tuple[int, int, int] | None = None) -> list[bytes | None]:
@@ -238,9 +267,12 @@ class Bus:
     def read_reply(self, servo_id: int, addr: int, length: int) -> bytes:
         """The status packet of a READ sent earlier (`sync_read`'s then_read), as read_block."""
         self.port.setPacketTimeout(length + 6)
-        value, result, error = self.packets.readRx(self.port, servo_id, length)
-        self._check(f"read {length} bytes at {addr} from id {servo_id}", result, error)
-        return bytes(value)
+        while True:  # the SDK's readRx, which keeps the packet (`_data` checks its length)
+            rx, result = self.packets.rxPacket(self.port)
+            if result != dxl.COMM_SUCCESS or rx[2] == servo_id:
+                break
+        error = rx[4] if result == dxl.COMM_SUCCESS else 0
+        return self._data(f"read {length} bytes at {addr} from id {servo_id}", rx, result, error, length)
 
     def _status(self, sid: int, n: int, what: str) -> bytes:
         """The status packet of `n` bytes from `sid`, found in what the port delivers

@@ -269,6 +269,12 @@ class Ax12Bus:
         with self._lock:
             self.lose[servo_id] = self.lose.get(servo_id, 0) + n
 
+    def stray_status(self, servo_id: int, params: bytes = b"") -> None:
+        """A status packet of this id sent to the host now, unasked: a late answer to an
+        instruction the host gave up on, arriving after it cleared its input for the next."""
+        with self._lock:
+            self._to_host(packet(servo_id, 0, params), time.monotonic())
+
     def set_voltage(self, servo_id: int, volts: float) -> None:
         with self._lock:
             self.servos[servo_id].table[VOLTAGE] = max(0, min(255, int(round(volts * 10))))
