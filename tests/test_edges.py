@@ -9,7 +9,9 @@ from hypothesis import strategies as st
 from blindhex.experiment import InProcessWalk
 from schemas.topics import GAIT_EVENTS, SIM_TRUTH
 from services.gait import GaitConfig
-from services.gait.adaptive import LOW_TOUCH_M, SLID_BACK_STEPS
+from robot.kinematics import ik
+from services.gait.adaptive import LOW_AGREE_M, LOW_TOUCH_M, SEARCH_DROP_M, SLID_BACK_STEPS
+from services.gait.servo_io import Feedback
 from services.sim.terrain import RUNUP_M
 from tests.gait_helpers import standing_gait
 
@@ -33,6 +35,48 @@ def test_below_stance_with_two_feet_down_is_below_their_mean():
     g.contact[[1, 2]] = True
     feet[1, 2], feet[2, 2], feet[0, 2] = -0.10, -0.08, -0.14
     assert abs(g.below_stance_m(feet, 0) - 0.05) < 1e-12
+
+
+def search_again_onto(ground_drop_m: float, void_m: float, low_m: float = float("nan")):
+    """Leg 0 searching again (its first try found no ground down to `void_m` below its
+    foothold, or touched low by `low_m`), coming down on ground `ground_drop_m` below the
+    foothold (the detector's verdict given where the foot meets it). The gait and what
+    became of the touch: its events."""
+    g = standing_gait(GaitConfig())
+    events = []
+    g.event = lambda stamp_ns, kind, leg, detail, **values: events.append((kind, detail))
+    foothold = g.goal[0].copy()
+    ground_z = foothold[2] - ground_drop_m
+    g._felt_ground = lambda fb, i: fb.p_body_foot_m[i, 2] <= ground_z
+    g.leg, g.flying, g.group = 0, [0], [0]
+    g.contact[0] = False
+    g.odometry.release(0)
+    g.foothold[0] = foothold
+    g.searches[0], g.void_m[0], g.low_m[0] = 1, void_m, low_m
+    g.goal[0] = foothold + [0.015, 0.0, 0.005]
+    g._begin("depress", 0.0)
+    for k in range(1, 200):
+        t = k * 10_000_000
+        p = g.goal.copy()
+        g.plan(t * 1e-9, Feedback(stamp_ns=t, q_rad=ik(g.robot, p), speed_rad_s=np.zeros((6, 3)),
+                                  load=np.zeros((6, 3)), p_body_foot_m=p, read_ns=np.full((6, 3), t)))
+        if 0 not in g.flying:
+            return g, events
+    raise AssertionError("the foot never came down")
+
+
+def test_ground_below_where_a_search_cut_short_gave_up_is_a_foothold():
+    """A first try the leg's reach stopped 1 cm below its foothold proves no hole below
+    that: a search again that meets ground 3 cm down (a lower block) loads it. One that went
+    6 cm down and found nothing makes the same touch the hole's edge, and so does a first
+    touch low by another depth than this one."""
+    drop = SEARCH_DROP_M + 0.01
+    g, events = search_again_onto(drop, void_m=0.01)
+    assert g.contact[0] and [k for k, _ in events] == ["touchdown"], events
+    g, events = search_again_onto(drop, void_m=drop + 1.5 * LOW_AGREE_M)
+    assert not g.contact[0] and events[0][0] == "search_again" and "an edge" in events[0][1], events
+    g, events = search_again_onto(drop, void_m=0.0, low_m=drop + 2 * LOW_AGREE_M)
+    assert not g.contact[0] and "an edge" in events[0][1], events
 
 
 @pytest.mark.slow

@@ -224,6 +224,7 @@ class AdaptiveGait(GaitBase):
         self._to_resettle: list[int] = []
         self._resettle_t_s = 0.0
         self.low_m = np.full(n, math.nan)  # a flying leg's first touch below its stance plane, if low
+        self.void_m = np.zeros(n)  # how far below its foothold a flying leg's searches found no ground
         # A leg that found no ground ahead (every search but the one at its own foothold):
         # the step ends back on proven ground and the gait refuses to go on (refuse()).
         self._no_way: tuple[int, str] | None = None
@@ -629,7 +630,10 @@ class AdaptiveGait(GaitBase):
             # or where the low touch was; after no ground, nothing far below the foothold.
             after_low = not math.isnan(self.low_m[i])
             trusted = after_low and (low <= LOW_TOUCH_M or abs(low - self.low_m[i]) <= LOW_AGREE_M)
-            if self.searches[i] and drop > SEARCH_DROP_M and not trusted:
+            # After no ground, only where a search went clearly deeper and found none: one
+            # cut short by the leg's reach proves no hole below where it stopped.
+            deeper = self.void_m[i] > drop + LOW_AGREE_M
+            if self.searches[i] and drop > SEARCH_DROP_M and not trusted and (after_low or deeper):
                 # Searching again, and far below the foothold it left: the edge of the hole
                 # or its wall, not a foothold to trust.
                 self.flying.remove(i)
@@ -796,6 +800,7 @@ class AdaptiveGait(GaitBase):
         down in as no ground down to where it reached."""
         od = self.odometry
         self.tactile.probed(od.R @ fb.p_body_foot_m[i] + od.t)
+        self.void_m[i] = max(self.void_m[i], float(self.foothold[i, 2] - fb.p_body_foot_m[i, 2]))
         if self._search_again(fb, i, found):
             return
         self.calm_legs = 0
@@ -1044,6 +1049,7 @@ class AdaptiveGait(GaitBase):
             self.odometry.release(i)
             self.searches[i] = 0
             self.low_m[i] = math.nan
+            self.void_m[i] = 0.0
             self.foothold[i] = self.goal[i].copy()
             self.p_from[i] = self.goal[i].copy()
             self.p_to[i] = self._lift_target(i, self.p_from[i])
