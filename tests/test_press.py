@@ -193,45 +193,6 @@ def test_a_lift_the_robot_tips_from_goes_back_down_and_presses_the_feet_that_los
     assert g.phase == "swing" and len(aborts(s)) == 1
 
 
-@pytest.mark.parametrize("catch", [True, False])
-def test_the_robot_tipping_as_a_leg_swings_puts_it_down_where_it_is(catch):
-    """The catch step: mid-swing the robot tips onto the right rear and right front feet (a
-    foot slid off an edge as the load came onto it): with catch on, the swing ends there and
-    the leg goes down at the fast descent, stopped by ground; off, it swings on. Not in a
-    search again, whose leg is on its way out of where it found no ground."""
-    s = lifting([LOADED] * 6, replace(GaitConfig(), catch=catch))
-    g = s.g
-    while g.phase == "lift":
-        s.tick()
-    for _ in range(5):
-        s.tick()
-    assert g.phase == "swing"
-    s.loads = np.array(TIPPED_ONTO_TWO)
-    s.tick()
-    caught = [e for e in g._events if e.kind == "caught"]
-    if not catch:
-        assert g.phase == "swing" and not caught
-        return
-    assert g.phase == "depress" and g.slow_from_z[0] == g.floor_z
-    (ev,) = caught
-    assert ev.leg == ROBOT.legs[0].name and ev.values["loaded_feet"] == 2.0
-    assert g.first_target[0, 0] - g.goal[0, 0] > 0.01  # well short of where the swing went
-    g.goal_q = g.prev_goal_q = ik(ROBOT, g.goal)  # what the planner's tick keeps (Script calls plan)
-    s.tick()
-    assert g.goal[0, 2] < g.p_to[0, 2] - 0.8 * g.cfg.fast_descend_speed_m_s * g.dt_s  # fast
-
-
-def test_a_search_again_is_not_caught():
-    s = lifting([LOADED] * 6, replace(GaitConfig(), catch=True))
-    g = s.g
-    while g.phase == "lift":
-        s.tick()
-    g.searches[0] = 1
-    s.loads = np.array(TIPPED_ONTO_TWO)
-    s.tick()
-    assert g.phase == "swing" and not [e for e in g._events if e.kind == "caught"]
-
-
 def test_the_feet_that_tipped_stay_out_of_the_odometry_until_felt_again():
     """The feet the robot tipped off read where they are now, a few millimetres off where
     they stood: the replant's fit rests on the feet that kept their load, and the tipped

@@ -546,10 +546,13 @@ class AdaptiveGait(GaitBase):
         if c.press_depth_m <= 0 or self.searches[flying].any() or self._guard_aborts >= self.guard_tries() \
                 or not self._lift_grounded[flying].any():
             return False
-        tip = self._tipping(fb)
-        if tip is None:
+        stance = self.contact.copy()
+        if not (fb.read_ns[stance] > self._lift_read_ns[stance]).all():
+            return False  # not every stance joint read since the lift began
+        loaded = stance & (foot_load_n(self.robot, fb) > c.press_loaded_n)
+        margin = self.own_margin_m(fb.p_body_foot_m, loaded)
+        if loaded.sum() >= 3 and margin >= LIFT_GUARD_MARGIN_M:
             return False
-        stance, loaded, margin = tip
         self._guard_aborts += 1
         self.calm_legs = 0
         self.tipped = stance & ~loaded
@@ -563,20 +566,6 @@ class AdaptiveGait(GaitBase):
             self.p_to[i] = self.foothold[i].copy()
         self._begin("replant", t_s)
         return True
-
-    def _tipping(self, fb: Feedback) -> tuple[np.ndarray, np.ndarray, float] | None:
-        """The robot tipping off the feet believed down: fewer than three of them carry more
-        than press_loaded_n, or the gait's own margin over those that do is below
-        LIFT_GUARD_MARGIN_M. (stance, loaded, that margin), or None: not tipping, or not
-        every stance joint read since the lift began."""
-        stance = self.contact.copy()
-        if not (fb.read_ns[stance] > self._lift_read_ns[stance]).all():
-            return None
-        loaded = stance & (foot_load_n(self.robot, fb) > self.cfg.press_loaded_n)
-        margin = self.own_margin_m(fb.p_body_foot_m, loaded)
-        if loaded.sum() >= 3 and margin >= LIFT_GUARD_MARGIN_M:
-            return None
-        return stance, loaded, margin
 
     def _replant(self, t_s: float, u_t: float, fb: Feedback) -> None:
         """The guarded legs back to their footholds in a lift's time, believed down again;
@@ -599,8 +588,7 @@ class AdaptiveGait(GaitBase):
         u = u_t / self.swing_time_s
         self._move_flying(u)
         self._weigh(fb)
-        caught = u < 1.0 and self._catch(fb)
-        if u >= 1.0 or caught:
+        if u >= 1.0:
             for i in self.flying:
                 self.detectors[i].reset()
                 self._femur_read_ns[i] = int(fb.read_ns[i, 1])  # the first sample must be newer too
@@ -609,29 +597,7 @@ class AdaptiveGait(GaitBase):
                 self._after_fast[i] = False
                 self.slow_from_z[i] = math.inf if e is None else \
                     e.z_m + EXPECT_SIGMAS * e.sigma_m + EXPECT_CLEARANCE_M
-                if caught and math.isinf(self.slow_from_z[i]):
-                    self.slow_from_z[i] = self.floor_z  # fast all the way, stopped by ground (_held_up)
             self._begin("depress", t_s)
-
-    def _catch(self, fb: Feedback) -> bool:
-        """The catch step (cfg.catch): the robot tipping off its stance feet while a leg
-        swings (a foot sliding off a block's edge as the load came onto it) puts the leg down
-        where it is, at the fast descent, instead of swinging on: on the side it tips to,
-        it is the nearest support there is. Not in a search again: that leg is on its way
-        out of where it found no ground."""
-        if not self.cfg.catch or self.cfg.press_depth_m <= 0 or self.searches[self.flying].any():
-            return False
-        tip = self._tipping(fb)
-        if tip is None:
-            return False
-        stance, loaded, margin = tip
-        self.calm_legs = 0
-        names = ", ".join(self.robot.legs[j].name for j in np.flatnonzero(stance & ~loaded))
-        for i in self.flying:
-            self.event(fb.stamp_ns, "caught", i, f"the robot tipped off {names or 'its feet'} as the leg swung; "
-                       "putting it down where it is", margin_m=max(margin, -1.0), loaded_feet=int(loaded.sum()))
-            self.p_to[i] = self.goal[i].copy()
-        return True
 
     def _depress(self, t_s: float, u_t: float, fb: Feedback) -> None:
         """Each flying leg down at descend_speed until its detector says touchdown, or no

@@ -152,12 +152,6 @@ class GaitConfig:
                             "or on (default {default})",
                      metavar="off|tip|rough|on", type=lambda text: _one_of(text, SWAY_MODES), show=lambda c: c.sway)
 
-    # While a leg swings, the robot tipping off its stance feet puts the leg down at once
-    # (the catch step; docs/tuning.md, "The catch step"). Off by default.
-    catch: bool = flag(False, "adaptive gait: when the robot tips off its stance feet while a leg swings, put "
-                              "that leg down where it is (default {default})", metavar="on|off",
-                       type=lambda text: _on_off(text), show=lambda c: "on" if c.catch else "off")
-
     def __post_init__(self) -> None:
         _require_positive(self, "control_period_s", "step_height_m", "body_height_m", "stand_time_s",
                           "lift_time_s", "swing_time_s", "descend_speed_m_s", "fast_descend_speed_m_s", "search_depth_m",

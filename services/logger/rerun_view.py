@@ -273,7 +273,7 @@ class RerunView:
         self._time(m.stamp_ns)
         vals = " ".join(f"{k}={v:.4g}" for k, v in m.values.items())
         level = (rr.TextLogLevel.ERROR if m.kind == "no_way_forward" else
-                 rr.TextLogLevel.WARN if m.kind in ("no_ground", "leveling_failed", "unreachable", "lift_aborted", "slid_off", "caught")
+                 rr.TextLogLevel.WARN if m.kind in ("no_ground", "leveling_failed", "unreachable", "lift_aborted", "slid_off")
                  else rr.TextLogLevel.INFO)
         self.rec.log("events", rr.TextLog(f"{m.kind} {m.leg or ''} {m.detail} {vals}".strip(), level=level))
         if m.kind == "touchdown" and m.leg is not None and self.feet is not None and self.pose is not None:
