@@ -177,8 +177,10 @@ class Bus:
             if rx[3] != 2:  # a late answer to an earlier instruction
                 self._drain()
                 return None
-        try:
-            return int.from_bytes(self.read_block(servo_id, 0, 2), "little")
+        addr, size = register_of("Model_Number")
+        try:  # a servo in an error state is there all the same
+            return int.from_bytes(self._read(servo_id, addr, size, f"read Model_Number from id {servo_id}",
+                                             errors=False), "little")
         except LostStatus:
             return None
 
@@ -198,9 +200,9 @@ class Bus:
         """One READ instruction of `length` bytes from `addr` (the AX-12A has no sync read)."""
         return self._read(servo_id, addr, length, f"read {length} bytes at {addr} from id {servo_id}")
 
-    def _read(self, servo_id: int, addr: int, length: int, what: str) -> bytes:
+    def _read(self, servo_id: int, addr: int, length: int, what: str, errors: bool = True) -> bytes:
         rx, result, error = self.packets.txRxPacket(self.port, [0xFF, 0xFF, servo_id, 4, dxl.INST_READ, addr, length, 0])
-        return self._data(what, rx, result, error, length)
+        return self._data(what, rx, result, error if errors else 0, length)
 
     def _data(self, what: str, rx: list[int], result: int, error: int, length: int) -> bytes:
         """The data of a READ's status packet. The SDK takes any status packet of the id
