@@ -68,8 +68,8 @@ def search_again_onto(ground_drop_m: float, void_m: float, low_m: float = float(
 def test_ground_below_where_a_search_cut_short_gave_up_is_a_foothold():
     """A first try the leg's reach stopped 1 cm below its foothold proves no hole below
     that: a search again that meets ground 3 cm down (a lower block) loads it. One that went
-    6 cm down and found nothing makes the same touch the hole's edge, and so does a first
-    touch low by another depth than this one."""
+    1.5 LOW_AGREE_M deeper than that touch and found nothing makes it the hole's edge, and
+    so does a first touch low by another depth than this one."""
     drop = SEARCH_DROP_M + 0.01
     g, events = search_again_onto(drop, void_m=0.01)
     assert g.contact[0] and [k for k, _ in events] == ["touchdown"], events
