@@ -50,6 +50,9 @@ LOW_MARGIN_M = 0.01  # the fraction of time with the stability margin below this
 # loaded foot on a compliant leg bounces off for a physics step or two at times, which
 # would otherwise read as a polygon of one or two feet for that instant.
 SUPPORT_HOLD_S = 0.05
+# The verdict depends on that hold, a value of ours: each walk's min margin is also kept at
+# these holds (Result.min_margin_by_hold_m), for the curve the randomized table gives.
+SUPPORT_HOLDS_S = (0.0, 0.02, 0.05, 0.1, 0.2)
 # Slid, not walked: more than this fraction of the distance came from the feet sliding
 # on the ground (each tick, the median forward motion of the feet in contact then and
 # before; a gait's own stepping moves no foot in contact). Down a steep slope on low
@@ -132,6 +135,9 @@ class Result:
     # before it carry none here: stop_reason_of() says it from the flags.
     stop_reason: str | None = None
     randomize: int = 0  # the randomized robot's seed (services.sim.variation); 0: the nominal robot
+    # min_stability_margin_m at each of SUPPORT_HOLDS_S, keyed by the hold in ms ("0", "20", ...);
+    # None: not given (results from before it).
+    min_margin_by_hold_m: dict[str, float] | None = None
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -164,6 +170,7 @@ class Scorer:
         self.load_sum: np.ndarray | None = None  # sum of |drive| over the samples after the stand
         self.load_samples = 0
         self.min_margin = math.inf
+        self.min_margin_hold = dict.fromkeys(SUPPORT_HOLDS_S, math.inf)
         self.margin_samples = self.low_margin_samples = 0
         self.margin = math.nan
         self.rot = np.eye(3)
@@ -200,6 +207,7 @@ class Scorer:
                     self.min_margin = min(self.min_margin, self.margin)
                     self.margin_samples += 1
                     self.low_margin_samples += self.margin < LOW_MARGIN_M
+                    self._margin_at_holds(t, np.asarray(cog)[:2], np.asarray(feet)[:, :2], held)
         if t + 1e-9 >= self.next_trace:
             self.next_trace += TRACE_PERIOD_S
             tilt, pitch, roll = tilt_pitch_roll_deg(rot)
@@ -250,6 +258,15 @@ class Scorer:
         est = up_from_pitch_roll(self.estimate.pitch_deg, self.estimate.roll_deg)
         return math.degrees(math.acos(max(-1.0, min(1.0, float(est @ self.rot[2])))))
 
+    def _margin_at_holds(self, t: float, cog_xy: np.ndarray, feet_xy: np.ndarray, held: np.ndarray) -> None:
+        """The min margin at each of SUPPORT_HOLDS_S (the polygon is worked out again only
+        where a hold's feet differ from the verdict's)."""
+        for hold, low in self.min_margin_hold.items():
+            feet = self.last_contact_s >= t - hold - 1e-9
+            m = self.margin if np.array_equal(feet, held) else stability_margin_m(cog_xy, feet_xy[feet])
+            if m < low:
+                self.min_margin_hold[hold] = m
+
     def result(self, terrain: str, gait: str, seed: int, friction: float, wall_s: float,
                touchdowns: int, leg_steps: int, no_ground: int, cfg: GaitConfig,
                no_way_forward: bool = False) -> Result:
@@ -282,6 +299,9 @@ class Scorer:
                       max_foot_slip_m=round(self.slip.max_m, 4),
                       attitude_error_deg=None if att is None else round(att, 2),
                       slide_m=round(self.slide_m, 4),
+                      min_margin_by_hold_m=({f"{hold * 1000:g}": round(max(m, -1.0), 4)
+                                             for hold, m in self.min_margin_hold.items()}
+                                            if self.margin_samples else None),
                       servo_load_mean=(None if self.load_sum is None else
                                        [round(float(v), 4) for v in self.load_sum / self.load_samples]))
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from blindhex.experiment import Result
+from blindhex.experiment import SUPPORT_HOLD_S, Result
 from blindhex.suite import BLOCK_SEEDS, variant_of, verdict
 from robot import load_robot
 from services.sim.variation import for_robot
@@ -47,6 +47,7 @@ def randomized_markdown(results: list[Result], command: str, wall_s: float, wher
                      f"{sum(m > 0 for m in margins)}/{n} | {sum(r.min_support_legs >= 3 for r in rs)}/{n} | "
                      + (f"{min(margins) * 100:+.1f} cm" if margins else "-") + " | "
                      f"{sum(r.sim_time_s for r in rs) / n:.0f} s |")
+    lines += hold_lines(results)
     lines += ["", "Each robot (its figures drawn from its seed): gear play (mean over its servos), calibration "
               "error (RMS over its joints), battery, the least friction of its feet, one status packet lost in "
               "N; its walks, and those that were not walked safely.", "",
@@ -62,6 +63,22 @@ def randomized_markdown(results: list[Result], command: str, wall_s: float, wher
                      f"{f['voltage_v']:.1f} V | {f['friction_min']:.2f} | {f['lost_one_in']:.0f} | "
                      f"{sum(map(walked_safely, rs))}/{len(rs)} | {bad or '-'} |")
     return "\n".join(lines)
+
+
+def hold_lines(results: list[Result]) -> list[str]:
+    """The verdict against the support hold, a value of ours (a foot that touched the ground
+    within it still counts in the support polygon): how many walks are walked safely at each
+    hold the results carry. None where no result carries them."""
+    held = [r for r in results if r.min_margin_by_hold_m]
+    if not held:
+        return []
+    holds = list(held[0].min_margin_by_hold_m or {})
+    verdict_ms = f"{SUPPORT_HOLD_S * 1000:g}"
+    counts = [f"{'**' if h == verdict_ms else ''}{h} ms: "
+              f"{sum(r.success and (r.min_margin_by_hold_m or {}).get(h, -1.0) > 0 for r in held)}"
+              f"{'**' if h == verdict_ms else ''}" for h in holds]
+    return ["", f"Walked safely against the support hold (a foot that touched the ground within it still counts "
+                f"in the polygon; the verdict's in bold), of {len(held)}: " + ", ".join(counts) + "."]
 
 
 def _binned(xs: list[float], ys: list[float], edges: list[float]) -> tuple[list[float], list[float]]:

@@ -151,6 +151,10 @@ def test_the_randomized_sway_suite_walks_the_same_robots_with_sway_rough(tmp_pat
     assert suite.variant_of(r) == "adaptive sway rough" and suite.variant_of(replace(r, sway="off")) == "adaptive"
     table = sweep.write_outputs([r], tmp_path, "test", 60.0, 2, name="randomized-sway")
     assert "Gait: `adaptive sway rough`." in table and "**1 of 1 (100%)**" in table
+    assert "support hold" not in table  # results from before the holds were kept: no line
+    flicker = replace(r, randomize=2, min_stability_margin_m=0.01, min_margin_by_hold_m={"0": -0.02, "50": 0.01})
+    table = sweep.write_outputs([r, flicker], tmp_path, "test", 60.0, 2, name="randomized-sway")
+    assert "against the support hold" in table and "of 1: 0 ms: 0, **50 ms: 1**." in table
 
 
 def test_a_walk_says_why_it_stopped():
@@ -181,6 +185,29 @@ def test_a_walk_says_why_it_stopped():
     tipped = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # 90 degrees about x
     assert s.observe(0.0, np.array([0.0, 0.0, 0.1]), tipped, 2, 0.0)
     assert s.result("flat", "adaptive", 0, 0.5, 1.0, 0, 0, 0, default_config("adaptive")).stop_reason == "fell"
+
+
+def test_the_min_margin_is_kept_at_each_support_hold():
+    """A foot off the ground for 30 ms still counts in the polygon at the verdict's hold
+    (SUPPORT_HOLD_S, 50 ms) and longer, not at 0 or 20 ms: there the centre of gravity,
+    off towards that foot, is outside the other feet's polygon."""
+    from blindhex.experiment import SUPPORT_HOLD_S, SUPPORT_HOLDS_S
+    feet = np.array([[0.1, 0.1, 0.0], [0.1, -0.1, 0.0], [-0.1, 0.1, 0.0], [-0.1, -0.1, 0.0],
+                     [0.25, 0.0, 0.0], [-0.2, 0.0, 0.0]])
+    cog = np.array([0.12, 0.0, 0.1])  # inside the six feet, outside the four without feet[4]
+    s = Scorer(1.0, stand_time_s=0.0)
+    s.start(0.0)
+    for k in range(100):
+        t = 0.5 + k * 0.01
+        on = np.ones(6, dtype=bool)
+        on[4] = not (60 <= k < 63)  # off for three control periods
+        s.observe(t, np.array([0.0, 0.0, 0.1]), np.eye(3), int(on.sum()), 0.0, cog=cog, feet=feet, contact=on)
+    r = s.result("flat", "adaptive", 0, 0.5, 1.0, 0, 0, 0, default_config("adaptive"))
+    by = r.min_margin_by_hold_m
+    assert by is not None and list(by) == [f"{h * 1000:g}" for h in SUPPORT_HOLDS_S]
+    assert by["0"] < 0 and by["20"] < 0 and by["50"] > 0 and by["100"] > 0
+    assert by[f"{SUPPORT_HOLD_S * 1000:g}"] == r.min_stability_margin_m
+    assert by["0"] == pytest.approx(-0.02, abs=1e-9)  # 2 cm beyond the four feet's edge at x = 0.1
 
 
 def test_getting_there_by_sliding_is_no_success():
