@@ -146,7 +146,7 @@ def test_walking_the_sway_widens_the_margin_each_lift_leaves():
     off, _ = lift_margins("flat", "off", 10.0)
     on, sways = lift_margins("flat", "on", 10.0)
     assert len(on) >= 6 and len(off) >= 6
-    assert np.median(sways[1:]) > 0.5 * SWAY_FRACTION * 0.1  # a quarter of the way to feet ~0.1 m off
+    assert np.median(sways[1:]) > 0.5 * SWAY_FRACTION * 0.1  # half the way to feet ~0.1 m off
     assert np.median(on[1:]) > np.median(off[1:]) + 0.005
 
 

@@ -116,7 +116,7 @@ LIFT_GUARD_MARGIN_M = -0.02
 # the feet that stay down before a lift (after the lift guard stopped one, the whole way),
 # at most SWAY_MAX_M; less than SWAY_MIN_M is not worth a motion. With sway the guard may
 # stop LIFT_GUARD_TRIES lifts of a leg step before one is tried unguarded.
-SWAY_FRACTION = 0.25
+SWAY_FRACTION = 0.5
 SWAY_MAX_M = 0.04
 SWAY_MIN_M = 0.003
 LIFT_GUARD_TRIES = 2
