@@ -68,7 +68,7 @@ def randomized_markdown(results: list[Result], command: str, wall_s: float, wher
 def hold_lines(results: list[Result]) -> list[str]:
     """The verdict against the support hold, a value of ours (a foot that touched the ground
     within it still counts in the support polygon): how many walks are walked safely at each
-    hold the results carry. None where no result carries them."""
+    hold the results carry; no lines where no result carries them."""
     held = [r for r in results if r.min_margin_by_hold_m]
     if not held:
         return []
