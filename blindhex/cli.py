@@ -120,8 +120,18 @@ def cmd_experiment(a: argparse.Namespace) -> int:
               f"min support {res.min_support_legs} legs, min stability margin "
               f"{cm(res.min_stability_margin_m)}, max foot slip {cm(res.max_foot_slip_m)}"
               + ("" if res.attitude_error_deg is None else f", attitude estimate off by {res.attitude_error_deg} deg")
-              + busiest_servo(res, a.robot))
+              + busiest_servo(res, a.robot) + worst_moment(res))
     return 0
+
+
+def worst_moment(res: Result) -> str:
+    """Where the margin went below 0 worst, and what the gait was doing then."""
+    w = res.worst_margin
+    if not w or res.min_stability_margin_m is None or res.min_stability_margin_m >= 0:
+        return ""
+    return (f"; the margin at its worst at {w['t_s']:.2f} s, {w['x_m']:.2f} m in, in phase {w['phase'] or '?'} "
+            f"({w['legs'] or '-'}), {w['feet_down']} feet in the support polygon, below 0 for {float(w['below_zero_for_s']) * 1000:.0f} ms "
+            f"({float(res.below_zero_s or 0.0):.2f} s in all)")
 
 
 def busiest_servo(res: Result, robot_name: str) -> str:

@@ -138,6 +138,12 @@ class Result:
     # min_stability_margin_m at each of SUPPORT_HOLDS_S, keyed by the hold in ms ("0", "20", ...);
     # None: not given (results from before it).
     min_margin_by_hold_m: dict[str, float] | None = None
+    # The moment of min_stability_margin_m (ground truth, the verdict's hold; Scorer.worst):
+    # t_s and x_m, the gait's phase and the legs it moved (those in flight, or the step's),
+    # the feet in the support polygon, and how long the margin stayed below 0 around it
+    # (below_zero_for_s, 0 if it did not go below). None: not given (results from before it).
+    worst_margin: dict[str, float | int | str] | None = None
+    below_zero_s: float | None = None  # all the time after the stand with the margin below 0
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -176,6 +182,12 @@ class Scorer:
         self.rot = np.eye(3)
         self.last_contact_s = np.full(6, -math.inf)
         self.estimate: AttitudeEstimate | None = None  # the gait's last attitude estimate
+        self.phase, self.legs = "", ""  # what the gait said it was doing (WalkWatch.on_status)
+        self.worst: dict[str, float | int | str] | None = None  # the moment of min_margin
+        self.below_zero_s = 0.0
+        self._below_from: float | None = None  # since when the margin is below 0
+        self._worst_from: float | None = None  # the start of the episode below 0 the worst is in
+        self._margin_t: float | None = None    # the sample before's time
 
     def start(self, x0: float) -> None:
         self.x0 = self.best_x = x0
@@ -204,6 +216,7 @@ class Scorer:
                 held = self.last_contact_s >= t - SUPPORT_HOLD_S - 1e-9
                 self.margin = stability_margin_m(np.asarray(cog)[:2], np.asarray(feet)[held, :2])
                 if t > self.stand_time_s + 0.5:
+                    self._track_worst(t, int(held.sum()))
                     self.min_margin = min(self.min_margin, self.margin)
                     self.margin_samples += 1
                     self.low_margin_samples += self.margin < LOW_MARGIN_M
@@ -258,6 +271,27 @@ class Scorer:
         est = up_from_pitch_roll(self.estimate.pitch_deg, self.estimate.roll_deg)
         return math.degrees(math.acos(max(-1.0, min(1.0, float(est @ self.rot[2])))))
 
+    def _track_worst(self, t: float, feet_down: int) -> None:
+        """Before min_margin takes this sample's margin: the worst moment so far, the time
+        below 0, and the length of the episode below 0 the worst moment is in."""
+        below = self.margin < 0
+        if below and self._margin_t is not None:
+            self.below_zero_s += t - self._margin_t
+        self._margin_t = t
+        if below and self._below_from is None:
+            self._below_from = t
+        if self.margin < self.min_margin:
+            self.worst = {"t_s": round(t, 3), "x_m": round(self.x_m, 3), "phase": self.phase, "legs": self.legs,
+                          "feet_down": feet_down, "below_zero_for_s": 0.0}
+            self._worst_from = self._below_from if below else None
+        if not below and self._below_from is not None:
+            self._close_episode(t)
+
+    def _close_episode(self, t: float) -> None:
+        if self.worst is not None and self._worst_from is not None and self._worst_from == self._below_from:
+            self.worst["below_zero_for_s"] = round(t - self._below_from, 3)
+        self._below_from = None
+
     def _margin_at_holds(self, t: float, cog_xy: np.ndarray, feet_xy: np.ndarray, held: np.ndarray) -> None:
         """The min margin at each of SUPPORT_HOLDS_S (the polygon is worked out again only
         where a hold's feet differ from the verdict's)."""
@@ -274,6 +308,8 @@ class Scorer:
         dist, sim_t = self.x_m, self.t_s
         att = self.attitude_error_deg()
         margin = self.min_margin if self.margin_samples else None
+        if self._below_from is not None:  # below 0 when the walk ended
+            self._close_episode(sim_t)
         slid = self.success and self.slide_m > SLID_FRACTION * dist
         stuck = self.stuck and not self.success and not no_way_forward
         return Result(terrain=terrain, gait=gait, seed=seed, friction=friction, success=self.success and not slid,
@@ -302,6 +338,8 @@ class Scorer:
                       min_margin_by_hold_m=({f"{hold * 1000:g}": round(max(m, -1.0), 4)
                                              for hold, m in self.min_margin_hold.items()}
                                             if self.margin_samples else None),
+                      worst_margin=None if self.worst is None else dict(self.worst),
+                      below_zero_s=round(self.below_zero_s, 3) if self.margin_samples else None,
                       servo_load_mean=(None if self.load_sum is None else
                                        [round(float(v), 4) for v in self.load_sum / self.load_samples]))
 
@@ -357,6 +395,7 @@ class WalkWatch:
         if not self.end_on_refusal and s.refused is None and self.refused_ns is not None and s.stamp_ns > self.refused_ns:
             self.refused_ns = None  # driven on from the refusal: the walk is scored on
         last, self._status = self._status, s
+        self.scorer.phase, self.scorer.legs = s.phase, ",".join(s.in_flight) or s.leg
         if last is not None and last.stamp_ns * 1e-9 >= self.scorer.stand_time_s:
             k = last.legs_per_step
             self.step_time_s[k] = self.step_time_s.get(k, 0.0) + (s.stamp_ns - last.stamp_ns) * 1e-9

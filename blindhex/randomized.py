@@ -58,11 +58,20 @@ def randomized_markdown(results: list[Result], command: str, wall_s: float, wher
         f = robot_figures(seed)
         bad = ", ".join(f"`{r.terrain}` " + ("reached" if r.success else verdict(r))
                         + ("" if r.min_stability_margin_m is None else f", margin {r.min_stability_margin_m * 100:+.1f} cm")
-                        for r in rs if not walked_safely(r))
+                        + dip_phase(r) for r in rs if not walked_safely(r))
         lines.append(f"| {seed} | {f['backlash_deg']:.2f} deg | {f['calibration_rms_deg']:.2f} deg | "
                      f"{f['voltage_v']:.1f} V | {f['friction_min']:.2f} | {f['lost_one_in']:.0f} | "
                      f"{sum(map(walked_safely, rs))}/{len(rs)} | {bad or '-'} |")
     return "\n".join(lines)
+
+
+def dip_phase(r: Result) -> str:
+    """' (press, 120 ms)': the gait's phase when the margin was at its worst below 0, and
+    how long it stayed below; '' where it did not go below or the result does not say."""
+    w, m = r.worst_margin, r.min_stability_margin_m
+    if not w or m is None or m >= 0:
+        return ""
+    return f" ({w['phase'] or '?'}, {float(w['below_zero_for_s']) * 1000:.0f} ms)"
 
 
 def hold_lines(results: list[Result]) -> list[str]:

@@ -130,12 +130,15 @@ def test_the_randomized_suite_walks_twenty_robots_over_the_papers_terrains(tmp_p
     rs = [replace(BASE, terrain=t, randomize=k, min_stability_margin_m=0.05 if (k, t) != (2, "stairs:3") else -0.01)
           for k in (1, 2) for t in ("flat", "stairs:3")]
     rs[0] = replace(rs[0], success=False, stuck=True, stop_reason="stuck")
+    rs[3] = replace(rs[3], worst_margin={"t_s": 70.35, "x_m": 0.55, "phase": "press", "legs": "right_front",
+                                         "feet_down": 2, "below_zero_for_s": 0.12})
     assert [randomized.walked_safely(r) for r in rs] == [False, True, True, False]
     table = sweep.write_outputs(rs, tmp_path, "test", 60.0, 2, name="randomized")
     assert "**2 of 4 (50%)**" in table and "| `stairs:3` | 1/2 | 2/2 | 1/2 | 2/2 | -1.0 cm |" in table
     drawn = randomized.robot_figures(2)
     assert f"| 2 | {drawn['backlash_deg']:.2f} deg | {drawn['calibration_rms_deg']:.2f} deg |" in table
-    assert "`stairs:3` reached, margin -1.0 cm" in table and "`flat` stuck, margin +5.0 cm" in table
+    assert "`stairs:3` reached, margin -1.0 cm (press, 120 ms)" in table  # the gait's phase at the worst
+    assert "`flat` stuck, margin +5.0 cm |" in table  # above 0: no phase said
     png = (tmp_path / "figure.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
     assert json.loads((tmp_path / "results.json").read_text())["results"][1]["randomize"] == 1
@@ -208,6 +211,46 @@ def test_the_min_margin_is_kept_at_each_support_hold():
     assert by["0"] < 0 and by["20"] < 0 and by["50"] > 0 and by["100"] > 0
     assert by[f"{SUPPORT_HOLD_S * 1000:g}"] == r.min_stability_margin_m
     assert by["0"] == pytest.approx(-0.02, abs=1e-9)  # 2 cm beyond the four feet's edge at x = 0.1
+
+
+def test_the_worst_moment_says_when_where_and_in_which_phase():
+    """Foot 4 off the ground for 100 ms (past the 50 ms hold) while the gait says it swings
+    the left rear leg: the worst margin is in that episode, at its time and place, with
+    five feet down, the margin below 0 for the 50 ms the hold no longer covers
+    it; a second, shallower dip later adds to the time below 0 but is not the worst."""
+    feet = np.array([[0.1, 0.1, 0.0], [0.1, -0.1, 0.0], [-0.1, 0.1, 0.0], [-0.1, -0.1, 0.0],
+                     [0.25, 0.0, 0.0], [-0.2, 0.0, 0.0]])
+    s = Scorer(1.0, stand_time_s=0.0)
+    s.start(0.0)
+    for k in range(200):
+        t = 0.5 + k * 0.01
+        s.phase, s.legs = ("swing", "left_rear") if 50 <= k < 60 else ("level", "left_front")
+        on = np.ones(6, dtype=bool)
+        on[4] = not (50 <= k < 60 or 120 <= k < 127)
+        cog = np.array([0.12 if k < 100 else 0.105, 0.0, 0.1])  # the second dip: 0.5 cm out, not 2
+        s.observe(t, np.array([k * 0.001, 0.0, 0.1]), np.eye(3), int(on.sum()), 0.0, cog=cog, feet=feet,
+                  contact=on)
+    r = s.result("flat", "adaptive", 0, 0.5, 1.0, 0, 0, 0, default_config("adaptive"))
+    w = r.worst_margin
+    assert r.min_stability_margin_m == pytest.approx(-0.02, abs=1e-9)
+    assert w is not None and w["phase"] == "swing" and w["legs"] == "left_rear" and w["feet_down"] == 5
+    assert 0.5 + 55 * 0.01 <= w["t_s"] <= 0.5 + 59 * 0.01 + 1e-9
+    assert w["x_m"] == pytest.approx(round(w["t_s"] - 0.5, 3) / 10, abs=1e-3)
+    assert w["below_zero_for_s"] == pytest.approx(0.05, abs=1e-6)  # 5 samples past the hold
+    assert r.below_zero_s == pytest.approx(0.05 + 0.02, abs=1e-6)  # and 2 of the second dip's
+
+
+def test_a_walk_that_never_dips_has_a_worst_moment_above_zero():
+    s = Scorer(1.0, stand_time_s=0.0)
+    s.start(0.0)
+    feet = np.array([[0.1, 0.1, 0.0], [0.1, -0.1, 0.0], [-0.1, 0.1, 0.0], [-0.1, -0.1, 0.0],
+                     [0.25, 0.0, 0.0], [-0.2, 0.0, 0.0]])
+    for k in range(100):
+        s.observe(0.5 + k * 0.01, np.zeros(3), np.eye(3), 6, 0.0, cog=np.array([0.0, 0.0, 0.1]), feet=feet,
+                  contact=np.ones(6, dtype=bool))
+    r = s.result("flat", "adaptive", 0, 0.5, 1.0, 0, 0, 0, default_config("adaptive"))
+    assert r.min_stability_margin_m > 0 and r.below_zero_s == 0.0
+    assert r.worst_margin is not None and r.worst_margin["below_zero_for_s"] == 0.0
 
 
 def test_getting_there_by_sliding_is_no_success():

@@ -3,6 +3,7 @@ links, feet and bus then have it, in-process and behind the emulated bus alike."
 
 import argparse
 import time
+import typing
 from dataclasses import replace
 
 import numpy as np
@@ -12,6 +13,7 @@ from hypothesis import strategies as st
 
 from robot import ax12a, load_robot
 from schemas import ServoCommand
+from schemas.messages import Phase
 from services.servo_bridge.sim_backend import SimServoBus
 from services.sim import variation as V
 from services.sim.ax12a_model import GearPlay, ReadoutNoise, read_registers
@@ -207,6 +209,9 @@ def test_a_randomized_robot_walks_in_process_and_says_which_it_was():
     assert nominal.randomize == 0 and drawn.randomize == 3 and drawn.success
     assert drawn.to_json()["randomize"] == 3
     assert (drawn.sim_time_s, drawn.touchdowns) != (nominal.sim_time_s, nominal.touchdowns)
+    # The worst moment names what the gait was doing then, from its own status.
+    assert drawn.worst_margin is not None and drawn.worst_margin["phase"] in typing.get_args(Phase)
+    assert drawn.worst_margin["t_s"] <= drawn.sim_time_s and drawn.below_zero_s is not None
 
 
 @pytest.mark.slow
