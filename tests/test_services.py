@@ -270,8 +270,10 @@ def test_gait_rejects_a_state_naming_the_wrong_servos(gait):
 
 @pytest.mark.slow
 def test_gait_ignores_a_stale_state_but_stops_when_time_runs_backwards(gait):
-    """One state older than the last is a stray (rejected, the gait goes on); fifty in a
-    row are a restarted bridge: the gait stops, saying so."""
+    """One state older than the last is a stray (rejected, the gait goes on); fewer than
+    fifty in a row still are; a restarted bridge's stream of them stops the gait, saying
+    so. (The gait's inbox keeps the latest two states: a gait that falls behind counts
+    fewer, never more, so the stream goes on until the gait stops, as a bridge's would.)"""
     from services.gait.service import STALE_RESTART_STATES
     proc, t, rec = gait
     t.publish(SERVO_STATE, state_msg(50_000_000))
@@ -280,10 +282,17 @@ def test_gait_ignores_a_stale_state_but_stops_when_time_runs_backwards(gait):
     t.publish(SERVO_STATE, state_msg(60_000_000))
     rec.wait("servo/command", lambda m: m.stamp_ns == 60_000_000)
     assert proc.poll() is None
-    for k in range(STALE_RESTART_STATES):
+    for k in range(STALE_RESTART_STATES - 1):
         t.publish(SERVO_STATE, state_msg(k * 1_000))
         time.sleep(0.002)
-    assert proc.wait(5) == 1
+    time.sleep(0.2)
+    assert proc.poll() is None
+    deadline, k = time.monotonic() + 5.0, STALE_RESTART_STATES
+    while proc.poll() is None and time.monotonic() < deadline:
+        t.publish(SERVO_STATE, state_msg(k * 1_000))
+        k += 1
+        time.sleep(0.005)
+    assert proc.wait(1) == 1
     err = proc.stderr.read()
     assert "stale, ignored" in err and "went backwards" in err and f"{STALE_RESTART_STATES} states in a row" in err
 
