@@ -67,9 +67,10 @@ def randomized_markdown(results: list[Result], command: str, wall_s: float, wher
 
 def dip_phase(r: Result) -> str:
     """' (press, 120 ms)': the gait's phase when the margin was at its worst below 0, and
-    how long it stayed below; '' where it did not go below or the result does not say."""
+    how long it stayed below; '' where the walk kept the margin above 0 or the result does
+    not say."""
     w, m = r.worst_margin, r.min_stability_margin_m
-    if not w or m is None or m >= 0:
+    if not w or m is None or m > 0:
         return ""
     return f" ({w['phase'] or '?'}, {float(w['below_zero_for_s']) * 1000:.0f} ms)"
 

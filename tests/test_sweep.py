@@ -139,6 +139,8 @@ def test_the_randomized_suite_walks_twenty_robots_over_the_papers_terrains(tmp_p
     assert f"| 2 | {drawn['backlash_deg']:.2f} deg | {drawn['calibration_rms_deg']:.2f} deg |" in table
     assert "`stairs:3` reached, margin -1.0 cm (press, 120 ms)" in table  # the gait's phase at the worst
     assert "`flat` stuck, margin +5.0 cm |" in table  # above 0: no phase said
+    at_zero = replace(rs[3], min_stability_margin_m=-0.0)  # not above 0, so not safe: its phase is said
+    assert not randomized.walked_safely(at_zero) and randomized.dip_phase(at_zero) == " (press, 120 ms)"
     png = (tmp_path / "figure.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
     assert json.loads((tmp_path / "results.json").read_text())["results"][1]["randomize"] == 1
