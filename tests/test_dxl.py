@@ -697,8 +697,11 @@ def test_the_usb_latency_timer_has_the_adapters_range():
 def test_start_up_pings_a_servo_again_before_it_counts_as_missing(emu):
     """A status packet lost at start-up (noise on the wire, a busy host) is asked for again,
     START_TRIES in all, for the PINGs and for the READs and WRITEs after them; a servo
-    lost every time is reported missing by its id."""
-    from services.servo_bridge.dynamixel_backend import START_TRIES, DynamixelServoBus
+    lost every time is reported missing by its id, its PINGs paced (START_PING_PAUSE_S) so
+    that a host busy for a few milliseconds does not miss them all."""
+    import time
+
+    from services.servo_bridge.dynamixel_backend import START_PING_PAUSE_S, START_TRIES, DynamixelServoBus
 
     def losing_after(hw, op):
         """Servo 18's next status packet lost right after its `op` (PING: its READ's;
@@ -727,8 +730,10 @@ def test_start_up_pings_a_servo_again_before_it_counts_as_missing(emu):
     emu.lose_status(11, START_TRIES)
     hw = DynamixelServoBus(ROBOT, emu.path, latency_ms=1, reads_per_cycle=18)
     try:
+        t0 = time.monotonic()
         with pytest.raises(ConnectionError, match=r"no answer from servo ids \[11\]"):
             hw.start()
+        assert time.monotonic() - t0 >= START_PING_PAUSE_S * sum(range(START_TRIES))
     finally:
         hw.close()
 

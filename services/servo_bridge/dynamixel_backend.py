@@ -61,6 +61,9 @@ WORDS = struct.Struct("<HHH")  # 36..41 as they read: position, speed, load
 GOAL_ADDR = ax12a.CONTROL_TABLE["Goal_Position"][0]    # 30..33 with Moving Speed
 MAX_MISSED_READS = 3         # one servo's READs unanswered in a row before the bridge stops
 START_TRIES = 3              # tries of a start-up PING, READ or WRITE whose status packet is lost
+# A start-up PING unanswered is tried again after this pause times the tries so far: a
+# host or emulator busy for a few milliseconds misses back-to-back tries all at once.
+START_PING_PAUSE_S = 0.02
 SIT_SPEED = 60               # Moving Speed units (~6.7 rpm) for the sit-down on shutdown
 # 2 watched + 4 in turn: the moving leg fresh every cycle, every other servo every 4th;
 # 206 bytes a cycle with the health READ (2 ms at 1 Mbps): 100 Hz fits with room for USB latency.
@@ -158,8 +161,14 @@ class DynamixelServoBus:
     # Start-up: one lost status packet must not stop the bring-up. Each PING, READ and WRITE
     # is the same if done twice, so it is done again, START_TRIES in all.
     def _ping(self, servo_id: int) -> int | None:
-        """The model number, or None when START_TRIES PINGs went unanswered."""
-        return next((m for _ in range(START_TRIES) if (m := self.bus.ping(servo_id)) is not None), None)
+        """The model number, or None when START_TRIES PINGs went unanswered (with a pause
+        before each try again: START_PING_PAUSE_S)."""
+        for attempt in range(START_TRIES):
+            if attempt:
+                time.sleep(START_PING_PAUSE_S * attempt)
+            if (m := self.bus.ping(servo_id)) is not None:
+                return m
+        return None
 
     @staticmethod
     def _again_if_lost(op: Callable[..., object], *args: object) -> None:
