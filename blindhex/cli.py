@@ -126,8 +126,8 @@ def cmd_experiment(a: argparse.Namespace) -> int:
 
 def worst_moment(res: Result) -> str:
     """Where the margin went below 0 worst, and what the gait was doing then."""
-    w = res.worst_margin
-    if not w or res.min_stability_margin_m is None or res.min_stability_margin_m > 0:
+    w = res.dip
+    if w is None:
         return ""
     return (f"; the margin at its worst at {w['t_s']:.2f} s, {w['x_m']:.2f} m in, in phase {w['phase'] or '?'} "
             f"({w['legs'] or '-'}), {w['feet_down']} feet in the support polygon, below 0 for {float(w['below_zero_for_s']) * 1000:.0f} ms "

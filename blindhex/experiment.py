@@ -145,6 +145,12 @@ class Result:
     worst_margin: dict[str, float | int | str] | None = None
     below_zero_s: float | None = None  # all the time after the stand with the margin below 0
 
+    @property
+    def dip(self) -> dict[str, float | int | str] | None:
+        """worst_margin where the margin reached 0 or went below it (not walked safely), else None."""
+        m = self.min_stability_margin_m
+        return self.worst_margin if self.worst_margin and m is not None and m <= 0 else None
+
     def to_json(self) -> dict:
         return asdict(self)
 

@@ -69,8 +69,8 @@ def dip_phase(r: Result) -> str:
     """' (press, 120 ms)': the gait's phase when the margin was at its worst below 0, and
     how long it stayed below; '' where the walk kept the margin above 0 or the result does
     not say."""
-    w, m = r.worst_margin, r.min_stability_margin_m
-    if not w or m is None or m > 0:
+    w = r.dip
+    if w is None:
         return ""
     return f" ({w['phase'] or '?'}, {float(w['below_zero_for_s']) * 1000:.0f} ms)"
 

@@ -240,6 +240,7 @@ def test_the_worst_moment_says_when_where_and_in_which_phase():
     assert w["x_m"] == pytest.approx(round(w["t_s"] - 0.5, 3) / 10, abs=1e-3)
     assert w["below_zero_for_s"] == pytest.approx(0.05, abs=1e-6)  # 5 samples past the hold
     assert r.below_zero_s == pytest.approx(0.05 + 0.02, abs=1e-6)  # and 2 of the second dip's
+    assert r.dip == w
 
 
 def test_a_walk_that_never_dips_has_a_worst_moment_above_zero():
@@ -253,6 +254,8 @@ def test_a_walk_that_never_dips_has_a_worst_moment_above_zero():
     r = s.result("flat", "adaptive", 0, 0.5, 1.0, 0, 0, 0, default_config("adaptive"))
     assert r.min_stability_margin_m > 0 and r.below_zero_s == 0.0
     assert r.worst_margin is not None and r.worst_margin["below_zero_for_s"] == 0.0
+    assert r.dip is None  # nothing to report: the margin stayed above 0
+    assert replace(r, min_stability_margin_m=0.0).dip == r.worst_margin  # -0.0 cm is no safe walk
 
 
 def test_getting_there_by_sliding_is_no_success():
