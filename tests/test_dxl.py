@@ -694,24 +694,26 @@ def test_the_usb_latency_timer_has_the_adapters_range():
 
 
 @pytest.mark.slow
-def test_start_up_pings_a_servo_again_before_it_counts_as_missing(emu):
+def test_start_up_pings_a_servo_again_before_it_counts_as_missing(emu, monkeypatch):
     """A status packet lost at start-up (noise on the wire, a busy host) is asked for again,
-    START_TRIES in all, for the PINGs and for the READs and WRITEs after them; a servo
-    lost every time is reported missing by its id, its PINGs paced (START_PING_PAUSE_S) so
-    that a host busy for a few milliseconds does not miss them all."""
+    START_TRIES in all, for the PINGs and for the READs and WRITEs after them, each try paced
+    (START_PAUSE_S) so that a host busy for a few milliseconds does not miss them all; a
+    servo lost every time is reported missing by its id, a READ lost every time as lost."""
     import time
 
-    from services.servo_bridge.dynamixel_backend import START_PING_PAUSE_S, START_TRIES, DynamixelServoBus
+    from services.servo_bridge import dynamixel_backend as backend
+    from services.servo_bridge.dynamixel_backend import START_PAUSE_S, START_TRIES, DynamixelServoBus
+    from services.servo_bridge.dynamixel_port import LostStatus
 
-    def losing_after(hw, op):
-        """Servo 18's next status packet lost right after its `op` (PING: its READ's;
+    def losing_after(hw, op, n=1):
+        """Servo 18's next `n` status packets lost right after its `op` (PING: its READ's;
         READ: its first WRITE's)."""
         inner = getattr(hw.bus, op)
 
         def wrapped(sid, *args):
             out = inner(sid, *args)
             if sid == 18:
-                emu.lose_status(18, 1)
+                emu.lose_status(18, n)
                 setattr(hw.bus, op, inner)
             return out
         setattr(hw.bus, op, wrapped)
@@ -733,7 +735,19 @@ def test_start_up_pings_a_servo_again_before_it_counts_as_missing(emu):
         t0 = time.monotonic()
         with pytest.raises(ConnectionError, match=r"no answer from servo ids \[11\]"):
             hw.start()
-        assert time.monotonic() - t0 >= START_PING_PAUSE_S * sum(range(START_TRIES))
+        assert time.monotonic() - t0 >= START_PAUSE_S * sum(range(START_TRIES))
+    finally:
+        hw.close()
+    hw = DynamixelServoBus(ROBOT, emu.path, latency_ms=1, reads_per_cycle=18)
+    losing_after(hw, "ping", n=START_TRIES)  # servo 18 answers its PING, never its READ
+    pauses: list[float] = []
+    sleep = time.sleep
+    monkeypatch.setattr(backend.time, "sleep", lambda s: (pauses.append(s), sleep(s)))
+    try:
+        with pytest.raises(LostStatus):
+            hw.start()
+        assert pauses == [START_PAUSE_S * k for k in range(1, START_TRIES)]
+        assert emu.lose.get(18, 0) == 0 and not hw.started  # every loss was a try; torque never came on
     finally:
         hw.close()
 

@@ -41,6 +41,7 @@ import logging
 import struct
 import time
 from collections.abc import Callable
+from typing import TypeVar
 
 import numpy as np
 
@@ -48,6 +49,8 @@ from robot import Robot, ax12a
 from schemas import ServoCommand, ServoState
 from services.servo_bridge.bus import checked_command
 from services.servo_bridge.dynamixel_port import SYNC_READ_ID, Bus, LostStatus
+
+T = TypeVar("T")
 
 log = logging.getLogger("blindhex.servo_bridge")
 
@@ -61,9 +64,9 @@ WORDS = struct.Struct("<HHH")  # 36..41 as they read: position, speed, load
 GOAL_ADDR = ax12a.CONTROL_TABLE["Goal_Position"][0]    # 30..33 with Moving Speed
 MAX_MISSED_READS = 3         # one servo's READs unanswered in a row before the bridge stops
 START_TRIES = 3              # tries of a start-up PING, READ or WRITE whose status packet is lost
-# A start-up PING unanswered is tried again after this pause times the tries so far: a
-# host or emulator busy for a few milliseconds misses back-to-back tries all at once.
-START_PING_PAUSE_S = 0.02
+# A start-up PING, READ or WRITE unanswered is tried again after this pause times the tries
+# so far: a host or emulator busy for a few milliseconds misses back-to-back tries all at once.
+START_PAUSE_S = 0.02
 SIT_SPEED = 60               # Moving Speed units (~6.7 rpm) for the sit-down on shutdown
 # 2 watched + 4 in turn: the moving leg fresh every cycle, every other servo every 4th;
 # 206 bytes a cycle with the health READ (2 ms at 1 Mbps): 100 Hz fits with room for USB latency.
@@ -161,25 +164,26 @@ class DynamixelServoBus:
     # Start-up: one lost status packet must not stop the bring-up. Each PING, READ and WRITE
     # is the same if done twice, so it is done again, START_TRIES in all.
     def _ping(self, servo_id: int) -> int | None:
-        """The model number, or None when START_TRIES PINGs went unanswered (with a pause
-        before each try again: START_PING_PAUSE_S)."""
-        for attempt in range(START_TRIES):
-            if attempt:
-                time.sleep(START_PING_PAUSE_S * attempt)
-            if (m := self.bus.ping(servo_id)) is not None:
-                return m
-        return None
+        """The model number, or None when START_TRIES PINGs went unanswered."""
+        def once() -> int:
+            if (m := self.bus.ping(servo_id)) is None:
+                raise LostStatus(f"no answer from servo {servo_id} to PING", corrupt=False)
+            return m
+        try:
+            return self._again_if_lost(once)
+        except LostStatus:
+            return None
 
     @staticmethod
-    def _again_if_lost(op: Callable[..., object], *args: object) -> None:
-        """A READ or WRITE whose status packet was lost, done again; the last loss raises."""
-        for attempt in range(START_TRIES):
+    def _again_if_lost(op: Callable[..., T], *args: object) -> T:
+        """`op` done again while its status packet is lost, after a pause of START_PAUSE_S
+        times the tries so far; the last loss raises."""
+        for attempt in range(1, START_TRIES):
             try:
-                op(*args)
-                return
+                return op(*args)
             except LostStatus:
-                if attempt == START_TRIES - 1:
-                    raise
+                time.sleep(START_PAUSE_S * attempt)
+        return op(*args)
 
     def _check_sync_read(self) -> None:
         """One SYNC_READ before torque on: the adapter answers it, with every servo."""
