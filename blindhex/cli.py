@@ -130,8 +130,14 @@ def worst_moment(res: Result) -> str:
     if w is None:
         return ""
     return (f"; the margin at its worst at {w['t_s']:.2f} s, {w['x_m']:.2f} m in, in phase {w['phase'] or '?'} "
-            f"({w['legs'] or '-'}), {w['feet_down']} feet in the support polygon, below 0 for {float(w['below_zero_for_s']) * 1000:.0f} ms "
+            f"({w['legs'] or '-'}), {w['feet_down']} feet in the support polygon{shins_down(w)}, below 0 for {float(w['below_zero_for_s']) * 1000:.0f} ms "
             f"({float(res.below_zero_s or 0.0):.2f} s in all)")
+
+
+def shins_down(w: dict) -> str:
+    """' and 1 shin on the ground': the legs resting on the ground with another part then."""
+    n = int(w.get("shins_down", 0))
+    return f" and {n} shin{'s' if n > 1 else ''} on the ground" if n else ""
 
 
 def busiest_servo(res: Result, robot_name: str) -> str:

@@ -140,10 +140,16 @@ class Result:
     min_margin_by_hold_m: dict[str, float] | None = None
     # The moment of min_stability_margin_m (ground truth, the verdict's hold; Scorer.worst):
     # t_s and x_m, the gait's phase and the legs it moved (those in flight, or the step's),
-    # the feet in the support polygon, and how long the margin stayed below 0 around it
-    # (below_zero_for_s, 0 if it did not go below). None: not given (results from before it).
+    # the feet in the support polygon, the legs resting on the ground with another part
+    # (shins_down: a shin on an edge; not in the polygon), and how long the margin stayed
+    # below 0 around it (below_zero_for_s, 0 if it did not go below). None: not given
+    # (results from before it).
     worst_margin: dict[str, float | int | str] | None = None
     below_zero_s: float | None = None  # all the time after the stand with the margin below 0
+    # The margin over every ground contact of the legs at the verdict's hold: the feet, and a
+    # shin or knee resting on the ground, which carries weight as a foot does (physics'
+    # support; the verdict is the feet's). None: not given.
+    min_margin_legs_m: float | None = None
 
     @property
     def dip(self) -> dict[str, float | int | str] | None:
@@ -187,6 +193,11 @@ class Scorer:
         self.margin = math.nan
         self.rot = np.eye(3)
         self.last_contact_s = np.full(6, -math.inf)
+        # The legs' other parts on the ground (a shin on an edge): where each touched last, when.
+        self.last_shin_s = np.full(6, -math.inf)
+        self.shin_xy = np.zeros((6, 2))
+        self.min_margin_legs = math.inf  # the margin over every ground contact of the legs
+        self.legs_margin_samples = 0
         self.estimate: AttitudeEstimate | None = None  # the gait's last attitude estimate
         self.phase, self.legs = "", ""  # what the gait said it was doing (WalkWatch.on_status)
         self.worst: dict[str, float | int | str] | None = None  # the moment of min_margin
@@ -200,10 +211,13 @@ class Scorer:
 
     def observe(self, t: float, p_body: np.ndarray, rot: np.ndarray, support: int,
                 terrain_height: float, cog: np.ndarray | None = None, feet: np.ndarray | None = None,
-                contact: np.ndarray | None = None, load: np.ndarray | None = None) -> bool:
+                contact: np.ndarray | None = None, load: np.ndarray | None = None,
+                shins: list[list[float] | None] | None = None) -> bool:
         """One truth sample after a control period; True when the walk is over. cog (3,),
         feet (6, 3) and contact (6,) in the world: for stability margin and foot slip;
-        load: each servo's drive as a fraction of stall."""
+        load: each servo's drive as a fraction of stall; shins: per leg, where a part of it
+        other than the foot touches the ground (SimTruth.p_world_shin_m), for the margin over
+        every contact of the legs (min_margin_legs_m)."""
         assert self.x0 is not None, "start() first"
         self.t_s = t
         if load is not None and t > self.stand_time_s + 0.5:
@@ -221,8 +235,18 @@ class Scorer:
             if cog is not None:
                 held = self.last_contact_s >= t - SUPPORT_HOLD_S - 1e-9
                 self.margin = stability_margin_m(np.asarray(cog)[:2], np.asarray(feet)[held, :2])
+                if shins is not None:
+                    for j, p in enumerate(shins):
+                        if p is not None:
+                            self.last_shin_s[j], self.shin_xy[j] = t, p[:2]
+                shin_held = self.last_shin_s >= t - SUPPORT_HOLD_S - 1e-9
                 if t > self.stand_time_s + 0.5:
-                    self._track_worst(t, int(held.sum()))
+                    self._track_worst(t, int(held.sum()), int(shin_held.sum()))
+                    if shins is not None:
+                        m = self.margin if not shin_held.any() else stability_margin_m(
+                            np.asarray(cog)[:2], np.concatenate([np.asarray(feet)[held, :2], self.shin_xy[shin_held]]))
+                        self.min_margin_legs = min(self.min_margin_legs, m)
+                        self.legs_margin_samples += 1
                     self.min_margin = min(self.min_margin, self.margin)
                     self.margin_samples += 1
                     self.low_margin_samples += self.margin < LOW_MARGIN_M
@@ -277,7 +301,7 @@ class Scorer:
         est = up_from_pitch_roll(self.estimate.pitch_deg, self.estimate.roll_deg)
         return math.degrees(math.acos(max(-1.0, min(1.0, float(est @ self.rot[2])))))
 
-    def _track_worst(self, t: float, feet_down: int) -> None:
+    def _track_worst(self, t: float, feet_down: int, shins_down: int) -> None:
         """Before min_margin takes this sample's margin: the worst moment so far, the time
         below 0, and the length of the episode below 0 the worst moment is in."""
         below = self.margin < 0
@@ -288,7 +312,7 @@ class Scorer:
             self._below_from = t
         if self.margin < self.min_margin:
             self.worst = {"t_s": round(t, 3), "x_m": round(self.x_m, 3), "phase": self.phase, "legs": self.legs,
-                          "feet_down": feet_down, "below_zero_for_s": 0.0}
+                          "feet_down": feet_down, "shins_down": shins_down, "below_zero_for_s": 0.0}
             self._worst_from = self._below_from if below else None
         if not below and self._below_from is not None:
             self._close_episode(t)
@@ -346,6 +370,7 @@ class Scorer:
                                             if self.margin_samples else None),
                       worst_margin=None if self.worst is None else dict(self.worst),
                       below_zero_s=round(self.below_zero_s, 3) if self.margin_samples else None,
+                      min_margin_legs_m=round(max(self.min_margin_legs, -1.0), 4) if self.legs_margin_samples else None,
                       servo_load_mean=(None if self.load_sum is None else
                                        [round(float(v), 4) for v in self.load_sum / self.load_samples]))
 
@@ -383,7 +408,8 @@ class WalkWatch:
                                    int(sum(truth.foot_contact)), truth.terrain_height_m,
                                    cog=None if truth.p_world_cog_m is None else np.array(truth.p_world_cog_m),
                                    feet=np.array(truth.p_world_foot_m), contact=np.array(truth.foot_contact),
-                                   load=None if truth.servo_load is None else np.array(truth.servo_load))
+                                   load=None if truth.servo_load is None else np.array(truth.servo_load),
+                                   shins=truth.p_world_shin_m)
             if self.progress is not None and len(sc.trace.t_s) > n_trace:
                 self.progress(sc.t_s, sc.x_m)
         if self.end_on_refusal and self.refused_ns is not None and truth.stamp_ns - self.refused_ns >= REFUSED_SETTLE_S * 1e9:

@@ -47,7 +47,7 @@ def randomized_markdown(results: list[Result], command: str, wall_s: float, wher
                      f"{sum(m > 0 for m in margins)}/{n} | {sum(r.min_support_legs >= 3 for r in rs)}/{n} | "
                      + (f"{min(margins) * 100:+.1f} cm" if margins else "-") + " | "
                      f"{sum(r.sim_time_s for r in rs) / n:.0f} s |")
-    lines += hold_lines(results)
+    lines += hold_lines(results) + legs_lines(results)
     lines += ["", "Each robot (its figures drawn from its seed): gear play (mean over its servos), calibration "
               "error (RMS over its joints), battery, the least friction of its feet, one status packet lost in "
               "N; its walks, and those that were not walked safely.", "",
@@ -72,7 +72,24 @@ def dip_phase(r: Result) -> str:
     w = r.dip
     if w is None:
         return ""
-    return f" ({w['phase'] or '?'}, {float(w['below_zero_for_s']) * 1000:.0f} ms)"
+    shins = int(w.get("shins_down", 0))
+    return (f" ({w['phase'] or '?'}, {float(w['below_zero_for_s']) * 1000:.0f} ms"
+            + (f", {shins} shin{'s' if shins > 1 else ''} down" if shins else "") + ")")
+
+
+def legs_lines(results: list[Result]) -> list[str]:
+    """The verdict counting every ground contact of the legs (Result.min_margin_legs_m): a
+    shin resting on an edge carries weight as a foot does, which the feet's polygon leaves
+    out; no lines where no result carries it."""
+    rs = [r for r in results if r.min_margin_legs_m is not None]
+    if not rs:
+        return []
+    ok = sum(r.success and (r.min_margin_legs_m or 0.0) > 0 for r in rs)
+    dipped = [r for r in rs if r.success and r.dip is not None]
+    held = sum((r.min_margin_legs_m or 0.0) > 0 for r in dipped)
+    return ["", f"Counting every ground contact of the legs, not only the feet (a shin resting on an edge carries "
+                f"weight; physics' support, not the verdict): {ok} of {len(rs)} walked safely; of the {len(dipped)} "
+                f"walks that reached the distance with the feet's margin at 0 or below, {held} kept it above 0."]
 
 
 def hold_lines(results: list[Result]) -> list[str]:

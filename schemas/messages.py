@@ -255,6 +255,9 @@ class SimTruth(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     # Each servo's drive as a fraction of its stall torque at the supply (signed; what
     # Present Load estimates), in the robot file's joint order. None: not given.
     servo_load: list[Annotated[float, Meta(ge=-1.0, le=1.0)]] | None = None
+    # Per leg, where a part of it other than its foot (a shin on an edge) touches the ground:
+    # the mean of those contacts; None where none does. None as a whole: not given.
+    p_world_shin_m: Annotated[list[Vec3 | None], Meta(min_length=6, max_length=6)] | None = None
 
 
 class WalkCommand(msgspec.Struct, forbid_unknown_fields=True, frozen=True):

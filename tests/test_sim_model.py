@@ -62,6 +62,23 @@ def test_standing_robot_rests_at_the_stance_height(robot):
     assert world.foot_contacts().all()
     assert p[2] - feet_z.mean() == pytest.approx(robot.stance_height_m, abs=0.005)
 
+    assert world.shin_contacts() == [None] * 6  # standing: only the feet touch
+    assert world.truth().p_world_shin_m == [None] * 6
+
+
+def test_a_leg_resting_on_the_ground_with_more_than_its_foot_is_said_where(robot):
+    """Truth says where a leg touches the ground with a part other than its foot (a shin on
+    an edge carries weight too): each leg of a body held 2 cm above the floor, the legs in
+    their stance pose, presses more than its foot into it, at a point nearest its own mount."""
+    world = SimWorld(robot, parse_terrain("flat"), fixed_base_z_m=0.02)
+    mujoco.mj_forward(world.model, world.data)
+    shins = world.shin_contacts()
+    assert all(p is not None for p in shins)
+    mounts = robot.mounts[:, :2]  # the body is held over the origin
+    for j, p in enumerate(shins):
+        assert p is not None and abs(p[2]) < 0.05
+        assert int(np.argmin(np.linalg.norm(mounts - np.array(p[:2]), axis=1))) == j
+
 
 @pytest.mark.parametrize("spec, message", [
     ("", "empty"), ("hills", "unknown kind"), ("slope", "slope:DEG"), ("slope:abc", "DEG must be a number"),

@@ -141,6 +141,13 @@ def test_the_randomized_suite_walks_twenty_robots_over_the_papers_terrains(tmp_p
     assert "`flat` stuck, margin +5.0 cm |" in table  # above 0: no phase said
     at_zero = replace(rs[3], min_stability_margin_m=-0.0)  # not above 0, so not safe: its phase is said
     assert not randomized.walked_safely(at_zero) and randomized.dip_phase(at_zero) == " (press, 120 ms)"
+    assert "every ground contact of the legs" not in table  # results from before it: no line
+    # A shin on an edge carried the robot at the worst moment: said, and counted in the legs' line.
+    shin = replace(rs[3], min_margin_legs_m=0.02, worst_margin={**rs[3].worst_margin, "shins_down": 1})
+    assert randomized.dip_phase(shin) == " (press, 120 ms, 1 shin down)"
+    legs = randomized.legs_lines([replace(r, min_margin_legs_m=r.min_stability_margin_m) for r in rs[:3]] + [shin])
+    assert "3 of 4 walked safely; of the 1 walks that reached the distance with the feet's margin at 0 or below, " \
+           "1 kept it above 0" in legs[1]
     png = (tmp_path / "figure.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
     assert json.loads((tmp_path / "results.json").read_text())["results"][1]["randomize"] == 1
@@ -255,7 +262,30 @@ def test_a_walk_that_never_dips_has_a_worst_moment_above_zero():
     assert r.min_stability_margin_m > 0 and r.below_zero_s == 0.0
     assert r.worst_margin is not None and r.worst_margin["below_zero_for_s"] == 0.0
     assert r.dip is None  # nothing to report: the margin stayed above 0
+    assert r.min_margin_legs_m is None  # the truth gave no shins
     assert replace(r, min_stability_margin_m=0.0).dip == r.worst_margin  # -0.0 cm is no safe walk
+
+
+def test_a_shin_on_the_ground_counts_in_the_legs_margin_not_the_verdict():
+    """Foot 4 off the ground for 100 ms while leg 4's shin rests on an edge beyond the CoG:
+    the verdict's margin (the feet's polygon) goes 2 cm below 0, the margin over every
+    ground contact of the legs stays above it, and the worst moment says a shin was down."""
+    feet = np.array([[0.1, 0.1, 0.0], [0.1, -0.1, 0.0], [-0.1, 0.1, 0.0], [-0.1, -0.1, 0.0],
+                     [0.25, 0.0, 0.0], [-0.2, 0.0, 0.0]])
+    s = Scorer(1.0, stand_time_s=0.0)
+    s.start(0.0)
+    for k in range(200):
+        on = np.ones(6, dtype=bool)
+        on[4] = not 50 <= k < 60
+        shins: list[list[float] | None] = [None] * 6
+        if 50 <= k < 60:
+            shins[4] = [0.2, 0.0, 0.01]
+        s.observe(0.5 + k * 0.01, np.zeros(3), np.eye(3), int(on.sum()), 0.0, cog=np.array([0.12, 0.0, 0.1]),
+                  feet=feet, contact=on, shins=shins)
+    r = s.result("flat", "adaptive", 0, 0.5, 1.0, 0, 0, 0, default_config("adaptive"))
+    assert r.min_stability_margin_m == pytest.approx(-0.02, abs=1e-9)
+    assert r.min_margin_legs_m is not None and r.min_margin_legs_m > 0
+    assert r.dip is not None and r.dip["shins_down"] == 1 and r.dip["feet_down"] == 5
 
 
 def test_getting_there_by_sliding_is_no_success():

@@ -84,6 +84,15 @@ class SimWorld:
         self._foot_of_geom = np.full(m.ngeom, -1)  # geom id -> leg index (-1: not a foot)
         self._foot_of_geom[self._foot_geoms] = np.arange(len(self._foot_geoms))
         self._foot_sites = np.array([m.site(f"{leg.name}_foot").id for leg in robot.legs])
+        # geom id -> leg index for a leg's other parts (coxa, femur, tibia; -1: none), and which
+        # geoms are the ground's (on the world body, not the robot's): a shin resting on an
+        # edge carries weight as a foot does, and truth says where (shin_contacts).
+        self._shin_of_geom = np.full(m.ngeom, -1)
+        for j, leg in enumerate(robot.legs):
+            for part in ("coxa", "femur", "tibia"):
+                on = (m.geom_bodyid == m.body(f"{leg.name}_{part}").id) & (self._foot_of_geom < 0)
+                self._shin_of_geom[on] = j
+        self._ground_geom = m.body_rootid[m.geom_bodyid] == 0
         self._body = m.body("body").id
         self._dirs = robot.directions
         # Where each servo's potentiometer really reads zero: the robot file's offsets, plus
@@ -232,12 +241,29 @@ class SimWorld:
         out[legs[legs >= 0]] = True
         return out
 
+    def shin_contacts(self) -> list[list[float] | None]:
+        """Per leg, where a part of it other than its foot touches the ground (world, m; the
+        mean of those contacts), None where none does."""
+        d = self.data
+        out: list[list[float] | None] = [None] * len(self._foot_geoms)
+        if d.ncon == 0:
+            return out
+        g = d.contact.geom
+        leg = np.where(self._ground_geom[g[:, 0]], self._shin_of_geom[g[:, 1]],
+                       np.where(self._ground_geom[g[:, 1]], self._shin_of_geom[g[:, 0]], -1))
+        if leg.max() < 0:
+            return out  # the usual tick: feet only
+        for j in set(leg[leg >= 0].tolist()):
+            out[j] = d.contact.pos[leg == j].mean(axis=0).tolist()
+        return out
+
     def truth(self) -> SimTruth:
         p, q = self.body_pose()
         return SimTruth(robot=self.robot.name, stamp_ns=self.stamp_ns,
                         p_world_body_m=p.tolist(), q_world_body=np.minimum(np.maximum(q, -1), 1).tolist(),
                         p_world_foot_m=self.feet_world().tolist(),
                         foot_contact=self.foot_contacts().tolist(),
+                        p_world_shin_m=self.shin_contacts(),
                         terrain_height_m=float(self.terrain.height_m(p[0], p[1])),
                         p_world_cog_m=self.cog().tolist(),
                         servo_load=np.clip(self.duty, -1.0, 1.0).tolist())
