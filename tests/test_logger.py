@@ -462,7 +462,7 @@ def test_rerun_recording_holds_the_dashboard(walk_recording, tmp_path):
     entities = rrd_stats(rrd)
     for e in ("/world/terrain", "/world/floor", "/world/robot", "/world/robot/body", "/world/robot/legs",
               "/world/robot/feet", "/world/robot/support", "/world/robot/plane", "/world/robot/leveled",
-              "/world/footholds", "/world/map", "/world/map/cells", "/plots/pitch/truth", "/plots/pitch/estimate", "/plots/height/truth",
+              "/world/footholds", "/world/shins", "/world/map", "/world/map/cells", "/plots/pitch/truth", "/plots/pitch/estimate", "/plots/height/truth",
               "/plots/femur_error/left_front", "/plots/touchdown/rise", "/plots/touchdown/rise_threshold",
               "/plots/touchdown/speed_ratio", "/plots/touchdown/speed_ratio_threshold", "/plots/femur_load/right_middle",
               "/plots/phase/phase", "/events"):

@@ -31,6 +31,7 @@ from services.runloop import GRPC_PORT, WEB_PORT
 SCENE_HZ = 30.0
 CONTACT = (60, 200, 80, 255)
 AIR = (240, 140, 40, 255)
+SHIN = (200, 40, 40, 255)  # truth: a leg resting on the ground with more than its foot
 TIMELINE = "sim_time"
 # The tactile map: ground cells coloured from low to high over MAP_HEIGHT_SPAN_M about the
 # body's feet, no-ground cells in NO_GROUND.
@@ -247,6 +248,9 @@ class RerunView:
         self.cols.scalar("plots/pitch/truth", t, pitch)
         self.cols.scalar("plots/roll/truth", t, roll)
         self.cols.scalar("plots/height/truth", t, m.p_world_body_m[2] - m.terrain_height_m)
+        if m.p_world_shin_m is not None and self.cols.due("world/shins", t):
+            pts = np.array([p for p in m.p_world_shin_m if p is not None], dtype=float).reshape(-1, 3)
+            self.cols.point_set("world/shins", t, pts, [SHIN] * len(pts))
 
     def foot_state(self, payload: bytes) -> None:
         m = decode(FootState, payload)
