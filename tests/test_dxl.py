@@ -700,6 +700,7 @@ def test_start_up_pings_a_servo_again_before_it_counts_as_missing(emu, monkeypat
     (START_PAUSE_S) so that a host busy for a few milliseconds does not miss them all; a
     servo lost every time is reported missing by its id, a READ lost every time as lost."""
     import time
+    from types import SimpleNamespace
 
     from services.servo_bridge import dynamixel_backend as backend
     from services.servo_bridge.dynamixel_backend import START_PAUSE_S, START_TRIES, DynamixelServoBus
@@ -741,8 +742,9 @@ def test_start_up_pings_a_servo_again_before_it_counts_as_missing(emu, monkeypat
     hw = DynamixelServoBus(ROBOT, emu.path, latency_ms=1, reads_per_cycle=18)
     losing_after(hw, "ping", n=START_TRIES)  # servo 18 answers its PING, never its READ
     pauses: list[float] = []
-    sleep = time.sleep
-    monkeypatch.setattr(backend.time, "sleep", lambda s: (pauses.append(s), sleep(s)))
+    # The backend's own clock only: the emulator's thread keeps the real one.
+    clock = SimpleNamespace(monotonic_ns=time.monotonic_ns, sleep=lambda s: (pauses.append(s), time.sleep(s)))
+    monkeypatch.setattr(backend, "time", clock)
     try:
         with pytest.raises(LostStatus):
             hw.start()

@@ -29,7 +29,7 @@ SAMPLES = {
     "SimTruth": SimTruth(robot="phantomx", stamp_ns=1, p_world_body_m=[0.0, 0.0, 0.11],
                          q_world_body=[1.0, 0.0, 0.0, 0.0], p_world_foot_m=FEET, foot_contact=[True] * 6,
                          terrain_height_m=0.0, p_world_cog_m=[0.001, 0.0, 0.1],
-                         servo_load=[0.1] * 18),
+                         servo_load=[0.1] * 18, p_world_shin_m=[None, [0.2, -0.1, 0.04], None, None, None, None]),
     "AttitudeEstimate": AttitudeEstimate(robot="phantomx", stamp_ns=1, roll_deg=-0.5, pitch_deg=19.8,
                                          sigma_deg=0.7, feet_used=5, offset_body_m=[0.036, 0.0]),
     "TouchdownSignals": TouchdownSignals(robot="phantomx", stamp_ns=1, leg="left_front", residual_rise_ticks=3.2,

@@ -286,6 +286,19 @@ def test_a_shin_on_the_ground_counts_in_the_legs_margin_not_the_verdict():
     assert r.min_stability_margin_m == pytest.approx(-0.02, abs=1e-9)
     assert r.min_margin_legs_m is not None and r.min_margin_legs_m > 0
     assert r.dip is not None and r.dip["shins_down"] == 1 and r.dip["feet_down"] == 5
+    # The shin lifted while the foot stays off: past the hold it no longer counts.
+    s = Scorer(1.0, stand_time_s=0.0)
+    s.start(0.0)
+    for k in range(200):
+        on = np.ones(6, dtype=bool)
+        on[4] = not 50 <= k < 90
+        shins = [None] * 6
+        if 50 <= k < 60:
+            shins[4] = [0.2, 0.0, 0.01]
+        s.observe(0.5 + k * 0.01, np.zeros(3), np.eye(3), int(on.sum()), 0.0, cog=np.array([0.12, 0.0, 0.1]),
+                  feet=feet, contact=on, shins=shins)
+    r = s.result("flat", "adaptive", 0, 0.5, 1.0, 0, 0, 0, default_config("adaptive"))
+    assert r.min_margin_legs_m == pytest.approx(-0.02, abs=1e-9) == r.min_stability_margin_m
 
 
 def test_getting_there_by_sliding_is_no_success():

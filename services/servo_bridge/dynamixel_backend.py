@@ -161,8 +161,9 @@ class DynamixelServoBus:
         self.bus.sync_write("Torque_Enable", {i: 1 for i in self.ids})
         self.started = True  # from here on, close() sits down and turns torque off
 
-    # Start-up: one lost status packet must not stop the bring-up. Each PING, READ and WRITE
-    # is the same if done twice, so it is done again, START_TRIES in all.
+    # Start-up (and torque on after lying limp): one lost status packet must not stop the
+    # bring-up. Each PING, READ and WRITE is the same if done twice, so it is done again,
+    # START_TRIES in all.
     def _ping(self, servo_id: int) -> int | None:
         """The model number, or None when START_TRIES PINGs went unanswered."""
         def once() -> int:
