@@ -131,6 +131,7 @@ class Result:
     map_descent: bool = GaitConfig.map_descent
     fast_swing: bool = GaitConfig.fast_swing
     sway: str = GaitConfig.sway  # the adaptive gait's sway before a lift (the other gaits: off)
+    level_guard: bool = GaitConfig.level_guard  # the adaptive gait's level guard (the other gaits: off)
     # Why the walk ended short of success (STOP_REASONS), None on success; results from
     # before it carry none here: stop_reason_of() says it from the flags.
     stop_reason: str | None = None
@@ -358,6 +359,7 @@ class Scorer:
                       map_descent=gait == "adaptive" and cfg.map_descent,
                       fast_swing=gait == "adaptive" and cfg.fast_swing,
                       sway=cfg.sway if gait == "adaptive" else GaitConfig.sway,
+                      level_guard=gait == "adaptive" and cfg.level_guard,
                       body_offset=body_offset_label(cfg) if gait == "adaptive" else "off",
                       min_stability_margin_m=None if margin is None else round(max(margin, -1.0), 4),
                       low_margin_fraction=(round(self.low_margin_samples / self.margin_samples, 3)

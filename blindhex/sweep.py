@@ -36,7 +36,8 @@ STAIR_RISES_CM = tuple(range(1, 8))
 BLOCK_HEIGHTS_CM = tuple(range(2, 9))
 BLOCK_SEED = 1                               # one field per height: the paper suite walks five seeds at 4 cm
 PARTS = {"slopes": ("slopes",), "sweep": ("slopes", "stairs", "blocks"), "seeds": ("seeds",),
-         "hazards": ("hazards",), "randomized": ("randomized",), "randomized-sway": ("randomized",)}
+         "hazards": ("hazards",), "randomized": ("randomized",), "randomized-sway": ("randomized",),
+         "randomized-guard": ("randomized",)}
 # The hazards suite: ground a blind robot meets beyond the paper's, to be crossed or refused
 # with a safe stop: trenches 10 cm deep, step-downs, and a platform that ends in a 10 cm
 # drop (a 10 cm step down with a tread longer than the walk); the adaptive gait one leg at a
@@ -92,7 +93,8 @@ def scenarios(name: str) -> list[Scenario]:
 
 def variants(name: str) -> tuple[str, ...]:
     return {"seeds": SEED_VARIANTS, "hazards": HAZARD_VARIANTS, "randomized": ("adaptive",),
-            "randomized-sway": ("adaptive sway rough",)}.get(name, SWEEP_VARIANTS)
+            "randomized-sway": ("adaptive sway rough",),
+            "randomized-guard": ("adaptive sway rough level guard",)}.get(name, SWEEP_VARIANTS)
 
 
 def sweep_jobs(name: str, distance_m: float = 1.0, servo_law: str = "native") -> list[Job]:
@@ -421,7 +423,8 @@ def write_outputs(results: list[Result], out_dir: Path, command: str, wall_s: fl
          "results": [r.to_json() for r in results]}, indent=0))
     tables = {"seeds": (seeds_markdown, seeds_figure), "hazards": (hazards_markdown, hazards_figure),
               "randomized": (randomized_markdown, randomized_figure),
-              "randomized-sway": (randomized_markdown, randomized_figure)}
+              "randomized-sway": (randomized_markdown, randomized_figure),
+              "randomized-guard": (randomized_markdown, randomized_figure)}
     write_table, draw = tables.get(name, (markdown, figure))
     table = write_table(results, command, wall_s, where)
     (out_dir / "table.md").write_text(table + "\n")

@@ -35,7 +35,8 @@ GaitName = Literal["adaptive", "regular", "tripod"]
 # sway: the body moving toward the feet that stay down, before a lift (adaptive).
 Phase = Literal["stand", "lift", "swing", "depress", "level", "hold", "sit", "press", "replant", "sway"]
 EventKind = Literal["touchdown", "no_ground", "search_again", "leveled", "leveling_failed", "unreachable",
-                    "mode", "command_timeout", "pressed", "lift_aborted", "no_way_forward", "slid_off"]
+                    "mode", "command_timeout", "pressed", "lift_aborted", "no_way_forward", "slid_off",
+                    "level_held"]
 # What a WalkCommand asks: walk (at its speeds and turn rate), stop (finish the step and
 # hold), stand (stop, and stand up if sat), sit (stop, then lower the body to the ground).
 WalkMode = Literal["walk", "stop", "stand", "sit"]

@@ -12,6 +12,7 @@ from robot.kinematics import ik, jacobian
 from services.gait import AdaptiveGait, GaitConfig
 from services.gait.adaptive import LIFT_GUARD_MARGIN_M, PLANAR_RMS_M, PRESS_MARGIN_M, PRESS_PROBE_M, PRESS_SETTLE_S
 from services.gait.servo_io import Feedback
+from services.leveling.plane import level
 
 ROBOT = load_robot()
 LOADED, UNLOADED = 2.2, -0.7  # N up on a foot: the medians the simulated robot reads
@@ -397,3 +398,75 @@ def test_in_free_air_every_press_finds_nothing_and_puts_the_foot_back():
     ((k, ev),) = aborted
     assert k > first_lift and ev.values["loaded_feet"] == 0.0 and ev.leg == ROBOT.legs[0].name
     assert "replant" in phases
+
+
+def leveling(loads: list[float], cfg: GaitConfig | None = None) -> Script:
+    """A Script on six feet believed down, its leveling answered (the feet's own plane, so
+    the body keeps its pose: the motion is the leveling's least time), then loaded as given."""
+    s = Script([LOADED] * 6, cfg or GaitConfig(level_guard=True))
+    g = s.g
+    g._start_level(0.0, s.fb())
+    req = g.awaiting
+    assert req is not None
+    g.leveled(req.request_id, level(np.array(req.p_body_foot_m), req.height_m, np.array(req.support)))
+    s.loads = np.array(loads, dtype=float)
+    return s
+
+
+def held(s: Script) -> list:
+    return [e for e in s.g._events if e.kind == "level_held"]
+
+
+def test_a_leveling_the_robot_tips_in_holds_while_the_feet_that_carry_nothing_are_pressed():
+    """Two feet carry the robot as the body moves: the leveling holds where it is, the four
+    others are pressed until they carry, and the leveling then goes on with them as low as
+    the press put them."""
+    s = leveling(TIPPED_ONTO_TWO)
+    g = s.g
+    s.tick()  # the answer taken: the motion begins
+    assert g.phase == "level"
+    s.tick()  # every joint read since
+    assert g.phase == "press" and g.pressing.tolist() == [True, False, True, False, True, True]
+    (ev,) = held(s)
+    assert ev.values["loaded_feet"] == 2.0 and all(ROBOT.legs[j].name in ev.detail for j in (0, 2, 4, 5))
+    target = g.feet_to.copy()
+    while g.phase == "press" and g.press_lowered < PRESS_PROBE_M - 1e-12:
+        s.tick()
+    s.loads[:] = LOADED  # lowered one probe: they carry
+    while g.phase == "press":
+        s.tick()
+    assert g.phase == "level" and g.contact.all()
+    lowered = target[:, 2] - g.feet_to[:, 2]
+    assert np.allclose(lowered[[0, 2, 4, 5]], PRESS_PROBE_M) and np.allclose(lowered[[1, 3]], 0.0)
+    while g.phase == "level":
+        s.tick()
+    assert np.allclose(g.goal[[0, 2, 4, 5], 2], target[[0, 2, 4, 5], 2] - PRESS_PROBE_M)
+    assert len(held(s)) == 1
+
+
+def test_without_the_level_guard_the_leveling_goes_on_on_two_feet():
+    s = leveling(TIPPED_ONTO_TWO, GaitConfig())
+    while s.g.phase == "level":
+        s.tick()
+    assert held(s) == [] and s.events() == []
+
+
+def test_the_level_guard_holds_once_a_leveling_and_waits_for_fresh_readings():
+    s = leveling(TIPPED_ONTO_TWO)
+    s.tick()  # the answer taken: the motion begins
+    s.tick(fresh=False)  # what the servos said before it began
+    assert s.g.phase == "level" and held(s) == []
+    s.tick()
+    assert s.g.phase == "press"
+    while s.g.phase == "press":  # nothing found within the press depth: put back, as before
+        s.tick()
+    while s.g.phase == "level":  # still on two feet: the guard had its one go
+        s.tick()
+    assert len(held(s)) == 1
+
+
+def test_four_loaded_feet_around_the_centre_level_unheld():
+    s = leveling([UNLOADED, UNLOADED, LOADED, LOADED, LOADED, LOADED])
+    while s.g.phase == "level":
+        s.tick()
+    assert held(s) == []

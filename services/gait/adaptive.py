@@ -112,6 +112,11 @@ PRESS_MARGIN_M = 0.03
 # press_loaded_n must number three and leave the gait's own margin above this, else the
 # leg goes back to its foothold (docs/tuning.md, "LIFT_GUARD_MARGIN_M").
 LIFT_GUARD_MARGIN_M = -0.02
+# The level guard (level_guard, with the press): while a leveling moves the body, the feet
+# believed down that carry more than press_loaded_n must number three and leave the gait's
+# own margin above this, else the motion holds while the others are pressed (phase press),
+# once a leveling (docs/tuning.md, "The level guard").
+LEVEL_GUARD_MARGIN_M = 0.0
 # Sway (docs/tuning.md, "Sway"): the body moves SWAY_FRACTION of the way to the centroid of
 # the feet that stay down before a lift (after the lift guard stopped one, the whole way),
 # at most SWAY_MAX_M; less than SWAY_MIN_M is not worth a motion. With sway the guard may
@@ -245,6 +250,9 @@ class AdaptiveGait(GaitBase):
         self.pressing = np.zeros(len(robot.legs), dtype=bool)  # feet lowered in phase press
         self.press_blocked = np.zeros(len(robot.legs), dtype=bool)  # those a probe could not lower
         self.press_from_z = np.zeros(len(robot.legs))
+        self._level_held = False     # the press under way is the level guard's
+        self._level_guarded = True   # the leveling under way was held once (none yet: nothing to hold)
+        self._level_read_ns = np.zeros((len(robot.legs), 3), dtype=np.int64)  # readings when its motion began
         self._press_read_ns = np.zeros(len(robot.legs), dtype=np.int64)  # per leg, its oldest joint's
         self.press_lowered = 0.0  # how far this turn's probe has lowered the feet
         self.press_t0 = 0.0  # the time in phase press at which it stopped (the settle began)
@@ -368,17 +376,21 @@ class AdaptiveGait(GaitBase):
                 return
         self._before_lift(t_s, fb)
 
-    def _start_press(self, t_s: float, fb: Feedback, feet: np.ndarray) -> None:
-        """Phase press for `feet` (6,) bool: out of the support and the fit while lowered."""
+    def _start_press(self, t_s: float, fb: Feedback, feet: np.ndarray, level_held: bool = False) -> None:
+        """Phase press for `feet` (6,) bool: out of the support and the fit while lowered.
+        level_held: the level guard's, within a leveling, which goes on after it (the feet
+        that slid off an edge are the step's, kept for the press before its lift)."""
         self.calm_legs = 0
         self.pressing = feet.copy()
         self.press_blocked = np.zeros(len(self.robot.legs), dtype=bool)
         self.press_from_z = self.goal[:, 2].copy()
         self._press_read_ns = fb.read_ns.min(axis=1).astype(np.int64)
         self.press_lowered = 0.0
-        self.slid[:] = False
-        self.slid_m[:] = 0.0
-        self.slid_unloaded[:] = False
+        self._level_held = level_held
+        if not level_held:
+            self.slid[:] = False
+            self.slid_m[:] = 0.0
+            self.slid_unloaded[:] = False
         for j in np.flatnonzero(feet):
             self.contact[j] = False
             self.odometry.release(int(j))
@@ -450,6 +462,13 @@ class AdaptiveGait(GaitBase):
         if not self.pressing.any():
             self._odometry_update(fb)  # anchors the pressed feet
             self._say_attitude(fb.stamp_ns)
+            if self._level_held:  # the leveling goes on from here, the pressed feet kept as low
+                self._level_held = False
+                self.feet_to[:, 2] += self.goal[:, 2] - self.press_from_z
+                self.feet_from = self.goal.copy()
+                self.level_time_s = self.level_time(float(np.max(np.linalg.norm(self.feet_to - self.feet_from, axis=1))))
+                self._begin("level", t_s)
+                return
             if self.resettling:  # a step again the lift guard sent back down: again
                 self._before_lift(t_s, fb, self.resettling)
                 return
@@ -565,6 +584,29 @@ class AdaptiveGait(GaitBase):
             self.p_from[i] = self.goal[i].copy()
             self.p_to[i] = self.foothold[i].copy()
         self._begin("replant", t_s)
+        return True
+
+    def _guard_level(self, t_s: float, fb: Feedback) -> bool:
+        """The level guard (level_guard, LEVEL_GUARD_MARGIN_M): True when it held this
+        leveling's motion where it is, once a leveling, and began pressing the feet believed
+        down that carry no weight (_press goes on with the leveling after them)."""
+        c = self.cfg
+        if not c.level_guard or c.press_depth_m <= 0 or self._level_guarded:
+            return False
+        on = self.contact
+        if not (fb.read_ns[on] > self._level_read_ns[on]).all():
+            return False  # not every stance joint read since the motion began
+        loaded = on & (foot_load_n(self.robot, fb) > c.press_loaded_n)
+        margin = self.own_margin_m(fb.p_body_foot_m, loaded)
+        light = on & ~loaded
+        if (loaded.sum() >= 3 and margin >= LEVEL_GUARD_MARGIN_M) or not light.any():
+            return False
+        self._level_guarded = True
+        names = ", ".join(self.robot.legs[j].name for j in np.flatnonzero(light))
+        self.event(fb.stamp_ns, "level_held", self.leg,
+                   f"{int(loaded.sum())} feet carry the robot; the leveling holds while {names} are pressed",
+                   margin_m=max(margin, -1.0), loaded_feet=int(loaded.sum()))
+        self._start_press(t_s, fb, light, level_held=True)
         return True
 
     def _replant(self, t_s: float, u_t: float, fb: Feedback) -> None:
@@ -852,6 +894,10 @@ class AdaptiveGait(GaitBase):
                 return  # every foot holds until the answer is in
             self._take_leveling(t_s, fb.stamp_ns)
             u_t = 0.0
+            self._level_read_ns = np.asarray(fb.read_ns, dtype=np.int64).copy()
+            self._level_guarded = False
+        if self._guard_level(t_s, fb):
+            return
         if self._body_moved(u_t, fb):
             self._say_attitude(fb.stamp_ns)
             if self.resettling:  # its own step: the group's is still to come
