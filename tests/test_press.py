@@ -470,3 +470,28 @@ def test_four_loaded_feet_around_the_centre_level_unheld():
     while s.g.phase == "level":
         s.tick()
     assert held(s) == []
+
+
+@pytest.mark.slow
+def test_walking_a_randomized_robot_the_level_guard_keeps_its_margin():
+    """Randomized robot 20 over block field 1 with --sway rough, as --suite randomized-guard
+    walks it, for 72 s of sim time: without the level guard the robot is rocked onto two feet
+    (its margin below 0, ground truth); with it leveling holds, the feet that carry nothing
+    are pressed, and the margin stays above 0."""
+    from blindhex.experiment import InProcessWalk
+    from blindhex.suite import seed_of
+    from schemas.topics import GAIT_EVENTS
+    from services.gait.config import default_config
+
+    def walk(guard: bool) -> tuple[float, int]:
+        cfg = replace(default_config("adaptive"), sway="rough", level_guard=guard)
+        w = InProcessWalk("blocks:4:1", "adaptive", 1.0, seed_of("blocks:4:1"), cfg=cfg, randomize=20, budget_s=72.0)
+        kinds: list[str] = []
+        w.bus.subscribe(GAIT_EVENTS, lambda e: kinds.append(e.kind))
+        res, _ = w.run()
+        assert res.min_stability_margin_m is not None
+        return res.min_stability_margin_m, kinds.count("level_held")
+    margin_off, held_off = walk(False)
+    margin_on, held_on = walk(True)
+    assert margin_off < 0 and held_off == 0
+    assert margin_on > 0 and held_on >= 1
