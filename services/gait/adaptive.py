@@ -378,8 +378,8 @@ class AdaptiveGait(GaitBase):
 
     def _start_press(self, t_s: float, fb: Feedback, feet: np.ndarray, level_held: bool = False) -> None:
         """Phase press for `feet` (6,) bool: out of the support and the fit while lowered.
-        level_held: the level guard's, within a leveling, which goes on after it (the feet
-        that slid off an edge are the step's, kept for the press before its lift)."""
+        level_held: the level guard's, within a leveling, which goes on after it; the feet
+        marked as slid off an edge stay marked (the steps again still to come need them)."""
         self.calm_legs = 0
         self.pressing = feet.copy()
         self.press_blocked = np.zeros(len(self.robot.legs), dtype=bool)
