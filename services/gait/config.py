@@ -147,15 +147,17 @@ class GaitConfig:
     # before a lift tried again after the lift guard stopped one; rough, also wherever the
     # ground is not benign but for the steep band alone; on, before every lift
     # (docs/tuning.md, "Sway").
+    sway: str = flag("off", "adaptive gait: before a lift, move the body toward the feet that stay down: off, "
+                            "tip (only a lift tried again after the robot tipped), rough (also off benign ground) "
+                            "or on (default {default})",
+                     metavar="off|tip|rough|on", type=lambda text: _one_of(text, SWAY_MODES), show=lambda c: c.sway)
+    # While a leveling moves the body, the feet that carry weight must hold it (level guard,
+    # with the press; docs/tuning.md, "The level guard").
     level_guard: bool = flag(False, "adaptive gait: while a leveling moves the body, hold it where the feet "
                                     "believed down that carry weight number under three or leave the margin the "
                                     "gait sees below 0, and press the others until they carry (default {default})",
                              metavar="on|off", type=lambda text: _on_off(text),
                              show=lambda c: "on" if c.level_guard else "off")
-    sway: str = flag("off", "adaptive gait: before a lift, move the body toward the feet that stay down: off, "
-                            "tip (only a lift tried again after the robot tipped), rough (also off benign ground) "
-                            "or on (default {default})",
-                     metavar="off|tip|rough|on", type=lambda text: _one_of(text, SWAY_MODES), show=lambda c: c.sway)
 
     def __post_init__(self) -> None:
         _require_positive(self, "control_period_s", "step_height_m", "body_height_m", "stand_time_s",
