@@ -466,7 +466,7 @@ class AdaptiveGait(GaitBase):
                 self._level_held = False
                 self.feet_to[:, 2] += self.goal[:, 2] - self.press_from_z
                 self.feet_from = self.goal.copy()
-                self.level_time_s = self.level_time(float(np.max(np.linalg.norm(self.feet_to - self.feet_from, axis=1))))
+                self.level_time_s = self._level_motion_time()
                 self._begin("level", t_s)
                 return
             if self.resettling:  # a step again the lift guard sent back down: again
@@ -1217,7 +1217,7 @@ class AdaptiveGait(GaitBase):
                        offset_x_m=float(d[0]), offset_y_m=float(d[1]),
                        support_legs=float(support.sum()),
                        answer_s=(stamp_ns - req.stamp_ns) * 1e-9)  # asked to answered, robot clock
-        self.level_time_s = self.level_time(float(np.max(np.linalg.norm(self.feet_to - self.feet_from, axis=1))))
+        self.level_time_s = self._level_motion_time()
         self._begin("level", t_s)
 
     def next_lifting(self) -> tuple[int, ...] | list[int]:
@@ -1241,6 +1241,10 @@ class AdaptiveGait(GaitBase):
             mid = 0.5 * (lo + hi)
             lo, hi = (mid, hi) if fits(mid) else (lo, mid)
         return lo
+
+    def _level_motion_time(self) -> float:
+        """level_time for the leveling's motion from feet_from to feet_to."""
+        return self.level_time(float(np.max(np.linalg.norm(self.feet_to - self.feet_from, axis=1))))
 
     def level_time(self, move_m: float) -> float:
         """How long the leveling motion takes for a largest foot displacement of move_m: at
