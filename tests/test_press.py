@@ -465,6 +465,14 @@ def test_the_level_guard_holds_once_a_leveling_and_waits_for_fresh_readings():
     assert len(held(s)) == 1
 
 
+def test_with_several_legs_in_flight_the_level_guard_does_not_hold():
+    """Benign ground's tripods: a guard's press there would end the benign cycle they walk on."""
+    s = leveling(TIPPED_ONTO_TWO, GaitConfig(level_guard=True, legs_in_flight="3"))
+    while s.g.phase == "level":
+        s.tick()
+    assert held(s) == []
+
+
 def test_four_loaded_feet_around_the_centre_level_unheld():
     s = leveling([UNLOADED, UNLOADED, LOADED, LOADED, LOADED, LOADED])
     while s.g.phase == "level":

@@ -10,7 +10,8 @@ import pytest
 from blindhex.experiment import InProcessWalk
 from robot import load_robot
 from services.gait import GaitConfig
-from services.gait.adaptive import SWAY_FRACTION, SWAY_MAX_M
+from services.gait import adaptive
+from services.gait.adaptive import SWAY_EDGE_LEGS, SWAY_FRACTION, SWAY_MAX_M
 from services.gait.config import default_config
 from tests.test_press import LOADED, TIPPED_ONTO_TWO, Script, aborts
 
@@ -106,6 +107,30 @@ def test_rough_sways_off_benign_ground_but_not_for_the_steep_band_alone(pitch_de
     assert (s.g.phase == "sway") is sways
 
 
+@pytest.mark.parametrize("edge_legs, sways", [(0, False), (SWAY_EDGE_LEGS - 1, False), (SWAY_EDGE_LEGS, True)])
+def test_rough_waits_a_cycle_after_an_edge(edge_legs, sways):
+    """After a search again or a foot that slid off an edge, rough sways again only
+    SWAY_EDGE_LEGS touchdowns later; on does not wait."""
+    s = Script([LOADED] * 6, replace(GaitConfig(), sway="rough"))
+    s.g.edge_legs = edge_legs
+    s.begin()
+    assert (s.g.phase == "sway") is sways
+    s = Script([LOADED] * 6, ON)
+    s.g.edge_legs = edge_legs
+    s.begin()
+    assert s.g.phase == "sway"
+
+
+@pytest.mark.parametrize("legs", ["2", "3"])
+def test_no_sway_with_several_legs_in_flight(legs):
+    """The feet that stay down under a tripod or two pairs are already around the body."""
+    s = Script([LOADED] * 6, replace(ON, legs_in_flight=legs))
+    assert len(s.g.group) == int(legs)
+    s.begin()
+    assert s.g.phase == "lift" and np.allclose(s.g.sway_xyz, 0.0)
+    assert s.g.guard_tries() == 1
+
+
 def test_no_sway_with_fewer_than_three_feet_staying_down():
     s = Script([LOADED] * 6, ON)
     s.g.contact[[1, 2, 3]] = False
@@ -156,3 +181,21 @@ def test_on_flat_ground_sway_rough_does_not_sway():
     margins, sways = lift_margins("flat", "rough", 10.0)
     assert len(margins) >= 6 and max(sways) == 0.0
 
+
+
+@pytest.mark.slow
+def test_in_front_of_a_trench_sway_rough_waits_and_the_gait_stops_safely(monkeypatch):
+    """gap:10 with --sway rough: after the front feet's searches again the sway waits a
+    cycle, and the gait refuses on its feet in front of the trench, as without the sway.
+    Swaying at once (SWAY_EDGE_LEGS 0) moves the body toward feet on the edge: a shin
+    comes down on it and the walk goes on at the edge instead (ground truth)."""
+    def walk() -> tuple[str | None, float]:
+        cfg = replace(default_config("adaptive"), sway="rough")
+        res, _ = InProcessWalk("gap:10", "adaptive", 1.0, 0, cfg=cfg, budget_s=40.0).run()
+        assert res.min_stability_margin_m is not None
+        return res.stop_reason, res.min_stability_margin_m
+    reason, margin = walk()
+    assert reason == "no_way_forward" and margin > 0.05
+    monkeypatch.setattr(adaptive, "SWAY_EDGE_LEGS", 0)
+    reason, margin = walk()
+    assert reason != "no_way_forward" and margin < 0.01

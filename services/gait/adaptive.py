@@ -125,6 +125,9 @@ SWAY_FRACTION = 0.5
 SWAY_MAX_M = 0.04
 SWAY_MIN_M = 0.003
 LIFT_GUARD_TRIES = 2
+# Rough's sway waits SWAY_EDGE_LEGS touchdowns after a search again or a foot that slid off
+# an edge: near an edge the centroid it moves toward may be a foot on the edge.
+SWAY_EDGE_LEGS = 6
 # The vertical from the servos (_weigh, _lean): a sample counts when the stance feet's
 # forces add up to the robot's weight within WEIGH_TOLERANCE; a swing's mean with at least
 # WEIGH_MIN_SAMPLES, its uncertainty no less than WEIGH_BIAS_DEG (docs/tuning.md).
@@ -194,6 +197,7 @@ class AdaptiveGait(GaitBase):
         self.flying: list[int] = []
         self.again: list[int] = []
         self.calm_legs = 0          # touchdowns in a row with no surprise, search or press (benign)
+        self.edge_legs = SWAY_EDGE_LEGS  # touchdowns since a search again or a foot slid off an edge
         self.step_plane: Plane | None = None  # the map's plane of benign ground, for this step
         self.swing_time_s = cfg.swing_time_s
         self.slow_from_z = np.full(n, math.inf)  # each descending leg's fast descent ends here
@@ -492,6 +496,7 @@ class AdaptiveGait(GaitBase):
         depth = float(self.slid_m[j])
         found = f"carried no weight down to {depth * 1000:.0f} mm" if self.slid_unloaded[j] else \
             f"carried weight only {depth * 1000:.0f} mm below where it stood"
+        self.edge_legs = 0
         self.event(fb.stamp_ns, "slid_off", j,
                    f"{found}: off an edge; stepping it again {SLID_BACK_STEPS:.0%} of a step back before the "
                    "next lift", depth_m=depth)
@@ -591,7 +596,7 @@ class AdaptiveGait(GaitBase):
         leveling's motion where it is, once a leveling, and began pressing the feet believed
         down that carry no weight (_press goes on with the leveling after them)."""
         c = self.cfg
-        if not c.level_guard or c.press_depth_m <= 0 or self._level_guarded:
+        if not c.level_guard or c.press_depth_m <= 0 or self._level_guarded or not self._sways():
             return False
         on = self.contact
         if not (fb.read_ns[on] > self._level_read_ns[on]).all():
@@ -691,6 +696,7 @@ class AdaptiveGait(GaitBase):
             plane = self.tactile.plane_near(od.t[:2], BENIGN_RADIUS_M, BENIGN_SIGMA_M)
             off_plane = None if plane is None else float(at[2] - plane.z_at(at))
             self.calm_legs = self.calm_legs + 1 if off_plane is not None and abs(off_plane) <= SURPRISE_M else 0
+            self.edge_legs += 1
             surprise = self._odometry_update(fb, touched=i)  # anchors the new foothold
             self._say_attitude(fb.stamp_ns)
             rise, ratio = self.detectors[i].last
@@ -858,7 +864,7 @@ class AdaptiveGait(GaitBase):
             return False
         self.searches[i] += 1
         frac = SEARCH_AGAIN_FRACTIONS[self.searches[i] - 1]
-        self.calm_legs = 0
+        self.calm_legs = self.edge_legs = 0
         if frac == 0.0 and self._no_way is None:  # back to its own foothold: nothing ahead
             tried = (1.0, *SEARCH_AGAIN_FRACTIONS[:-1])
             where = "after it slid off an edge, behind it" if i in self.resettling else "ahead within its step"
@@ -1015,18 +1021,25 @@ class AdaptiveGait(GaitBase):
     def guard_tries(self) -> int:
         """How many lifts of a leg step the lift guard may stop: one, then the lift is tried
         unguarded; with sway, LIFT_GUARD_TRIES (each retry swayed further onto the others)."""
-        return 1 if self.cfg.sway == "off" else LIFT_GUARD_TRIES
+        return LIFT_GUARD_TRIES if self.cfg.sway != "off" and self._sways() else 1
+
+    def _sways(self) -> bool:
+        """The sway and the level guard are the one-leg-at-a-time gait's: with several legs
+        in flight (benign ground) the feet that stay down are a tripod or two pairs around the
+        body already, and a guard's press there would end the benign cycle it walks on."""
+        return self.legs_per_step == 1
 
     def _wants_sway(self, tipped: bool) -> bool:
         """Off; after a tip; on; rough: off benign ground, but not for the steep band alone,
         where the body offset already moves the centre of gravity uphill (a sway there cost
         9 % on slope:20 and changed no walk: docs/tuning.md, "Sway")."""
         mode = self.cfg.sway
-        if mode == "off":
+        if mode == "off" or not self._sways():
             return False
         if mode == "on" or tipped:
             return True
-        return mode == "rough" and self.tilt_deg() < self.cfg.steep_from_deg and self._ground_plane()[0] is None
+        return mode == "rough" and self.tilt_deg() < self.cfg.steep_from_deg and self._ground_plane()[0] is None \
+            and self.edge_legs >= SWAY_EDGE_LEGS
 
     def sway_for(self, feet: np.ndarray, lifting: list[int] | tuple[int, ...], up: np.ndarray,
                  tipped: bool = False) -> np.ndarray:
