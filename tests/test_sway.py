@@ -187,8 +187,9 @@ def test_on_flat_ground_sway_rough_does_not_sway():
 def test_in_front_of_a_trench_sway_rough_waits_and_the_gait_stops_safely(monkeypatch):
     """gap:10 with --sway rough: after the front feet's searches again the sway waits a
     cycle, and the gait refuses on its feet in front of the trench, as without the sway.
-    Swaying at once (SWAY_EDGE_LEGS 0) moves the body toward feet on the edge: a shin
-    comes down on it and the walk goes on at the edge instead (ground truth)."""
+    Swaying at once (SWAY_EDGE_LEGS 0) moves the body toward feet on the edge: a tibia
+    comes down on it, taken for ground, and the robot is stuck at the edge with next to no
+    margin instead (ground truth)."""
     def walk() -> tuple[str | None, float]:
         cfg = replace(default_config("adaptive"), sway="rough")
         res, _ = InProcessWalk("gap:10", "adaptive", 1.0, 0, cfg=cfg, budget_s=40.0).run()

@@ -596,7 +596,7 @@ class AdaptiveGait(GaitBase):
         leveling's motion where it is, once a leveling, and began pressing the feet believed
         down that carry no weight (_press goes on with the leveling after them)."""
         c = self.cfg
-        if not c.level_guard or c.press_depth_m <= 0 or self._level_guarded or not self._sways():
+        if not c.level_guard or c.press_depth_m <= 0 or self._level_guarded or not self._one_at_a_time():
             return False
         on = self.contact
         if not (fb.read_ns[on] > self._level_read_ns[on]).all():
@@ -1021,9 +1021,9 @@ class AdaptiveGait(GaitBase):
     def guard_tries(self) -> int:
         """How many lifts of a leg step the lift guard may stop: one, then the lift is tried
         unguarded; with sway, LIFT_GUARD_TRIES (each retry swayed further onto the others)."""
-        return LIFT_GUARD_TRIES if self.cfg.sway != "off" and self._sways() else 1
+        return LIFT_GUARD_TRIES if self.cfg.sway != "off" and self._one_at_a_time() else 1
 
-    def _sways(self) -> bool:
+    def _one_at_a_time(self) -> bool:
         """The sway and the level guard are the one-leg-at-a-time gait's: with several legs
         in flight (benign ground) the feet that stay down are a tripod or two pairs around the
         body already, and a guard's press there would end the benign cycle it walks on."""
@@ -1032,9 +1032,10 @@ class AdaptiveGait(GaitBase):
     def _wants_sway(self, tipped: bool) -> bool:
         """Off; after a tip; on; rough: off benign ground, but not for the steep band alone,
         where the body offset already moves the centre of gravity uphill (a sway there cost
-        9 % on slope:20 and changed no walk: docs/tuning.md, "Sway")."""
+        9 % on slope:20 and changed no walk: docs/tuning.md, "Sway"), nor within
+        SWAY_EDGE_LEGS touchdowns of an edge. None with several legs in flight."""
         mode = self.cfg.sway
-        if mode == "off" or not self._sways():
+        if mode == "off" or not self._one_at_a_time():
             return False
         if mode == "on" or tipped:
             return True
