@@ -182,7 +182,6 @@ def test_on_flat_ground_sway_rough_does_not_sway():
     assert len(margins) >= 6 and max(sways) == 0.0
 
 
-
 @pytest.mark.slow
 def test_in_front_of_a_trench_sway_rough_waits_and_the_gait_stops_safely(monkeypatch):
     """gap:10 with --sway rough: after the front feet's searches again the sway waits a

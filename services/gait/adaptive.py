@@ -1020,7 +1020,8 @@ class AdaptiveGait(GaitBase):
 
     def guard_tries(self) -> int:
         """How many lifts of a leg step the lift guard may stop: one, then the lift is tried
-        unguarded; with sway, LIFT_GUARD_TRIES (each retry swayed further onto the others)."""
+        unguarded; with sway, one leg at a time, LIFT_GUARD_TRIES (each retry swayed further
+        onto the others)."""
         return LIFT_GUARD_TRIES if self.cfg.sway != "off" and self._one_at_a_time() else 1
 
     def _one_at_a_time(self) -> bool:

@@ -145,8 +145,8 @@ class GaitConfig:
 
     # Before a lift the body moves toward the feet that stay down (sway): off; tip, only
     # before a lift tried again after the lift guard stopped one; rough, also wherever the
-    # ground is not benign but for the steep band alone; on, before every lift
-    # (docs/tuning.md, "Sway").
+    # ground is not benign but for the steep band alone and a ripple cycle after an edge; on,
+    # before every lift. One leg at a time only, as the level guard (docs/tuning.md, "Sway").
     sway: str = flag("off", "adaptive gait: before a lift, move the body toward the feet that stay down: off, "
                             "tip (only a lift tried again after the robot tipped), rough (also off benign ground) "
                             "or on (default {default})",
