@@ -98,6 +98,12 @@ RANGE_RAD = math.radians(300.0)
 RAD_PER_TICK = RANGE_RAD / TICKS  # 0.293 deg
 CENTER_TICK = 512
 SPEED_UNIT_RAD_S = 0.111 * 2.0 * math.pi / 60.0  # Moving Speed unit: 0.111 rpm
+# The rotor's inertia at the output shaft (its own times the gear ratio squared): the drive
+# that speeds the rotor up is in Present Load but carries nothing. The coreless-class 12 mm
+# motor's rotor is about 4.6e-8 kg m^2 (an estimate for motors of its size; ROBOTIS does
+# not publish it): 3.0e-3 kg m^2 at the shaft.
+ROTOR_INERTIA_KG_M2 = 4.6e-8
+REFLECTED_INERTIA_KG_M2 = ROTOR_INERTIA_KG_M2 * GEAR_RATIO**2
 
 
 def stall_torque_nm(voltage_v: np.ndarray | float = RATED_VOLTAGE_V) -> np.ndarray:
@@ -111,13 +117,16 @@ def no_load_speed_rad_s(voltage_v: np.ndarray | float = RATED_VOLTAGE_V) -> np.n
 
 
 def shaft_torque_nm(duty: np.ndarray | float, speed_rad_s: np.ndarray | float,
-                    voltage_v: np.ndarray | float = RATED_VOLTAGE_V) -> np.ndarray:
+                    voltage_v: np.ndarray | float = RATED_VOLTAGE_V,
+                    accel_rad_s2: np.ndarray | float = 0.0) -> np.ndarray:
     """The servo's output torque at a drive duty (what Present Load reads, as a signed
     fraction), a shaft speed and a supply voltage (what Present Voltage reads): stall(V) *
     (duty - speed / no-load speed(V)), the DC motor's law (the simulated servo's:
-    services/sim/ax12a_model.py)."""
+    services/sim/ax12a_model.py); given the shaft's acceleration, less what speeding the
+    rotor up takes of it (REFLECTED_INERTIA_KG_M2)."""
     return (stall_torque_nm(voltage_v) * np.asarray(duty, dtype=float)
-            - STALL_TORQUE_NM * np.asarray(speed_rad_s, dtype=float) / NO_LOAD_SPEED_RAD_S)
+            - STALL_TORQUE_NM * np.asarray(speed_rad_s, dtype=float) / NO_LOAD_SPEED_RAD_S
+            - REFLECTED_INERTIA_KG_M2 * np.asarray(accel_rad_s2, dtype=float))
 
 
 def max_speed_rad_s(torque_nm: np.ndarray | float, voltage_v: np.ndarray | float = RATED_VOLTAGE_V,

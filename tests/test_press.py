@@ -465,6 +465,91 @@ def test_the_level_guard_holds_once_a_leveling_and_waits_for_fresh_readings():
     assert len(held(s)) == 1
 
 
+def speeding_up(s: Script, accel_rad_s2: np.ndarray) -> Feedback:
+    """The next reading of Script s with every joint turning at accel_rad_s2 (6, 3) times
+    the period and speeding up at that: Present Load as the real servo's, the duty that
+    carries the loads, turns the motor at that speed and speeds its rotor up."""
+    fb = s.fb()
+    fb.speed_rad_s[:] = accel_rad_s2 * s.g.dt_s
+    fb.load[:] += (fb.speed_rad_s / ax12a.NO_LOAD_SPEED_RAD_S
+                   + ax12a.REFLECTED_INERTIA_KG_M2 * accel_rad_s2 / ax12a.STALL_TORQUE_NM)
+    return fb
+
+
+def test_the_drive_that_speeds_a_rotor_up_is_not_weight(monkeypatch):
+    """As a leveling's motion speeds the joints up, part of Present Load speeds up their
+    rotors (robot.ax12a.REFLECTED_INERTIA_KG_M2). The gait takes each joint's acceleration
+    from its fresh Present Speed readings and leaves that part out: the feet read what
+    they carry and the level guard does not hold. Left in, four feet read light."""
+    from services.gait.adaptive import foot_load_n
+
+    def guarded(rotor_out: bool) -> list:
+        s = leveling([LOADED] * 6)
+        g = s.g
+        # Each joint sped up in the sense that lightens its foot: its rotor's share a foot's 2.2 N.
+        light = -np.einsum("lij,li->lj", jacobian(ROBOT, ik(ROBOT, g.goal)), np.tile([0.0, 0.0, -LOADED], (6, 1)))
+        accel = np.where(np.arange(6)[:, None] < 4, light / ax12a.REFLECTED_INERTIA_KG_M2, 0.0)
+        g.plan(0.0, s.fb())  # at rest: the answer taken, the motion begins
+        fb = speeding_up(s, accel)
+        if not rotor_out:
+            monkeypatch.setattr(ax12a, "REFLECTED_INERTIA_KG_M2", 0.0)  # the gait's, not the script's
+        g.plan(0.01, fb)
+        monkeypatch.undo()
+        assert g.accel_rad_s2 == pytest.approx(accel)
+        if rotor_out:
+            assert foot_load_n(ROBOT, fb, g.accel_rad_s2) == pytest.approx([LOADED] * 6, abs=1e-6)
+        return held(s)
+    assert guarded(rotor_out=True) == []
+    (ev,) = guarded(rotor_out=False)
+    assert ev.values["loaded_feet"] == 2.0
+
+
+def test_a_joint_whose_reading_is_stale_keeps_its_last_acceleration():
+    s = leveling([LOADED] * 6)
+    g = s.g
+    accel = np.full((6, 3), 30.0)
+    g.plan(0.0, s.fb())
+    g.plan(0.01, speeding_up(s, accel))
+    fb = s.fb(fresh=False)
+    fb.speed_rad_s[:] = 5.0  # values the bus did not deliver afresh
+    g.plan(0.02, fb)
+    assert g.accel_rad_s2 == pytest.approx(accel)
+
+
+@pytest.mark.slow
+def test_walking_sideways_the_loads_in_a_leveling_are_nearer_the_truth_with_the_rotors_out():
+    """The simulated robot walking flat ground to its left (its levelings move the body
+    across the legs, the largest joint motions), for 20 s of sim time: at each fresh
+    reading in a leveling's motion, each foot believed down, the load the gait reads
+    against the normal force its contacts carry (ground truth, less the 1 N of the leg's
+    own weight the load leaves out). Leaving the rotors' share out takes the error's RMS
+    to under 80 % of the plain reading's."""
+    import math
+
+    from blindhex.experiment import InProcessWalk
+    from services.gait.adaptive import foot_load_n
+
+    w = InProcessWalk("flat", "adaptive", 1.0, 0, cfg=GaitConfig(direction_rad=math.pi / 2), budget_s=20.0)
+    g = w.gait.gait
+    level = g._phases["level"]
+    err: dict[str, list[np.ndarray]] = {"plain": [], "rotors out": []}
+    last_ns = [0]
+
+    def observed(t_s: float, u_t: float, fb: Feedback) -> None:
+        level(t_s, u_t, fb)
+        if g.phase != "level" or fb.read_ns.min() <= last_ns[0] or np.abs(fb.speed_rad_s).max() < 0.3:
+            return
+        last_ns[0] = int(fb.read_ns.max())
+        truth = w.world.foot_normal_forces_n() - 1.0
+        err["plain"].append((foot_load_n(ROBOT, fb) - truth)[g.contact])
+        err["rotors out"].append((foot_load_n(ROBOT, fb, g.accel_rad_s2) - truth)[g.contact])
+    g._phases["level"] = observed
+    w.run()
+    rms = {k: float(np.sqrt(np.mean(np.concatenate(v) ** 2))) for k, v in err.items()}
+    assert len(err["plain"]) > 100
+    assert rms["rotors out"] < 0.8 * rms["plain"], rms
+
+
 def test_with_several_legs_in_flight_the_level_guard_does_not_hold():
     """Benign ground's tripods: a guard's press there would end the benign cycle they walk on."""
     s = leveling(TIPPED_ONTO_TWO, GaitConfig(level_guard=True, legs_in_flight="3"))

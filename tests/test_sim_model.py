@@ -64,6 +64,11 @@ def test_standing_robot_rests_at_the_stance_height(robot):
 
     assert world.shin_contacts() == [None] * 6  # standing: only the feet touch
     assert world.truth().p_world_shin_m == [None] * 6
+    # The feet's contact forces carry the whole robot, each its part of it.
+    forces = world.foot_normal_forces_n()
+    weight = float(world.model.body_subtreemass[world._body]) * 9.81
+    assert forces.sum() == pytest.approx(weight, rel=0.02)
+    assert (forces > 0.05 * weight).all()
 
 
 def test_a_leg_resting_on_the_ground_with_more_than_its_foot_is_said_where(robot):

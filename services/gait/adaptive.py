@@ -257,6 +257,10 @@ class AdaptiveGait(GaitBase):
         self._level_held = False     # the press under way is the level guard's
         self._level_guarded = True   # the leveling under way was held once (none yet: nothing to hold)
         self._level_read_ns = np.zeros((len(robot.legs), 3), dtype=np.int64)  # readings when its motion began
+        # Each joint's acceleration from its last two fresh Present Speed readings (_track_accel).
+        self.accel_rad_s2 = np.zeros((len(robot.legs), 3))
+        self._speed_read = np.zeros((len(robot.legs), 3))
+        self._speed_read_ns = np.full((len(robot.legs), 3), -1, dtype=np.int64)
         self._press_read_ns = np.zeros(len(robot.legs), dtype=np.int64)  # per leg, its oldest joint's
         self.press_lowered = 0.0  # how far this turn's probe has lowered the feet
         self.press_t0 = 0.0  # the time in phase press at which it stopped (the settle began)
@@ -341,7 +345,19 @@ class AdaptiveGait(GaitBase):
         handler = self._phases.get(self.phase)
         if handler is None:
             raise RuntimeError(f"adaptive gait in unknown phase {self.phase!r}")
+        self._track_accel(fb)
         handler(t_s, t_s - self.phase_t0, fb)
+
+    def _track_accel(self, fb: Feedback) -> None:
+        """accel_rad_s2: each joint's change of Present Speed between its last two fresh
+        readings over the time between them (a reading no newer keeps the last)."""
+        ns = np.asarray(fb.read_ns, dtype=np.int64)
+        fresh = ns > self._speed_read_ns
+        seen = fresh & (self._speed_read_ns >= 0)
+        dt = (ns - self._speed_read_ns)[seen] * 1e-9
+        self.accel_rad_s2[seen] = (fb.speed_rad_s[seen] - self._speed_read[seen]) / dt
+        self._speed_read[fresh] = fb.speed_rad_s[fresh]
+        self._speed_read_ns[fresh] = ns[fresh]
 
     def _stand(self, t_s: float, u_t: float, fb: Feedback) -> None:
         if self.stand(t_s):
@@ -601,7 +617,7 @@ class AdaptiveGait(GaitBase):
         on = self.contact
         if not (fb.read_ns[on] > self._level_read_ns[on]).all():
             return False  # not every stance joint read since the motion began
-        loaded = on & (foot_load_n(self.robot, fb) > c.press_loaded_n)
+        loaded = on & (foot_load_n(self.robot, fb, self.accel_rad_s2) > c.press_loaded_n)
         margin = self.own_margin_m(fb.p_body_foot_m, loaded)
         light = on & ~loaded
         if (loaded.sum() >= 3 and margin >= LEVEL_GUARD_MARGIN_M) or not light.any():
@@ -1303,21 +1319,25 @@ class AdaptiveGait(GaitBase):
         return feet
 
 
-def foot_forces_n(robot: Robot, fb: Feedback, up_body: np.ndarray | None = None) -> np.ndarray:
+def foot_forces_n(robot: Robot, fb: Feedback, up_body: np.ndarray | None = None,
+                  accel_rad_s2: np.ndarray | float = 0.0) -> np.ndarray:
     """(6, 3) the force the ground puts on each foot (body frame, N), from the servos'
     Present Load, Present Speed and Present Voltage as torques (robot.ax12a.shaft_torque_nm) through the
     legs' Jacobians (robot.kinematics.foot_forces); given the vertical, the legs' own
-    weight is taken out."""
-    return foot_forces(robot, fb.q_rad, ax12a.shaft_torque_nm(fb.load, fb.speed_rad_s, fb.voltage_v), up_body)
+    weight is taken out; given the joints' accelerations (6, 3), what speeding up their
+    rotors takes."""
+    torque = ax12a.shaft_torque_nm(fb.load, fb.speed_rad_s, fb.voltage_v, accel_rad_s2)
+    return foot_forces(robot, fb.q_rad, torque, up_body)
 
 
-def foot_load_n(robot: Robot, fb: Feedback) -> np.ndarray:
+def foot_load_n(robot: Robot, fb: Feedback, accel_rad_s2: np.ndarray | float = 0.0) -> np.ndarray:
     """(6,) how hard the ground pushes each foot up (body z, N), from the servos' Present
     Load and Present Speed, as torques (robot.ax12a.shaft_torque_nm: Present Load is the
     duty, and what moving at Present Speed takes of it is no force), through the leg's
     Jacobian (robot.kinematics.foot_forces). The legs' own weight is left out: a foot in
-    the air reads about -1 N."""
-    return foot_forces_n(robot, fb)[:, 2]
+    the air reads about -1 N. While the joints speed up or slow down (a body motion), pass
+    their accelerations: the rotors' share of Present Load is no force either."""
+    return foot_forces_n(robot, fb, accel_rad_s2=accel_rad_s2)[:, 2]
 
 
 def plane_rms_m(feet: np.ndarray, plane: np.ndarray, support: np.ndarray) -> float:

@@ -10,10 +10,8 @@ from robot.kinematics import FOOT_KG, TIBIA_MASS_FROM_KNEE_M
 from services.sim.ax12a_model import BACK_EMF_DAMPING_NM_S
 from services.sim.terrain import FRICTION, WOOD_RGBA, Terrain
 
-# Reflected rotor inertia: the AX-12A's coreless-class 12 mm motor has a rotor of about
-# 4.6e-8 kg m^2 (an estimate for motors of its size; ROBOTIS does not publish it); times
-# the 254:1 gear ratio squared that is 3.0e-3 kg m^2 at the output shaft.
-ARMATURE_KG_M2 = 4.6e-8 * ax12a.GEAR_RATIO**2
+# The rotor's inertia at the output shaft (robot.ax12a): MuJoCo's armature.
+ARMATURE_KG_M2 = ax12a.REFLECTED_INERTIA_KG_M2
 # Coulomb friction of the plastic-and-metal gear train, N m: an estimate; an unpowered
 # AX-12A can be back-driven by hand with a few N cm.
 GEAR_FRICTION_NM = 0.03

@@ -241,6 +241,19 @@ class SimWorld:
         out[legs[legs >= 0]] = True
         return out
 
+    def foot_normal_forces_n(self) -> np.ndarray:
+        """(6,) the normal force on each foot from its contacts now, N (ground truth: for
+        scoring and tests of what the servos' loads say, never for the gait)."""
+        out = np.zeros(len(self._foot_geoms))
+        f6 = np.zeros(6)
+        for k in range(self.data.ncon):
+            g = self.data.contact.geom[k]
+            leg = max(self._foot_of_geom[g[0]], self._foot_of_geom[g[1]])
+            if leg >= 0:
+                mujoco.mj_contactForce(self.model, self.data, k, f6)
+                out[leg] += abs(f6[0])
+        return out
+
     def shin_contacts(self) -> list[list[float] | None]:
         """Per leg, where a part of it other than its foot touches the ground (world, m; the
         mean of those contacts), None where none does."""
