@@ -132,6 +132,7 @@ class Result:
     fast_swing: bool = GaitConfig.fast_swing
     sway: str = GaitConfig.sway  # the adaptive gait's sway before a lift (the other gaits: off)
     level_guard: bool = GaitConfig.level_guard  # the adaptive gait's level guard (the other gaits: off)
+    touchdown_load: bool = GaitConfig.touchdown_load  # the adaptive gait's touchdown by load (the others: off)
     # Why the walk ended short of success (STOP_REASONS), None on success; results from
     # before it carry none here: stop_reason_of() says it from the flags.
     stop_reason: str | None = None
@@ -360,6 +361,7 @@ class Scorer:
                       fast_swing=gait == "adaptive" and cfg.fast_swing,
                       sway=cfg.sway if gait == "adaptive" else GaitConfig.sway,
                       level_guard=gait == "adaptive" and cfg.level_guard,
+                      touchdown_load=gait == "adaptive" and cfg.touchdown_load,
                       body_offset=body_offset_label(cfg) if gait == "adaptive" else "off",
                       min_stability_margin_m=None if margin is None else round(max(margin, -1.0), 4),
                       low_margin_fraction=(round(self.low_margin_samples / self.margin_samples, 3)

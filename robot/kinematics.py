@@ -151,6 +151,15 @@ def ik(robot: Robot, p_body_foot: np.ndarray) -> np.ndarray:
     return q
 
 
+def extension(robot: Robot, q: np.ndarray) -> np.ndarray:
+    """(6,) each leg's femur-joint-to-foot distance over its full extension (femur + tibia),
+    from its knee angle (q (6, 3)): 1 is the leg stretched straight, where its Jacobian is
+    singular and a force at the foot is no longer told from the joints' torques."""
+    lf, lt = robot.femur_m, robot.tibia_m
+    knee = np.asarray(q, dtype=float).reshape(len(robot.legs), 3)[:, 2] + math.pi / 2  # interior angle
+    return np.sqrt(np.maximum(lf * lf + lt * lt - 2 * lf * lt * np.cos(knee), 0.0)) / (lf + lt)
+
+
 def reachability(robot: Robot, p_body_foot: np.ndarray) -> list[str | None]:
     """Per leg: None when reachable, else why not."""
     return ik_unchecked(robot, p_body_foot)[1]

@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from robot.kinematics import Unreachable, fk, ik, ik_unchecked, reachability
+from robot.kinematics import Unreachable, extension, fk, ik, ik_unchecked, leg_points, reachability
 from services.sim.terrain import parse_terrain
 from services.sim.world import SimWorld
 
@@ -220,3 +220,16 @@ def test_ik_is_the_same_leg_by_leg_and_names_each_bad_leg(robot):
     assert [r is None for r in reasons2] == [True, False, True, True, False, True]
     keep = [0, 2, 3, 5]
     assert np.array_equal(q2[keep], q[keep])
+
+
+def test_extension_is_the_femur_joint_to_foot_distance_over_the_leg_stretched(robot):
+    feet = robot.stance_feet()
+    feet[:, 2] -= np.linspace(0.0, 0.06, 6)  # from the stance down to a deep search
+    q = ik(robot, feet)
+    pts = leg_points(robot, q)
+    want = np.linalg.norm(pts[:, 3] - pts[:, 1], axis=1) / (robot.femur_m + robot.tibia_m)
+    assert extension(robot, q) == pytest.approx(want, abs=1e-9)
+    assert extension(robot, q).max() < 1.0
+    straight = q.copy()
+    straight[:, 2] = math.pi / 2  # the knee's interior angle a straight line
+    assert extension(robot, straight) == pytest.approx(np.ones(6))

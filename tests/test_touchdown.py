@@ -147,6 +147,30 @@ def test_detector_units():
     assert det.reason == "speed"
 
 
+def test_a_foot_that_carries_weight_has_touched_down_whatever_its_femur_says():
+    """The leg's own foot load, where the gait passes it: a rise of load_rise_n over its
+    free-air baseline, confirm_samples in a row, is a touchdown (reason "load") with the
+    femur's error and speed as in free air; a single sample over, a rise short of it, or
+    no load passed, none. The baseline is the free-air samples' mean, bias and all."""
+    cfg = TouchdownConfig(baseline_skip_samples=0, baseline_samples=3, confirm_samples=2)
+    w_goal = -1.5
+    lag = -cfg.slope_ticks * w_goal / ax12a.NO_LOAD_SPEED_RAD_S
+
+    def run(loads):
+        det = TouchdownDetector(cfg)
+        for k, load in enumerate(loads):
+            if det.update(lag, w_goal, w_goal, load_n=load):
+                return k, det.reason
+        return None, det.reason
+    bias = 1.7  # a foot in free air reads this on some robot
+    air = [bias - 0.3, bias + 0.4, bias - 0.1] + [bias] * 5
+    assert run(air + [bias + 3.2, bias + 4.0]) == (9, "load")
+    assert run(air + [bias + 3.2, bias, bias + 3.5, bias]) == (None, "load")  # one at a time: noise
+    assert run(air + [bias + 2.5] * 5)[0] is None  # short of load_rise_n
+    assert run(air + [None, None, None])[0] is None  # the gait passed none (a leg near straight)
+    assert run([None] * 3 + [bias + 5.0] * 5)[0] is None  # and so no baseline either
+
+
 def test_config_rejects_nonsense():
     with pytest.raises(ValueError, match="speed_ratio"):
         TouchdownConfig(speed_ratio=1.5)
@@ -156,6 +180,8 @@ def test_config_rejects_nonsense():
         TouchdownConfig(slope_ticks=float("inf"))
     with pytest.raises(ValueError, match="min_goal_speed_rad_s"):
         TouchdownConfig(min_goal_speed_rad_s=-1.0)
+    with pytest.raises(ValueError, match="load_rise_n"):
+        TouchdownConfig(load_rise_n=0.0)
     with pytest.raises(ValueError, match="descend_speed_m_s"):
         replace(GaitConfig(), descend_speed_m_s=0.0)
 
@@ -219,3 +245,31 @@ def test_the_gait_publishes_what_its_detector_computes():
         assert s.leg == e.leg
         assert s.residual_rise_ticks >= s.rise_threshold_ticks or s.speed_ratio <= s.speed_ratio_threshold
     assert {s.rise_threshold_ticks for s in signals} == {TouchdownConfig().error_rise_ticks}
+
+
+@pytest.mark.slow
+def test_a_search_that_rocks_the_body_is_felt_by_its_load():
+    """Randomized robot 16 on block field 4, as --suite randomized-guard walks it, to 68 s:
+    its body on a diagonal pair of feet, the right rear foot comes down on the floor and
+    the push rocks the body instead of holding the femur back (its speed ratio stays near 1,
+    its residual up 2 ticks). Without the foot's load the search goes on to its depth and
+    searches again, the start of a cascade that ended in a refusal on ground it could
+    walk; with it the foot is felt as it lands."""
+    from blindhex.experiment import InProcessWalk
+    from blindhex.suite import VARIANTS, seed_of
+    from schemas.topics import GAIT_EVENTS
+
+    def walk(by_load: bool) -> tuple[list[str], list[str]]:
+        gait, cfg = VARIANTS["adaptive sway rough level guard"]
+        w = InProcessWalk("blocks:4:4", gait, 1.0, seed_of("blocks:4:4"), cfg=replace(cfg, touchdown_load=by_load),
+                          randomize=16, budget_s=68.0)
+        searched: list[str] = []
+        by: list[str] = []
+        w.bus.subscribe(GAIT_EVENTS, lambda e: searched.append(e.leg) if e.kind == "search_again" and
+                        "search depth" in e.detail else by.append(e.leg) if e.kind == "touchdown" and
+                        e.detail == "load" else None)
+        w.run()
+        return searched, by
+    assert walk(False) == (["right_rear"], [])
+    searched, by = walk(True)
+    assert searched == [] and "right_rear" in by

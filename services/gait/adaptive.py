@@ -35,7 +35,8 @@ from typing import Callable
 import numpy as np
 
 from robot import Robot, ax12a
-from robot.kinematics import GRAVITY_M_S2, foot_forces, ik_unchecked, reachability, tilt_pitch_roll_deg, total_mass_kg
+from robot.kinematics import (GRAVITY_M_S2, extension, foot_forces, ik_unchecked, reachability, tilt_pitch_roll_deg,
+                              total_mass_kg)
 from robot.support import stability_margin_m
 from schemas import AttitudeEstimate, LevelingRequest, TerrainMap, TouchdownSignals
 from schemas.messages import Phase
@@ -169,6 +170,10 @@ FAST_HELD_SAMPLES = 2
 EXPECT_SIGMAS = 3.0
 EXPECT_CLEARANCE_M = 0.005
 PLANE_SIGMA_M = 0.003
+# Touchdown by load (touchdown_load): the foot load is passed to the detector only while the
+# leg is short of LOAD_TOUCH_MAX_EXTENSION of its full extension; nearer straight its
+# Jacobian is nearly singular and a foot in free air read up to 25 N (docs/tuning.md).
+LOAD_TOUCH_MAX_EXTENSION = 0.93
 # The leg step's duration is averaged with this weight for the newest (about the last
 # cycle of six steps).
 LEG_STEP_SMOOTHING = 0.2
@@ -210,6 +215,7 @@ class AdaptiveGait(GaitBase):
         self.mode_reason = "the paper's ripple"
         self.detectors = [TouchdownDetector(touchdown) for _ in range(n)]
         self._femur_read_ns = np.full(n, -1, dtype=np.int64)  # each leg's last femur sample fed to its detector
+        self._load_read_ns = np.full(n, -1, dtype=np.int64)  # and its last whole leg's, for its foot load
         self.stale_samples = 0                   # femur readings skipped as not newer
         self.p_from = self.goal.copy()           # each flying leg's move, from and to
         self.p_to = self.goal.copy()
@@ -655,6 +661,7 @@ class AdaptiveGait(GaitBase):
             for i in self.flying:
                 self.detectors[i].reset()
                 self._femur_read_ns[i] = int(fb.read_ns[i, 1])  # the first sample must be newer too
+                self._load_read_ns[i] = int(fb.read_ns[i].min())
                 e = self.expected_ground(self.goal[i]) if self.cfg.map_descent else None
                 self._fast_read_ns[i], self._fast_samples[i], self._fast_held[i] = int(fb.read_ns[i, 1]), 0, 0
                 self._after_fast[i] = False
@@ -833,7 +840,13 @@ class AdaptiveGait(GaitBase):
             return False
         self._femur_read_ns[i] = int(fb.read_ns[i, 1])
         d = self.detectors[i]
-        landed = d.update(*femur_signals(fb.q_rad, fb.speed_rad_s, i, self.goal_q, self.prev_goal_q, self.dt_s))
+        load = None
+        if self.cfg.touchdown_load and fb.read_ns[i].min() > self._load_read_ns[i] \
+                and extension(self.robot, fb.q_rad)[i] < LOAD_TOUCH_MAX_EXTENSION:
+            self._load_read_ns[i] = int(fb.read_ns[i].min())
+            load = float(foot_load_n(self.robot, fb)[i])
+        landed = d.update(*femur_signals(fb.q_rad, fb.speed_rad_s, i, self.goal_q, self.prev_goal_q, self.dt_s),
+                          load_n=load)
         self._touchdown = TouchdownSignals(
             robot=self.robot.name, stamp_ns=fb.stamp_ns, leg=self.robot.legs[i].name,
             residual_rise_ticks=d.last[0], speed_ratio=d.last[1],

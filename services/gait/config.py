@@ -158,6 +158,13 @@ class GaitConfig:
                                     "gait sees below 0, and press the others until they carry (default {default})",
                              metavar="on|off", type=lambda text: _on_off(text),
                              show=lambda c: "on" if c.level_guard else "off")
+    # A descending foot's own load felt for too (TouchdownConfig.load_rise_n): a foot that
+    # carries weight has touched down, even where its femur turns on at its goal's speed
+    # (the body rocking on a diagonal pair of feet; docs/tuning.md, "Touchdown by load").
+    touchdown_load: bool = flag(False, "adaptive gait: a descending foot whose servos read it carrying weight "
+                                       "has touched down, whatever its femur's speed (default {default})",
+                                metavar="on|off", type=lambda text: _on_off(text),
+                                show=lambda c: "on" if c.touchdown_load else "off")
 
     def __post_init__(self) -> None:
         _require_positive(self, "control_period_s", "step_height_m", "body_height_m", "stand_time_s",
@@ -325,10 +332,14 @@ class TouchdownConfig:
     baseline_samples: int = 3
     # Consecutive samples over a threshold: one noisy sample is not a touchdown.
     confirm_samples: int = 2
+    # Where the gait passes the leg's own foot load (GaitConfig.touchdown_load): a rise this
+    # far over its free-air baseline, N. In free air a descending foot's reading spreads
+    # 0.7 N (SD) about its baseline; on contact it rises 4-6 N (docs/tuning.md).
+    load_rise_n: float = 3.0
 
     def __post_init__(self) -> None:
         _require_positive(self, "slope_ticks", "error_rise_ticks", "min_goal_speed_rad_s", "baseline_samples",
-                          "confirm_samples")
+                          "confirm_samples", "load_rise_n")
         if not 0 < self.speed_ratio < 1:
             raise ValueError(f"TouchdownConfig.speed_ratio must be within 0..1, got {self.speed_ratio!r}")
         if not 0 <= self.baseline_skip_samples < 1e3:
