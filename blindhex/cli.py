@@ -240,7 +240,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "(blocks and stairs over many seeds, the adaptive gait with and without its press and its lean) | hazards "
                    "(trenches, step-downs and a platform's edge: crossed or refused with a safe stop) | randomized (20 "
                    "randomized robots over the paper's terrains) | randomized-sway (the same robots, the gait with "
-                   "--sway rough) | randomized-guard (and --level-guard on)")
+                   "--sway rough) | randomized-guard (and --level-guard on --touchdown-load on)")
     e.add_argument("--out", default=None, help="suite output folder (default docs/results, or docs/results/SUITE)")
     e.add_argument("--jobs", type=int, default=None, help="suite worker processes (default: cores)")
     e.add_argument("--cluster", metavar="ADDRESS", default=None,

@@ -38,6 +38,8 @@ VARIANTS: dict[str, tuple[str, GaitConfig]] = {
     "adaptive sway rough": ("adaptive", replace(default_config("adaptive"), sway="rough")),
     "adaptive sway rough level guard": ("adaptive", replace(default_config("adaptive"), sway="rough",
                                                             level_guard=True)),
+    "adaptive sway rough level guard touchdown load": ("adaptive", replace(default_config("adaptive"), sway="rough",
+                                                                           level_guard=True, touchdown_load=True)),
     "regular": ("regular", default_config("regular")),
     "regular 5 cm lift": ("regular", replace(default_config("regular"), step_height_m=0.05)),
     "tripod": ("tripod", default_config("tripod")),
@@ -45,7 +47,8 @@ VARIANTS: dict[str, tuple[str, GaitConfig]] = {
 COLOURS = {"adaptive": "tab:blue", "adaptive offset off": "tab:cyan", f"adaptive offset {MANUAL_OFFSET_M:g}": "tab:purple",
            "adaptive press off": "tab:green", "adaptive lean off": "tab:olive",
            "adaptive pace on": "tab:pink", "adaptive sway rough": "tab:gray",
-           "adaptive sway rough level guard": "black", "regular": "tab:red",
+           "adaptive sway rough level guard": "black", "adaptive sway rough level guard touchdown load": "black",
+           "regular": "tab:red",
            "regular 5 cm lift": "tab:orange", "tripod": "tab:brown"}
 # The paper table walks five of them; the sweeps walk the offsets and baselines (SWEEP_VARIANTS);
 # the seeds suite (blindhex.sweep) the adaptive gait, without its press (and guard), and with its attitude
@@ -94,6 +97,7 @@ def variant_of(r: Result) -> str:
         name = name if r.gravity_lean > 0 else f"{name} lean off"
         name = name if r.sway == GaitConfig.sway else f"{name} sway {r.sway}"
         name = f"{name} level guard" if r.level_guard else name
+        name = f"{name} touchdown load" if r.touchdown_load else name
         return f"{name} pace on" if (r.legs_in_flight, r.map_descent, r.fast_swing) == ("auto", True, True) else name
     if r.gait == "tripod":
         return "tripod"

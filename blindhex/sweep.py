@@ -94,7 +94,7 @@ def scenarios(name: str) -> list[Scenario]:
 def variants(name: str) -> tuple[str, ...]:
     return {"seeds": SEED_VARIANTS, "hazards": HAZARD_VARIANTS, "randomized": ("adaptive",),
             "randomized-sway": ("adaptive sway rough",),
-            "randomized-guard": ("adaptive sway rough level guard",)}.get(name, SWEEP_VARIANTS)
+            "randomized-guard": ("adaptive sway rough level guard touchdown load",)}.get(name, SWEEP_VARIANTS)
 
 
 def sweep_jobs(name: str, distance_m: float = 1.0, servo_law: str = "native") -> list[Job]:

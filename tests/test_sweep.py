@@ -159,13 +159,15 @@ def test_the_randomized_sway_suite_walks_the_same_robots_with_sway_rough(tmp_pat
     assert [replace(j, variant="adaptive") for j in swayed] == plain
     assert {j.variant for j in swayed} == {"adaptive sway rough"}
     assert suite.VARIANTS["adaptive sway rough"][1].sway == "rough"
-    guarded = sweep.sweep_jobs("randomized-guard")  # and the level guard on
+    guarded = sweep.sweep_jobs("randomized-guard")  # and the level guard and touchdown by load on
     assert [replace(j, variant="adaptive") for j in guarded] == plain
-    cfg = suite.VARIANTS["adaptive sway rough level guard"][1]
-    assert {j.variant for j in guarded} == {"adaptive sway rough level guard"} and cfg.sway == "rough" and cfg.level_guard
+    name = "adaptive sway rough level guard touchdown load"
+    cfg = suite.VARIANTS[name][1]
+    assert {j.variant for j in guarded} == {name} and cfg.sway == "rough" and cfg.level_guard and cfg.touchdown_load
     r = replace(BASE, terrain="flat", randomize=1, sway="rough", min_stability_margin_m=0.05)
     assert suite.variant_of(r) == "adaptive sway rough" and suite.variant_of(replace(r, sway="off")) == "adaptive"
     assert suite.variant_of(replace(r, level_guard=True)) == "adaptive sway rough level guard"
+    assert suite.variant_of(replace(r, level_guard=True, touchdown_load=True)) == name
     table = sweep.write_outputs([r], tmp_path, "test", 60.0, 2, name="randomized-sway")
     assert "Gait: `adaptive sway rough`." in table and "**1 of 1 (100%)**" in table
     assert "support hold" not in table  # results from before the holds were kept: no line
