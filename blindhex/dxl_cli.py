@@ -209,6 +209,9 @@ def cmd_emulate(a: argparse.Namespace) -> int:
         print(f"blindhex dxl emulate: the bus stopped: {emu.error!r}", file=sys.stderr)
         return 1
     print(f"served {emu.instructions} instructions, {emu.wire_bytes} bytes on the wire", file=sys.stderr)
+    if emu.slipped_s:
+        print(f"the physics fell {emu.slipped_s:.2f} s behind wall time: this computer was too busy to run "
+              "it in real time (the servos answered all the same)", file=sys.stderr)
     return 0
 
 

@@ -638,6 +638,38 @@ def test_an_emulator_whose_bus_thread_fails_says_so():
         emu.close()
 
 
+@pytest.mark.parametrize("catch_up_steps", [None, 10_000])
+def test_an_emulator_starved_of_the_host_answers_at_once_and_its_physics_slips(monkeypatch, catch_up_steps):
+    """A host too busy to run the emulated robot's physics in real time (here the bus
+    thread is held for 2 s, as a loaded machine's scheduler may hold it): the next READ is
+    answered within the SDK's timeout (10 ms at a 4 ms latency timer) and the 2 s are
+    counted as slipped, not stepped through before the servos may answer. Catching it all
+    up first (the cap lifted) keeps the READ waiting for 200 periods of physics (26 ms on
+    the machine of docs/bench.md): no status packet."""
+    import services.sim.ax12_emulator as emulator
+    from services.servo_bridge.dynamixel_port import LostStatus
+    from services.sim.terrain import parse_terrain
+    from services.sim.world import SimWorld
+    if catch_up_steps is not None:
+        monkeypatch.setattr(emulator, "CATCH_UP_STEPS", catch_up_steps)
+    emu = Ax12Bus(IDS, world=SimWorld(ROBOT, parse_terrain("flat")))
+    b = Bus(emu.path, latency_ms=4.0)
+    try:
+        b.read(1, "Present_Position")
+        with emu._lock:  # the bus thread, starved
+            time.sleep(2.0)
+        if catch_up_steps is None:
+            b.read(1, "Present_Position")
+            assert 1.9 < emu.slipped_s < 2.1
+        else:
+            with pytest.raises(LostStatus):
+                b.read(1, "Present_Position")
+            assert emu.slipped_s == 0.0
+    finally:
+        b.close()
+        emu.close()
+
+
 @pytest.mark.slow
 def test_ctrl_c_at_the_terminal_sits_the_emulated_robot_down_before_the_emulator_stops():
     """A Ctrl-C at a terminal signals the whole foreground process group. The children are

@@ -276,10 +276,11 @@ def test_the_emulated_robot_walks_at_pace_in_real_time_through_a_usb2ax():
         return realtime(10.0, backend="emulated", adapter="usb2ax", gait_args=PACE_ON, usb_latency_ms=1.0)
     r = run()
     # Of 1000, 2 %: a loaded machine's hiccups (11 and 24 seen within a whole make test here,
-    # 0 alone). A second run tells such a burst from a loop that cannot keep its period,
-    # which misses in every run.
-    if r["missed_cycles"] is None or r["missed_cycles"] > 20:
-        print(f"missed {r['missed_cycles']} of 1000 periods; once more")
+    # 0 alone; a leveling answered in 30.9 ms once). A second run tells such a burst from a
+    # loop that cannot keep its period, which misses in every run.
+    if r["missed_cycles"] is None or r["missed_cycles"] > 20 or (r["answer_max_ms"] or 99.0) > 30.5:
+        print(f"missed {r['missed_cycles']} of 1000 periods, a leveling answered in {r['answer_max_ms']} ms; "
+              "once more")
         r = run()
     assert r["state_hz"] > 95 and r["oldest_p50_ms"] < 10.0
     assert r["missed_cycles"] is not None and r["missed_cycles"] <= 20

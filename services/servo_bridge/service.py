@@ -266,6 +266,13 @@ def sim_world(robot: Robot, a: argparse.Namespace):
                     voltage_v=a.voltage, variation=variation)
 
 
+def say_slipped(emulator) -> None:
+    """At exit: how far the emulator's physics fell behind wall time, if it did."""
+    if emulator.slipped_s:
+        log.warning("emulator: the physics fell %.2f s behind wall time (a host too busy for real time)",
+                    emulator.slipped_s)
+
+
 def bus_faults(world, armed: bool = True):
     """A randomized robot's lost status packets and USB jitter (None: the nominal robot's
     bus); an emulated bus arms them at the bridge's first goals (BusFaults)."""
@@ -355,6 +362,7 @@ def main(argv: list[str] | None = None) -> int:
                 emulator = Ax12Bus([int(i) for i in robot.servo_ids], world=emulated, keep_packets=False,
                                    adapter=a.adapter, faults=bus_faults(emulated, armed=False))
                 closing.callback(emulator.close)
+                closing.callback(say_slipped, emulator)
                 port = emulator.path
             transport = Transport(options_from_args(a), robot.name)
             closing.callback(transport.close)

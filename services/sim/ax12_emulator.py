@@ -70,6 +70,16 @@ MIN_VOLTAGE, MAX_VOLTAGE, STATUS_LEVEL = _A["Min_Voltage_Limit"], _A["Max_Voltag
 TORQUE_ENABLE, GOAL, SPEED, TORQUE_LIMIT = _A["Torque_Enable"], _A["Goal_Position"], _A["Moving_Speed"], _A["Torque_Limit"]
 POSITION, PRESENT_SPEED, LOAD = _A["Present_Position"], _A["Present_Speed"], _A["Present_Load"]
 VOLTAGE, REGISTERED, MOVING = _A["Present_Voltage"], _A["Registered"], _A["Moving"]
+# A host too busy to run the physics in real time: the bus thread steps at most this many
+# periods before it looks at the pty again, and past this lag the physics' clock slips
+# (`slipped_s`) instead. Servos answer whatever the host's load; catching up in one go
+# would hold every status packet back for the whole catch-up, and the bridge would take
+# a starved emulator for a loose cable.
+CATCH_UP_STEPS = 2
+SLIP_PERIODS = 5
+# The bus thread's nice value, where the OS allows it (root, CAP_SYS_NICE): the servos it
+# stands for have processors of their own and answer whatever the host is doing.
+BUS_NICE = -10
 
 
 @dataclass
@@ -221,6 +231,7 @@ class Ax12Bus:
         tty.setraw(slave)
         self._slave = slave
         self.path = os.ttyname(slave)
+        self.slipped_s = 0.0               # physics time dropped on a starved host (CATCH_UP_STEPS)
         self._stop = threading.Event()
         self.error: BaseException | None = None  # what ended the bus thread, if anything did
         self._lock = threading.Lock()
@@ -287,14 +298,17 @@ class Ax12Bus:
 
     # ---- the wire ----
     def _physics(self, now: float) -> None:
-        """Sim-driven: advance the MuJoCo world to wall-clock time, 10 ms at a time."""
+        """Sim-driven: advance the MuJoCo world to wall-clock time, 10 ms at a time (a few
+        periods a call: CATCH_UP_STEPS)."""
         if now < self._next_step:  # most packets: no step due
             return
         import numpy as np
         w = self.world
         assert w is not None, "stepped only with a world"
         order = list(self.servos.values())
-        while now >= self._next_step:
+        for _ in range(CATCH_UP_STEPS):
+            if now < self._next_step:
+                break
             goal = np.array([s.word(GOAL) for s in order])
             speed = np.array([s.word(SPEED) & 0x3FF for s in order])
             torque = np.array([s.table[TORQUE_ENABLE] for s in order])
@@ -308,8 +322,16 @@ class Ax12Bus:
             self._next_step += self.period_s
             if self.on_step is not None:
                 self.on_step()
+        behind = now - self._next_step
+        if behind > SLIP_PERIODS * self.period_s:
+            self._next_step += behind
+            self.slipped_s += behind
 
     def _run(self) -> None:
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), BUS_NICE)
+        except OSError:  # an unprivileged user: the default priority
+            pass
         try:
             self._serve()
         except BaseException as e:  # the thread's traceback is printed; the owner sees `error`
