@@ -95,6 +95,51 @@ def test_after_a_tip_the_retry_sways_the_whole_way_and_is_guarded_once_more():
     assert s.g.phase == "replant" and len(aborts(s)) == 2
 
 
+def test_a_lift_stopped_for_margin_alone_is_retried_from_a_body_moved_onto_the_feet():
+    """The sway off. Three feet down besides the lifting one, each loaded, and the body's
+    centre 3 cm outside them: the lift guard stops the lift, and with nothing to press the
+    retry first moves the body the whole way toward them (as far as SWAY_MAX_M), so the
+    retry lifts with the centre inside. Before, it lifted again from where it stood."""
+    s = Script([LOADED] * 6)
+    feet = s.feet.copy()
+    feet[:, 0] -= 0.03
+    s.g.goal = feet.copy()
+    s.g.odometry.start(feet)
+    s.g.contact[[3, 4]] = False  # right front, left rear: not believed down
+    stay = np.array([False, True, True, False, False, True])
+    assert s.g.own_margin_m(feet, stay) < adaptive.LIFT_GUARD_MARGIN_M
+    s.begin()
+    assert s.g.phase == "lift"
+    while s.g.phase == "lift":
+        s.tick()
+    assert s.g.phase == "replant" and s.g.margin_abort
+    assert "3.0 cm outside them" in aborts(s)[0].detail
+    while s.g.phase == "replant":
+        s.tick()
+    move = swayed_to_lift(s)
+    assert np.linalg.norm(move[0]) > 0.02
+    assert s.g.own_margin_m(s.g.goal, stay) > 0.0
+
+
+def test_with_the_sway_off_a_tip_is_pressed_not_swayed():
+    """A lift stopped because feet lost their load: those feet are pressed, and the retry
+    lifts without a sway (the sway off); the body moves only where a press could not help."""
+    s = Script([LOADED] * 6)
+    s.begin()
+    s.tick()
+    s.tick()
+    s.loads = np.array(TIPPED_ONTO_TWO)
+    s.tick()
+    assert s.g.phase == "replant" and not s.g.margin_abort
+    while s.g.phase == "replant":
+        s.tick()
+    assert s.g.phase == "press"
+    s.loads[:] = LOADED
+    while s.g.phase == "press":
+        s.tick()
+    assert s.g.phase == "lift" and np.allclose(s.g.sway_xyz, 0.0)
+
+
 @pytest.mark.parametrize("pitch_deg, sways", [(0.0, True), (20.0, False)])
 def test_rough_sways_off_benign_ground_but_not_for_the_steep_band_alone(pitch_deg, sways):
     """A gait that has felt no ground yet knows of none benign: rough sways there, level;

@@ -16,7 +16,8 @@ small probes until it does, when the feet that carry weight would leave too litt
 without it (press_margin_m), so the next leg does not lift off a body that would tip. While
 the leg lifts, the lift guard (_guard_lift) watches the same loads: a robot tipping off its
 feet sends the leg back to its foothold (phase replant), and the feet that lost their load
-are pressed before the lift is tried again. A first touchdown far below the other feet
+are pressed before the lift is tried again (none lost it: the body moves onto them first,
+margin_abort). A first touchdown far below the other feet
 is not loaded but tried again half a step back (LOW_TOUCH_M), and a foot the press found
 slid off an edge steps again before the next lift (_resettle_next). While a leg swings,
 the stance legs' loads weigh the vertical (_weigh), and each touchdown leans the attitude
@@ -254,6 +255,7 @@ class AdaptiveGait(GaitBase):
         self._lift_read_ns = np.zeros((len(robot.legs), 3), dtype=np.int64)  # per joint, at the lift's start
         self._lift_grounded = np.zeros(n, dtype=bool)  # each lifting leg was believed down when it lifted
         self._guard_aborts = 0  # lifts the lift guard stopped this leg step
+        self.margin_abort = False  # the last it stopped, with every foot down loaded (nothing to press)
         self.sway_xyz = np.zeros(3)  # the body's sway since the last leveling (body frame)
         self.sway_legs: list[int] | None = None  # the lift a sway is for (None: the group's)
         self.tipped = np.zeros(len(robot.legs), dtype=bool)  # the feet it saw lose their load
@@ -392,7 +394,7 @@ class AdaptiveGait(GaitBase):
         weight would leave the gait's own margin below press_margin_m, those that carry none
         are pressed until they do (phase press); then the lift."""
         c = self.cfg
-        self._guard_aborts = 0
+        self._guard_aborts, self.margin_abort = 0, False
         if c.press_depth_m > 0:
             others = self.contact.copy()
             others[list(self.group)] = False
@@ -525,7 +527,7 @@ class AdaptiveGait(GaitBase):
         self.resettling = [j]
         self._resettled.add(j)
         self.leg = j
-        self._guard_aborts = 0  # the guard watches this lift too
+        self._guard_aborts, self.margin_abort = 0, False  # the guard watches this lift too
         self._before_lift(t_s, fb, [j])
         return True
 
@@ -602,10 +604,12 @@ class AdaptiveGait(GaitBase):
         self._guard_aborts += 1
         self.calm_legs = 0
         self.tipped = stance & ~loaded
+        self.margin_abort = not self.tipped.any() and loaded.sum() >= 3
         names = ", ".join(self.robot.legs[j].name for j in np.flatnonzero(self.tipped))
+        why = f"the robot tipped off {names or 'its feet'}" if not self.margin_abort else \
+            f"the feet that stay down left the body's centre {-margin * 100:.1f} cm outside them; the body moves onto them"
         for i in flying:
-            self.event(fb.stamp_ns, "lift_aborted", i,
-                       f"the robot tipped off {names or 'its feet'} as the leg lifted; back to its foothold",
+            self.event(fb.stamp_ns, "lift_aborted", i, f"{why} as the leg lifted; back to its foothold",
                        margin_m=max(margin, -1.0), loaded_feet=int(loaded.sum()),
                        height_m=float(self.goal[i, 2] - self.foothold[i, 2]))
             self.p_from[i] = self.goal[i].copy()
@@ -1063,9 +1067,15 @@ class AdaptiveGait(GaitBase):
         """Off; after a tip; on; rough: off benign ground, but not for the steep band alone,
         where the body offset already moves the centre of gravity uphill (a sway there cost
         9 % on slope:20 and changed no walk: docs/tuning.md, "Sway"), nor within
-        SWAY_EDGE_LEGS touchdowns of an edge. None with several legs in flight."""
+        SWAY_EDGE_LEGS touchdowns of an edge. Whatever the mode, after a lift the guard
+        stopped with every foot down loaded (margin_abort): a press has nothing to lower
+        there. None with several legs in flight."""
         mode = self.cfg.sway
-        if mode == "off" or not self._one_at_a_time():
+        if not self._one_at_a_time():
+            return False
+        if tipped and self.margin_abort:  # nothing to press: only moving the body changes the retry
+            return True
+        if mode == "off":
             return False
         if mode == "on" or tipped:
             return True
