@@ -598,6 +598,30 @@ def test_safety_changes_and_walk_modes_are_lines_in_the_event_log():
                      "walk command from laptop: stop"]
 
 
+def test_the_touchdown_plot_draws_the_foot_load_where_the_detector_compared_one():
+    """gait/touchdown: the femur's rise and speed ratio always; the foot load over its
+    baseline and its threshold only in samples that had one (touchdown by load on)."""
+    from unittest import mock
+
+    import rerun as rr
+
+    from robot import load_robot
+    from schemas.topics import GAIT_TOUCHDOWN
+    from services.logger.rerun_view import RerunView
+    rec = rr.RecordingStream("blindhex-test")
+    rec.memory_recording()
+    view = RerunView(load_robot(), rec)
+    with mock.patch.object(view.cols, "scalar", wraps=view.cols.scalar) as scalar:
+        plain = msgspec.structs.replace(SAMPLES["TouchdownSignals"], load_rise_n=None, load_threshold_n=None)
+        view.on(GAIT_TOUCHDOWN.key("phantomx"), encode(plain))
+        first = {c.args[0] for c in scalar.call_args_list}
+        view.on(GAIT_TOUCHDOWN.key("phantomx"), encode(SAMPLES["TouchdownSignals"]))
+        loads = [c.args for c in scalar.call_args_list if "load" in c.args[0]]
+    assert "plots/touchdown/rise" in first and not any("load" in e for e in first)
+    assert loads == [("plots/touchdown/load_rise", 1e-9, 3.4), ("plots/touchdown/load_threshold", 1e-9, 3.0)]
+    assert view.bad == 0
+
+
 def test_a_channels_sequence_wraps_at_2_to_the_32(tmp_path):
     """An MCAP sequence number is a uint32: past 4294967295 messages on one key (16 months
     of a key at 100 Hz) it wraps to 0, and the recording goes on."""

@@ -171,6 +171,20 @@ def test_a_foot_that_carries_weight_has_touched_down_whatever_its_femur_says():
     assert run([None] * 3 + [bias + 5.0] * 5)[0] is None  # and so no baseline either
 
 
+def test_the_load_the_detector_compared_is_kept_for_the_dashboard():
+    """last_load: the foot load over its baseline in the sample just compared, for
+    gait/touchdown; None in the baseline, and in a sample that had no load."""
+    cfg = TouchdownConfig(baseline_skip_samples=0, baseline_samples=2, confirm_samples=2)
+    det = TouchdownDetector(cfg)
+    w_goal = -1.5
+    lag = -cfg.slope_ticks * w_goal / ax12a.NO_LOAD_SPEED_RAD_S
+    seen = []
+    for load in (1.0, 2.0, 2.5, None, 4.75):
+        det.update(lag, w_goal, w_goal, load_n=load)
+        seen.append(det.last_load)
+    assert seen == [None, None, 1.0, None, 3.25]
+
+
 def test_config_rejects_nonsense():
     with pytest.raises(ValueError, match="speed_ratio"):
         TouchdownConfig(speed_ratio=1.5)
@@ -257,7 +271,7 @@ def test_a_search_that_rocks_the_body_is_felt_by_its_load():
     walk; with it the foot is felt as it lands."""
     from blindhex.experiment import InProcessWalk
     from blindhex.suite import VARIANTS, seed_of
-    from schemas.topics import GAIT_EVENTS
+    from schemas.topics import GAIT_EVENTS, GAIT_TOUCHDOWN
 
     def walk(by_load: bool) -> tuple[list[str], list[str]]:
         gait, cfg = VARIANTS["adaptive sway rough level guard"]
@@ -268,8 +282,18 @@ def test_a_search_that_rocks_the_body_is_felt_by_its_load():
         w.bus.subscribe(GAIT_EVENTS, lambda e: searched.append(e.leg) if e.kind == "search_again" and
                         "search depth" in e.detail else by.append(e.leg) if e.kind == "touchdown" and
                         e.detail == "load" else None)
+        w.bus.subscribe(GAIT_TOUCHDOWN, signals.append)
         w.run()
         return searched, by
+    signals: list = []
     assert walk(False) == (["right_rear"], [])
+    assert all(s.load_rise_n is None for s in signals)
+    signals.clear()
     searched, by = walk(True)
     assert searched == [] and "right_rear" in by
+    # What the dashboard draws: the load against its threshold, over it where it landed.
+    compared = [s for s in signals if s.load_rise_n is not None]
+    assert compared and {s.load_threshold_n for s in compared} == {TouchdownConfig().load_rise_n}
+    over = [s for s in signals if s.leg == "right_rear" and s.load_rise_n is not None
+            and s.load_rise_n >= s.load_threshold_n]
+    assert over

@@ -53,6 +53,7 @@ class TouchdownDetector:
         self.load_base: float | None = None  # the foot load's free-air baseline, N
         self._over = 0
         self.last: tuple[float, float] = (0.0, 1.0)  # (residual rise ticks, speed ratio)
+        self.last_load: float | None = None  # the foot load over its baseline, N (None: not compared)
         self.reason = ""
 
     def residual(self, error_ticks: float, goal_speed_rad_s: float) -> float:
@@ -92,8 +93,9 @@ class TouchdownDetector:
             return False
         rise = r - self.base
         self.last = (rise, ratio)
+        self.last_load = load_n - self.load_base if load_n is not None and self.load_base is not None else None
         hit_e, hit_s = rise >= c.error_rise_ticks, ratio <= c.speed_ratio
-        hit_l = load_n is not None and self.load_base is not None and load_n - self.load_base >= c.load_rise_n
+        hit_l = self.last_load is not None and self.last_load >= c.load_rise_n
         if hit_e or hit_s or hit_l:
             self._over += 1
             self.reason = ("load" if not (hit_e or hit_s) else "error" if hit_e and not hit_s

@@ -51,7 +51,7 @@ def blueprint() -> rrb.Blueprint:
                 rrb.TimeSeriesView(name="height above plane (m)", origin="plots/height"),
                 rrb.TimeSeriesView(name="body offset (cm)", origin="plots/body_offset"),
                 rrb.TimeSeriesView(name="femur error, goal - present (ticks)", origin="plots/femur_error"),
-                rrb.TimeSeriesView(name="touchdown: the detector's rise (ticks) and speed ratio, with thresholds",
+                rrb.TimeSeriesView(name="touchdown: the detector's rise (ticks), speed ratio and foot load (N), with thresholds",
                                    origin="plots/touchdown"),
                 rrb.TimeSeriesView(name="femur load", origin="plots/femur_load"),
                 rrb.TimeSeriesView(name="leg phase", origin="plots/phase")),
@@ -151,7 +151,9 @@ class RerunView:
         for what, colour, label in (("rise", (200, 40, 40), "residual rise (ticks)"),
                                     ("rise_threshold", (200, 40, 40), "rise threshold"),
                                     ("speed_ratio", (40, 110, 200), "speed ratio"),
-                                    ("speed_ratio_threshold", (40, 110, 200), "speed ratio threshold")):
+                                    ("speed_ratio_threshold", (40, 110, 200), "speed ratio threshold"),
+                                    ("load_rise", (40, 150, 60), "foot load over baseline (N)"),
+                                    ("load_threshold", (40, 150, 60), "load threshold")):
             rec.log(f"plots/touchdown/{what}", rr.SeriesLines(colors=[colour], names=[label],
                                                               widths=[0.8 if "threshold" in what else 2.0]),
                     static=True)
@@ -363,6 +365,9 @@ class RerunView:
         self.cols.scalar("plots/touchdown/rise_threshold", t, m.rise_threshold_ticks)
         self.cols.scalar("plots/touchdown/speed_ratio", t, m.speed_ratio)
         self.cols.scalar("plots/touchdown/speed_ratio_threshold", t, m.speed_ratio_threshold)
+        if m.load_rise_n is not None and m.load_threshold_n is not None:  # touchdown by load
+            self.cols.scalar("plots/touchdown/load_rise", t, m.load_rise_n)
+            self.cols.scalar("plots/touchdown/load_threshold", t, m.load_threshold_n)
 
     def attitude(self, payload: bytes) -> None:
         """The legs' own roll and pitch (drawn against the truth), and the body offset."""
