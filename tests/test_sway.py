@@ -113,7 +113,7 @@ def test_a_lift_stopped_for_margin_alone_is_retried_from_a_body_moved_onto_the_f
     while s.g.phase == "lift":
         s.tick()
     assert s.g.phase == "replant" and s.g.margin_abort
-    assert "3.0 cm outside them" in aborts(s)[0].detail
+    assert "3.0 cm outside the feet that stay down" in aborts(s)[0].detail
     while s.g.phase == "replant":
         s.tick()
     move = swayed_to_lift(s)

@@ -606,10 +606,12 @@ class AdaptiveGait(GaitBase):
         self.tipped = stance & ~loaded
         self.margin_abort = not self.tipped.any() and loaded.sum() >= 3
         names = ", ".join(self.robot.legs[j].name for j in np.flatnonzero(self.tipped))
-        why = f"the robot tipped off {names or 'its feet'}" if not self.margin_abort else \
-            f"the feet that stay down left the body's centre {-margin * 100:.1f} cm outside them; the body moves onto them"
+        detail = (f"the robot tipped off {names or 'its feet'} as the leg lifted; back to its foothold"
+                  if not self.margin_abort else
+                  f"the body's centre was {-margin * 100:.1f} cm outside the feet that stay down as the leg "
+                  "lifted; back to its foothold, and the body moves onto them")
         for i in flying:
-            self.event(fb.stamp_ns, "lift_aborted", i, f"{why} as the leg lifted; back to its foothold",
+            self.event(fb.stamp_ns, "lift_aborted", i, detail,
                        margin_m=max(margin, -1.0), loaded_feet=int(loaded.sum()),
                        height_m=float(self.goal[i, 2] - self.foothold[i, 2]))
             self.p_from[i] = self.goal[i].copy()
