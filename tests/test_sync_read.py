@@ -274,13 +274,20 @@ def test_the_emulated_robot_walks_at_pace_in_real_time_through_a_usb2ax():
     from blindhex.bench.services import PACE_ON, realtime
     def run() -> dict:
         return realtime(10.0, backend="emulated", adapter="usb2ax", gait_args=PACE_ON, usb_latency_ms=1.0)
+
+    def held(r: dict) -> bool:
+        return (r["state_hz"] > 95 and r["oldest_p50_ms"] < 10.0
+                and r["missed_cycles"] is not None and r["missed_cycles"] <= 20
+                and r["most_in_flight"] == 3 and r["leg_steps"] > 0
+                and r["levelings"] > 0 and r["answer_max_ms"] <= 30.5)
     r = run()
-    # Of 1000, 2 %: a loaded machine's hiccups (11 and 24 seen within a whole make test here,
-    # 0 alone; a leveling answered in 30.9 ms once). A second run tells such a burst from a
-    # loop that cannot keep its period, which misses in every run.
-    if r["missed_cycles"] is None or r["missed_cycles"] > 20 or (r["answer_max_ms"] or 99.0) > 30.5:
-        print(f"missed {r['missed_cycles']} of 1000 periods, a leveling answered in {r['answer_max_ms']} ms; "
-              "once more")
+    # A loaded machine's hiccups: of 1000 periods 11 and 24 missed within a whole make test
+    # here (0 alone), a leveling answered in 30.9 ms once, and beside one busy loop the gait
+    # kept one leg at a time (its readings late, a touchdown felt 24 mm above flat ground,
+    # and pressed). A second run tells such a burst from a loop that cannot keep its period
+    # or a pipeline too slow for tripods, which fail every run.
+    if not held(r):
+        print(f"once more after {r}")
         r = run()
     assert r["state_hz"] > 95 and r["oldest_p50_ms"] < 10.0
     assert r["missed_cycles"] is not None and r["missed_cycles"] <= 20
