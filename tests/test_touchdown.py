@@ -171,6 +171,30 @@ def test_a_foot_that_carries_weight_has_touched_down_whatever_its_femur_says():
     assert run([None] * 3 + [bias + 5.0] * 5)[0] is None  # and so no baseline either
 
 
+def test_weight_the_standing_feet_lose_is_a_touchdown_however_straight_the_leg():
+    """The feet that stand, together: stance_drop_n under their free-air baseline,
+    confirm_samples in a row, is a touchdown (reason "weight") with the femur as in free
+    air and no load of the leg's own (a leg near straight, whose load is not passed); one
+    sample under, a drop short of it, or none passed, none."""
+    cfg = TouchdownConfig(baseline_skip_samples=0, baseline_samples=3, confirm_samples=2)
+    w_goal = -1.5
+    lag = -cfg.slope_ticks * w_goal / ax12a.NO_LOAD_SPEED_RAD_S
+
+    def run(stance):
+        det = TouchdownDetector(cfg)
+        for k, n in enumerate(stance):
+            if det.update(lag, w_goal, w_goal, stance_n=n):
+                return k, det.reason
+        return None, det.reason
+    air = [14.0, 14.9, 13.6] + [14.5, 13.4, 15.0, 14.1]  # the standing feet's spread, about 1 N
+    assert run(air + [10.0, 9.7]) == (8, "weight")  # the baseline: 14.17 N
+    assert run(air + [9.9, 14.0, 9.9, 14.3]) == (None, "weight")  # one at a time: noise
+    assert run(air + [10.6] * 5)[0] is None  # 3.6 N: short of stance_drop_n
+    assert run(air + [None] * 5)[0] is None  # not passed (another leg in the air, a stale reading)
+    with pytest.raises(ValueError, match="stance_drop_n"):
+        TouchdownConfig(stance_drop_n=0.0)
+
+
 def test_the_load_the_detector_compared_is_kept_for_the_dashboard():
     """last_load: the foot load over its baseline in the sample just compared, for
     gait/touchdown; None in the baseline, and in a sample that had no load."""

@@ -217,6 +217,7 @@ class AdaptiveGait(GaitBase):
         self.detectors = [TouchdownDetector(touchdown) for _ in range(n)]
         self._femur_read_ns = np.full(n, -1, dtype=np.int64)  # each leg's last femur sample fed to its detector
         self._load_read_ns = np.full(n, -1, dtype=np.int64)  # and its last whole leg's, for its foot load
+        self._stance_read_ns = np.full(n, -1, dtype=np.int64)  # and the stance legs' oldest, for their weight
         self.stale_samples = 0                   # femur readings skipped as not newer
         self.p_from = self.goal.copy()           # each flying leg's move, from and to
         self.p_to = self.goal.copy()
@@ -668,6 +669,7 @@ class AdaptiveGait(GaitBase):
                 self.detectors[i].reset()
                 self._femur_read_ns[i] = int(fb.read_ns[i, 1])  # the first sample must be newer too
                 self._load_read_ns[i] = int(fb.read_ns[i].min())
+                self._stance_read_ns[i] = int(fb.read_ns[self.contact].min()) if self.contact.any() else -1
                 e = self.expected_ground(self.goal[i]) if self.cfg.map_descent else None
                 self._fast_read_ns[i], self._fast_samples[i], self._fast_held[i] = int(fb.read_ns[i, 1]), 0, 0
                 self._after_fast[i] = False
@@ -846,13 +848,21 @@ class AdaptiveGait(GaitBase):
             return False
         self._femur_read_ns[i] = int(fb.read_ns[i, 1])
         d = self.detectors[i]
-        load = None
-        if self.cfg.touchdown_load and fb.read_ns[i].min() > self._load_read_ns[i] \
-                and extension(self.robot, fb.q_rad)[i] < LOAD_TOUCH_MAX_EXTENSION:
-            self._load_read_ns[i] = int(fb.read_ns[i].min())
-            load = float(foot_load_n(self.robot, fb)[i])
+        load = stance = None
+        if self.cfg.touchdown_load:
+            loads = foot_load_n(self.robot, fb)
+            if fb.read_ns[i].min() > self._load_read_ns[i] and extension(self.robot, fb.q_rad)[i] < LOAD_TOUCH_MAX_EXTENSION:
+                self._load_read_ns[i] = int(fb.read_ns[i].min())
+                load = float(loads[i])
+            # The weight on the feet that stand: only with this leg alone in the air (another's
+            # touchdown would move weight too), each of their joints read since the last sample.
+            on = self.contact.copy()
+            on[i] = False
+            if self.flying == [i] and on.sum() >= 3 and fb.read_ns[on].min() > self._stance_read_ns[i]:
+                self._stance_read_ns[i] = int(fb.read_ns[on].min())
+                stance = float(loads[on].sum())
         landed = d.update(*femur_signals(fb.q_rad, fb.speed_rad_s, i, self.goal_q, self.prev_goal_q, self.dt_s),
-                          load_n=load)
+                          load_n=load, stance_n=stance)
         self._touchdown = TouchdownSignals(
             robot=self.robot.name, stamp_ns=fb.stamp_ns, leg=self.robot.legs[i].name,
             residual_rise_ticks=d.last[0], speed_ratio=d.last[1],

@@ -158,11 +158,13 @@ class GaitConfig:
                                     "gait sees below 0, and press the others until they carry (default {default})",
                              metavar="on|off", type=lambda text: _on_off(text),
                              show=lambda c: "on" if c.level_guard else "off")
-    # A descending foot's own load felt for too (TouchdownConfig.load_rise_n): a foot that
-    # carries weight has touched down, even where its femur turns on at its goal's speed
-    # (the body rocking on a diagonal pair of feet; docs/tuning.md, "Touchdown by load").
-    touchdown_load: bool = flag(False, "adaptive gait: a descending foot whose servos read it carrying weight "
-                                       "has touched down, whatever its femur's speed (default {default})",
+    # A descending foot's own load felt for too, and the weight the feet that stand carry
+    # (TouchdownConfig.load_rise_n, stance_drop_n): a foot that carries weight has touched
+    # down, even where its femur turns on at its goal's speed (the body rocking on a
+    # diagonal pair of feet; docs/tuning.md, "Touchdown by load").
+    touchdown_load: bool = flag(False, "adaptive gait: a descending foot whose servos read it carrying weight, "
+                                       "or the standing feet losing it, has touched down, whatever its femur's "
+                                       "speed (default {default})",
                                 metavar="on|off", type=lambda text: _on_off(text),
                                 show=lambda c: "on" if c.touchdown_load else "off")
 
@@ -336,10 +338,16 @@ class TouchdownConfig:
     # far over its free-air baseline, N. In free air a descending foot's reading spreads
     # 0.7 N (SD) about its baseline; on contact it rises 4-6 N (docs/tuning.md).
     load_rise_n: float = 3.0
+    # And the weight the feet that stand carry (the sum of their foot loads): this far under
+    # its baseline is weight the descending foot has taken, however straight its own leg
+    # (where its own load is not to be trusted). Nothing moves but the descending leg, so
+    # the stance legs' biases stay as they were: in free air the sum spreads 0.6 N (SD)
+    # about its baseline, 3.5 N at the most (docs/tuning.md).
+    stance_drop_n: float = 4.0
 
     def __post_init__(self) -> None:
         _require_positive(self, "slope_ticks", "error_rise_ticks", "min_goal_speed_rad_s", "baseline_samples",
-                          "confirm_samples", "load_rise_n")
+                          "confirm_samples", "load_rise_n", "stance_drop_n")
         if not 0 < self.speed_ratio < 1:
             raise ValueError(f"TouchdownConfig.speed_ratio must be within 0..1, got {self.speed_ratio!r}")
         if not 0 <= self.baseline_skip_samples < 1e3:

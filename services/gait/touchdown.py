@@ -6,9 +6,10 @@ the gait itself commanded:
   margin + slope * w / w_noload ticks (the P law must supply the back-EMF); subtracting
   that leaves a residual that is flat in free air and grows once the ground holds the foot;
 - speed deficit: in free air the femur turns at the commanded speed; on contact it slows.
-Where the gait passes it, a third: the leg's own foot load (its servos' Present Load
-through its Jacobian) risen over its free-air baseline. A foot can carry weight with its
-femur turning on at speed: when the body rocks on two feet, the push tilts it instead.
+Where the gait passes them, two more: the leg's own foot load (its servos' Present Load
+through its Jacobian) risen over its free-air baseline, and the weight the feet that stand
+carry fallen under theirs. A foot can carry weight with its femur turning on at speed: when
+the body rocks on two feet, the push tilts it instead.
 """
 
 from __future__ import annotations
@@ -51,6 +52,8 @@ class TouchdownDetector:
         self.base: float | None = None
         self._load_sum, self._load_n = 0.0, 0
         self.load_base: float | None = None  # the foot load's free-air baseline, N
+        self._stance_sum, self._stance_n = 0.0, 0
+        self.stance_base: float | None = None  # the stance feet's load while this foot was in the air, N
         self._over = 0
         self.last: tuple[float, float] = (0.0, 1.0)  # (residual rise ticks, speed ratio)
         self.last_load: float | None = None  # the foot load over its baseline, N (None: not compared)
@@ -60,9 +63,10 @@ class TouchdownDetector:
         return error_ticks + self.cfg.slope_ticks * goal_speed_rad_s / ax12a.NO_LOAD_SPEED_RAD_S
 
     def update(self, error_ticks: float, goal_speed_rad_s: float, speed_rad_s: float,
-               load_n: float | None = None) -> bool:
-        """One sample; load_n, the leg's foot load (N up), where the gait trusts it (None:
-        not this sample; the load's baseline is taken from the samples that had one)."""
+               load_n: float | None = None, stance_n: float | None = None) -> bool:
+        """One sample; load_n, the leg's foot load (N up), where the gait trusts it, and
+        stance_n, what the feet that stand carry together (None: not this sample; each
+        baseline is taken from the samples that had one)."""
         c = self.cfg
         self.n += 1
         r = self.residual(error_ticks, goal_speed_rad_s)
@@ -87,18 +91,23 @@ class TouchdownDetector:
             if load_n is not None:
                 self._load_sum += load_n
                 self._load_n += 1
+            if stance_n is not None:
+                self._stance_sum += stance_n
+                self._stance_n += 1
             if self._n_base == c.baseline_samples:
                 self.base = self._sum / c.baseline_samples
                 self.load_base = self._load_sum / self._load_n if self._load_n else None
+                self.stance_base = self._stance_sum / self._stance_n if self._stance_n else None
             return False
         rise = r - self.base
         self.last = (rise, ratio)
         self.last_load = load_n - self.load_base if load_n is not None and self.load_base is not None else None
         hit_e, hit_s = rise >= c.error_rise_ticks, ratio <= c.speed_ratio
         hit_l = self.last_load is not None and self.last_load >= c.load_rise_n
-        if hit_e or hit_s or hit_l:
+        hit_w = stance_n is not None and self.stance_base is not None and self.stance_base - stance_n >= c.stance_drop_n
+        if hit_e or hit_s or hit_l or hit_w:
             self._over += 1
-            self.reason = ("load" if not (hit_e or hit_s) else "error" if hit_e and not hit_s
+            self.reason = (("load" if hit_l else "weight") if not (hit_e or hit_s) else "error" if hit_e and not hit_s
                            else "speed" if hit_s and not hit_e else "both")
         else:
             self._over = 0
