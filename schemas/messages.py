@@ -198,8 +198,9 @@ class TouchdownSignals(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     """What the touchdown detector computes from the descending leg's femur servo, each
     control period it takes a fresh sample, with the thresholds it compares them against
     (services/gait/touchdown.py): touchdown when either crosses for confirm_samples. With
-    touchdown by load, also the leg's foot load over its free-air baseline and its threshold
-    (None where that sample had no load to compare, and in recordings from before)."""
+    touchdown by load, also the leg's foot load over its free-air baseline, and the weight the
+    standing feet lost under theirs, each with its threshold (None where that sample had
+    nothing to compare, and in recordings from before)."""
 
     robot: RobotName
     stamp_ns: Stamp
@@ -211,6 +212,8 @@ class TouchdownSignals(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     baseline: bool = False            # still taking the free-air baseline: not yet compared
     load_rise_n: Unit | None = None   # the foot load (N up) over its free-air baseline
     load_threshold_n: Unit | None = None
+    weight_drop_n: Unit | None = None  # the standing feet's summed load (N) under its baseline
+    weight_threshold_n: Unit | None = None
 
 
 MapFrame = Literal["odometry"]

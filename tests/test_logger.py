@@ -600,7 +600,8 @@ def test_safety_changes_and_walk_modes_are_lines_in_the_event_log():
 
 def test_the_touchdown_plot_draws_the_foot_load_where_the_detector_compared_one():
     """gait/touchdown: the femur's rise and speed ratio always; the foot load over its
-    baseline and its threshold only in samples that had one (touchdown by load on)."""
+    baseline, the standing feet's under theirs, and their thresholds only in samples that
+    had them (touchdown by load on)."""
     from unittest import mock
 
     import rerun as rr
@@ -612,13 +613,15 @@ def test_the_touchdown_plot_draws_the_foot_load_where_the_detector_compared_one(
     rec.memory_recording()
     view = RerunView(load_robot(), rec)
     with mock.patch.object(view.cols, "scalar", wraps=view.cols.scalar) as scalar:
-        plain = msgspec.structs.replace(SAMPLES["TouchdownSignals"], load_rise_n=None, load_threshold_n=None)
+        plain = msgspec.structs.replace(SAMPLES["TouchdownSignals"], load_rise_n=None, load_threshold_n=None,
+                                        weight_drop_n=None, weight_threshold_n=None)
         view.on(GAIT_TOUCHDOWN.key("phantomx"), encode(plain))
         first = {c.args[0] for c in scalar.call_args_list}
         view.on(GAIT_TOUCHDOWN.key("phantomx"), encode(SAMPLES["TouchdownSignals"]))
-        loads = [c.args for c in scalar.call_args_list if "load" in c.args[0]]
-    assert "plots/touchdown/rise" in first and not any("load" in e for e in first)
-    assert loads == [("plots/touchdown/load_rise", 1e-9, 3.4), ("plots/touchdown/load_threshold", 1e-9, 3.0)]
+        loads = [c.args for c in scalar.call_args_list if "load" in c.args[0] or "weight" in c.args[0]]
+    assert "plots/touchdown/rise" in first and not any("load" in e or "weight" in e for e in first)
+    assert loads == [("plots/touchdown/load_rise", 1e-9, 3.4), ("plots/touchdown/load_threshold", 1e-9, 3.0),
+                     ("plots/touchdown/weight_drop", 1e-9, 1.2), ("plots/touchdown/weight_threshold", 1e-9, 4.0)]
     assert view.bad == 0
 
 

@@ -34,7 +34,8 @@ SAMPLES = {
                                          sigma_deg=0.7, feet_used=5, offset_body_m=[0.036, 0.0]),
     "TouchdownSignals": TouchdownSignals(robot="phantomx", stamp_ns=1, leg="left_front", residual_rise_ticks=3.2,
                                          speed_ratio=0.55, rise_threshold_ticks=4.0, speed_ratio_threshold=0.6,
-                                         load_rise_n=3.4, load_threshold_n=3.0),
+                                         load_rise_n=3.4, load_threshold_n=3.0, weight_drop_n=1.2,
+                                         weight_threshold_n=4.0),
     "TerrainMap": TerrainMap(robot="phantomx", stamp_ns=9, cell_m=0.02, walked_m=0.31, p_body_m=[0.3, 0.0, 0.01],
                              q_body=[1.0, 0.0, 0.0, 0.0], ix=[14, 15], iy=[8, -8], z_m=[-0.1, -0.16],
                              sigma_m=[0.004, 0.006], ground=[True, False], felt_walked_m=[0.3, 0.25]),
@@ -117,10 +118,11 @@ def test_a_command_without_watch_ids_still_decodes():
 def test_touchdown_signals_recorded_before_touchdown_by_load_decode():
     """Recordings from before the foot load was in the detector's signals: none."""
     d = msgspec.to_builtins(SAMPLES["TouchdownSignals"])
-    d.pop("load_rise_n")
-    d.pop("load_threshold_n")
+    for k in ("load_rise_n", "load_threshold_n", "weight_drop_n", "weight_threshold_n"):
+        d.pop(k)
     m = decode(TouchdownSignals, json.dumps(d).encode())
-    assert m.load_rise_n is None and m.load_threshold_n is None and m.residual_rise_ticks == 3.2
+    assert m.load_rise_n is None and m.load_threshold_n is None and m.weight_drop_n is None
+    assert m.residual_rise_ticks == 3.2
 
 
 def test_each_vocabulary_is_defined_once_and_every_value_is_produced():

@@ -191,6 +191,12 @@ def test_weight_the_standing_feet_lose_is_a_touchdown_however_straight_the_leg()
     assert run(air + [9.9, 14.0, 9.9, 14.3]) == (None, "weight")  # one at a time: noise
     assert run(air + [10.6] * 5)[0] is None  # 3.6 N: short of stance_drop_n
     assert run(air + [None] * 5)[0] is None  # not passed (another leg in the air, a stale reading)
+    det = TouchdownDetector(cfg)
+    drops = []
+    for n in air[:4] + [None]:
+        det.update(lag, w_goal, w_goal, stance_n=n)
+        drops.append(det.last_drop)
+    assert drops[:3] == [None] * 3 and drops[3] == pytest.approx(14.17 - 14.5, abs=0.01) and drops[4] is None
     with pytest.raises(ValueError, match="stance_drop_n"):
         TouchdownConfig(stance_drop_n=0.0)
 

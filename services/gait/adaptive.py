@@ -868,7 +868,8 @@ class AdaptiveGait(GaitBase):
             residual_rise_ticks=d.last[0], speed_ratio=d.last[1],
             rise_threshold_ticks=d.cfg.error_rise_ticks, speed_ratio_threshold=d.cfg.speed_ratio,
             baseline=d.base is None, load_rise_n=d.last_load,
-            load_threshold_n=None if d.last_load is None else d.cfg.load_rise_n)
+            load_threshold_n=None if d.last_load is None else d.cfg.load_rise_n, weight_drop_n=d.last_drop,
+            weight_threshold_n=None if d.last_drop is None else d.cfg.stance_drop_n)
         return landed
 
     def _odometry_update(self, fb: Feedback, touched: int | None = None) -> float | None:

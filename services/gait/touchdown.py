@@ -57,6 +57,7 @@ class TouchdownDetector:
         self._over = 0
         self.last: tuple[float, float] = (0.0, 1.0)  # (residual rise ticks, speed ratio)
         self.last_load: float | None = None  # the foot load over its baseline, N (None: not compared)
+        self.last_drop: float | None = None  # the standing feet's load under theirs, N (None: not compared)
         self.reason = ""
 
     def residual(self, error_ticks: float, goal_speed_rad_s: float) -> float:
@@ -104,7 +105,8 @@ class TouchdownDetector:
         self.last_load = load_n - self.load_base if load_n is not None and self.load_base is not None else None
         hit_e, hit_s = rise >= c.error_rise_ticks, ratio <= c.speed_ratio
         hit_l = self.last_load is not None and self.last_load >= c.load_rise_n
-        hit_w = stance_n is not None and self.stance_base is not None and self.stance_base - stance_n >= c.stance_drop_n
+        self.last_drop = self.stance_base - stance_n if stance_n is not None and self.stance_base is not None else None
+        hit_w = self.last_drop is not None and self.last_drop >= c.stance_drop_n
         if hit_e or hit_s or hit_l or hit_w:
             self._over += 1
             self.reason = (("load" if hit_l else "weight") if not (hit_e or hit_s) else "error" if hit_e and not hit_s

@@ -51,7 +51,7 @@ def blueprint() -> rrb.Blueprint:
                 rrb.TimeSeriesView(name="height above plane (m)", origin="plots/height"),
                 rrb.TimeSeriesView(name="body offset (cm)", origin="plots/body_offset"),
                 rrb.TimeSeriesView(name="femur error, goal - present (ticks)", origin="plots/femur_error"),
-                rrb.TimeSeriesView(name="touchdown: the detector's rise (ticks), speed ratio and foot load (N), with thresholds",
+                rrb.TimeSeriesView(name="touchdown: the detector's rise (ticks), speed ratio and loads (N), with thresholds",
                                    origin="plots/touchdown"),
                 rrb.TimeSeriesView(name="femur load", origin="plots/femur_load"),
                 rrb.TimeSeriesView(name="leg phase", origin="plots/phase")),
@@ -153,7 +153,9 @@ class RerunView:
                                     ("speed_ratio", (40, 110, 200), "speed ratio"),
                                     ("speed_ratio_threshold", (40, 110, 200), "speed ratio threshold"),
                                     ("load_rise", (40, 150, 60), "foot load over baseline (N)"),
-                                    ("load_threshold", (40, 150, 60), "load threshold")):
+                                    ("load_threshold", (40, 150, 60), "load threshold"),
+                                    ("weight_drop", (150, 90, 30), "standing feet's load under baseline (N)"),
+                                    ("weight_threshold", (150, 90, 30), "weight threshold")):
             rec.log(f"plots/touchdown/{what}", rr.SeriesLines(colors=[colour], names=[label],
                                                               widths=[0.8 if "threshold" in what else 2.0]),
                     static=True)
@@ -368,6 +370,9 @@ class RerunView:
         if m.load_rise_n is not None and m.load_threshold_n is not None:  # touchdown by load
             self.cols.scalar("plots/touchdown/load_rise", t, m.load_rise_n)
             self.cols.scalar("plots/touchdown/load_threshold", t, m.load_threshold_n)
+        if m.weight_drop_n is not None and m.weight_threshold_n is not None:
+            self.cols.scalar("plots/touchdown/weight_drop", t, m.weight_drop_n)
+            self.cols.scalar("plots/touchdown/weight_threshold", t, m.weight_threshold_n)
 
     def attitude(self, payload: bytes) -> None:
         """The legs' own roll and pitch (drawn against the truth), and the body offset."""
