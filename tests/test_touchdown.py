@@ -147,21 +147,33 @@ def test_detector_units():
     assert det.reason == "speed"
 
 
+# A femur descending as in free air (its lag at the goal's speed, at that speed), for the
+# signals of the leg's own load and the standing feet's weight alone.
+QUICK = TouchdownConfig(baseline_skip_samples=0, baseline_samples=3, confirm_samples=2)
+W_GOAL = -1.5
+LAG = -QUICK.slope_ticks * W_GOAL / ax12a.NO_LOAD_SPEED_RAD_S
+
+
+def fed(signal: str, values, cfg: TouchdownConfig = QUICK) -> tuple[int | None, str, list]:
+    """One descent fed `values` as `signal` (load_n or stance_n): the sample that ends it
+    (None: none), the detector's reason, and what it kept of each sample for the dashboard."""
+    det = TouchdownDetector(cfg)
+    kept = []
+    for k, v in enumerate(values):
+        landed = det.update(LAG, W_GOAL, W_GOAL, **{signal: v})
+        kept.append(det.last_load if signal == "load_n" else det.last_drop)
+        if landed:
+            return k, det.reason, kept
+    return None, det.reason, kept
+
+
 def test_a_foot_that_carries_weight_has_touched_down_whatever_its_femur_says():
     """The leg's own foot load, where the gait passes it: a rise of load_rise_n over its
     free-air baseline, confirm_samples in a row, is a touchdown (reason "load") with the
     femur's error and speed as in free air; a single sample over, a rise short of it, or
     no load passed, none. The baseline is the free-air samples' mean, bias and all."""
-    cfg = TouchdownConfig(baseline_skip_samples=0, baseline_samples=3, confirm_samples=2)
-    w_goal = -1.5
-    lag = -cfg.slope_ticks * w_goal / ax12a.NO_LOAD_SPEED_RAD_S
-
     def run(loads):
-        det = TouchdownDetector(cfg)
-        for k, load in enumerate(loads):
-            if det.update(lag, w_goal, w_goal, load_n=load):
-                return k, det.reason
-        return None, det.reason
+        return fed("load_n", loads)[:2]
     bias = 1.7  # a foot in free air reads this on some robot
     air = [bias - 0.3, bias + 0.4, bias - 0.1] + [bias] * 5
     assert run(air + [bias + 3.2, bias + 4.0]) == (9, "load")
@@ -176,43 +188,24 @@ def test_weight_the_standing_feet_lose_is_a_touchdown_however_straight_the_leg()
     confirm_samples in a row, is a touchdown (reason "weight") with the femur as in free
     air and no load of the leg's own (a leg near straight, whose load is not passed); one
     sample under, a drop short of it, or none passed, none."""
-    cfg = TouchdownConfig(baseline_skip_samples=0, baseline_samples=3, confirm_samples=2)
-    w_goal = -1.5
-    lag = -cfg.slope_ticks * w_goal / ax12a.NO_LOAD_SPEED_RAD_S
-
     def run(stance):
-        det = TouchdownDetector(cfg)
-        for k, n in enumerate(stance):
-            if det.update(lag, w_goal, w_goal, stance_n=n):
-                return k, det.reason
-        return None, det.reason
+        return fed("stance_n", stance)[:2]
     air = [14.0, 14.9, 13.6] + [14.5, 13.4, 15.0, 14.1]  # the standing feet's spread, about 1 N
     assert run(air + [10.0, 9.7]) == (8, "weight")  # the baseline: 14.17 N
     assert run(air + [9.9, 14.0, 9.9, 14.3]) == (None, "weight")  # one at a time: noise
     assert run(air + [10.6] * 5)[0] is None  # 3.6 N: short of stance_drop_n
     assert run(air + [None] * 5)[0] is None  # not passed (another leg in the air, a stale reading)
-    det = TouchdownDetector(cfg)
-    drops = []
-    for n in air[:4] + [None]:
-        det.update(lag, w_goal, w_goal, stance_n=n)
-        drops.append(det.last_drop)
-    assert drops[:3] == [None] * 3 and drops[3] == pytest.approx(14.17 - 14.5, abs=0.01) and drops[4] is None
     with pytest.raises(ValueError, match="stance_drop_n"):
         TouchdownConfig(stance_drop_n=0.0)
 
 
-def test_the_load_the_detector_compared_is_kept_for_the_dashboard():
-    """last_load: the foot load over its baseline in the sample just compared, for
-    gait/touchdown; None in the baseline, and in a sample that had no load."""
+def test_what_the_detector_compared_is_kept_for_the_dashboard():
+    """last_load and last_drop: the foot load over its baseline and the standing feet's
+    under theirs in the sample just compared, for gait/touchdown; None in the baseline, and
+    in a sample that had none."""
     cfg = TouchdownConfig(baseline_skip_samples=0, baseline_samples=2, confirm_samples=2)
-    det = TouchdownDetector(cfg)
-    w_goal = -1.5
-    lag = -cfg.slope_ticks * w_goal / ax12a.NO_LOAD_SPEED_RAD_S
-    seen = []
-    for load in (1.0, 2.0, 2.5, None, 4.75):
-        det.update(lag, w_goal, w_goal, load_n=load)
-        seen.append(det.last_load)
-    assert seen == [None, None, 1.0, None, 3.25]
+    assert fed("load_n", [1.0, 2.0, 2.5, None, 4.75], cfg)[2] == [None, None, 1.0, None, 3.25]
+    assert fed("stance_n", [14.0, 15.0, 14.0, None, 13.0], cfg)[2] == [None, None, 0.5, None, 1.5]
 
 
 def test_config_rejects_nonsense():
